@@ -1,0 +1,304 @@
+"""Typed, frozen configuration loaded from ``configs/*.toml``.
+
+A config file is TOML with one table per section (``[world]``, ``[ppo]``, ...). A file may
+name ``extends = "base.toml"`` (relative to itself); its tables are merged over the base key
+by key. Dotted overrides (``ppo.lr=1e-4``) are applied last. Every key is checked: an unknown
+section or key, a wrongly typed value or a value outside its choices raises ``ConfigError``
+naming the key and what is valid.
+
+The dataclasses are frozen and hashable so a ``Config`` can be closed over by ``jax.jit`` as a
+static argument.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal, get_args, get_origin, get_type_hints
+
+
+class ConfigError(ValueError):
+    """A config file or override names an unknown key or gives a bad value."""
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """Which world and how start/goal pairs are drawn in it."""
+
+    name: str = "office"
+    seed: int = 0
+    # Distinct layouts (per-env seeds seed, seed+1, ...) that share one MJX model structure.
+    num_layouts: int = 1
+    start_goal_min_m: float = 3.0
+    start_goal_max_m: float = 15.0
+    # Free radius around start and goal cells; the Husky's circumscribed radius is ~0.6 m.
+    clearance_m: float = 0.7
+    grid_cell_m: float = 0.1
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Husky base dynamics and the MJX solver."""
+
+    ctrl_dt_s: float = 0.1
+    sim_dt_s: float = 0.02
+    max_v_mps: float = 2.0
+    max_w_radps: float = 1.0
+    # Multiplicative wheel-slip noise on achieved (v, w): v_achieved = v * (1 + N(0, slip_std)).
+    slip_std: float = 0.05
+    solver_iterations: int = 1
+    solver_ls_iterations: int = 4
+    solver_tolerance: float = 1e-4
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    num_rays: int = 720
+    range_max_m: float = 30.0
+
+
+@dataclass(frozen=True)
+class DegradeConfig:
+    """The paper's three degradation conditions plus clean (paper 3.1.1)."""
+
+    condition: Literal["both", "noise", "flicker", "clean"] = "both"
+    p_drop: float = 0.5
+    p_noise: float = 0.5
+    noise_std_m: float = 2.0
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    horizon: int = 1500
+    goal_radius_m: float = 0.5
+    reward_goal: float = 10.0
+    reward_collision: float = -10.0
+    reward_step: float = -0.01
+    reward_no_progress: float = -0.5
+    # "body": d_t = [dx_body, dy_body, dphi, v, w] (paper contribution 4); "world": [x, y, yaw, v, w].
+    odom_frame: Literal["body", "world"] = "body"
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    encoder: Literal["pqc", "mlp", "fourier", "none"] = "pqc"
+    n_qubits: int = 6
+    n_layers: int = 4
+    lstm_size: int = 128
+    head_hidden: int = 64
+    decoder_hidden: int = 256
+    init_std: tuple[float, float] = (0.1, 0.05)
+    # Which scan the policy input sees: the degraded one or the decoder's (stop-gradient) output.
+    policy_scan: Literal["raw", "corrected"] = "raw"
+
+
+@dataclass(frozen=True)
+class SemanticConfig:
+    mode: Literal["async", "sync", "throttled", "off"] = "async"
+    trigger_every_steps: int = 10
+    variance_tau_m2: float = 2.0
+    throttle_s: float = 5.0
+    timeout_s: float = 3.0
+    # Latency model of one query (log-normal fitted to median and p95), paper Table 2.
+    latency_median_s: float = 0.619
+    latency_p95_s: float = 1.41
+    embed_dim: int = 256
+    # Empty: the cache shipped inside the package.
+    cache_path: str = ""
+
+
+@dataclass(frozen=True)
+class PPOConfig:
+    """Paper Table 3 values where the paper gives them."""
+
+    total_steps: int = 100_000
+    num_envs: int = 16
+    rollout_steps: int = 128
+    epochs: int = 4
+    num_minibatches: int = 4
+    lr: float = 3e-4
+    lr_decay: bool = False
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip_eps: float = 0.2
+    vf_coef: float = 0.5
+    ent_coef: float = 0.01
+    recon_coef: float = 0.1
+    max_grad_norm: float = 0.5
+
+
+@dataclass(frozen=True)
+class LogConfig:
+    out_dir: str = "runs"
+    updates_per_chunk: int = 5
+    checkpoint_every_updates: int = 10
+    eval_trials: int = 10
+
+
+@dataclass(frozen=True)
+class Config:
+    seed: int = 0
+    world: WorldConfig = field(default_factory=WorldConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+    lidar: LidarConfig = field(default_factory=LidarConfig)
+    degrade: DegradeConfig = field(default_factory=DegradeConfig)
+    env: EnvConfig = field(default_factory=EnvConfig)
+    agent: AgentConfig = field(default_factory=AgentConfig)
+    semantic: SemanticConfig = field(default_factory=SemanticConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    log: LogConfig = field(default_factory=LogConfig)
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading and validation
+
+
+def _describe(tp: Any) -> str:
+    if get_origin(tp) is Literal:
+        return "one of " + ", ".join(repr(a) for a in get_args(tp))
+    if get_origin(tp) is tuple:
+        return "a list of " + ", ".join(_describe(a) for a in get_args(tp))
+    return getattr(tp, "__name__", str(tp))
+
+
+def _coerce(key: str, value: Any, tp: Any) -> Any:
+    """Check ``value`` against the annotation ``tp``; return it in the dataclass's type."""
+    origin = get_origin(tp)
+    if origin is Literal:
+        if value not in get_args(tp):
+            raise ConfigError(f"{key} = {value!r} is not valid: expected {_describe(tp)}")
+        return value
+    if origin is tuple:
+        args = get_args(tp)
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise ConfigError(f"{key} = {value!r}: expected {_describe(tp)} ({len(args)} items)")
+        return tuple(_coerce(f"{key}[{i}]", v, a) for i, (v, a) in enumerate(zip(value, args)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{key} = {value!r}: expected true or false")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{key} = {value!r}: expected an integer")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{key} = {value!r}: expected a number")
+        if not math.isfinite(value):
+            raise ConfigError(f"{key} = {value!r}: expected a finite number")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{key} = {value!r}: expected a string")
+        return value
+    raise TypeError(f"unsupported config annotation {tp!r} for {key}")
+
+
+def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
+    hints = get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs = {}
+    for key, value in data.items():
+        dotted = f"{prefix}{key}"
+        if key not in hints:
+            raise ConfigError(
+                f"unknown config key {dotted!r}; valid keys here: {', '.join(names)}"
+            )
+        tp = hints[key]
+        if dataclasses.is_dataclass(tp):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{dotted} must be a table of keys: {_field_names(tp)}")
+            kwargs[key] = _build(tp, value, dotted + ".")
+        else:
+            kwargs[key] = _coerce(dotted, value, tp)
+    return cls(**kwargs)
+
+
+def _field_names(cls: type) -> str:
+    return ", ".join(f.name for f in dataclasses.fields(cls))
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for k, v in over.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def _read_toml(path: Path, seen: tuple[Path, ...] = ()) -> dict[str, Any]:
+    path = path.resolve()
+    if path in seen:
+        raise ConfigError(f"config 'extends' cycle: {' -> '.join(str(p) for p in seen + (path,))}")
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str):
+        raise ConfigError(f"{path}: 'extends' must be a file name")
+    return _merge(_read_toml(path.parent / parent, seen + (path,)), data)
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``"ppo.lr=1e-4"`` -> (["ppo", "lr"], 1e-4); the value is read as a TOML value, and a
+    bare word that is not valid TOML is taken as a string (``world.name=lab``)."""
+    if "=" not in text:
+        raise ConfigError(f"override {text!r} must look like section.key=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return key.split("."), value
+
+
+def from_dict(data: dict[str, Any]) -> Config:
+    return _build(Config, data, "")
+
+
+def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
+    """Load ``path`` (with its ``extends`` chain) and apply dotted ``overrides``.
+
+    ``path=None`` gives the dataclass defaults (the paper's values)."""
+    data = _read_toml(Path(path)) if path is not None else {}
+    for text in overrides:
+        keys, value = parse_override(text)
+        node = data
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"override {text!r}: {k!r} is not a section")
+        node[keys[-1]] = value
+    return from_dict(data)
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    """Plain dict (tuples as lists) for writing TOML/JSON next to a run."""
+
+    def conv(v: Any) -> Any:
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, tuple):
+            return [conv(x) for x in v]
+        return v
+
+    return conv(cfg)
+
+
+def replace(cfg: Config, **sections: Any) -> Config:
+    """``replace(cfg, ppo={"lr": 1e-4})``: a copy with some section keys changed (validated)."""
+    data = to_dict(cfg)
+    data = _merge(data, sections)
+    return from_dict(data)
