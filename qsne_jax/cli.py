@@ -71,6 +71,24 @@ def _cmd_bench_env(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- log commands ---------------------------------------------------------------------------
+
+
+def _cmd_inspect(args: argparse.Namespace) -> int:
+    from qsne_jax.logs.mcap_read import format_inspect
+
+    print(format_inspect(args.file))
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from qsne_jax.logs.plot import plot_training_curves
+
+    out = plot_training_curves(args.file, args.out, smoothing=args.smoothing)
+    print(f"wrote {out}")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="qsne", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -93,6 +111,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default=None, help="JSON file for the results")
     _add_config_args(p)
     p.set_defaults(func=_cmd_bench_env)
+
+    p = sub.add_parser("inspect", help="an MCAP log: channels, counts, time range, metrics")
+    p.add_argument("file", help="an .mcap file (finished or not)")
+    p.set_defaults(func=_cmd_inspect)
+
+    p = sub.add_parser("plot", help="training curves (return, success, steps to goal) from an MCAP log")
+    p.add_argument("file", help="an .mcap file with /train/metrics")
+    p.add_argument("--out", default="curves.png")
+    p.add_argument("--smoothing", type=float, default=None, help="EMA weight in [0, 1)")
+    p.set_defaults(func=_cmd_plot)
 
     return ap
 

@@ -1,0 +1,659 @@
+"""Host-side MCAP writer: training metrics and evaluation episodes, readable by Foxglove as-is.
+
+Used by the trainer and the evaluator *between* jitted chunks, never inside ``jit``: every method
+takes numpy arrays (or concrete ``jax.Array``s, which are copied to the host) and refuses tracers.
+
+Encoding: every channel is ``json`` with a ``jsonschema`` schema. Foxglove renders a channel by
+its schema name, so scans, poses, transforms and scenes use Foxglove's well-known names and fields
+(``foxglove_schemas``); metrics, ``cmd_vel`` and semantic events use small schemas of our own.
+JSON keeps the files readable with nothing but the ``mcap`` package, and chunks are zstd-compressed
+(``zstandard`` comes with ``mcap``), which takes most of JSON's size overhead back.
+
+Topics (frames: ``map`` fixed, ``base_link`` on the robot, LiDAR at the robot's centre):
+
+=====================  ======================  =================================================
+topic                  schema                  when
+=====================  ======================  =================================================
+/train/metrics         qsne.TrainMetrics       one per PPO update (``log_train_metrics``)
+/eval/episode          qsne.Episode            episode start: index, steps, dt, outcome keys
+/goal                  foxglove.PoseInFrame    episode start, frame map
+/scene                 foxglove.SceneUpdate    episode start: goal sphere, boxes (cubes), posts
+                                               (cylinders), the robot body (base_link, locked)
+/tf                    foxglove.FrameTransform every step, map -> base_link
+/pose                  foxglove.PoseInFrame    every step, frame map
+/noisy_scan            foxglove.LaserScan      every step, frame base_link
+/scan_corrected        foxglove.LaserScan      every step (if given)
+/scan_clean            foxglove.LaserScan      every step (if given)
+/cmd_vel               qsne.CmdVel             every step: the command chosen at that step
+/scene/movers          foxglove.SceneUpdate    every step (if moving obstacles are given)
+/semantic              qsne.SemanticEvent      every step (if semantic arrays are given)
+/semantic/log          foxglove.Log            steps where the gate fired (Foxglove's Log panel)
+=====================  ======================  =================================================
+
+Null rays: Foxglove draws every finite range of a ``foxglove.LaserScan`` (its renderer sets
+range_min/max to -inf/+inf for this schema), JSON has no NaN/Infinity, and ``null`` becomes 0
+in Foxglove's Float32Array. So a null ray is written as range **0.0** (a point at the sensor
+origin, hidden inside the robot body drawn on /scene) with intensity **0**; a returned ray has
+intensity **1**. The validity of every ray is therefore its intensity, never its range value
+(a genuine 0 m return stays valid), and Foxglove colours null rays apart with its default
+"colour by intensity". Our arrays carry nulls as ``NULL_RANGE_M`` (-1 m); the reader restores it.
+
+Time: episode messages are stamped with simulated time, ``start + step * dt_s`` (ctrl_dt 0.1 s);
+episodes follow each other with a 1 s gap unless ``start_time_ns`` is given. Training messages are
+stamped with wall-clock time. Keep training and evaluation in separate files (``train.mcap``,
+``eval.mcap``) so each file's timeline is one kind of time.
+
+Robustness: after every public call the current chunk is closed and the file flushed, so a run
+killed at any point leaves a file whose complete chunks can be read back (``mcap_read`` falls back
+to a sequential scan when the footer and summary are missing). ``finish()`` writes the summary;
+it runs on ``with`` exit (Ctrl-C included) and at interpreter exit for writers left open.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import math
+import os
+import time
+import warnings
+import weakref
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from qsne_jax.logs import foxglove_schemas as fs
+
+# Mirrors qsne_jax.sim.degrade.NULL_RANGE_M (a test checks they agree). Not imported from there so
+# that `qsne inspect` does not import jax.
+NULL_RANGE_M = -1.0
+NUM_RAYS = 720
+MAP_FRAME = "map"
+BASE_FRAME = "base_link"
+NS_PER_S = 1_000_000_000
+
+# Canonical /train/metrics keys (any flat dict of numbers is accepted; these are the ones that
+# `qsne inspect` ranks and `qsne plot` draws). "step" is env steps so far, summed over envs.
+TRAIN_METRIC_KEYS = (
+    "step",
+    "update",
+    "episodic_return",
+    "success_rate",
+    "episode_length",
+    "steps_to_goal",
+    "loss_total",
+    "loss_policy",
+    "loss_value",
+    "loss_recon",
+    "entropy",
+    "approx_kl",
+    "clip_frac",
+    "steps_per_s",
+    "semantic_trigger_rate",
+)
+
+_OPEN_WRITERS: "weakref.WeakSet[McapLogWriter]" = weakref.WeakSet()
+
+
+@atexit.register
+def _finish_open_writers() -> None:
+    # A script that forgot finish() still leaves a complete file (not on SIGKILL: see module doc).
+    for w in list(_OPEN_WRITERS):
+        try:
+            w.finish()
+        except Exception:  # noqa: BLE001 - best effort at exit; the data chunks are on disk already
+            pass
+
+
+@dataclass(frozen=True)
+class EpisodeSpan:
+    """Where ``write_episode`` put an episode on the file's timeline."""
+
+    episode: int
+    start_time_ns: int
+    end_time_ns: int  # log time of the last step
+    num_steps: int
+
+
+def stamp(time_ns: int) -> dict[str, int]:
+    """Foxglove ``time`` from integer nanoseconds."""
+    return {"sec": int(time_ns // NS_PER_S), "nsec": int(time_ns % NS_PER_S)}
+
+
+def yaw_quaternion(yaw_rad: float) -> dict[str, float]:
+    """Quaternion (x, y, z, w) of a rotation by ``yaw_rad`` about +z."""
+    half = 0.5 * float(yaw_rad)
+    return {"x": 0.0, "y": 0.0, "z": math.sin(half), "w": math.cos(half)}
+
+
+def pose_dict(x_m: float, y_m: float, z_m: float = 0.0, yaw_rad: float = 0.0) -> dict:
+    return {
+        "position": {"x": float(x_m), "y": float(y_m), "z": float(z_m)},
+        "orientation": yaw_quaternion(yaw_rad),
+    }
+
+
+def _color(r: float, g: float, b: float, a: float = 1.0) -> dict[str, float]:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+def _entity(time_ns: int, frame_id: str, entity_id: str, **prims) -> dict:
+    """A ``foxglove.SceneEntity`` with every required field; lifetime 0 = until replaced."""
+    ent = {
+        "timestamp": stamp(time_ns),
+        "frame_id": frame_id,
+        "id": entity_id,
+        "lifetime": {"sec": 0, "nsec": 0},
+        "frame_locked": False,
+        "metadata": [],
+    }
+    for kind in ("arrows", "cubes", "spheres", "cylinders", "lines", "triangles", "texts", "models"):
+        ent[kind] = prims.pop(kind, [])
+    ent.update(prims)
+    return ent
+
+
+def _host(x: Any, name: str) -> np.ndarray:
+    """Host numpy copy of ``x``; a clear error when called on a tracer (i.e. inside jit)."""
+    if "Tracer" in type(x).__name__:
+        raise TypeError(
+            f"{name}: got a JAX tracer; the MCAP writer is host-side, call it between jitted "
+            "chunks (on the outputs of the jitted function), not inside jit"
+        )
+    return np.asarray(x)
+
+
+def _scan_rows_json(ranges_m: np.ndarray, valid: np.ndarray) -> tuple[list[str], list[str]]:
+    """Per-step JSON text of ``ranges`` and ``intensities`` for (T, R) scans.
+
+    Ranges are written at float32 precision with the shortest decimal that reads back to the same
+    float32 (numpy's ``astype(str)`` of a float32 array), so the round trip is exact and the text
+    ~2x smaller than float64 reprs. Rays not ``valid`` (or non-finite) are written 0.0/intensity 0.
+    """
+    r = np.asarray(ranges_m, np.float32)
+    ok = np.asarray(valid, bool) & np.isfinite(r)
+    r = np.where(ok, r, np.float32(0.0))
+    ranges = ["[" + ",".join(row) + "]" for row in r.astype(str).tolist()]
+    # "[1,0,...]" as bytes in one go: digits at even positions, commas between.
+    T, R = ok.shape
+    buf = np.full((T, 2 * R + 1), ord(","), np.uint8)
+    buf[:, 0], buf[:, -1] = ord("["), ord("]")
+    buf[:, 1::2] = ok.astype(np.uint8) + ord("0")
+    intens = [row.tobytes().decode() for row in buf] if R else ["[]"] * T
+    return ranges, intens
+
+
+class McapLogWriter:
+    """Writes one MCAP file. Use as a context manager, or call ``finish()``.
+
+    Args:
+      path: output file (parent folders are created).
+      chunk_size_bytes: a chunk is closed early when it grows past this (uncompressed).
+      compression: "zstd" (default), "lz4" or "none".
+      fsync: also ``os.fsync`` after each flush (survives an OS crash, not only a killed process).
+      metadata: optional ``{name: {key: str}}`` MCAP metadata records (e.g. the run's config).
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        chunk_size_bytes: int = 1 << 20,
+        compression: str = "zstd",
+        fsync: bool = False,
+        metadata: Mapping[str, Mapping[str, str]] | None = None,
+    ):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        comp = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+        if compression not in comp:
+            raise ValueError(f"compression must be one of {sorted(comp)}, got {compression!r}")
+        self._file = open(self.path, "wb")
+        self._writer = Writer(self._file, chunk_size=chunk_size_bytes, compression=comp[compression])
+        self._writer.start(profile="", library="qsne_jax")
+        self._fsync = fsync
+        self._schema_ids: dict[str, int] = {}
+        self._channel_ids: dict[str, int] = {}
+        self._sequence: dict[int, int] = {}
+        self._max_log_time_ns = -1
+        self._last_train_time_ns: dict[str, int] = {}
+        self._num_episodes = 0
+        self._wrote_movers = False
+        self._warned_nonfinite = False
+        self._finished = False
+        _OPEN_WRITERS.add(self)
+        for name, data in (metadata or {}).items():
+            self.add_metadata(name, data)
+        self.flush()
+
+    # --- low level ---------------------------------------------------------------------------
+
+    def _channel(self, topic: str, schema: dict) -> int:
+        cid = self._channel_ids.get(topic)
+        if cid is None:
+            name = schema["title"]
+            sid = self._schema_ids.get(name)
+            if sid is None or name == "qsne.TrainMetrics":
+                # The metrics schema lists the first message's keys, so it is one per topic.
+                sid = self._writer.register_schema(
+                    name, fs.JSON_SCHEMA_ENCODING, fs.schema_bytes(schema)
+                )
+                self._schema_ids.setdefault(name, sid)
+            cid = self._writer.register_channel(topic, fs.JSON_MESSAGE_ENCODING, sid)
+            self._channel_ids[topic] = cid
+            self._sequence[cid] = 0
+        return cid
+
+    def _write_text(self, topic: str, schema: dict, text: str, log_time_ns: int) -> None:
+        if self._finished:
+            raise RuntimeError(f"{self.path}: writer already finished")
+        cid = self._channel(topic, schema)
+        t = int(log_time_ns)
+        if t < 0:
+            raise ValueError(f"log_time_ns must be >= 0, got {t}")
+        self._writer.add_message(cid, t, text.encode(), t, self._sequence[cid])
+        self._sequence[cid] += 1
+        self._max_log_time_ns = max(self._max_log_time_ns, t)
+
+    def write_json(self, topic: str, schema: dict, message: Mapping, log_time_ns: int) -> None:
+        """Write one JSON message on ``topic`` (``schema``: a JSON Schema dict with a ``title``,
+        the MCAP schema name). Does not flush; the public writers below do."""
+        self._write_text(
+            topic, schema, json.dumps(message, allow_nan=False, separators=(",", ":")), log_time_ns
+        )
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """An MCAP metadata record (string keys and values), e.g. the run's config as TOML."""
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+        self.flush()
+
+    def flush(self) -> None:
+        """Close the open chunk and push everything to the OS (and to disk with ``fsync``)."""
+        if self._finished:
+            return
+        self._writer.flush()
+        self._file.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
+
+    def finish(self) -> None:
+        """Write the summary and footer and close the file. Idempotent; the file is closed even
+        if writing the summary fails (the data chunks then still read back)."""
+        if self._finished:
+            return
+        try:
+            self._writer.finish()
+            self._file.flush()
+            if self._fsync:
+                os.fsync(self._file.fileno())
+        finally:
+            self._finished = True
+            self._file.close()
+            _OPEN_WRITERS.discard(self)
+
+    close = finish
+
+    def __del__(self):
+        # A writer dropped without finish(): still write the summary (best effort).
+        try:
+            self.finish()
+        except Exception:  # noqa: BLE001 - never raise from a finalizer
+            pass
+
+    def __enter__(self) -> "McapLogWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.finish()
+
+    # --- training ----------------------------------------------------------------------------
+
+    def _number(self, key: str, v: Any) -> int | float | None:
+        if isinstance(v, (bool, np.bool_)):
+            return int(v)
+        if isinstance(v, (int, np.integer)):
+            return int(v)
+        f = float(v)
+        if math.isfinite(f):
+            return f
+        if not self._warned_nonfinite:
+            warnings.warn(f"MCAP metrics: non-finite {key}={f} written as null", stacklevel=4)
+            self._warned_nonfinite = True
+        return None
+
+    def log_train_metrics(
+        self,
+        metrics: Mapping[str, Any],
+        *,
+        topic: str = "/train/metrics",
+        log_time_ns: int | None = None,
+    ) -> int:
+        """Write one ``/train/metrics`` message per PPO update.
+
+        Args:
+          metrics: flat ``{name: value}``; every value a number (python, numpy or a concrete
+            jax scalar) for one update, or every value a (K,) array for the K updates of one
+            jitted chunk. Ints stay ints; a non-finite float is written as ``null``. See
+            ``TRAIN_METRIC_KEYS`` for the names ``inspect``/``plot`` know.
+          topic: e.g. ``/train/seed3/metrics`` to keep seeds of a vmapped run apart.
+          log_time_ns: stamp of the (last) update; default wall-clock now. The K updates of a
+            chunk are spread evenly back to the previous call's stamp.
+        Returns:
+          the number of messages written (K).
+        """
+        if not metrics:
+            raise ValueError("log_train_metrics: empty metrics")
+        cols: dict[str, np.ndarray] = {}
+        for k, v in metrics.items():
+            if not isinstance(k, str):
+                raise TypeError(f"metric names must be str, got {k!r}")
+            a = _host(v, k)
+            if a.dtype.kind not in "biuf":
+                raise TypeError(f"metric {k!r}: expected numbers, got dtype {a.dtype}")
+            if a.ndim > 1:
+                raise ValueError(
+                    f"metric {k!r}: shape {a.shape}; pass scalars or (K,) per update "
+                    "(split seeds over topics)"
+                )
+            cols[k] = a
+        lengths = {a.shape[0] for a in cols.values() if a.ndim == 1}
+        if len(lengths) > 1 or (lengths and any(a.ndim == 0 for a in cols.values())):
+            shapes = {k: a.shape for k, a in cols.items()}
+            raise ValueError(f"metrics: every value must be a scalar or all the same (K,): {shapes}")
+        k_updates = lengths.pop() if lengths else 1
+        now = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        prev = self._last_train_time_ns.get(topic, now)
+        times = [now] if k_updates == 1 else np.linspace(prev, now, k_updates + 1)[1:].astype(np.int64)
+        if topic not in self._channel_ids:
+            schema = fs.train_metrics_schema(list(cols))
+        else:
+            schema = {"title": "qsne.TrainMetrics"}  # channel exists: schema already registered
+        for i in range(k_updates):
+            msg = {k: self._number(k, (a if a.ndim == 0 else a[i]).item()) for k, a in cols.items()}
+            self.write_json(topic, schema, msg, int(times[i]))
+        self._last_train_time_ns[topic] = now
+        self.flush()
+        return k_updates
+
+    # --- evaluation episodes -----------------------------------------------------------------
+
+    def write_episode(
+        self,
+        *,
+        noisy_m: Any,
+        valid: Any,
+        pose: Any,
+        cmd_vel: Any,
+        goal_xy: Any,
+        corrected_m: Any | None = None,
+        clean_m: Any | None = None,
+        boxes: Any | None = None,
+        posts: Any | None = None,
+        movers_xy: Any | None = None,
+        mover_radius_m: float | Any = 0.3,
+        semantic_trigger: Any | None = None,
+        semantic_text: Sequence[str] | None = None,
+        info: Mapping[str, Any] | None = None,
+        dt_s: float = 0.1,
+        start_time_ns: int | None = None,
+        goal_radius_m: float = 0.5,
+        robot_size_m: tuple[float, float, float] = (0.99, 0.67, 0.39),
+        lidar_height_m: float = 0.3,
+        obstacle_height_m: float = 1.0,
+    ) -> EpisodeSpan:
+        """Write one evaluation episode of T control steps.
+
+        Args (per step t, arrays of numbers; numpy or concrete jax):
+          noisy_m: (T, R) degraded ranges in m (``NULL_RANGE_M`` where null), R = 720; ray i at
+            bearing 2*pi*i/R counterclockwise from the robot's forward (+x) axis.
+          valid: (T, R) bool, False where the ray was dropped.
+          pose: (T, 3) robot pose [x_m, y_m, yaw_rad] in the map frame when scan t was taken.
+          cmd_vel: (T, 2) [v_m_s, w_rad_s] chosen at step t.
+          goal_xy: (2,) goal position in m (map frame).
+          corrected_m: (T, R) decoder output in m, or None.
+          clean_m: (T, R) noise-free ranges in m, or None.
+          boxes: (N, 5) static boxes [cx_m, cy_m, half_x_m, half_y_m, yaw_rad], or None.
+          posts: (M, 3) static round posts [cx_m, cy_m, radius_m], or None.
+          movers_xy: (T, K, 2) moving obstacle centres per step, or None;
+            mover_radius_m: scalar or (K,).
+          semantic_trigger: (T,) bool, the semantic gate per step, or None.
+          semantic_text: T strings, the LLM reading in force per step ('' for none), or None.
+          info: flat dict of the episode's outcome (success, return, collisions, world, seed...)
+            written into the /eval/episode header (numbers, bools and strings).
+          dt_s: simulated seconds per step (config ``sim.ctrl_dt_s``).
+          start_time_ns: log time of step 0; default 0 for the first message of the file, else
+            1 s after the latest message so far.
+        Returns:
+          the episode's index and time span.
+        """
+        noisy = _host(noisy_m, "noisy_m").astype(np.float32)
+        if noisy.ndim != 2:
+            raise ValueError(f"noisy_m: expected (T, R), got {noisy.shape}")
+        T, R = noisy.shape
+        valid_a = _host(valid, "valid").astype(bool)
+        pose_a = _host(pose, "pose").astype(np.float64)
+        cmd_a = _host(cmd_vel, "cmd_vel").astype(np.float64)
+        goal_a = _host(goal_xy, "goal_xy").astype(np.float64).reshape(-1)
+        want = {"valid": ((T, R), valid_a), "pose": ((T, 3), pose_a), "cmd_vel": ((T, 2), cmd_a)}
+        for name, (shape, arr) in want.items():
+            if arr.shape != shape:
+                raise ValueError(f"{name}: expected {shape}, got {arr.shape}")
+        if goal_a.shape != (2,):
+            raise ValueError(f"goal_xy: expected (2,), got {goal_a.shape}")
+        scans: list[tuple[str, np.ndarray, np.ndarray]] = [("/noisy_scan", noisy, valid_a)]
+        for topic, arr, name in (
+            ("/scan_corrected", corrected_m, "corrected_m"),
+            ("/scan_clean", clean_m, "clean_m"),
+        ):
+            if arr is not None:
+                a = _host(arr, name).astype(np.float32)
+                if a.shape != (T, R):
+                    raise ValueError(f"{name}: expected {(T, R)}, got {a.shape}")
+                scans.append((topic, a, np.ones((T, R), bool)))
+        movers = None
+        if movers_xy is not None:
+            movers = _host(movers_xy, "movers_xy").astype(np.float64)
+            if movers.ndim != 3 or movers.shape[0] != T or movers.shape[2] != 2:
+                raise ValueError(f"movers_xy: expected (T={T}, K, 2), got {movers.shape}")
+            mover_r = np.broadcast_to(
+                _host(mover_radius_m, "mover_radius_m").astype(np.float64), movers.shape[1:2]
+            )
+        trig = None
+        if semantic_trigger is not None:
+            trig = _host(semantic_trigger, "semantic_trigger").astype(bool).reshape(-1)
+            if trig.shape != (T,):
+                raise ValueError(f"semantic_trigger: expected ({T},), got {trig.shape}")
+        if semantic_text is not None and len(semantic_text) != T:
+            raise ValueError(f"semantic_text: expected {T} strings, got {len(semantic_text)}")
+
+        if start_time_ns is None:
+            start_time_ns = 0 if self._max_log_time_ns < 0 else self._max_log_time_ns + NS_PER_S
+        t0 = int(start_time_ns)
+        dt_ns = int(round(dt_s * NS_PER_S))
+        episode = self._num_episodes
+        self._num_episodes += 1
+
+        # Episode start: header, goal, static scene.
+        header = {"episode": episode, "start_time_ns": t0, "num_steps": T, "dt_s": float(dt_s)}
+        for k, v in (info or {}).items():
+            if k in header:
+                raise ValueError(f"info key {k!r} clashes with the episode header")
+            header[k] = v if isinstance(v, str) else self._number(k, _host(v, k).item())
+        self.write_json("/eval/episode", fs.EPISODE, header, t0)
+        goal_pose = pose_dict(goal_a[0], goal_a[1])
+        self.write_json(
+            "/goal",
+            fs.POSE_IN_FRAME,
+            {"timestamp": stamp(t0), "frame_id": MAP_FRAME, "pose": goal_pose},
+            t0,
+        )
+        self.write_json(
+            "/scene",
+            fs.SCENE_UPDATE,
+            self._static_scene(
+                t0, goal_a, boxes, posts, goal_radius_m, robot_size_m, obstacle_height_m
+            ),
+            t0,
+        )
+
+        if self._wrote_movers:
+            # SceneUpdate deletions act per topic: clear the previous episode's movers.
+            clear = {"deletions": [{"timestamp": stamp(t0), "type": 1, "id": ""}], "entities": []}
+            self.write_json("/scene/movers", fs.SCENE_UPDATE, clear, t0)
+        self._wrote_movers = movers is not None
+
+        scan_text = [(topic, *_scan_rows_json(a, v)) for topic, a, v in scans]
+        end_angle = 2.0 * math.pi * (R - 1) / R
+        for t in range(T):
+            ts = t0 + t * dt_ns
+            st = stamp(ts)
+            x, y, yaw = pose_a[t]
+            q = yaw_quaternion(yaw)
+            self.write_json(
+                "/tf",
+                fs.FRAME_TRANSFORM,
+                {
+                    "timestamp": st,
+                    "parent_frame_id": MAP_FRAME,
+                    "child_frame_id": BASE_FRAME,
+                    "translation": {"x": float(x), "y": float(y), "z": 0.0},
+                    "rotation": q,
+                },
+                ts,
+            )
+            self.write_json(
+                "/pose",
+                fs.POSE_IN_FRAME,
+                {
+                    "timestamp": st,
+                    "frame_id": MAP_FRAME,
+                    "pose": {"position": {"x": float(x), "y": float(y), "z": 0.0}, "orientation": q},
+                },
+                ts,
+            )
+            head = json.dumps(
+                {
+                    "timestamp": st,
+                    "frame_id": BASE_FRAME,
+                    "pose": pose_dict(0.0, 0.0, lidar_height_m),
+                    "start_angle": 0.0,
+                    "end_angle": end_angle,
+                },
+                separators=(",", ":"),
+            )[:-1]
+            for topic, ranges_txt, intens_txt in scan_text:
+                text = f'{head},"ranges":{ranges_txt[t]},"intensities":{intens_txt[t]}}}'
+                self._write_text(topic, fs.LASER_SCAN, text, ts)
+            self.write_json(
+                "/cmd_vel",
+                fs.CMD_VEL,
+                {"timestamp": st, "v_m_s": float(cmd_a[t, 0]), "w_rad_s": float(cmd_a[t, 1])},
+                ts,
+            )
+            if movers is not None:
+                cyl = [
+                    {
+                        "pose": pose_dict(mx, my, 0.5 * obstacle_height_m),
+                        "size": {"x": 2 * r, "y": 2 * r, "z": obstacle_height_m},
+                        "bottom_scale": 1.0,
+                        "top_scale": 1.0,
+                        "color": _color(0.9, 0.4, 0.1, 0.8),
+                    }
+                    for (mx, my), r in zip(movers[t].tolist(), mover_r.tolist())
+                ]
+                self.write_json(
+                    "/scene/movers",
+                    fs.SCENE_UPDATE,
+                    {"deletions": [], "entities": [_entity(ts, MAP_FRAME, "movers", cylinders=cyl)]},
+                    ts,
+                )
+            if trig is not None or semantic_text is not None:
+                fired = bool(trig[t]) if trig is not None else False
+                text = semantic_text[t] if semantic_text is not None else ""
+                self.write_json(
+                    "/semantic",
+                    fs.SEMANTIC_EVENT,
+                    {"timestamp": st, "step": t, "triggered": fired, "text": str(text)},
+                    ts,
+                )
+                if fired:
+                    self.write_json(
+                        "/semantic/log",
+                        fs.LOG,
+                        {
+                            "timestamp": st,
+                            "level": 2,
+                            "message": str(text),
+                            "name": "semantic",
+                            "file": "",
+                            "line": 0,
+                        },
+                        ts,
+                    )
+        self.flush()
+        return EpisodeSpan(episode, t0, t0 + (T - 1) * dt_ns if T else t0, T)
+
+    def _static_scene(
+        self, t0, goal_xy, boxes, posts, goal_radius_m, robot_size_m, obstacle_height_m
+    ) -> dict:
+        h = float(obstacle_height_m)
+        ents = [
+            _entity(
+                t0,
+                MAP_FRAME,
+                "goal",
+                spheres=[
+                    {
+                        "pose": pose_dict(goal_xy[0], goal_xy[1], goal_radius_m),
+                        "size": {"x": 2 * goal_radius_m, "y": 2 * goal_radius_m,
+                                 "z": 2 * goal_radius_m},
+                        "color": _color(0.1, 0.8, 0.2, 0.6),
+                    }
+                ],
+            )
+        ]
+        # The robot body, locked to base_link: it also hides the null rays drawn at the origin.
+        rx, ry, rz = (float(v) for v in robot_size_m)
+        robot = _entity(
+            t0,
+            BASE_FRAME,
+            "robot",
+            cubes=[
+                {
+                    "pose": pose_dict(0.0, 0.0, 0.5 * rz),
+                    "size": {"x": rx, "y": ry, "z": rz},
+                    "color": _color(0.95, 0.75, 0.1, 1.0),
+                }
+            ],
+        )
+        robot["frame_locked"] = True
+        ents.append(robot)
+        if boxes is not None:
+            b = _host(boxes, "boxes").astype(np.float64).reshape(-1, 5)
+            cubes = [
+                {
+                    "pose": pose_dict(cx, cy, 0.5 * h, yaw),
+                    "size": {"x": 2 * hx, "y": 2 * hy, "z": h},
+                    "color": _color(0.5, 0.5, 0.55, 0.6),
+                }
+                for cx, cy, hx, hy, yaw in b.tolist()
+            ]
+            ents.append(_entity(t0, MAP_FRAME, "boxes", cubes=cubes))
+        if posts is not None:
+            p = _host(posts, "posts").astype(np.float64).reshape(-1, 3)
+            cyl = [
+                {
+                    "pose": pose_dict(cx, cy, 0.5 * h),
+                    "size": {"x": 2 * r, "y": 2 * r, "z": h},
+                    "bottom_scale": 1.0,
+                    "top_scale": 1.0,
+                    "color": _color(0.4, 0.45, 0.6, 0.6),
+                }
+                for cx, cy, r in p.tolist()
+            ]
+            ents.append(_entity(t0, MAP_FRAME, "posts", cylinders=cyl))
+        # Deleting everything first: the previous episode's world may have other obstacles.
+        return {"deletions": [{"timestamp": stamp(t0), "type": 1, "id": ""}], "entities": ents}

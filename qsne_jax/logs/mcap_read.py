@@ -1,0 +1,440 @@
+"""Reading our MCAP logs back: messages, a summary, training metrics and evaluation episodes.
+
+A finished file is read with the ``mcap`` library's seeking reader (summary and indexes). A file
+whose writer never finished (Ctrl-C without cleanup, SIGKILL, a crash, a copy taken mid-run) has
+no footer or summary; it is then read with the library's sequential ``StreamReader``, which needs
+neither, and the scan stops at the first incomplete record: everything up to the last complete
+chunk comes back and ``LogSummary.complete`` is False with the reason in ``note``.
+
+Nothing here imports jax, so ``qsne inspect`` starts fast.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap.records import Channel, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+
+from qsne_jax.logs.mcap_log import NS_PER_S, NULL_RANGE_M
+
+_MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
+_FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
+
+
+@dataclass(frozen=True)
+class LogMessage:
+    """One decoded message. ``data`` is the parsed JSON (a dict)."""
+
+    topic: str
+    schema_name: str
+    log_time_ns: int
+    data: Any
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    id: int
+    topic: str
+    message_encoding: str
+    schema_name: str
+    schema_encoding: str
+    schema: Any  # the parsed JSON schema, or None
+
+
+@dataclass
+class LogSummary:
+    path: Path
+    size_bytes: int
+    channels: list[ChannelInfo]
+    message_counts: dict[str, int]  # per topic
+    start_time_ns: int | None
+    end_time_ns: int | None
+    complete: bool  # footer and summary present
+    note: str = ""  # why the sequential fallback was used, and where it stopped
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+
+    @property
+    def num_messages(self) -> int:
+        return sum(self.message_counts.values())
+
+
+def _has_footer(path: Path) -> bool:
+    size = path.stat().st_size
+    if size < 2 * len(_MAGIC) + _FOOTER_BYTES:
+        return False
+    with open(path, "rb") as f:
+        f.seek(size - len(_MAGIC) - _FOOTER_BYTES)
+        tail = f.read()
+    return tail[-len(_MAGIC) :] == _MAGIC and tail[0] == 0x02  # opcode FOOTER
+
+
+def _decode(schema: Schema | None, channel: Channel, message: Message) -> LogMessage:
+    if channel.message_encoding != "json":
+        raise ValueError(f"{channel.topic}: message encoding {channel.message_encoding!r} is not json")
+    return LogMessage(
+        channel.topic, schema.name if schema else "", message.log_time, json.loads(message.data)
+    )
+
+
+def _channel_info(channel: Channel, schema: Schema | None) -> ChannelInfo:
+    parsed = None
+    if schema is not None and schema.encoding == "jsonschema" and schema.data:
+        try:
+            parsed = json.loads(schema.data)
+        except ValueError:
+            parsed = None
+    return ChannelInfo(
+        channel.id,
+        channel.topic,
+        channel.message_encoding,
+        schema.name if schema else "",
+        schema.encoding if schema else "",
+        parsed,
+    )
+
+
+class McapLogReader:
+    """Reads one MCAP file, finished or not. Each method opens the file anew."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.exists():
+            raise FileNotFoundError(self.path)
+        self.complete = _has_footer(self.path)
+        self.note = ""
+        if self.complete:
+            try:
+                with open(self.path, "rb") as f:
+                    if make_reader(f).get_summary() is None:
+                        raise ValueError("no summary section")
+            except Exception as e:  # noqa: BLE001 - any damage: use the sequential reader
+                self.complete = False
+                self.note = f"footer present but summary unreadable ({type(e).__name__}: {e})"
+        else:
+            self.note = "no footer/summary (writer not finished): read sequentially"
+
+    # --- the sequential fallback -------------------------------------------------------------
+
+    def _stream(self) -> Iterator[Schema | Channel | Message | Any]:
+        """Records in file order up to the first incomplete or corrupt one (CRCs checked)."""
+        with open(self.path, "rb") as f:
+            it = StreamReader(f, validate_crcs=True).records
+            offset_hint = 0
+            while True:
+                try:
+                    rec = next(it)
+                except StopIteration:
+                    return
+                except Exception as e:  # noqa: BLE001 - a torn tail: EndOfFile, struct, zstd, CRC
+                    offset_hint = f.tell()
+                    stop = f"stopped at byte ~{offset_hint} of {self.path.stat().st_size}"
+                    why = f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+                    if "stopped" not in self.note:
+                        self.note += f"; {stop} ({why})"
+                    return
+                yield rec
+
+    def _stream_messages(
+        self, topics: set[str] | None
+    ) -> Iterator[tuple[Schema | None, Channel, Message]]:
+        schemas: dict[int, Schema] = {}
+        channels: dict[int, Channel] = {}
+        for rec in self._stream():
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                channels[rec.id] = rec
+            elif isinstance(rec, Message):
+                ch = channels.get(rec.channel_id)
+                if ch is None or (topics is not None and ch.topic not in topics):
+                    continue
+                yield schemas.get(ch.schema_id), ch, rec
+
+    # --- public ------------------------------------------------------------------------------
+
+    def iter_messages(
+        self, topics: Iterable[str] | str | None = None, *, log_time_order: bool = True
+    ) -> Iterator[LogMessage]:
+        """Decoded messages (optionally only ``topics``), in log-time order for a finished file
+        and in file (= write) order for an unfinished one."""
+        if isinstance(topics, str):
+            topics = [topics]
+        topic_set = set(topics) if topics is not None else None
+        if self.complete:
+            with open(self.path, "rb") as f:
+                reader = make_reader(f)
+                for schema, channel, message in reader.iter_messages(
+                    topics=list(topic_set) if topic_set is not None else None,
+                    log_time_order=log_time_order,
+                ):
+                    yield _decode(schema, channel, message)
+        else:
+            for schema, channel, message in self._stream_messages(topic_set):
+                yield _decode(schema, channel, message)
+
+    def summary(self) -> LogSummary:
+        """Channels, schemas, per-topic message counts and time range."""
+        size = self.path.stat().st_size
+        if self.complete:
+            with open(self.path, "rb") as f:
+                reader = make_reader(f)
+                s = reader.get_summary()
+                stats = s.statistics
+                chans = [_channel_info(c, s.schemas.get(c.schema_id)) for c in s.channels.values()]
+                counts = Counter()
+                for cid, n in (stats.channel_message_counts if stats else {}).items():
+                    counts[s.channels[cid].topic] += n
+                meta = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            have = stats is not None and stats.message_count > 0
+            return LogSummary(
+                self.path,
+                size,
+                sorted(chans, key=lambda c: c.id),
+                dict(counts),
+                stats.message_start_time if have else None,
+                stats.message_end_time if have else None,
+                True,
+                self.note,
+                meta,
+            )
+        schemas: dict[int, Schema] = {}
+        chans: dict[int, Channel] = {}
+        counts = Counter()
+        t_min = t_max = None
+        meta: dict[str, dict[str, str]] = {}
+        for rec in self._stream():
+            if isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                chans[rec.id] = rec
+            elif isinstance(rec, Metadata):
+                meta[rec.name] = dict(rec.metadata)
+            elif isinstance(rec, Message) and rec.channel_id in chans:
+                counts[chans[rec.channel_id].topic] += 1
+                t_min = rec.log_time if t_min is None else min(t_min, rec.log_time)
+                t_max = rec.log_time if t_max is None else max(t_max, rec.log_time)
+        infos = [_channel_info(c, schemas.get(c.schema_id)) for c in chans.values()]
+        return LogSummary(
+            self.path, size, sorted(infos, key=lambda c: c.id), dict(counts), t_min, t_max, False,
+            self.note, meta,
+        )
+
+    def train_metrics(self, topic_prefix: str = "/train/") -> dict[str, dict[str, np.ndarray]]:
+        """``{topic: {metric: (U,) float64}}`` for every ``qsne.TrainMetrics`` topic under
+        ``topic_prefix``, in log-time order; NaN where a message lacked the key or had null."""
+        rows: dict[str, list[dict]] = {}
+        topics = [
+            c.topic
+            for c in self.summary().channels
+            if c.schema_name == "qsne.TrainMetrics" and c.topic.startswith(topic_prefix)
+        ]
+        if not topics:
+            return {}
+        for m in self.iter_messages(topics):
+            rows.setdefault(m.topic, []).append(m.data)
+        out: dict[str, dict[str, np.ndarray]] = {}
+        for topic, msgs in rows.items():
+            keys: dict[str, None] = {}
+            for d in msgs:
+                keys.update(dict.fromkeys(d))
+            out[topic] = {
+                k: np.array([np.nan if d.get(k) is None else d[k] for d in msgs], np.float64)
+                for k in keys
+            }
+        return out
+
+    def episodes(self) -> list[dict[str, Any]]:
+        """Evaluation episodes back as arrays (the inverse of ``McapLogWriter.write_episode``).
+
+        Each: ``header`` (the /eval/episode dict), ``noisy_m`` (T, R) float32 with
+        ``NULL_RANGE_M`` at null rays, ``valid`` (T, R) bool, ``corrected_m``/``clean_m`` (T, R)
+        or None, ``pose`` (T, 3) [x, y, yaw], ``cmd_vel`` (T, 2), ``goal_xy`` (2,),
+        ``semantic_trigger`` (T,) bool or None, ``semantic_text`` list or None. Steps that an
+        unfinished file lost are NaN (poses, commands) / invalid (scans).
+        """
+        headers = [m.data for m in self.iter_messages("/eval/episode")]
+        eps = []
+        for h in headers:
+            eps.append({"header": h, "_steps": {}, "goal_xy": None})
+        if not eps:
+            return []
+        starts = np.array([h["start_time_ns"] for h in headers], np.int64)
+        order = np.argsort(starts, kind="stable")
+
+        def which(t_ns: int) -> tuple[int, int]:
+            i = int(np.searchsorted(starts[order], t_ns, side="right")) - 1
+            e = int(order[max(i, 0)])
+            h = headers[e]
+            step = int(round((t_ns - h["start_time_ns"]) / (h["dt_s"] * NS_PER_S)))
+            return e, step
+
+        scan_keys = (
+            ("/noisy_scan", "noisy_m"),
+            ("/scan_corrected", "corrected_m"),
+            ("/scan_clean", "clean_m"),
+        )
+        topics = ["/goal", "/pose", "/cmd_vel", "/semantic"] + [t for t, _ in scan_keys]
+        for m in self.iter_messages(topics):
+            e, step = which(m.log_time_ns)
+            if m.topic == "/goal":
+                p = m.data["pose"]["position"]
+                eps[e]["goal_xy"] = np.array([p["x"], p["y"]])
+            else:
+                eps[e]["_steps"].setdefault(m.topic, {})[step] = m.data
+
+        out = []
+        for ep in eps:
+            h, steps = ep["header"], ep["_steps"]
+            T = int(h["num_steps"])
+            r = dict(header=h, goal_xy=ep["goal_xy"])
+            for topic, key in scan_keys:
+                per = steps.get(topic)
+                if per is None:
+                    r[key] = None
+                    if key == "noisy_m":
+                        r["valid"] = None
+                    continue
+                R = len(next(iter(per.values()))["ranges"])
+                ranges = np.zeros((T, R), np.float32)
+                ok = np.zeros((T, R), bool)
+                for t, d in per.items():
+                    ranges[t] = np.asarray(d["ranges"], np.float32)
+                    inten = d["intensities"]
+                    ok[t] = np.asarray(inten, np.float64) != 0 if len(inten) else True
+                if key == "noisy_m":
+                    r["valid"] = ok
+                r[key] = np.where(ok, ranges, np.float32(NULL_RANGE_M)) if key == "noisy_m" else ranges
+            pose = np.full((T, 3), np.nan)
+            for t, d in steps.get("/pose", {}).items():
+                p, q = d["pose"]["position"], d["pose"]["orientation"]
+                pose[t] = [p["x"], p["y"], 2.0 * np.arctan2(q["z"], q["w"])]
+            r["pose"] = pose
+            cmd = np.full((T, 2), np.nan)
+            for t, d in steps.get("/cmd_vel", {}).items():
+                cmd[t] = [d["v_m_s"], d["w_rad_s"]]
+            r["cmd_vel"] = cmd
+            sem = steps.get("/semantic")
+            if sem is None:
+                r["semantic_trigger"] = r["semantic_text"] = None
+            else:
+                fired = [bool(sem.get(t, {}).get("triggered", False)) for t in range(T)]
+                r["semantic_trigger"] = np.array(fired, bool)
+                r["semantic_text"] = [sem.get(t, {}).get("text", "") for t in range(T)]
+            out.append(r)
+        return out
+
+
+# --- inspect -------------------------------------------------------------------------------
+
+# Which direction is "best" for the metrics `inspect` ranks; others show min/max only.
+_HIGHER_BETTER = ("return", "reward", "success")
+_LOWER_BETTER = ("loss", "steps_to_goal", "episode_length", "collision", "time_to_goal", "path_length")
+
+
+def best_direction(metric: str) -> int:
+    """+1 if higher is better, -1 if lower is better, 0 if neither (e.g. entropy, KL)."""
+    m = metric.lower()
+    if any(s in m for s in _HIGHER_BETTER):
+        return 1
+    if any(s in m for s in _LOWER_BETTER):
+        return -1
+    return 0
+
+
+def _fmt_time(ns: int | None) -> str:
+    if ns is None:
+        return "-"
+    if ns > 10**17:  # wall-clock (unix epoch) stamps, as training messages use
+        import datetime as _dt
+
+        return _dt.datetime.fromtimestamp(ns / NS_PER_S, _dt.timezone.utc).strftime(
+            "%Y-%m-%d %H:%M:%S.%f UTC"
+        )[:-7] + " UTC"
+    return f"{ns / NS_PER_S:.3f} s"
+
+
+def _fmt_num(x: float) -> str:
+    if not np.isfinite(x):
+        return "nan"
+    if float(x).is_integer() and abs(x) < 1e12:
+        return f"{int(x)}"
+    return f"{x:.4g}"
+
+
+def format_inspect(path: str | os.PathLike) -> str:
+    """The text that ``qsne inspect FILE`` prints."""
+    rd = McapLogReader(path)
+    s = rd.summary()
+    lines = [f"file      {s.path}  ({s.size_bytes / 1e6:.2f} MB)"]
+    lines.append(
+        "status    complete (footer + summary)"
+        if s.complete
+        else f"status    RECOVERED, writer did not finish: {s.note.lstrip('; ')}"
+    )
+    dur = "" if s.start_time_ns is None else f"  ({(s.end_time_ns - s.start_time_ns) / NS_PER_S:.3f} s)"
+    lines.append(f"time      {_fmt_time(s.start_time_ns)} -> {_fmt_time(s.end_time_ns)}{dur}")
+    lines.append(f"messages  {s.num_messages} on {len(s.channels)} channels")
+    lines.append("")
+    w = max([len(c.topic) for c in s.channels] + [5])
+    ws = max([len(c.schema_name) for c in s.channels] + [6])
+    lines.append(f"  {'id':>3}  {'topic':<{w}}  {'schema':<{ws}}  {'encoding':<16}  {'messages':>8}")
+    for c in s.channels:
+        enc = f"{c.message_encoding}/{c.schema_encoding}"
+        n = s.message_counts.get(c.topic, 0)
+        lines.append(f"  {c.id:>3}  {c.topic:<{w}}  {c.schema_name:<{ws}}  {enc:<16}  {n:>8}")
+    schemas = sorted({(c.schema_name, c.schema_encoding) for c in s.channels})
+    lines.append("")
+    lines.append("schemas   " + ", ".join(f"{n} ({e})" for n, e in schemas))
+    if s.metadata:
+        lines.append("metadata  " + ", ".join(f"{k} ({len(v)} keys)" for k, v in s.metadata.items()))
+    for topic, cols in rd.train_metrics().items():
+        n = len(next(iter(cols.values())))
+        lines.append("")
+        lines.append(f"training metrics on {topic}: {n} updates")
+        wm = max(len(k) for k in cols)
+        lines.append(f"  {'metric':<{wm}}  {'first':>11}  {'last':>11}  {'min':>11}  {'max':>11}  best")
+        upd = cols.get("update")
+        for k, v in cols.items():
+            fin = np.isfinite(v)
+            if not fin.any():
+                lines.append(f"  {k:<{wm}}  {'all null':>11}")
+                continue
+            vf = v[fin]
+            d = best_direction(k)
+            best = "-"
+            if d:
+                i = int(np.flatnonzero(fin)[np.argmax(vf) if d > 0 else np.argmin(vf)])
+                has_upd = upd is not None and np.isfinite(upd[i])
+                at = f"update {_fmt_num(upd[i])}" if has_upd else f"#{i}"
+                best = f"{_fmt_num(v[i])} ({'max' if d > 0 else 'min'}, at {at})"
+            lines.append(
+                f"  {k:<{wm}}  {_fmt_num(vf[0]):>11}  {_fmt_num(vf[-1]):>11}  "
+                f"{_fmt_num(vf.min()):>11}  {_fmt_num(vf.max()):>11}  {best}"
+            )
+    eps = s.message_counts.get("/eval/episode", 0)
+    if eps:
+        lines.append("")
+        lines.append(f"evaluation episodes: {eps}")
+        shown = 20
+        for m in rd.iter_messages("/eval/episode"):
+            if shown == 0:
+                lines.append("  ...")
+                break
+            shown -= 1
+            h = dict(m.data)
+            t0 = _fmt_time(h.pop("start_time_ns"))
+            head = f"  #{h.pop('episode')}  t0 {t0}  {h.pop('num_steps')} steps"
+            h.pop("dt_s", None)
+            rest = "  ".join(
+                f"{k}={_fmt_num(v) if isinstance(v, (int, float)) else v}" for k, v in h.items()
+            )
+            lines.append(f"{head}  {rest}".rstrip())
+    return "\n".join(lines)

@@ -1,0 +1,83 @@
+"""Training curves from an MCAP log, in the layout of the paper's Figure 5: average episodic
+return, success rate and steps to goal against environment steps, raw and smoothed."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from qsne_jax.logs.mcap_read import McapLogReader
+
+# (panel title, candidate metric keys in order of preference, y scale factor, y label)
+PANELS = (
+    ("Average episodic return", ("episodic_return", "return_mean", "mean_return"), 1.0, "return"),
+    ("Success rate", ("success_rate",), 100.0, "success (%)"),
+    ("Steps to goal", ("steps_to_goal", "episode_length"), 1.0, "steps"),
+)
+X_KEYS = ("step", "env_steps", "update")
+
+
+def ema(y: np.ndarray, weight: float) -> np.ndarray:
+    """Exponential moving average that skips NaN and starts unbiased (as TensorBoard's)."""
+    out = np.full_like(y, np.nan, dtype=np.float64)
+    acc, norm = 0.0, 0.0
+    for i, v in enumerate(y):
+        if np.isfinite(v):
+            acc = weight * acc + (1 - weight) * v
+            norm = weight * norm + (1 - weight)
+        if norm > 0:
+            out[i] = acc / norm
+    return out
+
+
+def plot_training_curves(
+    mcap_path: str | os.PathLike, out_path: str | os.PathLike, *, smoothing: float | None = None
+) -> Path:
+    """Write a PNG of the /train/*metrics curves of ``mcap_path``; one line per metrics topic
+    (e.g. one per seed). ``smoothing`` is the EMA weight (default: ~1/20 of the run).
+    Raises ValueError if the file has no training metrics."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = McapLogReader(mcap_path).train_metrics()
+    if not runs:
+        raise ValueError(f"{mcap_path}: no qsne.TrainMetrics topics (nothing to plot)")
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 8.0), sharex=True)
+    colors = ("tab:blue", "tab:red", "tab:green")
+    x_label = "update"
+    for p, (ax, (title, keys, scale, ylabel)) in enumerate(zip(axes, PANELS)):
+        drew = False
+        for j, (topic, cols) in enumerate(sorted(runs.items())):
+            xk = next((k for k in X_KEYS if k in cols), None)
+            n = len(next(iter(cols.values())))
+            x = cols[xk] if xk else np.arange(n, dtype=np.float64)
+            x_label = {"step": "environment steps", "env_steps": "environment steps"}.get(xk, "update")
+            yk = next((k for k in keys if k in cols), None)
+            if yk is None:
+                continue
+            y = cols[yk] * scale
+            w = smoothing if smoothing is not None else max(0.0, 1.0 - 20.0 / max(n, 1))
+            c = colors[p] if len(runs) == 1 else f"C{j}"
+            label = topic if len(runs) > 1 else yk
+            ax.plot(x, y, color=c, alpha=0.25, lw=1)
+            ax.plot(x, ema(y, w), color=c, lw=2, label=f"{label} (smoothed)")
+            drew = True
+        ax.set_title(title)
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        if drew:
+            ax.legend(loc="best", fontsize=8)
+        else:
+            ax.text(0.5, 0.5, f"not logged ({' / '.join(keys)})", transform=ax.transAxes, ha="center")
+    axes[-1].set_xlabel(x_label)
+    fig.suptitle(f"Training progress: {Path(mcap_path).name}")
+    fig.tight_layout()
+    out = Path(out_path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -1,0 +1,450 @@
+"""MCAP logs: round trips through the plain ``mcap`` reader, Foxglove schema conformance,
+recovery of unfinished files, and the inspect / plot commands."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from qsne_jax.logs.mcap_log import NULL_RANGE_M, McapLogWriter
+from qsne_jax.logs.mcap_read import McapLogReader
+
+R = 720
+
+# Required fields and JSON types of Foxglove's well-known schemas, written out from Foxglove's
+# published JSON schemas (foxglove-sdk, schemas/jsonschema/*.json, the "required" lists), kept
+# independent of qsne_jax.logs.foxglove_schemas on purpose.
+TIME = {"sec": int, "nsec": int}
+VEC3 = {"x": float, "y": float, "z": float}
+QUAT = {"x": float, "y": float, "z": float, "w": float}
+POSE = {"position": VEC3, "orientation": QUAT}
+COLOR = {"r": float, "g": float, "b": float, "a": float}
+FOXGLOVE_REQUIRED = {
+    "foxglove.LaserScan": {
+        "timestamp": TIME,
+        "frame_id": str,
+        "pose": POSE,
+        "start_angle": float,
+        "end_angle": float,
+        "ranges": [float],
+        "intensities": [float],
+    },
+    "foxglove.PoseInFrame": {"timestamp": TIME, "frame_id": str, "pose": POSE},
+    "foxglove.FrameTransform": {
+        "timestamp": TIME,
+        "parent_frame_id": str,
+        "child_frame_id": str,
+        "translation": VEC3,
+        "rotation": QUAT,
+    },
+    "foxglove.SceneUpdate": {
+        "deletions": [{"timestamp": TIME, "type": int, "id": str}],
+        "entities": [
+            {
+                "timestamp": TIME,
+                "frame_id": str,
+                "id": str,
+                "lifetime": TIME,
+                "frame_locked": bool,
+                "metadata": [{"key": str, "value": str}],
+                "arrows": [dict],
+                "cubes": [{"pose": POSE, "size": VEC3, "color": COLOR}],
+                "spheres": [{"pose": POSE, "size": VEC3, "color": COLOR}],
+                "cylinders": [
+                    {
+                        "pose": POSE,
+                        "size": VEC3,
+                        "bottom_scale": float,
+                        "top_scale": float,
+                        "color": COLOR,
+                    }
+                ],
+                "lines": [dict],
+                "triangles": [dict],
+                "texts": [dict],
+                "models": [dict],
+            }
+        ],
+    },
+    "foxglove.Log": {
+        "timestamp": TIME,
+        "level": int,
+        "message": str,
+        "name": str,
+        "file": str,
+        "line": int,
+    },
+}
+
+
+def _check(value, spec, where: str) -> None:
+    """``value`` has every field of ``spec`` with the right JSON type (int passes as number)."""
+    if isinstance(spec, dict):
+        assert isinstance(value, dict), f"{where}: expected object, got {type(value).__name__}"
+        for k, sub in spec.items():
+            assert k in value, f"{where}: missing required field {k!r}"
+            _check(value[k], sub, f"{where}.{k}")
+    elif isinstance(spec, list):
+        assert isinstance(value, list), f"{where}: expected array"
+        for i, item in enumerate(value):
+            _check(item, spec[0], f"{where}[{i}]")
+    elif spec is float:
+        assert isinstance(value, (int, float)) and not isinstance(value, bool), f"{where}: number"
+        assert math.isfinite(value), f"{where}: non-finite"
+    elif spec is int:
+        assert isinstance(value, int) and not isinstance(value, bool), f"{where}: integer"
+    else:
+        assert isinstance(value, spec), f"{where}: expected {spec.__name__}"
+
+
+def _foxglove_parsable(schema: dict, where: str) -> None:
+    """The rules of Foxglove's JSON-schema parser (``parseJsonSchema``, mcap-support), which
+    throws on anything else: objects have "type": "object" and "properties"; a field is a oneOf of
+    numeric consts, or boolean/string/number/integer/object/array; array items are one of those
+    but not arrays; contentEncoding only "base64" and only on a string field."""
+    assert schema.get("type") == "object" and isinstance(schema.get("properties"), dict), where
+    for name, field in schema["properties"].items():
+        at = f"{where}.{name}"
+        if isinstance(field.get("oneOf"), list):
+            assert all(isinstance(alt.get("const"), (int, float)) for alt in field["oneOf"]), at
+            continue
+        t = field.get("type")
+        assert t in ("boolean", "string", "number", "integer", "object", "array"), f"{at}: {t!r}"
+        if t == "string":
+            assert field.get("contentEncoding") in (None, "base64"), at
+        elif t == "object":
+            _foxglove_parsable(field, at)
+        elif t == "array":
+            item = field["items"]
+            assert item.get("type") in ("boolean", "string", "number", "integer", "object"), at
+            if item["type"] == "object":
+                _foxglove_parsable(item, at + "[]")
+            assert item.get("contentEncoding") is None, at
+
+
+def _raw_messages(path: Path) -> list[tuple[str, str, str, int, dict]]:
+    """(topic, schema name, schema encoding, log_time, decoded JSON) with the plain mcap reader."""
+    out = []
+    with open(path, "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages(log_time_order=False):
+            assert channel.message_encoding == "json"
+            data = json.loads(message.data)
+            out.append((channel.topic, schema.name, schema.encoding, message.log_time, data))
+    return out
+
+
+def _episode_arrays(T: int = 6, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    clean = rng.uniform(0.0, 30.0, (T, R)).astype(np.float32)
+    valid = rng.uniform(size=(T, R)) >= 0.5
+    noisy = np.clip(clean + rng.normal(0, 2.0, (T, R)).astype(np.float32), 0, 30)
+    noisy = np.where(valid, noisy, NULL_RANGE_M).astype(np.float32)
+    noisy[0, 0], valid[0, 0] = 0.0, True  # a genuine 0 m return must stay valid
+    return dict(
+        noisy_m=noisy,
+        valid=valid,
+        corrected_m=(clean + rng.normal(0, 0.1, (T, R))).astype(np.float32),
+        clean_m=clean,
+        pose=np.stack([rng.uniform(-5, 5, T), rng.uniform(-5, 5, T), rng.uniform(-3, 3, T)], 1)
+        .astype(np.float32),
+        cmd_vel=rng.normal(size=(T, 2)).astype(np.float32),
+        goal_xy=np.array([3.5, -2.25], np.float32),
+        boxes=np.array([[1.0, 2.0, 0.5, 0.25, 0.3], [-3.0, 1.0, 1.0, 0.2, 0.0]]),
+        posts=np.array([[4.0, 4.0, 0.2]]),
+        movers_xy=rng.normal(size=(T, 2, 2)),
+        mover_radius_m=np.array([0.3, 0.4]),
+        semantic_trigger=np.arange(T) % 3 == 0,
+        semantic_text=[f"reading {t}" for t in range(T)],
+    )
+
+
+def test_null_range_matches_sim():
+    from qsne_jax.sim.degrade import NULL_RANGE_M as SIM_NULL
+
+    assert NULL_RANGE_M == SIM_NULL
+
+
+def test_train_metrics_round_trip_exact(tmp_path):
+    path = tmp_path / "train.mcap"
+    rows = [
+        {"step": 0, "update": 0, "episodic_return": 1.25, "loss_policy": -0.0123456789012345},
+        {"step": 2048, "update": 1, "episodic_return": float(np.float32(3.1)), "loss_policy": 1e-300},
+    ]
+    chunk = {  # K = 3 updates from one jitted chunk, numpy arrays of mixed dtypes
+        "step": np.array([4096, 6144, 8192], np.int64),
+        "update": np.array([2, 3, 4], np.int32),
+        "episodic_return": np.array([5.5, 6.5, np.nan], np.float32),
+        "loss_policy": np.array([0.1, 0.2, 0.3]),
+    }
+    with McapLogWriter(path) as w:
+        for r in rows:
+            assert w.log_train_metrics(r) == 1
+        with pytest.warns(UserWarning, match="non-finite"):
+            assert w.log_train_metrics(chunk, log_time_ns=2_000_000_000_000_000_000) == 3
+    msgs = _raw_messages(path)
+    assert [m[0] for m in msgs] == ["/train/metrics"] * 5
+    assert {m[1] for m in msgs} == {"qsne.TrainMetrics"} and {m[2] for m in msgs} == {"jsonschema"}
+    data = [m[4] for m in msgs]
+    assert data[:2] == rows  # exact, ints stay ints
+    assert isinstance(data[0]["step"], int)
+    for i in range(3):
+        assert data[2 + i]["step"] == int(chunk["step"][i])
+        assert data[2 + i]["update"] == int(chunk["update"][i])
+        assert data[2 + i]["loss_policy"] == float(chunk["loss_policy"][i])
+    assert data[2]["episodic_return"] == float(np.float32(5.5))
+    assert data[4]["episodic_return"] is None  # NaN -> null: JSON has no NaN
+    times = [m[3] for m in msgs]
+    assert times[-1] == 2_000_000_000_000_000_000 and times == sorted(times)
+
+    with open(path, "rb") as f:
+        (schema,) = make_reader(f).get_summary().schemas.values()
+    _foxglove_parsable(json.loads(schema.data), schema.name)
+
+    cols = McapLogReader(path).train_metrics()["/train/metrics"]
+    np.testing.assert_array_equal(cols["update"], [0, 1, 2, 3, 4])
+    assert np.isnan(cols["episodic_return"][-1])
+
+
+def test_metrics_validation(tmp_path):
+    with McapLogWriter(tmp_path / "x.mcap") as w:
+        with pytest.raises(ValueError, match="same"):
+            w.log_train_metrics({"a": np.zeros(3), "b": np.zeros(2)})
+        with pytest.raises(TypeError, match="numbers"):
+            w.log_train_metrics({"a": "text"})
+        with pytest.raises(ValueError, match="shape"):
+            w.log_train_metrics({"a": np.zeros((2, 3))})
+
+
+def test_tracer_is_refused(tmp_path):
+    import jax
+    import jax.numpy as jnp
+
+    with McapLogWriter(tmp_path / "x.mcap") as w:
+
+        def inside_jit(x):
+            w.log_train_metrics({"a": x})
+            return x
+
+        with pytest.raises(TypeError, match="between jitted"):
+            jax.jit(inside_jit)(jnp.float32(1.0))
+        assert w.log_train_metrics({"a": jnp.float32(2.0)}) == 1  # concrete arrays are fine
+
+
+def test_episode_round_trip_and_foxglove_fields(tmp_path):
+    path = tmp_path / "eval.mcap"
+    ep = _episode_arrays(T=6)
+    with McapLogWriter(path) as w:
+        s0 = w.write_episode(**ep, info={"success": True, "return": 4.5, "world": "office"})
+        s1 = w.write_episode(**_episode_arrays(T=3, seed=1))
+    assert s0.start_time_ns == 0 and s0.end_time_ns == 5 * 100_000_000
+    assert s1.start_time_ns == s0.end_time_ns + 1_000_000_000
+
+    msgs = _raw_messages(path)
+    counts: dict[str, int] = {}
+    for topic, name, enc, t, d in msgs:
+        counts[topic] = counts.get(topic, 0) + 1
+        assert enc == "jsonschema"
+        if name in FOXGLOVE_REQUIRED:
+            _check(d, FOXGLOVE_REQUIRED[name], f"{topic}@{t}")
+        if "timestamp" in d:  # header stamps agree with the MCAP log time
+            assert d["timestamp"]["sec"] * 1_000_000_000 + d["timestamp"]["nsec"] == t
+    per_step = ("/noisy_scan", "/scan_corrected", "/scan_clean", "/tf", "/pose", "/cmd_vel")
+    for topic in per_step + ("/semantic",):
+        assert counts[topic] == 6 + 3, topic
+    assert counts["/eval/episode"] == counts["/goal"] == counts["/scene"] == 2
+    assert counts["/scene/movers"] == 6 + 3 + 1  # + the clear of episode 0's movers
+    assert counts["/semantic/log"] == 2 + 1
+
+    by_topic = {}
+    for topic, name, _, t, d in msgs:
+        by_topic.setdefault(topic, []).append((name, t, d))
+    # Topic -> Foxglove schema name (the name is what makes Foxglove pick its renderer).
+    assert {n for n, _, _ in by_topic["/noisy_scan"]} == {"foxglove.LaserScan"}
+    assert {n for n, _, _ in by_topic["/tf"]} == {"foxglove.FrameTransform"}
+    assert {n for n, _, _ in by_topic["/pose"]} == {"foxglove.PoseInFrame"}
+    assert {n for n, _, _ in by_topic["/scene"]} == {"foxglove.SceneUpdate"}
+
+    scan0 = by_topic["/noisy_scan"][0][2]
+    assert scan0["frame_id"] == "base_link" and scan0["start_angle"] == 0.0
+    assert scan0["end_angle"] == pytest.approx(2 * math.pi * 719 / 720)
+    assert len(scan0["ranges"]) == len(scan0["intensities"]) == R
+    # Null rays: range 0, intensity 0; returned rays intensity 1 (a genuine 0 m return too).
+    v0 = ep["valid"][0]
+    assert all(r == 0.0 for r, ok in zip(scan0["ranges"], v0) if not ok)
+    assert scan0["intensities"] == [int(b) for b in v0]
+    assert scan0["ranges"][0] == 0.0 and scan0["intensities"][0] == 1
+    tf0 = by_topic["/tf"][0][2]
+    assert (tf0["parent_frame_id"], tf0["child_frame_id"]) == ("map", "base_link")
+    assert tf0["translation"]["x"] == float(ep["pose"][0, 0])
+    assert tf0["rotation"]["z"] == math.sin(0.5 * float(ep["pose"][0, 2]))
+    scene = by_topic["/scene"][0][2]
+    ents = {e["id"]: e for e in scene["entities"]}
+    assert len(ents["boxes"]["cubes"]) == 2 and len(ents["posts"]["cylinders"]) == 1
+    assert ents["boxes"]["cubes"][0]["size"]["x"] == 1.0  # 2 * half_x
+    assert ents["posts"]["cylinders"][0]["size"]["x"] == 0.4  # 2 * radius
+    assert ents["goal"]["spheres"][0]["pose"]["position"]["x"] == 3.5
+    assert ents["robot"]["frame_id"] == "base_link" and ents["robot"]["frame_locked"] is True
+    assert by_topic["/cmd_vel"][1][2]["v_m_s"] == float(ep["cmd_vel"][1, 0])
+    header = by_topic["/eval/episode"][0][2]
+    assert header["num_steps"] == 6 and header["success"] == 1 and header["world"] == "office"
+
+    # Embedded schemas: Foxglove's names, JSON Schema, and their required lists cover Foxglove's.
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    for s in summary.schemas.values():
+        assert s.encoding == "jsonschema"
+        js = json.loads(s.data)
+        assert js["title"] == s.name
+        _foxglove_parsable(js, s.name)
+        if s.name in FOXGLOVE_REQUIRED:
+            assert set(FOXGLOVE_REQUIRED[s.name]) <= set(js["required"]), s.name
+
+    # Our reader inverts the writer exactly (float32 ranges, the null sentinel, the mask).
+    back = McapLogReader(path).episodes()
+    assert len(back) == 2
+    b = back[0]
+    for key in ("noisy_m", "valid", "corrected_m", "clean_m"):
+        np.testing.assert_array_equal(b[key], ep[key], err_msg=key)
+    assert b["noisy_m"].dtype == np.float32
+    np.testing.assert_array_equal(b["pose"][:, :2], ep["pose"][:, :2])
+    np.testing.assert_allclose(b["pose"][:, 2], ep["pose"][:, 2], atol=1e-6)
+    np.testing.assert_array_equal(b["cmd_vel"], ep["cmd_vel"])
+    np.testing.assert_array_equal(b["goal_xy"], ep["goal_xy"])
+    np.testing.assert_array_equal(b["semantic_trigger"], ep["semantic_trigger"])
+    assert b["semantic_text"] == ep["semantic_text"]
+    assert back[1]["noisy_m"].shape == (3, R)
+
+
+def test_ctrl_c_inside_with_leaves_a_complete_file(tmp_path):
+    path = tmp_path / "run.mcap"
+    with pytest.raises(KeyboardInterrupt):
+        with McapLogWriter(path) as w:
+            w.log_train_metrics({"update": 0, "episodic_return": 1.0})
+            raise KeyboardInterrupt
+    rd = McapLogReader(path)
+    assert rd.complete and rd.summary().message_counts == {"/train/metrics": 1}
+
+
+def test_unfinished_file_copied_mid_run_reads_back(tmp_path):
+    path, copy = tmp_path / "live.mcap", tmp_path / "copy.mcap"
+    ep = _episode_arrays(T=4)
+    w = McapLogWriter(path)
+    for u in range(7):
+        w.log_train_metrics({"update": u, "step": 100 * u})
+    w.write_episode(**ep)
+    shutil.copy(path, copy)  # what a crash right now would leave: no summary, no footer
+    w.finish()
+
+    with pytest.raises(Exception):  # the seeking reader alone cannot read it
+        with open(copy, "rb") as f:
+            list(make_reader(f).iter_messages())
+    rd = McapLogReader(copy)
+    assert not rd.complete
+    s = rd.summary()
+    assert s.message_counts["/train/metrics"] == 7 and s.message_counts["/noisy_scan"] == 4
+    assert s.message_counts == McapLogReader(path).summary().message_counts
+    np.testing.assert_array_equal(rd.train_metrics()["/train/metrics"]["update"], np.arange(7))
+    np.testing.assert_array_equal(rd.episodes()[0]["noisy_m"], ep["noisy_m"])
+
+    # A torn tail (the last chunk half written) loses that chunk only.
+    data = copy.read_bytes()
+    for cut in (len(data) - 1, len(data) - 500, len(data) // 2):
+        torn = tmp_path / f"torn{cut}.mcap"
+        torn.write_bytes(data[:cut])
+        st = McapLogReader(torn).summary()
+        assert not st.complete and "stopped" in st.note
+        assert st.message_counts.get("/train/metrics", 0) <= 7
+    last_byte_lost = McapLogReader(tmp_path / f"torn{len(data) - 1}.mcap").summary()
+    assert last_byte_lost.message_counts["/train/metrics"] == 7
+
+
+_KILLED_WRITER = """
+import sys, time
+from qsne_jax.logs.mcap_log import McapLogWriter
+w = McapLogWriter(sys.argv[1])
+for u in range(5):
+    w.log_train_metrics({"update": u, "episodic_return": 0.5 * u})
+print("flushed", flush=True)
+time.sleep(60)  # killed here, finish() never runs
+"""
+
+
+def test_killed_writer_subprocess_reads_back(tmp_path):
+    path = tmp_path / "killed.mcap"
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[2]))
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _KILLED_WRITER, str(path)], stdout=subprocess.PIPE, text=True, env=env
+    )
+    try:
+        assert proc.stdout.readline().strip() == "flushed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    rd = McapLogReader(path)
+    assert not rd.complete
+    cols = rd.train_metrics()["/train/metrics"]
+    np.testing.assert_array_equal(cols["update"], np.arange(5))
+    np.testing.assert_array_equal(cols["episodic_return"], 0.5 * np.arange(5))
+
+
+def _training_file(path: Path, n: int = 40) -> Path:
+    rng = np.random.default_rng(0)
+    with McapLogWriter(path) as w:
+        for u in range(n):
+            w.log_train_metrics(
+                {
+                    "step": 2048 * (u + 1),
+                    "update": u,
+                    "episodic_return": 10 + u + rng.normal(),
+                    "success_rate": min(1.0, 0.05 + u / n),
+                    "steps_to_goal": 500 - 8 * u,
+                    "loss_total": 1.0 / (u + 1),
+                    "entropy": 1.4 - 0.01 * u,
+                },
+                log_time_ns=1_700_000_000_000_000_000 + u * 1_000_000_000,
+            )
+    return path
+
+
+def test_inspect_prints_counts_and_metrics(tmp_path, capsys):
+    from qsne_jax.cli import main
+
+    path = _training_file(tmp_path / "train.mcap")
+    with McapLogWriter(tmp_path / "eval.mcap") as w:
+        w.write_episode(**_episode_arrays(T=5))
+    assert main(["inspect", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "/train/metrics" in out and "qsne.TrainMetrics" in out and "40 updates" in out
+    assert "complete" in out
+    line = next(ln for ln in out.splitlines() if ln.split()[1:2] == ["/train/metrics"])
+    assert line.split()[-1] == "40"
+    ret = next(ln for ln in out.splitlines() if ln.strip().startswith("success_rate"))
+    assert "max" in ret
+    assert main(["inspect", str(tmp_path / "eval.mcap")]) == 0
+    out = capsys.readouterr().out
+    scan = next(ln for ln in out.splitlines() if ln.split()[1:2] == ["/noisy_scan"])
+    assert "foxglove.LaserScan" in scan and scan.split()[-1] == "5"
+    assert "evaluation episodes: 1" in out
+
+
+def test_plot_writes_png(tmp_path):
+    from qsne_jax.cli import main
+
+    path = _training_file(tmp_path / "train.mcap")
+    out = tmp_path / "curves.png"
+    assert main(["plot", str(path), "--out", str(out)]) == 0
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
