@@ -378,6 +378,31 @@ class McapLogWriter:
         self.flush()
         return k_updates
 
+    def log_train_metrics_per_seed(
+        self,
+        metrics: Mapping[str, Any],
+        seeds: Sequence[int],
+        *,
+        seed_axis: int = 0,
+        log_time_ns: int | None = None,
+    ) -> int:
+        """Metrics of a ``vmap``-over-seeds run: every value has a seed axis of length
+        ``len(seeds)`` at ``seed_axis`` (e.g. (S,) or (S, K)); seed ``s`` goes to topic
+        ``/train/seed{s}/metrics`` with a ``seed`` key added. Returns messages written."""
+        now = time.time_ns() if log_time_ns is None else int(log_time_ns)
+        cols = {k: np.moveaxis(_host(v, k), seed_axis, 0) for k, v in metrics.items()}
+        for k, a in cols.items():
+            if a.shape[0] != len(seeds):
+                raise ValueError(f"metric {k!r}: seed axis {a.shape[0]} != {len(seeds)} seeds")
+        n = 0
+        for i, seed in enumerate(seeds):
+            per = {k: a[i] for k, a in cols.items()}
+            k_updates = next((a.shape[0] for a in per.values() if a.ndim == 1), None)
+            per["seed"] = np.full(k_updates, int(seed)) if k_updates else int(seed)
+            topic = f"/train/seed{int(seed)}/metrics"
+            n += self.log_train_metrics(per, topic=topic, log_time_ns=now)
+        return n
+
     # --- evaluation episodes -----------------------------------------------------------------
 
     def write_episode(

@@ -216,6 +216,19 @@ def test_train_metrics_round_trip_exact(tmp_path):
     assert np.isnan(cols["episodic_return"][-1])
 
 
+def test_per_seed_topics(tmp_path):
+    path = tmp_path / "seeds.mcap"
+    ret = np.arange(6, dtype=np.float32).reshape(2, 3)  # (S=2 seeds, K=3 updates), vmap layout
+    with McapLogWriter(path) as w:
+        upd = np.arange(3)[None].repeat(2, 0)
+        n = w.log_train_metrics_per_seed({"episodic_return": ret, "update": upd}, [3, 7])
+    assert n == 6
+    runs = McapLogReader(path).train_metrics()
+    assert sorted(runs) == ["/train/seed3/metrics", "/train/seed7/metrics"]
+    np.testing.assert_array_equal(runs["/train/seed7/metrics"]["episodic_return"], ret[1])
+    np.testing.assert_array_equal(runs["/train/seed7/metrics"]["seed"], [7, 7, 7])
+
+
 def test_metrics_validation(tmp_path):
     with McapLogWriter(tmp_path / "x.mcap") as w:
         with pytest.raises(ValueError, match="same"):
