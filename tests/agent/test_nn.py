@@ -1,0 +1,43 @@
+"""Dense / LSTM building blocks against numpy formulas."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qsne_jax.agent import nn
+
+
+def test_orthogonal_init_is_orthogonal_and_scaled():
+    for shape in [(8, 3), (3, 8), (5, 5)]:
+        w = np.asarray(nn.orthogonal(jax.random.key(0), shape, scale=2.0))
+        assert w.shape == shape
+        g = w.T @ w if shape[0] >= shape[1] else w @ w.T
+        np.testing.assert_allclose(g, 4.0 * np.eye(min(shape)), atol=1e-5)
+
+
+def test_lstm_matches_numpy_equations():
+    n_in, hdim = 5, 4
+    p = nn.lstm_init(jax.random.key(1), n_in, hdim)
+    np.testing.assert_allclose(np.asarray(p["b"][hdim : 2 * hdim]), 1.0)  # forget bias
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=n_in).astype(np.float32)
+    h0 = rng.normal(size=hdim).astype(np.float32)
+    c0 = rng.normal(size=hdim).astype(np.float32)
+    out = nn.lstm_apply(p, nn.LSTMState(jnp.asarray(h0), jnp.asarray(c0)), jnp.asarray(x))
+
+    sig = lambda z: 1 / (1 + np.exp(-z))
+    wi, wh, b = (np.asarray(p[k]) for k in ("wi", "wh", "b"))
+    z = x @ wi + h0 @ wh + b
+    i, f, g, o = z[:hdim], z[hdim : 2 * hdim], z[2 * hdim : 3 * hdim], z[3 * hdim :]
+    c = sig(f) * c0 + sig(i) * np.tanh(g)
+    h = sig(o) * np.tanh(c)
+    np.testing.assert_allclose(np.asarray(out.c), c, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(out.h), h, rtol=1e-5, atol=1e-6)
+
+
+def test_mlp_and_count():
+    p = nn.mlp_init(jax.random.key(2), (3, 4, 2))
+    assert nn.count_params(p) == 3 * 4 + 4 + 4 * 2 + 2
+    x = np.ones(3, np.float32)
+    want = np.tanh(x @ np.asarray(p["l0"]["w"]) + np.asarray(p["l0"]["b"])) @ np.asarray(p["l1"]["w"]) + np.asarray(p["l1"]["b"])
+    np.testing.assert_allclose(np.asarray(nn.mlp_apply(p, jnp.asarray(x))), want, rtol=1e-5)
