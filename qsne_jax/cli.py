@@ -89,6 +89,43 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- semantic cache commands ----------------------------------------------------------------
+
+
+def _cmd_build_cache(args: argparse.Namespace) -> int:
+    enable_compilation_cache()
+    from qsne_jax.semantic.commands import build_cache_cmd
+
+    return build_cache_cmd(args)
+
+
+def _cmd_cache_info(args: argparse.Namespace) -> int:
+    from qsne_jax.semantic.commands import cache_info_cmd
+
+    return cache_info_cmd(args)
+
+
+def _cmd_profile_llm(args: argparse.Namespace) -> int:
+    enable_compilation_cache()
+    from qsne_jax.semantic.commands import profile_llm_cmd
+
+    return profile_llm_cmd(args)
+
+
+def _add_backend_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--backend", choices=["rules", "openai"], default="rules",
+                   help="rules: offline deterministic stand-in for an LLM; openai: chat-completions API")
+    p.add_argument("--base-url", default=None, help="openai: e.g. http://127.0.0.1:11434/v1 (default: OpenAI)")
+    p.add_argument("--model", default=None, help="openai: model name (default gpt-4o-2024-08-06)")
+    p.add_argument("--api-key-env", default=None, help="openai: env var with the key (default OPENAI_API_KEY)")
+    p.add_argument("--timeout-s", type=float, default=None, help="openai: per-attempt limit (default 3.0)")
+    p.add_argument("--retries", type=int, default=None, help="openai: retries after the first try (default 3)")
+    p.add_argument("--rate-limit", type=float, default=None, help="openai: requests/s (default 5)")
+    p.add_argument("--encoder", choices=["minilm", "hashing"], default="minilm",
+                   help="minilm: all-MiniLM-L6-v2 (needs the 'semantic' extra); hashing: TESTS ONLY")
+    p.add_argument("--seed", type=int, default=0)
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="qsne", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -121,6 +158,34 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="curves.png")
     p.add_argument("--smoothing", type=float, default=None, help="EMA weight in [0, 1)")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("build-cache", help="build a semantic cache (situations -> k-means -> describer -> embeddings)")
+    _add_backend_args(p)
+    p.add_argument("--k", type=int, default=1024, help="prototypes")
+    p.add_argument("--out", required=True, help="the .npz to write")
+    p.add_argument("--situations", choices=["env", "synthetic"], default="env",
+                   help="env: rollouts in the worlds x noise/flicker/both; synthetic: generated scans")
+    p.add_argument("--situations-n", type=int, default=None, help="situations to collect (default 20 K)")
+    p.add_argument("--worlds", nargs="+", default=None, help="env: worlds to collect in (default: all)")
+    p.add_argument("--policy", choices=["random", "scripted"], default="scripted", help="env: collection policy")
+    p.add_argument("--workers", type=int, default=1, help="concurrent queries")
+    p.add_argument("--answers", default=None, help="resume sidecar (default <out>.answers.jsonl)")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_build_cache)
+
+    p = sub.add_parser("cache-info", help="a semantic cache: manifest, counts, failures, examples")
+    p.add_argument("path")
+    p.add_argument("--examples", type=int, default=5)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=_cmd_cache_info)
+
+    p = sub.add_parser("profile-llm", help="per-stage latency of the semantic module (paper Table 2)")
+    _add_backend_args(p)
+    p.add_argument("--n", type=int, default=100, help="calls")
+    p.add_argument("--json", default=None, help="write the table as JSON")
+    p.add_argument("--write-config", default=None, metavar="TOML",
+                   help="set [semantic] latency_median_s / latency_p95_s in this config")
+    p.set_defaults(func=_cmd_profile_llm)
 
     return ap
 
