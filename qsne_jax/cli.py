@@ -165,7 +165,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="the .npz to write")
     p.add_argument("--situations", choices=["env", "synthetic"], default="env",
                    help="env: rollouts in the worlds x noise/flicker/both; synthetic: generated scans")
-    p.add_argument("--situations-n", type=int, default=None, help="situations to collect (default 20 K)")
+    p.add_argument("--situations-n", type=int, default=None, help="situations to collect (default 30 K)")
     p.add_argument("--worlds", nargs="+", default=None, help="env: worlds to collect in (default: all)")
     p.add_argument("--policy", choices=["random", "scripted"], default="scripted", help="env: collection policy")
     p.add_argument("--workers", type=int, default=1, help="concurrent queries")

@@ -56,7 +56,7 @@ def build_cache_cmd(args: argparse.Namespace) -> int:
     from qsne_jax.semantic.build import build_cache
     from qsne_jax.semantic.encoders import make_encoder
 
-    n_total = args.situations_n or max(20 * args.k, 3 * args.k)
+    n_total = args.situations_n or 30 * args.k
     t0 = time.perf_counter()
     situations, degradation, extra = _situations(args, n_total)
     print(f"collected {len(situations)} situations in {time.perf_counter() - t0:.1f} s")

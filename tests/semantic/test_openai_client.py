@@ -2,11 +2,13 @@
 
 Every request loop is bounded (max_retries small) and the server only listens on loopback."""
 
+import hashlib
 import json
 import threading
 import time
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
+import numpy as np
 import pytest
 
 from qsne_jax.semantic.backends import OpenAIBackend, RateLimiter
@@ -66,6 +68,11 @@ class _Server:
                 if mode == "ratelimit":  # two 429s, then an answer
                     if n <= 2:
                         return self._send(429, b'{"error": "rate"}', [("Retry-After", "0")])
+                    return self._send(200, ok)
+                if mode == "build":  # a fifth of the prompts always fail
+                    prompt = body["messages"][-1]["content"]
+                    if int(hashlib.sha256(prompt.encode()).hexdigest(), 16) % 5 == 0:
+                        return self._send(500, b'{"error": "down"}')
                     return self._send(200, ok)
                 if mode == "unauthorized":
                     return self._send(401, b'{"error": "bad key"}')
@@ -182,3 +189,22 @@ def test_rate_limiter_spaces_requests():
 def test_bad_base_url():
     with pytest.raises(ValueError):
         OpenAIBackend(base_url="ftp://x")
+
+
+def test_build_with_openai_backend_records_failures(server, tmp_path):
+    from qsne_jax.agent.semantic_cache import load_cache
+    from qsne_jax.semantic.build import build_cache
+    from qsne_jax.semantic.encoders import HashingEncoder
+    from qsne_jax.semantic.situations import synthetic_situations
+
+    s = synthetic_situations(seed=1, n_per_condition=80)
+    client = _client(server, "build", max_retries=1)
+    rep = build_cache(s, client, HashingEncoder(), tmp_path / "o.npz", k=24, workers=3, progress=False, log=lambda *a: None)
+    c = load_cache(tmp_path / "o.npz")
+    assert c.manifest["backend"] == "openai" and c.manifest["model"] == "test-model"
+    assert c.manifest["generation"]["temperature"] == 0.2 and c.manifest["generation"]["max_tokens"] == 96
+    assert 0 < rep.n_failed < 24 and int(c.failed.sum()) == rep.n_failed
+    assert np.all(c.embeddings[c.failed] == 0) and np.all(np.linalg.norm(c.embeddings[~c.failed], axis=1) > 0.99)
+    assert set(c.field_sector[~c.failed]) == {"right-front"} and set(c.field_action[~c.failed]) == {"slight left turn"}
+    n_req = server.counts["build"]
+    assert n_req == (24 - rep.n_failed) + 2 * rep.n_failed  # the failed ones were retried once
