@@ -45,7 +45,9 @@ class SimConfig:
     """Husky base dynamics and the MJX solver."""
 
     ctrl_dt_s: float = 0.1
-    sim_dt_s: float = 0.02
+    # 2 substeps per control step: at 2 m/s the chassis moves 0.1 m per substep, far less
+    # than the >= 0.8 m it overlaps any obstacle it crosses, so no contact is skipped.
+    sim_dt_s: float = 0.05
     max_v_mps: float = 2.0
     max_w_radps: float = 1.0
     # Multiplicative wheel-slip noise on achieved (v, w): v_achieved = v * (1 + N(0, slip_std)).
@@ -94,6 +96,13 @@ class AgentConfig:
     init_std: tuple[float, float] = (0.1, 0.05)
     # Which scan the policy input sees: the degraded one or the decoder's (stop-gradient) output.
     policy_scan: Literal["raw", "corrected"] = "raw"
+    # encoder "none": width of the dense layer over the raw 725-d observation.
+    none_features: int = 64
+    # encoder "fourier": fixed random features cos(u @ Omega + b), Omega ~ N(0, std^2), from seed.
+    fourier_seed: int = 0
+    fourier_std: float = 3.141592653589793
+    # Bias of the policy mean head at init, (v_mps, w_radps).
+    init_action_mean: tuple[float, float] = (0.0, 0.0)
 
 
 @dataclass(frozen=True)

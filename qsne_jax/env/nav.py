@@ -1,0 +1,333 @@
+"""The navigation POMDP of the paper (2.1) over batched MJX Husky worlds.
+
+Brax / MuJoCo Playground style: ``reset(key) -> State`` and ``step(state, action) -> State``
+on one environment; batch with ``jax.vmap`` (or Brax's training wrappers). ``State`` carries
+``pipeline_state`` (the MJX data plus episode bookkeeping, so Brax's wrappers can cache and
+restore it), ``obs``, ``reward``, ``done``, ``metrics`` and ``info``. ``info["terminated"]``
+(goal or collision) and ``info["truncated"]`` (horizon) are kept apart; ``done`` is their OR as
+float32, as Brax expects. This env does not reset itself: ``env/wrappers.py`` ``AutoReset``
+draws a fresh start/goal and keeps the final observation.
+
+Observation (725,) float32:
+  [0:720]  degraded ranges (m), ray i at 2*pi*i/720 CCW from forward (sim/lidar.py); null rays
+           read ``NULL_RANGE_M`` (-1); valid rays lie in [0, 30].
+  [720:725] odometry d_t. ``env.odom_frame = "body"`` (default, paper contribution 4):
+           [dx_body, dy_body, dphi, v, w] with (dx_body, dy_body) the goal displacement in the
+           robot frame (m), dphi = atan2(dy_body, dx_body) the goal bearing (rad), (v, w) the
+           achieved body velocities of the last step. ``"world"``: [x, y, yaw, v, w].
+
+Reward: +10 within 0.5 m of the goal; else -10 on collision; else -0.01 - 0.5 * 1[d_t >= d_{t-1}].
+Collision is geometric contact of the chassis with any obstacle (MJX contacts, penetration
+distance < 0) at any physics substep of the control step; MJX evaluates contacts on the pose at
+the start of each substep, so the pose reached at the very end of a step is checked at the start
+of the next one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from qsne_jax.config import Config
+from qsne_jax.sim import lidar, model, worlds
+from qsne_jax.sim.degrade import degrade
+
+OBS_SIZE = 725
+ACTION_SIZE = 2
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class SimState:
+    """Everything of one episode that evolves: the MJX data and the bookkeeping."""
+
+    data: mjx.Data
+    rng: jax.Array
+    layout: jax.Array  # () int32, which layout of the world
+    goal_xy: jax.Array  # (2,)
+    prev_dist_m: jax.Array  # ()
+    path_length_m: jax.Array  # ()
+    t: jax.Array  # () int32 control steps into the episode
+
+    def replace(self, **kw: Any) -> "SimState":
+        return dataclasses.replace(self, **kw)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class State:
+    pipeline_state: SimState
+    obs: jax.Array
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict[str, jax.Array] = dataclasses.field(default_factory=dict)
+    info: dict[str, Any] = dataclasses.field(default_factory=dict)
+
+    def replace(self, **kw: Any) -> "State":
+        return dataclasses.replace(self, **kw)
+
+
+def wrap_angle(a: jax.Array) -> jax.Array:
+    return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
+
+
+class WorldArrays:
+    """Static per-layout arrays of one world name, stacked over L layouts."""
+
+    def __init__(self, ws: list[worlds.World]):
+        boxes = np.stack([w.boxes for w in ws])  # (L, N, 5)
+        # Boxes that are axis-aligned in every layout go to the LiDAR's cheap AABB path.
+        aligned = np.all(boxes[:, :, 4] == 0.0, axis=0)
+        self.aabbs = jnp.asarray(np.concatenate([boxes[:, aligned, :2] - boxes[:, aligned, 2:4],
+                                                 boxes[:, aligned, :2] + boxes[:, aligned, 2:4]], axis=2))
+        self.boxes = jnp.asarray(boxes[:, ~aligned])  # (L, N_rotated, 5)
+        self.posts = jnp.asarray(np.stack([w.posts for w in ws]))  # (L, M, 3)
+        self.free_cells = jnp.asarray(np.stack([w.free_cells_m for w in ws]))  # (L, F, 2)
+        mv = [w.movers for w in ws]
+        self.mover_kind = np.asarray(mv[0].kind)  # same structure in every layout
+        self.mover_a = jnp.asarray(np.stack([m.a_m for m in mv]).reshape(len(ws), -1, 2))
+        self.mover_b = jnp.asarray(np.stack([m.b_m for m in mv]).reshape(len(ws), -1, 2))
+        self.mover_speed = jnp.asarray(np.stack([m.speed_mps for m in mv]).reshape(len(ws), -1))
+        self.mover_phase = jnp.asarray(np.stack([m.phase for m in mv]).reshape(len(ws), -1))
+        self.mover_size = jnp.asarray(np.stack([m.size_m for m in mv]).reshape(len(ws), -1, 2))
+
+
+def mover_poses(wa: WorldArrays, layout: jax.Array, time_s: jax.Array) -> jax.Array:
+    """(K, 3) x, y, heading of the moving obstacles of ``layout`` at ``time_s``: each shuttles
+    between its end points at constant speed."""
+    a, b = wa.mover_a[layout], wa.mover_b[layout]
+    seg = b - a
+    length = jnp.maximum(jnp.linalg.norm(seg, axis=-1), 1e-6)
+    s = (wa.mover_phase[layout] * 2 * length + wa.mover_speed[layout] * time_s) % (2 * length)
+    frac = jnp.where(s < length, s, 2 * length - s) / length
+    xy = a + seg * frac[:, None]
+    heading = jnp.arctan2(seg[:, 1], seg[:, 0])
+    return jnp.concatenate([xy, heading[:, None]], axis=1)
+
+
+class NavEnv:
+    """QSNE navigation in one named world (``cfg.world``), ``cfg.world.num_layouts`` layouts."""
+
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        w = cfg.world
+        if cfg.sim.ctrl_dt_s < cfg.sim.sim_dt_s:
+            raise ValueError("sim.ctrl_dt_s must be at least sim.sim_dt_s")
+        self.n_substeps = int(round(cfg.sim.ctrl_dt_s / cfg.sim.sim_dt_s))
+        if abs(self.n_substeps * cfg.sim.sim_dt_s - cfg.sim.ctrl_dt_s) > 1e-9:
+            raise ValueError("sim.ctrl_dt_s must be a whole multiple of sim.sim_dt_s")
+        if w.num_layouts < 1:
+            raise ValueError("world.num_layouts must be >= 1")
+        self.worlds = [
+            worlds.build_world(w.name, w.seed + i, cell_m=w.grid_cell_m, clearance_m=w.clearance_m)
+            for i in range(w.num_layouts)
+        ]
+        self.mx, self.layouts = model.build_layouts(self.worlds, cfg.sim)
+        self.data0 = mjx.make_data(self.mx)
+        self.arrays = WorldArrays(self.worlds)
+        self.n_movers = len(self.arrays.mover_kind)
+        self._car = jnp.asarray(self.arrays.mover_kind == 1)
+        mocap_bodies = np.nonzero(np.asarray(self.mx.body_mocapid) >= 0)[0]
+        self._mover_z = float(np.asarray(self.mx.body_pos)[mocap_bodies[0], 2]) if self.n_movers else 0.0
+
+    # --- Brax Env protocol -------------------------------------------------------------------
+
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return ACTION_SIZE
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def unwrapped(self) -> "NavEnv":
+        return self
+
+    @property
+    def dt(self) -> float:
+        return self.cfg.sim.ctrl_dt_s
+
+    # --- geometry ----------------------------------------------------------------------------
+
+    def obstacles(self, layout: jax.Array, time_s: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """All obstacles at ``time_s`` as (aabbs (N, 4), oriented boxes (K + cars, 5),
+        circles (M + pedestrians, 3)), the LiDAR's inputs."""
+        wa = self.arrays
+        boxes, circles = wa.boxes[layout], wa.posts[layout]
+        if self.n_movers:
+            pose = mover_poses(wa, layout, time_s)
+            size = wa.mover_size[layout]
+            kind = wa.mover_kind
+            cars = np.nonzero(kind == 1)[0]
+            peds = np.nonzero(kind == 0)[0]
+            car_boxes = jnp.concatenate([pose[cars, :2], size[cars], pose[cars, 2:3]], axis=1)
+            ped_circles = jnp.concatenate([pose[peds, :2], size[peds, :1]], axis=1)
+            boxes = jnp.concatenate([boxes, car_boxes])
+            circles = jnp.concatenate([circles, ped_circles])
+        return wa.aabbs[layout], boxes, circles
+
+    def _mocap(self, data: mjx.Data, layout: jax.Array, time_s: jax.Array) -> mjx.Data:
+        if not self.n_movers:
+            return data
+        pose = mover_poses(self.arrays, layout, time_s)
+        z = jnp.full((self.n_movers, 1), self._mover_z)
+        half = pose[:, 2] / 2
+        quat = jnp.stack([jnp.cos(half), jnp.zeros_like(half), jnp.zeros_like(half), jnp.sin(half)], 1)
+        return data.replace(mocap_pos=jnp.concatenate([pose[:, :2], z], 1), mocap_quat=quat)
+
+    def scan(self, pose: jax.Array, layout: jax.Array, time_s: jax.Array) -> jax.Array:
+        """(720,) clean ranges from robot pose (3,) [x, y, yaw]."""
+        aabbs, boxes, circles = self.obstacles(layout, time_s)
+        return lidar.cast(pose, aabbs, boxes, circles, self.cfg.lidar.range_max_m, self.cfg.lidar.num_rays)
+
+    def _observe(self, sim: SimState, vel_body: jax.Array, key: jax.Array):
+        cfg = self.cfg
+        pose = robot_pose(sim.data)
+        time_s = sim.t * cfg.sim.ctrl_dt_s
+        clean = self.scan(pose, sim.layout, time_s)
+        ranges, valid = degrade(key, clean, cfg.degrade, cfg.lidar.range_max_m)
+        if cfg.env.odom_frame == "body":
+            odom = jnp.concatenate([goal_in_body(pose, sim.goal_xy), vel_body])
+        else:
+            odom = jnp.concatenate([pose[:2], wrap_angle(pose[2:3]), vel_body])
+        return jnp.concatenate([ranges, odom]), clean, valid, pose
+
+    # --- reset / step ------------------------------------------------------------------------
+
+    def sample_start_goal(self, key: jax.Array, layout: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Start pose (3,) and goal (2,) from the layout's reachable free cells, the goal at a
+        start-goal distance in [start_goal_min_m, start_goal_max_m] where one of 64 candidates
+        allows it (else the candidate nearest to that range)."""
+        w = self.cfg.world
+        cells = self.arrays.free_cells[layout]
+        k_s, k_yaw, k_g = jax.random.split(key, 3)
+        start = cells[jax.random.randint(k_s, (), 0, cells.shape[0])]
+        cand = cells[jax.random.randint(k_g, (64,), 0, cells.shape[0])]
+        d = jnp.linalg.norm(cand - start, axis=1)
+        miss = jnp.maximum(w.start_goal_min_m - d, 0.0) + jnp.maximum(d - w.start_goal_max_m, 0.0)
+        goal = cand[jnp.argmin(miss)]  # argmin takes the first candidate that is in range
+        yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi)
+        return jnp.concatenate([start, yaw[None]]), goal
+
+    def reset(self, rng: jax.Array) -> State:
+        """A new episode: random layout, start pose and goal."""
+        k_layout, k_sg, k_rest = jax.random.split(rng, 3)
+        layout = jax.random.randint(k_layout, (), 0, self.cfg.world.num_layouts)
+        start, goal = self.sample_start_goal(k_sg, layout)
+        return self.reset_to(k_rest, start, goal, layout)
+
+    def reset_to(self, rng: jax.Array, start: jax.Array, goal_xy: jax.Array, layout: jax.Array | int = 0) -> State:
+        """A new episode from a given start pose (3,) [x, y, yaw] and goal (2,) in ``layout``
+        (scripted trials, tests)."""
+        k_obs, k_next = jax.random.split(rng)
+        layout = jnp.asarray(layout, jnp.int32)
+        start = jnp.asarray(start, jnp.float32)
+        goal = jnp.asarray(goal_xy, jnp.float32)
+        data = self.data0.replace(qpos=start, qvel=jnp.zeros(3))
+        data = self._mocap(data, layout, jnp.float32(0.0))
+        zero = jnp.float32(0.0)
+        sim = SimState(
+            data=data,
+            rng=k_next,
+            layout=layout,
+            goal_xy=goal,
+            prev_dist_m=jnp.linalg.norm(goal - start[:2]),
+            path_length_m=zero,
+            t=jnp.int32(0),
+        )
+        obs, clean, valid, pose = self._observe(sim, jnp.zeros(2), k_obs)
+        false = jnp.bool_(False)
+        info = dict(
+            clean_scan=clean,
+            valid=valid,
+            pose=pose,
+            goal=goal,
+            collision=false,
+            success=false,
+            terminated=false,
+            truncated=false,
+            path_length_m=zero,
+            episode_steps=jnp.int32(0),
+        )
+        metrics = dict(success=zero, collision=zero)
+        return State(sim, obs, zero, zero, metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg = self.cfg
+        sim = state.pipeline_state
+        k_slip, k_obs, k_next = jax.random.split(sim.rng, 3)
+        v = jnp.clip(action[0], 0.0, cfg.sim.max_v_mps)
+        w = jnp.clip(action[1], -cfg.sim.max_w_radps, cfg.sim.max_w_radps)
+        slip = 1.0 + cfg.sim.slip_std * jax.random.normal(k_slip, (2,))
+        vel_body = jnp.stack([v, w]) * slip
+        m = model.with_layout(self.mx, self.layouts, sim.layout)
+        t0_s = sim.t * cfg.sim.ctrl_dt_s
+
+        def substep(data, i):
+            yaw = data.qpos[2]
+            qvel = jnp.stack([vel_body[0] * jnp.cos(yaw), vel_body[0] * jnp.sin(yaw), vel_body[1]])
+            data = self._mocap(data, sim.layout, t0_s + i * cfg.sim.sim_dt_s)
+            data = mjx.step(m, data.replace(qvel=qvel))
+            return data, jnp.min(data._impl.contact.dist, initial=jnp.inf)
+
+        data, dists = jax.lax.scan(substep, sim.data, jnp.arange(self.n_substeps))
+        # Exact tracking: the commanded body velocity is the achieved one (the solver's contact
+        # impulse is irrelevant since a contact ends the episode).
+        data = data.replace(qvel=jnp.zeros(3))
+        collision = jnp.min(dists) < 0.0
+        pose = robot_pose(data)
+        dist = jnp.linalg.norm(sim.goal_xy - pose[:2])
+        success = dist < cfg.env.goal_radius_m
+        e = cfg.env
+        shaping = e.reward_step + e.reward_no_progress * (dist >= sim.prev_dist_m)
+        reward = jnp.where(success, e.reward_goal, jnp.where(collision, e.reward_collision, shaping))
+        step_len = jnp.linalg.norm(pose[:2] - robot_pose(sim.data)[:2])
+        new_sim = sim.replace(
+            data=data,
+            rng=k_next,
+            prev_dist_m=dist,
+            path_length_m=sim.path_length_m + step_len,
+            t=sim.t + 1,
+        )
+        obs, clean, valid, pose = self._observe(new_sim, vel_body, k_obs)
+        terminated = success | collision
+        truncated = (new_sim.t >= e.horizon) & ~terminated
+        info = dict(
+            state.info,
+            clean_scan=clean,
+            valid=valid,
+            pose=pose,
+            goal=sim.goal_xy,
+            collision=collision,
+            success=success,
+            terminated=terminated,
+            truncated=truncated,
+            path_length_m=new_sim.path_length_m,
+            episode_steps=new_sim.t,
+        )
+        metrics = dict(success=success.astype(jnp.float32), collision=collision.astype(jnp.float32))
+        done = (terminated | truncated).astype(jnp.float32)
+        return State(new_sim, obs, reward.astype(jnp.float32), done, metrics, info)
+
+
+def robot_pose(data: mjx.Data) -> jax.Array:
+    """(3,) x, y, yaw (wrapped to [-pi, pi)) of the Husky base from its planar joints."""
+    return jnp.stack([data.qpos[0], data.qpos[1], wrap_angle(data.qpos[2])])
+
+
+def goal_in_body(pose: jax.Array, goal_xy: jax.Array) -> jax.Array:
+    """(3,) [dx_body, dy_body, bearing_rad] of the goal seen from ``pose`` (3,)."""
+    d = goal_xy - pose[:2]
+    c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
+    dx, dy = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+    return jnp.stack([dx, dy, jnp.arctan2(dy, dx)])

@@ -1,0 +1,201 @@
+"""The POMDP: odometry, reward and termination on scripted trajectories, truncation, sampling,
+auto-reset, Brax wrapper compatibility."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qsne_jax.config import ConfigError, load_config
+from qsne_jax.env.nav import NavEnv, goal_in_body
+from qsne_jax.env.wrappers import BatchedAutoReset
+from qsne_jax.sim.degrade import NULL_RANGE_M
+from qsne_jax.sim.model import HUSKY_LENGTH_M
+
+HORIZON = 20
+
+
+@pytest.fixture(scope="module")
+def env():
+    cfg = load_config(None, ["world.name=lab", f"env.horizon={HORIZON}", "sim.slip_std=0.0"])
+    return NavEnv(cfg)
+
+
+@pytest.fixture(scope="module")
+def fns(env):
+    return jax.jit(env.reset_to), jax.jit(env.step)
+
+
+def _rollout(fns, start, goal, action, steps=HORIZON):
+    reset_to, step = fns
+    s = reset_to(jax.random.PRNGKey(0), jnp.asarray(start, jnp.float32), jnp.asarray(goal, jnp.float32))
+    out = [s]
+    for _ in range(steps):
+        s = step(s, jnp.asarray(action, jnp.float32))
+        out.append(s)
+        if bool(s.done):
+            break
+    return out
+
+
+def _find_pose(env, fns, want):
+    """A free start pose whose clean scan satisfies ``want(scan)``, searching cells and headings."""
+    reset_to, _ = fns
+    cells = env.worlds[0].free_cells_m
+    for i in range(0, len(cells), 7):
+        for yaw in np.arange(8) * np.pi / 4:
+            start = np.array([*cells[i], yaw], np.float32)
+            s = reset_to(jax.random.PRNGKey(1), start, cells[i])
+            scan = np.asarray(s.info["clean_scan"])
+            if want(scan):
+                return start, scan
+    raise AssertionError("no pose found")
+
+
+def test_goal_in_body_frame_hand_poses():
+    cases = [((1, 2, np.pi / 2), (1, 5), (3, 0, 0)),
+             ((0, 0, 0), (0, -2), (0, -2, -np.pi / 2)),
+             ((2, 2, np.pi), (1, 1), (1, 1, np.pi / 4))]
+    for pose, goal, want in cases:
+        got = goal_in_body(jnp.array(pose, jnp.float32), jnp.array(goal, jnp.float32))
+        np.testing.assert_allclose(np.asarray(got), want, atol=1e-5)
+
+
+def test_observation_layout(env, fns):
+    start, _ = _find_pose(env, fns, lambda s: s[0] > 3)
+    goal = start[:2] + 2.0 * np.array([np.cos(start[2] + 0.3), np.sin(start[2] + 0.3)])
+    s = fns[0](jax.random.PRNGKey(2), start, goal.astype(np.float32))
+    obs = np.asarray(s.obs)
+    assert obs.shape == (725,)
+    np.testing.assert_allclose(obs[720:725], [2 * np.cos(0.3), 2 * np.sin(0.3), 0.3, 0, 0], atol=1e-4)
+    valid = np.asarray(s.info["valid"])
+    assert np.all(obs[:720][~valid] == NULL_RANGE_M) and np.all(obs[:720][valid] >= 0)
+
+
+def test_drive_into_wall_collides_with_minus_10(env, fns):
+    # heading straight at a flat obstacle 1.2-2 m ahead, nothing nearer in a +-50 degree cone
+    cone = np.r_[0:101, 620:720]
+
+    def want(scan):
+        return 1.2 < scan[0] < 2.0 and np.all(scan[cone] >= scan[0] - 1e-3) and np.all(scan[cone] < scan[0] / np.cos(np.radians(50)) + 0.05)
+
+    start, scan = _find_pose(env, fns, want)
+    behind = start[:2] - 5 * np.array([np.cos(start[2]), np.sin(start[2])])
+    traj = _rollout(fns, start, behind.astype(np.float32), [1.0, 0.0])
+    rewards = [float(s.reward) for s in traj[1:]]
+    assert bool(traj[-1].info["collision"]) and bool(traj[-1].info["terminated"])
+    assert rewards[-1] == -10.0 and all(r == pytest.approx(-0.51) for r in rewards[:-1])
+    # the chassis tip (0.495 m ahead) reaches the wall after scan[0] - 0.495 m at 0.1 m per step;
+    # contacts are evaluated at the start of each 0.05 m substep
+    gap = scan[0] - HUSKY_LENGTH_M / 2
+    expected = int(np.floor((gap - 0.05) / 0.1)) + 2
+    assert abs(len(rewards) - expected) <= 1, (len(rewards), expected)
+
+
+def test_drive_to_goal_gives_plus_10(env, fns):
+    cone = np.r_[0:41, 680:720]
+    start, _ = _find_pose(env, fns, lambda s: np.all(s[cone] > 4.0))
+    goal = start[:2] + 2.5 * np.array([np.cos(start[2]), np.sin(start[2])])
+    traj = _rollout(fns, start, goal.astype(np.float32), [1.5, 0.0])
+    rewards = [float(s.reward) for s in traj[1:]]
+    assert rewards[-1] == 10.0 and bool(traj[-1].info["success"]) and bool(traj[-1].info["terminated"])
+    assert not bool(traj[-1].info["truncated"])
+    assert all(r == pytest.approx(-0.01) for r in rewards[:-1])  # progress every step
+    # within 0.5 m after travelling 2.0 m at 0.15 m per step
+    assert len(rewards) == 14
+    np.testing.assert_allclose(float(traj[-1].info["path_length_m"]), 14 * 0.15, atol=1e-3)
+
+
+def test_stand_still_then_truncate(env, fns):
+    start, _ = _find_pose(env, fns, lambda s: s.min() > 0.8)
+    goal = start[:2] + np.array([3.0, 0.0], np.float32)
+    traj = _rollout(fns, start, goal, [0.0, 0.0])
+    rewards = [float(s.reward) for s in traj[1:]]
+    assert len(rewards) == HORIZON
+    assert all(r == pytest.approx(-0.51) for r in rewards)
+    last = traj[-1].info
+    assert bool(last["truncated"]) and not bool(last["terminated"]) and float(traj[-1].done) == 1.0
+    assert not any(bool(s.info["truncated"]) for s in traj[:-1])
+
+
+def test_exact_tracking_without_slip(env, fns):
+    start, _ = _find_pose(env, fns, lambda s: s.min() > 1.5)
+    traj = _rollout(fns, start, start[:2] + np.float32(10.0), [0.0, 0.5], steps=10)
+    assert len(traj) == 11
+    np.testing.assert_allclose(float(traj[-1].info["pose"][2]), np.arctan2(np.sin(start[2] + 0.5), np.cos(start[2] + 0.5)), atol=1e-4)
+    np.testing.assert_allclose(np.asarray(traj[-1].info["pose"][:2]), start[:2], atol=1e-5)
+    np.testing.assert_allclose(np.asarray(traj[-1].obs[723:725]), [0.0, 0.5], atol=1e-6)
+
+
+def test_start_goal_sampling(env):
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(3), 256))
+    w = env.worlds[0]
+    from scipy import ndimage
+
+    dist_m = ndimage.distance_transform_edt(~w.occupancy) * w.cell_m
+    for xy in (np.asarray(states.info["pose"][:, :2]), np.asarray(states.info["goal"])):
+        ij = np.floor(xy[:, ::-1] / w.cell_m).astype(int)
+        assert dist_m[ij[:, 0], ij[:, 1]].min() > env.cfg.world.clearance_m
+    d = np.linalg.norm(np.asarray(states.info["goal"]) - np.asarray(states.info["pose"][:, :2]), axis=1)
+    lo, hi = env.cfg.world.start_goal_min_m, env.cfg.world.start_goal_max_m
+    assert ((d >= lo) & (d <= hi)).mean() > 0.95
+    assert np.isfinite(np.asarray(states.obs)).all()
+    assert len(np.unique(np.asarray(states.info["goal"]), axis=0)) > 200
+
+
+def test_batched_auto_reset_draws_fresh_episodes(env):
+    auto = BatchedAutoReset(env, 4)
+    reset, step = jax.jit(auto.reset), jax.jit(auto.step)
+    s = reset(jax.random.PRNGKey(4))
+    first_goals = np.asarray(s.info["goal"])
+    still = jnp.zeros((4, 2))
+    for t in range(HORIZON):
+        prev_obs = s.obs
+        s = step(s, still)
+        if t < HORIZON - 1:
+            np.testing.assert_array_equal(np.asarray(s.info["final_obs"]), np.asarray(s.obs))
+    assert np.all(np.asarray(s.done) == 1) and np.all(np.asarray(s.info["truncated"]))
+    # a fresh start and goal, not the cached first ones; the final observation kept
+    assert not np.allclose(np.asarray(s.info["goal"]), first_goals)
+    assert np.all(np.asarray(s.pipeline_state.t) == 0)
+    assert not np.allclose(np.asarray(s.info["final_obs"]), np.asarray(s.obs))
+    np.testing.assert_array_equal(np.asarray(s.info["goal"]), np.asarray(s.pipeline_state.goal_xy))
+    del prev_obs
+
+
+def test_no_nan_when_every_ray_drops():
+    cfg = load_config(None, ["world.name=lab", "degrade.p_drop=1.0", "env.horizon=5"])
+    env = NavEnv(cfg)
+    s = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    s = jax.jit(env.step)(s, jnp.array([1.0, 0.2]))
+    obs = np.asarray(s.obs)
+    assert np.isfinite(obs).all() and np.all(obs[:720] == NULL_RANGE_M) and not np.asarray(s.info["valid"]).any()
+
+
+def test_world_frame_odometry_variant():
+    cfg = load_config(None, ["world.name=lab", "env.odom_frame=world"])
+    env = NavEnv(cfg)
+    s = jax.jit(env.reset)(jax.random.PRNGKey(5))
+    np.testing.assert_allclose(np.asarray(s.obs[720:723]), np.asarray(s.info["pose"]), atol=1e-6)
+
+
+def test_brax_training_wrappers():
+    from brax.envs.wrappers import training
+
+    cfg = load_config(None, ["world.name=lab", "env.horizon=1500"])
+    env = training.wrap(NavEnv(cfg), episode_length=3, action_repeat=1)
+    s = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
+    step = jax.jit(env.step)
+    for _ in range(3):
+        s = step(s, jnp.zeros((3, 2)))
+    assert s.obs.shape == (3, 725)
+    assert np.all(np.asarray(s.info["truncation"]) == 1) and np.all(np.asarray(s.info["steps"]) == 3)
+
+
+def test_bad_config_value_is_a_clear_error():
+    with pytest.raises(ConfigError, match="degrade.condition = 'fog'.*'both'"):
+        load_config(None, ["degrade.condition=fog"])
+    with pytest.raises(ValueError, match="unknown world"):
+        NavEnv(load_config(None, ["world.name=moon"]))
+    with pytest.raises(ValueError, match="whole multiple"):
+        NavEnv(load_config(None, ["sim.sim_dt_s=0.03"]))

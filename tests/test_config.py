@@ -1,0 +1,64 @@
+"""Config loading: defaults are the paper's, extends/overrides merge, bad input names the key."""
+
+import dataclasses
+
+import pytest
+
+from qsne_jax.config import Config, ConfigError, load_config, replace, to_dict
+
+
+def test_defaults_are_paper_values():
+    cfg = load_config()
+    assert cfg.ppo.lr == 3e-4 and cfg.ppo.gamma == 0.99 and cfg.ppo.gae_lambda == 0.95
+    assert cfg.ppo.clip_eps == 0.2 and cfg.ppo.ent_coef == 0.01 and cfg.ppo.total_steps == 100_000
+    assert cfg.degrade.p_drop == 0.5 and cfg.degrade.p_noise == 0.5 and cfg.degrade.noise_std_m == 2.0
+    assert cfg.env.horizon == 1500 and cfg.lidar.num_rays == 720 and cfg.lidar.range_max_m == 30.0
+    hash(cfg)  # static argument of jit
+
+
+def test_extends_and_overrides(tmp_path):
+    (tmp_path / "base.toml").write_text('[ppo]\nlr = 1e-3\nnum_envs = 8\n[world]\nname = "lab"\n')
+    (tmp_path / "v.toml").write_text('extends = "base.toml"\n[ppo]\nnum_envs = 4\n')
+    cfg = load_config(tmp_path / "v.toml", ["ppo.lr=2e-4", "world.name=parking", "agent.init_std=[0.2, 0.1]"])
+    assert cfg.ppo.num_envs == 4 and cfg.ppo.lr == 2e-4 and cfg.world.name == "parking"
+    assert cfg.agent.init_std == (0.2, 0.1)
+    assert isinstance(cfg.ppo.lr, float)
+    assert load_config(None, ["ppo.lr=1"]).ppo.lr == 1.0  # an int where a float is expected is fine
+
+
+@pytest.mark.parametrize(
+    "override,match",
+    [
+        ("ppo.lrate=1e-4", r"unknown config key 'ppo.lrate'; valid keys here: .*\blr\b"),
+        ("pop.lr=1e-4", r"unknown config key 'pop'; valid keys here: .*\bppo\b"),
+        ("ppo.num_envs=1.5", r"ppo.num_envs = 1.5: expected an integer"),
+        ("ppo.lr=fast", r"ppo.lr = 'fast': expected a number"),
+        ("agent.encoder=cnn", r"agent.encoder = 'cnn' is not valid: expected one of 'pqc', 'mlp', 'fourier', 'none'"),
+        ("ppo.lr_decay=1", r"expected true or false"),
+        ("ppo", r"must look like section.key=value"),
+        ("ppo.lr.x=1", r"ppo.lr = \{'x': 1\}: expected a number"),
+    ],
+)
+def test_bad_overrides_name_the_key(override, match):
+    with pytest.raises(ConfigError, match=match):
+        load_config(None, [override])
+
+
+def test_file_errors(tmp_path):
+    with pytest.raises(ConfigError, match="config file not found"):
+        load_config(tmp_path / "missing.toml")
+    (tmp_path / "bad.toml").write_text("[ppo\n")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(tmp_path / "bad.toml")
+    (tmp_path / "a.toml").write_text('extends = "b.toml"\n')
+    (tmp_path / "b.toml").write_text('extends = "a.toml"\n')
+    with pytest.raises(ConfigError, match="cycle"):
+        load_config(tmp_path / "a.toml")
+
+
+def test_round_trip_and_replace():
+    cfg = replace(Config(), ppo={"lr": 1e-4})
+    assert cfg.ppo.lr == 1e-4 and cfg.world == Config().world
+    data = to_dict(cfg)
+    assert load_config(None, [f"ppo.lr={data['ppo']['lr']}"]).ppo == cfg.ppo
+    assert dataclasses.is_dataclass(cfg)
