@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import collections
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -127,7 +126,8 @@ def profile_llm_cmd(args: argparse.Namespace) -> int:
     ok = times["ok"]
     title = (
         f"profile-llm: backend {backend.name} ({backend.model}), encoder {encoder.name}, "
-        f"{args.n} calls, {int(ok.sum())} ok, {int((~ok).sum())} failed"
+        f"{args.n} calls on synthetic situations (noise/flicker/both), {int(ok.sum())} ok, "
+        f"{int((~ok).sum())} failed"
     )
     print(profile.format_table(rows, title))
     total = rows[-1]

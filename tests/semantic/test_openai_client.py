@@ -208,3 +208,17 @@ def test_build_with_openai_backend_records_failures(server, tmp_path):
     assert set(c.field_sector[~c.failed]) == {"right-front"} and set(c.field_action[~c.failed]) == {"slight left turn"}
     n_req = server.counts["build"]
     assert n_req == (24 - rep.n_failed) + 2 * rep.n_failed  # the failed ones were retried once
+
+
+def test_profile_llm_command_against_local_server(server, tmp_path, capsys):
+    import tomllib
+
+    from qsne_jax.cli import main
+
+    cfg = tmp_path / "lat.toml"
+    assert main(["profile-llm", "--backend", "openai", "--base-url", server.url("ok"), "--model", "m",
+                 "--encoder", "hashing", "--n", "6", "--rate-limit", "0", "--write-config", str(cfg)]) == 0
+    out = capsys.readouterr().out
+    assert "round trip" in out and "6 ok" in out
+    sem = tomllib.loads(cfg.read_text())["semantic"]
+    assert 0 < sem["latency_median_s"] < sem["latency_p95_s"] < 3.0
