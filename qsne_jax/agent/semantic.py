@@ -159,12 +159,12 @@ def dummy_tables(embed_in_dim: int = 1) -> SemanticTables:
     )
 
 
-def synthetic_tables(key: jax.Array, k: int = 16, embed_in_dim: int = 384) -> SemanticTables:
-    """Random codebook for tests and benchmarks only (not an LLM's answers)."""
-    k1, k2 = jax.random.split(key)
-    protos = jax.random.uniform(k1, (k, KEY_DIM), jnp.float32)
-    emb = jax.random.normal(k2, (k, embed_in_dim), jnp.float32) / math.sqrt(embed_in_dim)
-    return SemanticTables(protos, emb, jnp.zeros((k,), bool))
+def synthetic_tables(seed: int = 0, k: int = 16, embed_in_dim: int = 384) -> SemanticTables:
+    """Random codebook for tests and benchmarks only (not an LLM's answers); numpy RNG, no compile."""
+    rng = np.random.default_rng(seed)
+    protos = rng.uniform(size=(k, KEY_DIM)).astype(np.float32)
+    emb = (rng.standard_normal((k, embed_in_dim)) / math.sqrt(embed_in_dim)).astype(np.float32)
+    return SemanticTables(jnp.asarray(protos), jnp.asarray(emb), jnp.zeros((k,), bool))
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,105 @@
+"""Observation encoders (one interface, chosen by ``cfg.agent.encoder``); output f_t for the LSTM.
+
+  pqc      aggregate u (6) -> wires (n) -> statevector PQC -> <Z> (n,). L * n * 2 trainable
+           angles (48 at 6 qubits x 4 layers), init 0.1 * N(0, 1).
+  mlp      aggregate u (6) -> dense 6->4 tanh -> dense 4->6 tanh (6,). Exactly 58 parameters:
+           the paper's matched classical baseline (Table 10). The output tanh keeps f_t in
+           [-1, 1] like <Z>.
+  fourier  aggregate u (6) -> cos(u @ Omega + b) (6,), Omega ~ N(0, fourier_std^2) (6, 6) and
+           b ~ U(0, 2 pi) (6,) drawn by numpy from ``cfg.agent.fourier_seed``. Zero trainable
+           parameters: regenerated deterministically at trace time (a jit constant), never
+           stored in params, so the optimizer cannot touch them and a checkpoint needs nothing.
+  none     plain PPO-LSTM: the 725-d observation, scaled to O(1) (``normalised_observation``),
+           through dense 725 -> ``cfg.agent.none_features`` tanh.
+
+All take one sample: ``apply(params, cfg, scan_m (720,), d (5,)) -> (feature_dim(cfg),)``;
+batch with ``jax.vmap(..., in_axes=(None, None, 0, 0))`` (the PQC unitary is then built once).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qsne_jax.agent import aggregate as agg
+from qsne_jax.agent import nn, pqc
+from qsne_jax.config import Config
+
+MLP_SIZES = (6, 4, 6)
+
+
+def feature_dim(cfg: Config) -> int:
+    """Length of f_t for the configured encoder."""
+    e = cfg.agent.encoder
+    if e == "pqc":
+        return cfg.agent.n_qubits
+    if e in ("mlp", "fourier"):
+        return 6
+    if e == "none":
+        return cfg.agent.none_features
+    raise ValueError(f"unknown encoder {e!r}")
+
+
+def init(key: jax.Array, cfg: Config) -> dict:
+    """Trainable encoder params (an empty dict for ``fourier``)."""
+    return nn.init_from_key(lambda normal: init_from_normal(normal, cfg), key)
+
+
+def init_from_normal(normal: nn.Normal, cfg: Config) -> dict:
+    """``init`` drawing from an ``nn.Normal`` source (used by ``policy.init``)."""
+    e = cfg.agent.encoder
+    if e == "pqc":
+        if cfg.agent.n_qubits not in pqc.SUPPORTED_QUBITS:
+            raise ValueError(f"agent.n_qubits must be one of {pqc.SUPPORTED_QUBITS}")
+        # the authors' initialisation: 0.1 * N(0, 1)
+        return {"weights": 0.1 * normal((cfg.agent.n_layers, cfg.agent.n_qubits, 2))}
+    if e == "mlp":
+        return nn.mlp_init(normal, MLP_SIZES, scale=1.0, out_scale=1.0)
+    if e == "fourier":
+        return {}
+    if e == "none":
+        n_in = agg.NUM_RAYS + 5
+        return {"dense": nn.dense_init(normal, n_in, cfg.agent.none_features, scale=2**0.5)}
+    raise ValueError(f"unknown encoder {e!r}")
+
+
+def fourier_features(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+    """The fixed (Omega (6, 6), b (6,)) float32 of the ``fourier`` encoder, from the seed."""
+    rng = np.random.default_rng(cfg.agent.fourier_seed)
+    omega = (cfg.agent.fourier_std * rng.standard_normal((6, 6))).astype(np.float32)
+    b = rng.uniform(0.0, 2.0 * math.pi, 6).astype(np.float32)
+    return omega, b
+
+
+def normalised_observation(scan_m: jnp.ndarray, d: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+    """(..., 720), (..., 5) -> (..., 725) O(1) input of the ``none`` encoder.
+
+    Valid rays r / r_max in [0, 1]; null rays -1 (distinct from "obstacle at 0 m").
+    d: first two / rho_max (50 m), third / pi, v / max_v, w / max_w.
+    """
+    r_max = cfg.lidar.range_max_m
+    scan = jnp.where(scan_m >= 0.0, scan_m / r_max, -1.0)
+    scale = jnp.array(
+        [agg.RHO_MAX_M, agg.RHO_MAX_M, math.pi, cfg.sim.max_v_mps, cfg.sim.max_w_radps], jnp.float32
+    )
+    return jnp.concatenate([scan, d / scale], axis=-1)
+
+
+def apply(params: dict, cfg: Config, scan_m: jnp.ndarray, d: jnp.ndarray) -> jnp.ndarray:
+    """f_t for one sample. scan_m: (720,) ranges (null < 0); d: (5,) -> (feature_dim(cfg),)."""
+    e = cfg.agent.encoder
+    if e == "none":
+        return jnp.tanh(nn.dense_apply(params["dense"], normalised_observation(scan_m, d, cfg)))
+    u = agg.aggregate(scan_m, d, cfg.lidar.range_max_m, cfg.env.odom_frame)  # (6,)
+    if e == "pqc":
+        theta = agg.encoding_angles(pqc.wire_inputs(u, cfg.agent.n_qubits))
+        return pqc.expectations(theta, params["weights"])
+    if e == "mlp":
+        return nn.mlp_apply(params, u, act=jnp.tanh, final_act=jnp.tanh)
+    if e == "fourier":
+        omega, b = fourier_features(cfg)
+        return jnp.cos(u @ omega + b)
+    raise ValueError(f"unknown encoder {e!r}")

@@ -1,0 +1,100 @@
+"""Encoders: parameter counts, outputs against independent formulas, determinism."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qsne_jax.agent import aggregate as agg
+from qsne_jax.agent import encoders, nn, pqc
+from qsne_jax.config import Config, replace
+from qsne_jax.sim.degrade import NULL_RANGE_M
+
+
+def cfg_for(encoder, **agent):
+    return replace(Config(), agent={"encoder": encoder, **agent})
+
+
+def sample_obs():
+    rng = np.random.default_rng(0)
+    scan = rng.uniform(0.5, 30, 720).astype(np.float32)
+    scan[rng.uniform(size=720) < 0.5] = NULL_RANGE_M
+    d = np.array([3.0, -2.0, math.atan2(-2, 3), 0.7, -0.2], np.float32)
+    return jnp.asarray(scan), jnp.asarray(d)
+
+
+aggregate = jax.jit(agg.aggregate, static_argnums=2)  # eager dispatch is slow to warm up
+init = jax.jit(encoders.init, static_argnums=1)
+
+
+def apply_j(cfg):
+    return jax.jit(lambda p, s, d: encoders.apply(p, cfg, s, d))
+
+
+@pytest.mark.parametrize(
+    "encoder,agent,n_params,dim",
+    [
+        ("pqc", {}, 48, 6),
+        ("pqc", {"n_qubits": 4, "n_layers": 2}, 16, 4),
+        ("pqc", {"n_qubits": 8, "n_layers": 6}, 96, 8),
+        ("mlp", {}, 58, 6),
+        ("fourier", {}, 0, 6),
+        ("none", {}, 725 * 64 + 64, 64),
+    ],
+)
+def test_param_counts_and_output_dims(encoder, agent, n_params, dim):
+    cfg = cfg_for(encoder, **agent)
+    # shapes only (no compile); the values are checked by the tests below
+    p = jax.eval_shape(lambda k: encoders.init(k, cfg), jax.random.key(0))
+    assert nn.count_params(p) == n_params
+    assert encoders.feature_dim(cfg) == dim
+    f = jax.eval_shape(lambda p, s, d: encoders.apply(p, cfg, s, d), p, *sample_obs())
+    assert f.shape == (dim,) and f.dtype == jnp.float32
+
+
+def test_pqc_encoder_is_the_circuit_on_pi_u():
+    cfg = cfg_for("pqc")
+    p = init(jax.random.key(1), cfg)
+    scan, d = sample_obs()
+    u = aggregate(scan, d, 30.0)
+    want = jax.jit(pqc.expectations)(math.pi * u, p["weights"])
+    got = np.asarray(apply_j(cfg)(p, scan, d))
+    np.testing.assert_allclose(got, np.asarray(want), atol=1e-6)
+    assert np.all(np.abs(got) <= 1.0)
+    np.testing.assert_allclose(np.std(np.asarray(p["weights"])), 0.1, rtol=0.4)  # 0.1 N(0, 1)
+
+
+def test_mlp_encoder_against_numpy():
+    cfg = cfg_for("mlp")
+    p = init(jax.random.key(2), cfg)
+    scan, d = sample_obs()
+    u = np.asarray(aggregate(scan, d, 30.0))
+    h = np.tanh(u @ np.asarray(p["l0"]["w"]) + np.asarray(p["l0"]["b"]))
+    want = np.tanh(h @ np.asarray(p["l1"]["w"]) + np.asarray(p["l1"]["b"]))
+    np.testing.assert_allclose(np.asarray(apply_j(cfg)(p, scan, d)), want, atol=1e-6)
+
+
+def test_fourier_is_fixed_by_its_seed():
+    cfg = cfg_for("fourier")
+    om, b = encoders.fourier_features(cfg)
+    om2, b2 = encoders.fourier_features(cfg)
+    np.testing.assert_array_equal(om, om2)
+    np.testing.assert_array_equal(b, b2)
+    assert not np.allclose(encoders.fourier_features(cfg_for("fourier", fourier_seed=1))[0], om)
+    scan, d = sample_obs()
+    u = np.asarray(aggregate(scan, d, 30.0))
+    np.testing.assert_allclose(np.asarray(apply_j(cfg)({}, scan, d)), np.cos(u @ om + b), atol=1e-5)
+
+
+def test_none_encoder_sees_the_normalised_raw_observation():
+    cfg = cfg_for("none")
+    scan, d = sample_obs()
+    x = np.asarray(encoders.normalised_observation(scan, d, cfg))
+    s = np.asarray(scan)
+    np.testing.assert_allclose(x[:720], np.where(s >= 0, s / 30.0, -1.0), rtol=1e-6)
+    np.testing.assert_allclose(x[720:], np.asarray(d) / [50, 50, math.pi, 2.0, 1.0], rtol=1e-6)
+    p = init(jax.random.key(3), cfg)
+    want = np.tanh(x @ np.asarray(p["dense"]["w"]) + np.asarray(p["dense"]["b"]))
+    np.testing.assert_allclose(np.asarray(apply_j(cfg)(p, scan, d)), want, atol=1e-5)

@@ -1,0 +1,193 @@
+"""The network: parameter counts, Gaussian head, and replay == rollout (the PPO contract)."""
+
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import stats
+
+from qsne_jax.agent import policy, semantic
+from qsne_jax.config import Config, replace
+from qsne_jax.sim.degrade import NULL_RANGE_M
+
+E_IN = 12  # small synthetic embedding width keeps the test fast
+
+
+def lstm_block(n_in, h=128):
+    return 4 * h * (n_in + h + 1)
+
+
+HEADS = (128 * 64 + 64 + 64 * 64 + 64 + 64 * 2 + 2) + 2 + (128 * 64 + 64 + 64 * 64 + 64 + 64 + 1)
+DECODER = 128 * 256 + 256 + 256 * 720 + 720
+NONE_ENC = 725 * 64 + 64
+
+
+@pytest.mark.parametrize(
+    "variant,want",
+    [
+        ("ppo_lstm", NONE_ENC + lstm_block(64) + HEADS + DECODER),
+        ("pqc", 48 + lstm_block(6) + HEADS + DECODER),
+        ("llm", NONE_ENC + lstm_block(64 + 256) + (384 * 256 + 256) + HEADS + DECODER),
+        ("qsne", 48 + lstm_block(6 + 256) + (384 * 256 + 256) + HEADS + DECODER),
+    ],
+)
+def test_param_counts_per_variant(variant, want):
+    cfg = policy.variant_config(Config(), variant)
+    assert policy.param_count(cfg, 384)["total"] == want
+
+
+def test_variant_configs():
+    c = policy.variant_config(Config(), "qsne")
+    assert (c.agent.encoder, c.semantic.mode) == ("pqc", "async")
+    c = policy.variant_config(Config(), "ppo_lstm")
+    assert (c.agent.encoder, c.semantic.mode) == ("none", "off")
+
+
+def test_gaussian_log_prob_and_entropy():
+    mean = jnp.array([0.3, -0.1])
+    log_std = jnp.log(jnp.array([0.1, 0.05]))
+    a = jnp.array([0.45, 0.02])
+    want = stats.norm.logpdf(0.45, 0.3, 0.1) + stats.norm.logpdf(0.02, -0.1, 0.05)
+    np.testing.assert_allclose(float(policy.log_prob(mean, log_std, a)), want, rtol=1e-5)
+    want_h = stats.norm.entropy(0, 0.1) + stats.norm.entropy(0, 0.05)
+    np.testing.assert_allclose(float(policy.entropy(log_std)), want_h, rtol=1e-5)
+
+
+def random_obs(rng, t, b):
+    scan = rng.uniform(0.3, 30.0, (t, b, 720)).astype(np.float32)
+    scan[rng.uniform(size=scan.shape) < 0.5] = NULL_RANGE_M
+    dx, dy = rng.normal(0, 5, (2, t, b))
+    d = np.stack([dx, dy, np.arctan2(dy, dx), rng.uniform(0, 2, (t, b)), rng.uniform(-1, 1, (t, b))], -1)
+    return jnp.asarray(np.concatenate([scan, d.astype(np.float32)], -1))
+
+
+@functools.lru_cache(maxsize=None)
+def jit_rollout(cfg):
+    """The trainer's rollout pattern: lax.scan over steps of act_batch, one step at a time."""
+
+    @jax.jit
+    def go(params, tables, obs, resets, carry0, key):
+        def body(carry, xs):
+            o, r, k = xs
+            return policy.act_batch(params, tables, carry, o, r, k, cfg)
+
+        keys = jax.random.split(key, obs.shape[0])
+        return jax.lax.scan(body, carry0, (obs, resets, keys))
+
+    return go
+
+
+@functools.lru_cache(maxsize=None)
+def jit_replay(cfg):
+    """The learner's replay: network_unroll from the saved carry, log-prob of the stored action."""
+
+    @jax.jit
+    def go(params, tables, obs, sem_out, resets, carry0, actions):
+        net, carry_t = policy.network_unroll(params, tables, obs, sem_out, resets, carry0, cfg)
+        return net, carry_t, policy.log_prob(net.mean, net.log_std, actions)
+
+    return go
+
+
+SMALL = {"lstm_size": 16, "head_hidden": 8, "decoder_hidden": 16, "none_features": 8}
+# One small config shared by several tests (one compile of each function).
+SYNC_AGENT = {"encoder": "mlp", "init_action_mean": (0.5, 0.0), **SMALL}
+SYNC_CFG = replace(Config(), agent=SYNC_AGENT, semantic={"mode": "sync"})
+init_j = jax.jit(policy.init, static_argnums=(1, 2))
+
+
+@pytest.mark.parametrize(
+    "agent,sem_mode",
+    [
+        ({"encoder": "pqc", "policy_scan": "corrected"}, "async"),  # full QSNE, corrected-scan input
+        (SYNC_AGENT, "sync"),  # blocking LLM: held steps
+    ],
+)
+def test_replay_reproduces_rollout(agent, sem_mode):
+    cfg = replace(Config(), agent=agent, semantic={"mode": sem_mode})
+    t_len, b = 12, 3
+    rng = np.random.default_rng(0)
+    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=E_IN)
+    params = init_j(jax.random.key(0), cfg, E_IN)
+    obs = random_obs(rng, t_len, b)
+    resets = np.zeros((t_len, b), bool)
+    resets[0] = True
+    resets[5, 1] = True  # env 1 starts a new episode mid-rollout
+    resets = jnp.asarray(resets)
+    carry0 = policy.init_carry(cfg, (b,))
+    carry_t, out = jit_rollout(cfg)(params, tables, obs, resets, carry0, jax.random.key(1))
+
+    # the learner's replay from the saved carry and the stored obs / sem outputs / resets
+    net, net_t, lp = jit_replay(cfg)(params, tables, obs, out.sem, resets, carry0.net, out.action)
+    np.testing.assert_allclose(np.asarray(lp), np.asarray(out.log_prob), atol=1e-5)  # ratio == 1
+    np.testing.assert_allclose(np.asarray(net.value), np.asarray(out.value), atol=1e-5)
+    np.testing.assert_allclose(np.asarray(net.decoded_m), np.asarray(out.decoded_m), atol=1e-4)
+    for a, c in zip(jax.tree_util.tree_leaves(net_t), jax.tree_util.tree_leaves(carry_t.net)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(c), atol=1e-5)
+    dec = np.asarray(out.decoded_m)
+    assert dec.min() >= 0.0 and dec.max() <= 30.0
+
+    # the pre-step reset zeroes whatever carry comes in: a garbage carry0 gives the same outputs
+    junk = jax.tree_util.tree_map(lambda x: np.asarray(x) + 3.0, carry0.net)
+    net_j, _, _ = jit_replay(cfg)(params, tables, obs, out.sem, resets, junk, out.action)
+    np.testing.assert_allclose(np.asarray(net_j.mean), np.asarray(net.mean), atol=1e-6)
+
+    held = np.asarray(out.sem.held)
+    if sem_mode == "sync":
+        assert held.any() and not held.all()
+        # where held, the env gets the previous executed action and the LSTM does not advance
+        ex = np.asarray(out.action_exec)
+        for t in range(1, t_len):
+            for e in range(b):
+                if held[t, e] and not resets[t, e]:
+                    np.testing.assert_array_equal(ex[t, e], ex[t - 1, e])
+                if held[t, e] and resets[t, e]:
+                    np.testing.assert_array_equal(ex[t, e], 0.0)
+        # a held step leaves the carry as it was: replaying with held dropped changes h
+    else:
+        assert not held.any()
+        np.testing.assert_array_equal(np.asarray(out.action_exec), np.asarray(out.action))
+        # corrected-scan input: the carry holds the last decoded scan
+        np.testing.assert_allclose(np.asarray(carry_t.net.prev_scan_m), dec[-1], atol=1e-5)
+        assert np.all(np.asarray(carry_t.net.has_prev) == 1.0)
+        # the semantic embedding reached the network at least once, and gradients flow to the PQC
+        assert np.asarray(out.sem.emb_valid).any()
+
+        def loss(p):
+            o, _ = policy.network_unroll(p, tables, obs, out.sem, resets, carry0.net, cfg)
+            return jnp.mean(policy.log_prob(o.mean, o.log_std, out.action)) + jnp.mean(o.value)
+
+        g = jax.jit(jax.grad(loss))(params)
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(g))
+        assert float(jnp.max(jnp.abs(g["encoder"]["weights"]))) > 0
+        assert float(jnp.max(jnp.abs(g["sem_proj"]["w"]))) > 0
+
+
+def test_init_heads_and_zero_embedding():
+    params = init_j(jax.random.key(0), SYNC_CFG, E_IN)
+    np.testing.assert_allclose(np.exp(np.asarray(params["log_std"])), [0.1, 0.05], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(params["pi"]["l2"]["b"]), [0.5, 0.0])
+    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=E_IN)
+    emb = jax.jit(policy.semantic_embedding)
+    so = semantic.SemanticOut(*(jnp.asarray(x) for x in (2, False, False, False, False, False)))
+    np.testing.assert_array_equal(np.asarray(emb(params, tables, so)), 0.0)  # cold start: exactly 0
+    e = np.asarray(emb(params, tables, so._replace(emb_valid=jnp.asarray(True))))
+    assert e.shape == (256,) and np.any(e != 0)
+
+
+def test_deterministic_act_uses_the_mean():
+    cfg = SYNC_CFG
+    params = init_j(jax.random.key(0), cfg, E_IN)
+    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=E_IN)
+    obs = random_obs(np.random.default_rng(1), 1, 2)[0]
+    carry = policy.init_carry(cfg, (2,))
+    act = policy.jit_act_batch(cfg, True)
+    _, out = act(params, tables, carry, obs, jnp.ones(2, bool), jax.random.key(0))
+    _, out2 = act(params, tables, carry, obs, jnp.ones(2, bool), jax.random.key(1))
+    np.testing.assert_array_equal(np.asarray(out.action), np.asarray(out2.action))  # no sampling
+    # the log-density peaks at the mean: -sum(log std) - log(2 pi) only there
+    want = -np.sum(np.asarray(params["log_std"])) - math.log(2 * math.pi)
+    np.testing.assert_allclose(np.asarray(out.log_prob), want, rtol=1e-6)
