@@ -73,6 +73,9 @@ def sector_rays(ranges_m: jnp.ndarray) -> jnp.ndarray:
     return ranges_m[..., SECTOR_RAYS]
 
 
+MAX_TRIM = RAYS_PER_SECTOR // TRIM_FRACTION_DENOM  # 6: at most 6 rays dropped at each end
+
+
 def trimmed_sector_means(ranges_m: jnp.ndarray, range_max_m: float) -> jnp.ndarray:
     """Trimmed mean range per sector over valid rays.
 
@@ -81,16 +84,27 @@ def trimmed_sector_means(ranges_m: jnp.ndarray, range_max_m: float) -> jnp.ndarr
       range_max_m: value reported for a sector with no valid ray.
     Returns:
       (..., 12) metres. Drops floor(0.1 n_valid) lowest and highest valid rays of each sector.
+
+    No sort: at most 6 rays go at each end, so the sum of the n_trim smallest (largest) valid
+    rays is taken by 6 rounds of "take the minimum, knock out its first occurrence", for both
+    ends at once. XLA's CPU sort of 12 x 60 made this the costliest part of the agent step
+    (1.2 ms at batch 16, vs ~0.2 ms this way).
     """
     r = sector_rays(ranges_m)  # (..., 12, 60)
     valid = r >= 0.0
     n_valid = jnp.sum(valid, axis=-1).astype(jnp.int32)  # (..., 12)
     n_trim = n_valid // TRIM_FRACTION_DENOM
-    # Invalid rays sort to the end; the valid ones occupy sorted positions [0, n_valid).
-    s = jnp.sort(jnp.where(valid, r, jnp.inf), axis=-1)
-    j = jnp.arange(RAYS_PER_SECTOR, dtype=jnp.int32)
-    keep = (j >= n_trim[..., None]) & (j < (n_valid - n_trim)[..., None])
-    total = jnp.sum(jnp.where(keep, s, 0.0), axis=-1)
+    total = jnp.sum(jnp.where(valid, r, 0.0), axis=-1)
+    # ends[0] holds r, ends[1] holds -r; invalid rays are +inf in both so never picked.
+    ends = jnp.stack([jnp.where(valid, r, jnp.inf), jnp.where(valid, -r, jnp.inf)])
+    iota = jnp.arange(RAYS_PER_SECTOR, dtype=jnp.int32)
+    for j in range(MAX_TRIM):
+        m = jnp.min(ends, axis=-1, keepdims=True)  # (2, ..., 12, 1)
+        first = jnp.min(jnp.where(ends == m, iota, RAYS_PER_SECTOR), axis=-1, keepdims=True)
+        drop = (j < n_trim)  # (..., 12)
+        # m[0] is the smallest left, -m[1] the largest left: subtract both from the total
+        total = total - jnp.where(drop, m[0, ..., 0] - m[1, ..., 0], 0.0)
+        ends = jnp.where(iota == first, jnp.inf, ends)
     n_keep = n_valid - 2 * n_trim
     return jnp.where(n_keep > 0, total / jnp.maximum(n_keep, 1), range_max_m)
 

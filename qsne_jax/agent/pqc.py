@@ -11,11 +11,13 @@ Wire ordering: PennyLane's. Wire 0 is the most significant bit of the basis inde
 PennyLane circuit (tests/agent/test_pqc.py) check this.
 
 How it is computed, and why: RX encoding of |0> is a product state, so the encoded state is a
-Kronecker product of n two-vectors (no per-sample gates). Every variational layer is shared by
-the whole batch, so its 2^n x 2^n unitary (kron of the 2x2 rotations, rows permuted by the CNOT
-chain) is built once from the weights and the L layers are multiplied into one circuit unitary;
-a batch of states then costs one (B, 2^n) x (2^n, 2^n) matmul. (Measured here: one shared
-unitary per layer applied as a matmul beat per-gate tensordot 1.7 ms vs 6 ms at batch 1024.)
+Kronecker product of n two-vectors (no per-sample gates). The variational layers are shared by
+the whole batch. For a large batch (``expectations_batch``, B >= 32) each layer's 2^n x 2^n
+unitary (kron of the 2x2 rotations, rows permuted by the CNOT chain) is built once and the L
+layers multiplied into one circuit unitary, so the batch costs one (B, 2^n) x (2^n, 2^n) matmul
+(1.6 ms at batch 1024 vs 4.7 ms gate by gate). For one circuit or a small batch, building the
+unitary is the whole cost, and gates applied to the state are ~4x cheaper (0.09 vs 0.4 ms at
+batch 1); ``expectations`` (one circuit, vmapped by the agent) takes that path.
 
 Inputs to wires (``wire_inputs``): the aggregate has six channels
 u = [front, right, rear, left, rho, beta].
@@ -137,17 +139,51 @@ def encode(theta: jnp.ndarray) -> jnp.ndarray:
     return state
 
 
-def expectations_batch(theta: jnp.ndarray, weights: jnp.ndarray, entangle: bool = True) -> jnp.ndarray:
+# Measured here (6 qubits, 4 layers, jit, 2-core CPU): the shared-unitary path costs ~0.4 ms
+# whatever the batch (building the 64 x 64 layer unitaries dominates) and 1.6 ms at 1024; the
+# gate-by-gate path 0.09 ms at batch 1, 0.2 ms at 16, 0.5 ms at 64, 4.7 ms at 1024.
+UNITARY_MIN_BATCH = 32
+
+
+def _apply_statewise(psi: jnp.ndarray, weights: jnp.ndarray, entangle: bool) -> jnp.ndarray:
+    """Apply the variational layers gate by gate: psi (B, 2^n) -> (B, 2^n)."""
+    n_layers, n, _ = weights.shape
+    b = psi.shape[0]
+    rot = _ry(weights[..., 1]) @ _rx(weights[..., 0])  # (L, n, 2, 2)
+    perm = cnot_chain_perm(n)
+    for l in range(n_layers):
+        s = psi.reshape((b,) + (2,) * n)
+        for q in range(n):
+            s = jnp.moveaxis(jnp.tensordot(rot[l, q], s, axes=([1], [q + 1])), 0, q + 1)
+        psi = s.reshape(b, -1)
+        if entangle:
+            psi = psi[:, perm]
+    return psi
+
+
+def expectations_batch(
+    theta: jnp.ndarray, weights: jnp.ndarray, entangle: bool = True, method: str = "auto"
+) -> jnp.ndarray:
     """<Z_q> for a batch sharing one set of weights.
 
     Args:
       theta: (B, n) encoding angles in rad.
       weights: (L, n, 2) rad.
+      method: "unitary" (one shared 2^n x 2^n circuit unitary, one matmul for the batch),
+        "statewise" (gates applied to each state), or "auto": unitary from
+        ``UNITARY_MIN_BATCH`` circuits up (B is static, so this is a trace-time choice).
     Returns:
       (B, n) float32 in [-1, 1].
     """
-    u = circuit_unitary(weights, entangle)
-    psi = encode(theta) @ u.T  # (B, 2^n): row-vector form of psi' = U psi
+    if method == "auto":
+        method = "unitary" if theta.shape[0] >= UNITARY_MIN_BATCH else "statewise"
+    psi0 = encode(theta)
+    if method == "unitary":
+        psi = psi0 @ circuit_unitary(weights, entangle).T  # row-vector form of psi' = U psi
+    elif method == "statewise":
+        psi = _apply_statewise(psi0, weights, entangle)
+    else:
+        raise ValueError(f"method must be auto, unitary or statewise, got {method!r}")
     probs = jnp.real(psi) ** 2 + jnp.imag(psi) ** 2
     return probs @ z_signs(theta.shape[-1])
 
@@ -155,10 +191,11 @@ def expectations_batch(theta: jnp.ndarray, weights: jnp.ndarray, entangle: bool 
 def expectations(theta: jnp.ndarray, weights: jnp.ndarray, entangle: bool = True) -> jnp.ndarray:
     """<Z_q> of one circuit: theta (n,), weights (L, n, 2) -> (n,) float32.
 
-    vmap over theta with weights unbatched (``jax.vmap(expectations, (0, None))``) builds the
-    unitary once and batches only the matmul. Differentiable by autodiff in both arguments.
+    Gate by gate on the 2^n state (the cheap path for one circuit and, under ``jax.vmap``, for
+    the small per-step batches of acting and of sequence replay). For one large batch sharing
+    the weights call ``expectations_batch``. Differentiable by autodiff in both arguments.
     """
-    return expectations_batch(theta[None, :], weights, entangle)[0]
+    return expectations_batch(theta[None, :], weights, entangle, method="statewise")[0]
 
 
 def parameter_shift_grad(theta: jnp.ndarray, weights: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:

@@ -113,13 +113,15 @@ def key_to_summary(key, range_max_m: float = 30.0):
 
 
 def nearest_prototype(key: jnp.ndarray, prototypes: jnp.ndarray) -> jnp.ndarray:
-    """Index of the prototype nearest (Euclidean) to key. key (..., D), prototypes (K, D) -> (...) int32."""
-    d2 = (
-        jnp.sum(key**2, axis=-1, keepdims=True)
-        - 2.0 * key @ prototypes.T
-        + jnp.sum(prototypes**2, axis=-1)
-    )
-    return jnp.argmin(d2, axis=-1).astype(jnp.int32)
+    """Index of the prototype nearest (Euclidean) to key; ties go to the lowest index.
+
+    key (..., D), prototypes (K, D) -> (...) int32. (min, then the first index attaining it:
+    two plain reductions, ~2x faster on CPU than argmin's variadic reduce.)
+    """
+    k = prototypes.shape[0]
+    d2 = jnp.sum(prototypes**2, axis=-1) - 2.0 * key @ prototypes.T  # + |key|^2, same for all
+    m = jnp.min(d2, axis=-1, keepdims=True)
+    return jnp.min(jnp.where(d2 == m, jnp.arange(k, dtype=jnp.int32), k), axis=-1).astype(jnp.int32)
 
 
 class SemanticTables(NamedTuple):

@@ -14,6 +14,7 @@ from qsne_jax.agent import pqc
 
 expectations = jax.jit(pqc.expectations, static_argnums=2)
 batch = jax.jit(pqc.expectations_batch)
+batch_m = jax.jit(lambda t, w, m: pqc.expectations_batch(t, w, True, m), static_argnums=2)
 
 
 def golden_weights():
@@ -95,7 +96,12 @@ def test_matches_gate_by_gate_numpy_simulator(n, L):
     theta = rng.uniform(0, np.pi, n)
     w = rng.normal(0, 1.0, (L, n, 2))
     got = expectations(jnp.asarray(theta, jnp.float32), jnp.asarray(w, jnp.float32), True)
-    np.testing.assert_allclose(np.asarray(got), np_circuit(theta, w), atol=2e-5)
+    want = np_circuit(theta, w)
+    np.testing.assert_allclose(np.asarray(got), want, atol=2e-5)
+    # both batch paths (shared circuit unitary / gate by gate) give the same numbers
+    for method in ("unitary", "statewise"):
+        b = batch_m(jnp.asarray(theta[None], jnp.float32), jnp.asarray(w, jnp.float32), method)
+        np.testing.assert_allclose(np.asarray(b[0]), want, atol=2e-5)
 
 
 def test_cnot_chain_permutation_equals_cnot_matrices():
@@ -160,7 +166,7 @@ def test_vmap_and_batch_agree_with_single_calls():
     theta = jnp.asarray(rng.uniform(0, np.pi, (5, 6)), jnp.float32)
     w = jnp.asarray(rng.normal(0, 0.3, (4, 6, 2)), jnp.float32)
     vm = jax.jit(jax.vmap(pqc.expectations, (0, None)))(theta, w)
-    b = batch(theta, w)
+    b = batch_m(theta, w, "unitary")
     one = expectations(theta[3], w, True)
     np.testing.assert_allclose(np.asarray(vm), np.asarray(b), atol=1e-6)
     np.testing.assert_allclose(np.asarray(b[3]), np.asarray(one), atol=1e-6)
