@@ -20,7 +20,8 @@ surviving rays get N(0, 2 m) noise) a sector's variance is ~p_noise * sigma^2 = 
 own, so the variance rule fires on nearly every step (``measure_trigger_rate``).
 
 Situation key (KEY_DIM = 38,): [mean_m / r_max (12), sqrt(var_m2) / r_max (12), null_frac (12),
-cos(beta), sin(beta)], beta the goal bearing (rad, d_t[2]). Every block is O(1) so Euclidean
+cos(beta), sin(beta)], beta the goal bearing (rad, d_t[2]; in the world-frame odometry variant
+d_t[2] is the yaw, the only angle there is). Every block is O(1) so Euclidean
 distance weighs them alike; the key is invertible (``key_to_summary``) so a cache builder can
 write the prompt of a prototype from the key alone.
 
