@@ -299,9 +299,10 @@ def act_batch(
       out.log_prob, out.value; the env executes out.action_exec (and clips it).
     """
     batch = obs.shape[0]
-    k_sem, k_act = jax.random.split(key)
+    keys = jax.random.split(key, batch + 1)  # one split: each threefry call costs ~15 us here
+    k_act = keys[0]
     sem, sem_out = jax.vmap(semantic_step, (0, 0, 0, 0, None, None))(
-        carry.sem, obs, reset, jax.random.split(k_sem, batch), tables, cfg
+        carry.sem, obs, reset, keys[1:], tables, cfg
     )
     net_out, net = network_step_batch(params, tables, obs, sem_out, reset, carry.net, cfg)
     if deterministic:
