@@ -36,8 +36,9 @@ from qsne_jax.config import Config, replace
 OUT = Path(__file__).resolve().parent / "results" / "bench_agent.json"
 
 
-def timeit(fn, repeats: int, warmup: int = 20) -> tuple[float, float]:
-    """(median, p90) wall time of fn() in ms."""
+def timeit(fn, repeats: int, warmup: int = 20) -> tuple[float, float, float]:
+    """(median, p10, p90) wall time of fn() in ms. On a shared 2-core machine the median moves
+    with other load; p10 is close to the uncontended cost."""
     for _ in range(warmup):
         fn()
     t = []
@@ -46,7 +47,7 @@ def timeit(fn, repeats: int, warmup: int = 20) -> tuple[float, float]:
         fn()
         t.append((time.perf_counter() - t0) * 1e3)
     t.sort()
-    return statistics.median(t), t[int(0.9 * (len(t) - 1))]
+    return statistics.median(t), t[int(0.1 * (len(t) - 1))], t[int(0.9 * (len(t) - 1))]
 
 
 def room_scan() -> np.ndarray:
@@ -94,9 +95,9 @@ def bench_components(cfg: Config, tables, repeats: int) -> list[dict]:
     rows = []
     for name, f, args in comps:
         jax.block_until_ready(f(*args))
-        med, p90 = timeit(lambda: jax.block_until_ready(f(*args)), repeats)
-        rows.append({"component": name, "median_ms": med, "p90_ms": p90})
-        print(f"  {name:<46}{med:>10.4f}{p90:>10.4f}", flush=True)
+        med, p10, p90 = timeit(lambda: jax.block_until_ready(f(*args)), repeats)
+        rows.append({"component": name, "median_ms": med, "p10_ms": p10, "p90_ms": p90})
+        print(f"  {name:<46}{med:>10.4f}{p10:>10.4f}{p90:>10.4f}", flush=True)
     return rows
 
 
@@ -115,11 +116,11 @@ def bench_variants(cfg: Config, tables, repeats: int, batches=(1, 16)) -> list[d
             act = policy.jit_act_batch(c)
             args = (params, tables, carry, obs, jnp.zeros((b,), bool), jax.random.key(2))
             jax.block_until_ready(act(*args))
-            med, p90 = timeit(lambda: jax.block_until_ready(act(*args)), repeats)
-            row[f"act_b{b}_median_ms"], row[f"act_b{b}_p90_ms"] = med, p90
+            med, p10, p90 = timeit(lambda: jax.block_until_ready(act(*args)), repeats)
+            row[f"act_b{b}_median_ms"], row[f"act_b{b}_p10_ms"], row[f"act_b{b}_p90_ms"] = med, p10, p90
         rows.append(row)
         print(f"  {name:<10}{c.agent.encoder:<9}{c.semantic.mode:<8}{counts['total']:>10,d}"
-              + "".join(f"{row[f'act_b{b}_median_ms']:>12.4f}" for b in batches), flush=True)
+              + "".join(f"{row[f'act_b{b}_median_ms']:>10.4f}{row[f'act_b{b}_p10_ms']:>9.4f}" for b in batches), flush=True)
     return rows
 
 
@@ -147,9 +148,9 @@ def main() -> None:
     cfg = Config()  # full QSNE (pqc encoder, async semantic), paper degradation
     tables = semantic.synthetic_tables(0, args.prototypes, args.embed_in)
 
-    print(f"batch-1 latency per component, full QSNE (ms)        {'median':>10}{'p90':>10}")
+    print(f"batch-1 latency per component, full QSNE (ms)        {'median':>10}{'p10':>10}{'p90':>10}")
     comps = bench_components(cfg, tables, args.repeats)
-    print(f"\nvariants: parameters and act latency (ms)    {'params':>10}{'b=1':>12}{'b=16':>12}")
+    print(f"\nvariants: parameters, act latency (ms)       {'params':>10}{'b=1 med':>10}{'p10':>9}{'b=16 med':>10}{'p10':>9}")
     variants = bench_variants(cfg, tables, max(50, args.repeats // 2))
     print(f"\nsemantic trigger rate (room scan)  {'gate':>10}{'variance':>10}{'queries/s':>12}{'e valid':>10}{'held':>10}")
     trig = trigger_rates(cfg)
@@ -160,11 +161,12 @@ def main() -> None:
     result = {
         "what": "batch-1 agent step latency per component, act latency and parameters per variant, trigger rates",
         "command": f"python experiments/bench_agent.py --repeats {args.repeats} --prototypes {args.prototypes} --embed-in {args.embed_in}",
-        "timing": "median / p90 ms of `repeats` calls after warm-up; each component jitted alone (includes one dispatch)",
+        "timing": "median / p10 / p90 ms of `repeats` calls after warm-up; each component jitted alone (includes one dispatch); the machine is shared, see load_average",
         "paper_table1_ms": {"ppo_lstm_policy_value": 8.2, "decoder": 4.1, "pqc": 7.1, "total_on_board": 19.4},
         "target_ms_per_step": 0.5,
         "semantic_cache": {"prototypes": args.prototypes, "embed_in_dim": args.embed_in, "synthetic": True},
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "jax": jax.__version__,
+                    "load_average_1_5_15min": os.getloadavg(),
                     "jax_backend": jax.default_backend()},
         "components": comps,
         "dispatch_floor_ms": floor,
@@ -175,7 +177,7 @@ def main() -> None:
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"\nfull act {comps[-1]['median_ms']:.3f} ms (target 0.5 ms); largest component: "
+    print(f"\nfull act {comps[-1]['median_ms']:.3f} ms median, {comps[-1]['p10_ms']:.3f} ms p10 (target 0.5 ms); largest component: "
           f"{dominant['component']} {dominant['median_ms']:.3f} ms (dispatch floor {floor:.3f} ms)")
     print(f"wrote {args.out}")
 

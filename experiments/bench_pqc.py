@@ -6,7 +6,7 @@ Writes experiments/results/bench_pqc.json and prints a table. Rows: implementati
 (forward: <Z> of every circuit; gradient: d(sum <Z>)/d(theta, weights) by reverse-mode autodiff,
 or the full Jacobian by the parameter-shift rule), JAX path (statewise: gates applied to each
 state; unitary: one shared circuit unitary and one matmul for the batch; the agent picks
-statewise for single circuits and small batches, ``expectations_batch`` unitary from 32 up), batch (circuits per call), median ms per call over ``repeats``
+statewise for single circuits and small batches, ``expectations_batch`` unitary from 256 up), batch (circuits per call), median ms per call over ``repeats``
 timed calls after warm-up, and microseconds per circuit. The paper reports 7.1 ms per PQC call
 (PennyLane, batch 1, i7-12700H). PennyLane is the optional ``bench`` extra
 (``pip install -e '.[bench]'``); without it those rows are reported as unavailable.
@@ -157,6 +157,7 @@ def main() -> None:
         "timing": "median ms over `repeats` calls after warm-up (JAX: jitted, compile excluded, block_until_ready)",
         "paper_ms_per_call": 7.1,
         "machine": {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
+                    "load_average_1_5_15min": os.getloadavg(),
                     "jax": jax.__version__, "jax_backend": jax.default_backend()},
         "pennylane": pl_info,
         "rows": rows + pl_rows,

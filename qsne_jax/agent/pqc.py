@@ -12,12 +12,15 @@ PennyLane circuit (tests/agent/test_pqc.py) check this.
 
 How it is computed, and why: RX encoding of |0> is a product state, so the encoded state is a
 Kronecker product of n two-vectors (no per-sample gates). The variational layers are shared by
-the whole batch. For a large batch (``expectations_batch``, B >= 32) each layer's 2^n x 2^n
-unitary (kron of the 2x2 rotations, rows permuted by the CNOT chain) is built once and the L
-layers multiplied into one circuit unitary, so the batch costs one (B, 2^n) x (2^n, 2^n) matmul
-(1.6 ms at batch 1024 vs 4.7 ms gate by gate). For one circuit or a small batch, building the
-unitary is the whole cost, and gates applied to the state are ~4x cheaper (0.09 vs 0.4 ms at
-batch 1); ``expectations`` (one circuit, vmapped by the agent) takes that path.
+the whole batch. Two paths, same numbers:
+  statewise  each layer's rotations kron(A, C) (A: first n/2 wires, C: the rest) act on the
+             state reshaped to a 2^(n/2) x 2^(n/2) matrix as A Psi C^T, then the CNOT chain is a
+             fixed permutation of amplitudes. Cheapest for one circuit and small batches
+             (~0.05 ms for one 6-qubit, 4-layer circuit here); ``expectations`` uses it.
+  unitary    the layers' 2^n x 2^n unitaries are built once and multiplied into one circuit
+             unitary; a batch then costs one (B, 2^n) x (2^n, 2^n) matmul (1.5-1.8 ms at batch
+             1024 vs ~3.5 ms statewise). ``expectations_batch`` uses it from
+             ``UNITARY_MIN_BATCH`` circuits up.
 
 Inputs to wires (``wire_inputs``): the aggregate has six channels
 u = [front, right, rear, left, rho, beta].
@@ -139,23 +142,30 @@ def encode(theta: jnp.ndarray) -> jnp.ndarray:
     return state
 
 
-# Measured here (6 qubits, 4 layers, jit, 2-core CPU): the shared-unitary path costs ~0.4 ms
-# whatever the batch (building the 64 x 64 layer unitaries dominates) and 1.6 ms at 1024; the
-# gate-by-gate path 0.09 ms at batch 1, 0.2 ms at 16, 0.5 ms at 64, 4.7 ms at 1024.
-UNITARY_MIN_BATCH = 32
+# Measured crossover (6 qubits, 4 layers, 2-core CPU, p10 of 300 calls): statewise 0.57 vs
+# unitary 0.73 ms forward at batch 256, but 1.95 vs 1.64 ms for the gradient; unitary wins both
+# from 512 (1.2 vs 1.7 ms forward).
+UNITARY_MIN_BATCH = 256
 
 
 def _apply_statewise(psi: jnp.ndarray, weights: jnp.ndarray, entangle: bool) -> jnp.ndarray:
-    """Apply the variational layers gate by gate: psi (B, 2^n) -> (B, 2^n)."""
+    """Apply the variational layers to each state: psi (B, 2^n) -> (B, 2^n).
+
+    A layer's rotations are kron(A, C), A the kron of the first h = n // 2 wires' 2x2 gates and
+    C of the rest; on the state reshaped to a (2^h, 2^(n-h)) matrix Psi it acts as A Psi C^T.
+    Two small matmuls per layer instead of n per-wire contractions: 2-3x faster here (fewer
+    kernels, no transposes), and no 2^n x 2^n matrix is ever built.
+    """
     n_layers, n, _ = weights.shape
+    h = n // 2
     b = psi.shape[0]
-    rot = _ry(weights[..., 1]) @ _rx(weights[..., 0])  # (L, n, 2, 2)
+    rot = _ry(weights[..., 1]) @ _rx(weights[..., 0])  # (L, n, 2, 2): RX first, then RY
+    a = _kron_all(rot[:, :h])  # (L, 2^h, 2^h)
+    c = _kron_all(rot[:, h:])  # (L, 2^(n-h), 2^(n-h))
     perm = cnot_chain_perm(n)
     for l in range(n_layers):
-        s = psi.reshape((b,) + (2,) * n)
-        for q in range(n):
-            s = jnp.moveaxis(jnp.tensordot(rot[l, q], s, axes=([1], [q + 1])), 0, q + 1)
-        psi = s.reshape(b, -1)
+        m = jnp.einsum("ij,bjk,lk->bil", a[l], psi.reshape(b, 2**h, 2 ** (n - h)), c[l])
+        psi = m.reshape(b, -1)
         if entangle:
             psi = psi[:, perm]
     return psi
@@ -170,7 +180,7 @@ def expectations_batch(
       theta: (B, n) encoding angles in rad.
       weights: (L, n, 2) rad.
       method: "unitary" (one shared 2^n x 2^n circuit unitary, one matmul for the batch),
-        "statewise" (gates applied to each state), or "auto": unitary from
+        "statewise" (layers applied to each state), or "auto": unitary from
         ``UNITARY_MIN_BATCH`` circuits up (B is static, so this is a trace-time choice).
     Returns:
       (B, n) float32 in [-1, 1].
@@ -191,8 +201,8 @@ def expectations_batch(
 def expectations(theta: jnp.ndarray, weights: jnp.ndarray, entangle: bool = True) -> jnp.ndarray:
     """<Z_q> of one circuit: theta (n,), weights (L, n, 2) -> (n,) float32.
 
-    Gate by gate on the 2^n state (the cheap path for one circuit and, under ``jax.vmap``, for
-    the small per-step batches of acting and of sequence replay). For one large batch sharing
+    The statewise path (the cheap one for one circuit and, under ``jax.vmap``, for the small
+    per-step batches of acting and of sequence replay). For one large batch sharing
     the weights call ``expectations_batch``. Differentiable by autodiff in both arguments.
     """
     return expectations_batch(theta[None, :], weights, entangle, method="statewise")[0]
