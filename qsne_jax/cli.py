@@ -58,7 +58,6 @@ def _cmd_render_world(args: argparse.Namespace) -> int:
 
 def _cmd_bench_env(args: argparse.Namespace) -> int:
     enable_compilation_cache()
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
     from qsne_jax.env.bench import run_bench
 
     run_bench(
@@ -126,9 +125,62 @@ def _add_backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
 
 
+# --- training and evaluation ----------------------------------------------------------------
+
+CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
+DEFAULT_TRAIN_CONFIG = CONFIG_DIR / "cpu_default.toml"
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    enable_compilation_cache()
+    import time
+
+    from qsne_jax.train.loop import load_run, parse_seeds, train
+
+    if args.resume:
+        cfg, seeds = load_run(args.resume)
+        train(cfg, seeds, args.resume, resume=True)
+        return 0
+    if args.config is None:
+        if not DEFAULT_TRAIN_CONFIG.is_file():
+            print(f"qsne: default config {DEFAULT_TRAIN_CONFIG} not found; pass --config", file=sys.stderr)
+            return 2
+        args.config = str(DEFAULT_TRAIN_CONFIG)
+    cfg = _load_cfg(args)
+    seeds = parse_seeds(args.seeds)
+    out = args.out or str(Path(cfg.log.out_dir) / f"{Path(args.config).stem}-{time.strftime('%Y%m%d-%H%M%S')}")
+    print(f"training {Path(args.config).name} on {cfg.world.name}, seeds {seeds}, "
+          f"{cfg.ppo.total_steps} env steps per seed -> {out}", flush=True)
+    train(cfg, seeds, out)
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    enable_compilation_cache()
+    from qsne_jax.evaluate.run import evaluate_run, format_summary
+
+    result = evaluate_run(args.run_dir, world=args.world, trials=args.trials, out=args.out)
+    print(format_summary(result))
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="qsne", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("train", help="train a QSNE variant (default: full QSNE on office, CPU config)")
+    _add_config_args(p)
+    p.add_argument("--seeds", default="0", help="e.g. 0-4: all seeds train in one vmapped program")
+    p.add_argument("--out", default=None, help="run folder (default runs/<config>-<time>)")
+    p.add_argument("--resume", metavar="RUN_DIR", default=None, help="continue a run from its latest checkpoint")
+    p.set_defaults(func=_cmd_train)
+
+    p = sub.add_parser("eval", help="evaluate a run: success, path length, time to goal, collisions")
+    p.add_argument("run_dir")
+    p.add_argument("--world", default=None, help="default: the training world")
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--out", default=None, help="folder for eval_<world>.json/.mcap (default: the run)")
+    p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("worlds", help="list the named worlds")
     p.add_argument("--seed", type=int, default=0)
@@ -194,10 +246,15 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     from qsne_jax.config import ConfigError
 
+    from qsne_jax.train.checkpoint import CheckpointError
+
     try:
         return int(args.func(args) or 0)
     except ConfigError as e:
         print(f"qsne: config error: {e}", file=sys.stderr)
+        return 2
+    except (CheckpointError, FileNotFoundError) as e:
+        print(f"qsne: {e}", file=sys.stderr)
         return 2
 
 

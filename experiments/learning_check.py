@@ -1,0 +1,105 @@
+"""Does it learn? Full QSNE and PPO-LSTM trained on office under the standard degradation
+(p_drop 0.5, N(0, 2 m) on half the rest), then 10 fixed evaluation trials each, beside a
+uniform random policy on the same trials.
+
+    python experiments/learning_check.py [--steps 100000] [--seeds 0]
+
+Writes experiments/results/learning_check.json (curves, success rates, budget, machine) and
+experiments/results/learning_check.png. Runs go to runs/learning_check/<variant>.
+"""
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qsne_jax.cli import enable_compilation_cache
+from qsne_jax.config import load_config
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.evaluate.run import evaluate_run
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.train.loop import train
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "experiments" / "results"
+
+
+def random_policy_success(cfg, trials: int) -> dict:
+    """The same fixed trials as ``evaluate`` with uniform random commands."""
+    env = NavEnv(cfg)
+    keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(trials)])
+    lo = jnp.array([0.0, -cfg.sim.max_w_radps])
+    hi = jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
+
+    @jax.jit
+    def run():
+        s = jax.vmap(env.reset)(keys)
+
+        def step(c, k):
+            s, active, succ, coll = c
+            a = jax.random.uniform(k, (trials, 2), minval=lo, maxval=hi)
+            n = jax.vmap(env.step)(s, a)
+            succ = succ | (active & n.info["success"])
+            coll = coll | (active & n.info["collision"])
+            return (n, active & ~(n.done > 0), succ, coll), None
+
+        z = jnp.zeros(trials, bool)
+        (s, _, succ, coll), _ = jax.lax.scan(step, (s, ~z, z, z), jax.random.split(jax.random.PRNGKey(0), cfg.env.horizon))
+        return succ, coll
+
+    succ, coll = map(np.asarray, run())
+    return dict(success_rate=float(succ.mean()), collision_rate=float(coll.mean()), trials=trials)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--seeds", default="0")
+    ap.add_argument("--trials", type=int, default=10)
+    ap.add_argument("--epochs", type=int, default=4)
+    args = ap.parse_args()
+    enable_compilation_cache()
+    from qsne_jax.train.loop import parse_seeds
+
+    seeds = parse_seeds(args.seeds)
+    out = {"machine": dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__),
+           "budget": dict(env_steps_per_seed=args.steps, seeds=seeds, trials=args.trials, epochs=args.epochs,
+                          world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)"),
+           "variants": {}}
+    for variant in ("qsne", "ppo_lstm"):
+        cfg = load_config(ROOT / "configs" / f"{variant}.toml",
+                          [f"ppo.total_steps={args.steps}", f"ppo.epochs={args.epochs}", "log.updates_per_chunk=5",
+                           "log.checkpoint_every_updates=10"])
+        run_dir = ROOT / "runs" / "learning_check" / variant
+        t0 = time.perf_counter()
+        train(cfg, seeds, run_dir)
+        train_s = time.perf_counter() - t0
+        ev = evaluate_run(run_dir, trials=args.trials)
+        curves = McapLogReader(run_dir / "train.mcap").train_metrics()
+        out["variants"][variant] = dict(
+            train_wall_s=train_s,
+            eval=ev["summary"],
+            curves={topic: {k: [None if not np.isfinite(x) else float(x) for x in v]
+                            for k, v in m.items() if k in ("step", "episodic_return", "success_rate", "steps_to_goal")}
+                    for topic, m in curves.items()},
+        )
+        print(variant, json.dumps(ev["summary"]["success_rate"]), flush=True)
+    out["random_policy"] = random_policy_success(load_config(ROOT / "configs" / "qsne.toml"), args.trials)
+    print("random", out["random_policy"], flush=True)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "learning_check.json").write_text(json.dumps(out, indent=2))
+    from qsne_jax.logs.plot import plot_training_curves
+
+    plot_training_curves(ROOT / "runs" / "learning_check" / "qsne" / "train.mcap", RESULTS / "learning_check_qsne.png")
+    plot_training_curves(ROOT / "runs" / "learning_check" / "ppo_lstm" / "train.mcap", RESULTS / "learning_check_ppo_lstm.png")
+
+
+if __name__ == "__main__":
+    main()

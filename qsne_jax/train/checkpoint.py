@@ -1,0 +1,107 @@
+"""Checkpoints: a pytree as one ``.npz`` of its leaves plus a JSON manifest. No pickle.
+
+Layout of ``ckpt_<update>.npz``:
+  ``__manifest__``  0-d unicode: JSON {"format": 1, "meta": {...}, "leaves": [{"path", "shape",
+                    "dtype"}, ...]} in ``jax.tree_util`` flattening order
+  ``leaf_00000``... one array per leaf
+
+Loading needs a template of the same structure (``jax.eval_shape`` of the init function is
+enough): every leaf is checked for presence, shape and dtype, and a mismatch names the leaf.
+Writes go to a temporary file renamed into place, so a crash never leaves a torn checkpoint
+under the final name.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+FORMAT = 1
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def _leaves(tree: Any) -> tuple[list[str], list[Any], Any]:
+    flat, treedef = jax.tree_util.tree_flatten_with_path(tree)
+    return [jax.tree_util.keystr(p) for p, _ in flat], [x for _, x in flat], treedef
+
+
+def save(path: str | Path, tree: Any, meta: dict | None = None) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    names, leaves, _ = _leaves(tree)
+    arrays = {f"leaf_{i:05d}": np.asarray(x) for i, x in enumerate(leaves)}
+    manifest = dict(
+        format=FORMAT,
+        meta=meta or {},
+        leaves=[dict(path=n, shape=list(a.shape), dtype=str(a.dtype)) for n, a in zip(names, arrays.values())],
+    )
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp.npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, __manifest__=np.array(json.dumps(manifest)), **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+    return path
+
+
+def read_meta(path: str | Path) -> dict:
+    return _open(Path(path))[1]["meta"]
+
+
+def _open(path: Path):
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        npz = np.load(path, allow_pickle=False)
+        manifest = json.loads(str(npz["__manifest__"]))
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as e:
+        raise CheckpointError(f"{path}: not a readable checkpoint (truncated or corrupt?): {e}") from e
+    if manifest.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: checkpoint format {manifest.get('format')!r}, expected {FORMAT}")
+    return npz, manifest
+
+
+def load(path: str | Path, template: Any) -> tuple[Any, dict]:
+    """Load into the structure of ``template`` (arrays or ``ShapeDtypeStruct``s)."""
+    path = Path(path)
+    npz, manifest = _open(path)
+    names, leaves, treedef = _leaves(template)
+    stored = manifest["leaves"]
+    if len(stored) != len(names):
+        raise CheckpointError(
+            f"{path}: holds {len(stored)} arrays but this config's state has {len(names)}: "
+            "it was written by a different config or code version"
+        )
+    out = []
+    for i, (name, want, got) in enumerate(zip(names, leaves, stored)):
+        if got["path"] != name:
+            raise CheckpointError(f"{path}: leaf {i} is {got['path']}, expected {name} (different state layout)")
+        shape, dtype = tuple(np.shape(want)), np.dtype(want.dtype)
+        if tuple(got["shape"]) != shape or np.dtype(got["dtype"]) != dtype:
+            raise CheckpointError(
+                f"{path}: {name} has shape {tuple(got['shape'])} {got['dtype']}, this config needs {shape} {dtype}"
+            )
+        try:
+            arr = npz[f"leaf_{i:05d}"]
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as e:
+            raise CheckpointError(f"{path}: {name} unreadable (truncated?): {e}") from e
+        out.append(arr)
+    return jax.tree_util.tree_unflatten(treedef, out), manifest["meta"]
+
+
+def latest(run_dir: str | Path) -> Path | None:
+    """The newest ``ckpt_*.npz`` of a run folder (by update number), or None."""
+    ckpts = sorted(Path(run_dir, "checkpoints").glob("ckpt_*.npz"), key=lambda p: int(p.stem.split("_")[1]))
+    return ckpts[-1] if ckpts else None

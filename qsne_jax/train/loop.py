@@ -1,0 +1,215 @@
+"""The training job: jitted chunks of PPO updates, vmapped over seeds, with a host loop between
+chunks that only reports progress, logs MCAP and writes checkpoints.
+
+A run folder holds ``config.json`` (the resolved config), ``seeds.json``,
+``checkpoints/ckpt_<update>.npz`` (``train/checkpoint.py``) and ``train.mcap`` (one
+``/train/seed<s>/metrics`` message per update and seed). Ctrl-C stops after the chunk in flight:
+the last finished state is checkpointed and the MCAP file finished.
+
+Devices: with several devices (``XLA_FLAGS=--xla_force_host_platform_device_count=2`` on a CPU,
+or GPUs) the env batch of every seed is split over them with ``shard_map``: each device steps
+its envs and replays its minibatch slices; gradients and metrics are averaged across devices
+(``pmean``), params stay replicated. A multi-host run is the same program after
+``jax.distributed.initialize()`` (see README).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qsne_jax.agent.semantic import load_tables
+from qsne_jax.config import Config, from_dict, to_dict
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.env.wrappers import BatchedAutoReset
+from qsne_jax.train import checkpoint, ppo
+
+
+class Trainer:
+    """Compiled training program for one config and a list of seeds."""
+
+    def __init__(self, cfg: Config, seeds: list[int]):
+        ppo.check(cfg)
+        self.cfg = cfg
+        self.seeds = list(seeds)
+        self.env = NavEnv(cfg)
+        self.auto = BatchedAutoReset(self.env, cfg.ppo.num_envs)
+        self.tables = load_tables(cfg)
+        self.n_updates = ppo.num_updates(cfg)
+        self._chunks: dict[int, object] = {}
+
+    def _init_one(self, seed_key, params):
+        return ppo.init_train_state(seed_key, params, self.cfg, self.auto)
+
+    def seed_keys(self) -> jax.Array:
+        return jnp.stack([jax.random.PRNGKey(s) for s in self.seeds])
+
+    def init_params(self) -> dict:
+        """Params stacked over seeds (S, ...), one seed at a time (see ``ppo.init_params``)."""
+        one = jax.jit(lambda k: ppo.init_params(k, self.cfg, self.tables))
+        return jax.tree.map(lambda *xs: jnp.stack(xs), *[one(k) for k in self.seed_keys()])
+
+    def init(self) -> ppo.TrainState:
+        """(S, ...) train states, one per seed."""
+        return jax.jit(jax.vmap(self._init_one))(self.seed_keys(), self.init_params())
+
+    def state_template(self):
+        """Shapes and dtypes of ``init()`` without running it (for loading checkpoints)."""
+        keys = self.seed_keys()
+        params = jax.eval_shape(jax.vmap(lambda k: ppo.init_params(k, self.cfg, self.tables)), keys)
+        return jax.eval_shape(jax.vmap(self._init_one), keys, params)
+
+    def chunk_fn(self, n: int):
+        """Jitted ``f(states) -> (states, metrics of (S, n))`` running ``n`` updates of all seeds."""
+        if n not in self._chunks:
+            cfg, auto, tables = self.cfg, self.auto, self.tables
+
+            def chunk(ts):
+                ts, metrics = jax.lax.scan(lambda t, _: ppo.update(t, cfg, auto, tables), ts, None, length=n)
+                return ts, jax.tree.map(lambda m: m.T, metrics)  # (n, S) -> (S, n)
+
+            self._chunks[n] = jax.jit(chunk)
+        return self._chunks[n]
+
+    def run_updates(self, ts: ppo.TrainState, n: int):
+        return self.chunk_fn(n)(ts)
+
+
+# --- run folders -----------------------------------------------------------------------------
+
+
+def parse_seeds(text: str) -> list[int]:
+    """"0-4" -> [0, 1, 2, 3, 4]; "0,3,7" -> [0, 3, 7]."""
+    out: list[int] = []
+    for part in str(text).split(","):
+        part = part.strip()
+        if "-" in part:
+            a, b = part.split("-", 1)
+            out.extend(range(int(a), int(b) + 1))
+        elif part:
+            out.append(int(part))
+    if not out or len(set(out)) != len(out):
+        raise ValueError(f"bad --seeds {text!r}: give e.g. 0-4 or 0,3,7 (no repeats)")
+    return out
+
+
+def load_run(run_dir: str | Path) -> tuple[Config, list[int]]:
+    run_dir = Path(run_dir)
+    try:
+        cfg = from_dict(json.loads((run_dir / "config.json").read_text()))
+        seeds = json.loads((run_dir / "seeds.json").read_text())
+    except FileNotFoundError as e:
+        raise FileNotFoundError(f"{run_dir} is not a run folder (no {e.filename})") from e
+    return cfg, seeds
+
+
+def _progress(update: int, total: int, steps: int, total_steps: int, sps: float, metrics: dict) -> str:
+    frac = update / total
+    bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
+    eta = (total_steps - steps) / sps if sps > 0 else float("nan")
+
+    def fmt(name, spec):
+        v = metrics.get(name)
+        return "n/a" if v is None or not np.isfinite(v) else format(v, spec)
+
+    return (
+        f"[{bar}] update {update}/{total} steps {steps}/{total_steps} {sps:,.0f} steps/s "
+        f"ETA {eta:,.0f}s | return {fmt('episodic_return', '.2f')} success {fmt('success_rate', '.0%')}"
+    )
+
+
+def train(
+    cfg: Config,
+    seeds: list[int],
+    out_dir: str | Path,
+    resume: bool = False,
+    max_updates: int | None = None,
+    quiet: bool = False,
+) -> Path:
+    """Train ``cfg`` for all ``seeds`` in one vmapped program; returns the run folder.
+
+    ``max_updates`` stops early (tests, interruption drills); a later ``resume`` continues.
+    """
+    from qsne_jax.logs.mcap_log import McapLogWriter
+
+    out_dir = Path(out_dir)
+    trainer = Trainer(cfg, seeds)
+    ckpt_dir = out_dir / "checkpoints"
+    if resume:
+        last = checkpoint.latest(out_dir)
+        if last is None:
+            raise FileNotFoundError(f"{out_dir}: no checkpoint to resume from")
+        ts, meta = checkpoint.load(last, trainer.state_template())
+        ts = jax.tree.map(jnp.asarray, ts)
+        mcap_path = out_dir / f"train_resumed_{int(meta['update'])}.mcap"
+    else:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
+        (out_dir / "seeds.json").write_text(json.dumps(seeds))
+        ts = trainer.init()
+        mcap_path = out_dir / "train.mcap"
+
+    n_total = trainer.n_updates
+    done = int(np.asarray(ts.update)[0])
+    stop_at = n_total if max_updates is None else min(n_total, done + max_updates)
+    k = max(1, cfg.log.updates_per_chunk)
+    every = max(1, cfg.log.checkpoint_every_updates)
+    total_steps = n_total * ppo.samples_per_update(cfg)
+    last_ckpt = done
+
+    def save(ts):
+        u = int(np.asarray(ts.update)[0])
+        checkpoint.save(ckpt_dir / f"ckpt_{u}.npz", ts, meta=dict(update=u, seeds=seeds, env_steps=int(np.asarray(ts.env_steps)[0])))
+        return u
+
+    # SIGTERM as Ctrl-C, so a killed job still checkpoints and closes its MCAP file
+    old = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    interrupted = False
+    with McapLogWriter(mcap_path, metadata={"run": {"config": json.dumps(to_dict(cfg)), "seeds": json.dumps(seeds)}}) as log:
+        try:
+            while done < stop_at:
+                n = min(k, stop_at - done)
+                t0 = time.perf_counter()
+                ts, metrics = trainer.run_updates(ts, n)
+                metrics = jax.tree.map(np.asarray, metrics)
+                dt = time.perf_counter() - t0
+                sps = n * ppo.samples_per_update(cfg) * len(seeds) / dt
+                metrics["steps_per_s"] = np.full_like(metrics["loss_total"], sps / len(seeds))
+                done += n
+                log.log_train_metrics_per_seed({k_: v for k_, v in metrics.items()}, seeds)
+                if done - last_ckpt >= every or done == stop_at:
+                    last_ckpt = save(ts)
+                if not quiet:
+                    last = {k_: float(np.nanmean(v[:, -1])) if np.isfinite(v[:, -1]).any() else None for k_, v in metrics.items()}
+                    line = _progress(done, n_total, int(np.asarray(ts.env_steps)[0]), total_steps, sps / len(seeds), last)
+                    print("\r" + line if sys.stdout.isatty() else line, end="" if sys.stdout.isatty() else "\n", flush=True)
+        except KeyboardInterrupt:
+            interrupted = True
+            if not quiet:
+                print(f"\ninterrupted: checkpointing update {done}", flush=True)
+            if done > last_ckpt:
+                save(ts)
+        finally:
+            signal.signal(signal.SIGTERM, old)
+    if not quiet:
+        print(f"\n{'stopped' if interrupted else 'done'}: {out_dir}", flush=True)
+    return out_dir
+
+
+def load_params(run_dir: str | Path) -> tuple[Config, list[int], dict, int]:
+    """(config, seeds, params stacked over seeds, update) from a run's latest checkpoint."""
+    cfg, seeds = load_run(run_dir)
+    trainer = Trainer(cfg, seeds)
+    last = checkpoint.latest(run_dir)
+    if last is None:
+        raise FileNotFoundError(f"{run_dir}: no checkpoint")
+    ts, meta = checkpoint.load(last, trainer.state_template())
+    return cfg, seeds, jax.tree.map(jnp.asarray, ts.params), int(meta["update"])
+

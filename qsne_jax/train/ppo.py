@@ -1,0 +1,356 @@
+"""Recurrent PPO for the QSNE agent: rollout, GAE, and the composite update, all jittable.
+
+Rollout: ``lax.scan`` over T control steps of B envs (``BatchedAutoReset``), the agent carry
+threaded through. Per step it stores the observation, the pre-step reset flag (this obs starts
+an episode; the network zeroes its carry there), the param-free semantic outputs, the raw
+action sample and its log-prob, the value, the reward, and ``terminated`` / ``truncated`` of
+the step apart. Episodes run on across rollouts.
+
+GAE (gamma, lambda) bootstraps through truncation and not through termination: on a truncated
+step the next value is the value of the final observation (an extra network step on
+``info["final_obs"]``, computed only on steps where some env truncated); the recursion stops at
+every episode boundary.
+
+Update: ``epochs`` x ``num_minibatches`` minibatches of whole sequences, split along the env
+axis (a minibatch is B / num_minibatches envs x T steps). Each replays the LSTM over the whole
+sequence from the carry saved at the start of the rollout (``policy.network_unroll``), so before
+the first gradient step the ratio is exactly 1. One composite objective and one backward pass:
+
+    loss = clipped surrogate + vf_coef * 0.5 (V - R)^2 - ent_coef * entropy
+           + recon_coef * mean(((scan_decoded - scan_clean) / r_max)^2)
+
+The reconstruction term is in r_max units (the authors' m^2 MSE was ~100x the policy loss at
+init). Its mask, like the policy terms', drops steps where the network did not run (sync
+semantic mode: the loop is blocked and the held command is not the sample); every ray of the
+clean scan is a target, "no return" (r_max) included, since a map needs free space too.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from qsne_jax.agent import policy
+from qsne_jax.agent.semantic import SemanticOut, SemanticTables, semantic_step
+from qsne_jax.config import Config
+from qsne_jax.env.nav import State
+from qsne_jax.env.wrappers import BatchedAutoReset
+from qsne_jax.train import optim
+
+
+class Transition(NamedTuple):
+    """One rollout step of B envs (stacked to (T, B, ...) by the scan)."""
+
+    obs: jax.Array  # (B, 725)
+    reset: jax.Array  # (B,) bool, obs is the first of an episode
+    sem: SemanticOut  # (B,) each
+    action: jax.Array  # (B, 2) raw sample (the env clips)
+    log_prob: jax.Array  # (B,)
+    value: jax.Array  # (B,)
+    reward: jax.Array  # (B,)
+    terminated: jax.Array  # (B,) bool
+    truncated: jax.Array  # (B,) bool
+    final_value: jax.Array  # (B,) V(final obs) where truncated, else 0
+    clean_scan: jax.Array  # (B, 720) reconstruction target for obs
+    success: jax.Array  # (B,) bool
+    collision: jax.Array  # (B,) bool
+
+
+class EpisodeStats(NamedTuple):
+    """Running per-env sums of the unfinished episode, (B,) each."""
+
+    ret: jax.Array
+    length: jax.Array
+
+
+class RunnerState(NamedTuple):
+    """Everything a rollout continues from: a pytree, saved whole in checkpoints."""
+
+    env: State
+    agent: policy.AgentCarry
+    reset: jax.Array  # (B,) bool pre-step flag of env.obs
+    stats: EpisodeStats
+    key: jax.Array
+
+
+class TrainState(NamedTuple):
+    params: dict
+    opt: optim.AdamState
+    runner: RunnerState
+    update: jax.Array  # () int32 updates done
+    env_steps: jax.Array  # () int32 env steps done (summed over envs)
+
+
+def samples_per_update(cfg: Config) -> int:
+    return cfg.ppo.num_envs * cfg.ppo.rollout_steps
+
+
+def num_updates(cfg: Config) -> int:
+    """Updates for ``ppo.total_steps`` env steps (rounded up to whole updates)."""
+    return max(1, -(-cfg.ppo.total_steps // samples_per_update(cfg)))
+
+
+def check(cfg: Config) -> None:
+    p = cfg.ppo
+    if p.num_envs % p.num_minibatches:
+        raise ValueError(
+            f"ppo.num_envs ({p.num_envs}) must be divisible by ppo.num_minibatches ({p.num_minibatches}): "
+            "minibatches are whole env sequences"
+        )
+
+
+def init_params(key: jax.Array, cfg: Config, tables: SemanticTables) -> dict:
+    return policy.init(jax.random.fold_in(key, 0), cfg, tables.embeddings.shape[1])
+
+
+def init_train_state(key: jax.Array, params: dict, cfg: Config, auto: BatchedAutoReset) -> TrainState:
+    """``params`` from ``init_params(key, ...)`` (kept apart: the orthogonal init's QR hangs
+    under ``vmap`` on the CPU backend, so seeds get their params one by one)."""
+    k_env, k_run = jax.random.split(key)
+    env_state = auto.reset(k_env)
+    b = cfg.ppo.num_envs
+    zeros = jnp.zeros((b,), jnp.float32)
+    runner = RunnerState(
+        env=env_state,
+        agent=policy.init_carry(cfg, (b,)),
+        reset=jnp.ones((b,), bool),
+        stats=EpisodeStats(zeros, zeros),
+        key=k_run,
+    )
+    return TrainState(params, optim.init(params), runner, jnp.int32(0), jnp.int32(0))
+
+
+def _flat(tree):
+    """(S, B, ...) -> (S*B, ...): the env does not care which seed an env belongs to."""
+    return jax.tree.map(lambda x: x.reshape((x.shape[0] * x.shape[1],) + x.shape[2:]), tree)
+
+
+def _unflat(tree, n_seeds: int):
+    return jax.tree.map(lambda x: x.reshape((n_seeds, x.shape[0] // n_seeds) + x.shape[1:]), tree)
+
+
+def rollout(
+    params: dict, runner: RunnerState, cfg: Config, auto: BatchedAutoReset, tables: SemanticTables
+) -> tuple[RunnerState, Transition, jax.Array, dict]:
+    """T steps of B envs for each of S seeds (``params`` and ``runner`` stacked over S).
+
+    The agent acts per seed (vmap); the envs of all seeds step as one (S*B) batch, so the
+    auto-reset and the truncation bootstrap stay batch-level ``lax.cond``s that run only on
+    steps where some env finished (under a vmap over seeds they would run every step).
+    Returns the new runner, transitions of (T, S, B, ...), the bootstrap value V(obs_T) (S, B),
+    and metrics (S,) of the episodes that ended in this rollout.
+    """
+    n_seeds = runner.reset.shape[0]
+    act = jax.vmap(policy.act_batch, (0, None, 0, 0, 0, 0, None))
+    net_step = jax.vmap(policy.network_step_batch, (0, None, 0, 0, 0, 0, None))
+
+    def step(carry, _):
+        r, sums = carry
+        keys = jax.vmap(jax.random.split)(r.key)
+        obs, reset = r.env.obs, r.reset
+        agent, out = act(params, tables, r.agent, obs, reset, keys[:, 1], cfg)
+        env = _unflat(auto.step(_flat(r.env), out.action_exec.reshape(-1, out.action_exec.shape[-1])), n_seeds)
+        term = env.info["terminated"]
+        trunc = env.info["truncated"]
+
+        def final_values(_):
+            # V of the final observation of truncated episodes, from the carry after this step
+            net_out, _ = net_step(params, tables, env.info["final_obs"], out.sem, jnp.zeros_like(reset), agent.net, cfg)
+            return jnp.where(trunc, net_out.value, 0.0)
+
+        v_final = jax.lax.cond(jnp.any(trunc), final_values, lambda _: jnp.zeros_like(out.value), None)
+        done = term | trunc
+        ret = r.stats.ret + env.reward
+        length = r.stats.length + 1.0
+        succ = env.info["success"]
+        coll = env.info["collision"]
+        sums = dict(
+            episodes=sums["episodes"] + done.sum(-1),
+            ret=sums["ret"] + jnp.where(done, ret, 0.0).sum(-1),
+            length=sums["length"] + jnp.where(done, length, 0.0).sum(-1),
+            success=sums["success"] + (done & succ).sum(-1),
+            goal_steps=sums["goal_steps"] + jnp.where(done & succ, length, 0.0).sum(-1),
+            collision=sums["collision"] + (done & coll).sum(-1),
+        )
+        stats = EpisodeStats(jnp.where(done, 0.0, ret), jnp.where(done, 0.0, length))
+        tr = Transition(
+            obs=obs,
+            reset=reset,
+            sem=out.sem,
+            action=out.action,
+            log_prob=out.log_prob,
+            value=out.value,
+            reward=env.reward,
+            terminated=term,
+            truncated=trunc,
+            final_value=v_final,
+            clean_scan=r.env.info["clean_scan"],
+            success=succ,
+            collision=coll,
+        )
+        return (RunnerState(env, agent, done, stats, keys[:, 0]), sums), tr
+
+    zero = jnp.zeros((n_seeds,), jnp.float32)
+    sums0 = dict(episodes=zero, ret=zero, length=zero, success=zero, goal_steps=zero, collision=zero)
+    (runner, sums), traj = jax.lax.scan(step, (runner, sums0), None, length=cfg.ppo.rollout_steps)
+    last_value = jax.vmap(_bootstrap_value, (0, None, 0, None))(params, tables, runner, cfg)
+    n = jnp.maximum(sums["episodes"], 1.0)
+    some = sums["episodes"] > 0
+    ep_metrics = dict(
+        episodes=sums["episodes"],
+        episodic_return=jnp.where(some, sums["ret"] / n, jnp.nan),
+        episode_length=jnp.where(some, sums["length"] / n, jnp.nan),
+        success_rate=jnp.where(some, sums["success"] / n, jnp.nan),
+        collision_rate=jnp.where(some, sums["collision"] / n, jnp.nan),
+        steps_to_goal=jnp.where(sums["success"] > 0, sums["goal_steps"] / jnp.maximum(sums["success"], 1.0), jnp.nan),
+    )
+    return runner, traj, last_value, ep_metrics
+
+
+def _bootstrap_value(params: dict, tables: SemanticTables, runner: RunnerState, cfg: Config) -> jax.Array:
+    """V of the observation after the last rollout step (B,), one seed; the semantic state of
+    this look-ahead is thrown away (the next rollout redoes the step)."""
+    b = runner.reset.shape[0]
+    k_sem = jax.random.fold_in(runner.key, 1)
+    _, sem_out = jax.vmap(semantic_step, (0, 0, 0, 0, None, None))(
+        runner.agent.sem, runner.env.obs, runner.reset, jax.random.split(k_sem, b), tables, cfg
+    )
+    out, _ = policy.network_step_batch(params, tables, runner.env.obs, sem_out, runner.reset, runner.agent.net, cfg)
+    return out.value
+
+
+def gae(
+    reward: jax.Array,
+    value: jax.Array,
+    terminated: jax.Array,
+    truncated: jax.Array,
+    final_value: jax.Array,
+    last_value: jax.Array,
+    gamma: float,
+    lam: float,
+) -> tuple[jax.Array, jax.Array]:
+    """Generalised advantage estimation over (T, B) arrays.
+
+    next value of step t: ``final_value[t]`` if truncated, 0 if terminated, else value[t+1]
+    (``last_value`` after the last step). The recursion is cut at every episode end.
+    Returns (advantages, returns = advantages + value), (T, B) each.
+    """
+    next_value = jnp.concatenate([value[1:], last_value[None]], axis=0)
+    next_value = jnp.where(truncated, final_value, next_value)
+    next_value = jnp.where(terminated, 0.0, next_value)
+    delta = reward + gamma * next_value - value
+    cont = 1.0 - (terminated | truncated).astype(jnp.float32)
+
+    def back(adv_next, xs):
+        d, c = xs
+        adv = d + gamma * lam * c * adv_next
+        return adv, adv
+
+    _, adv = jax.lax.scan(back, jnp.zeros_like(last_value), (delta, cont), reverse=True)
+    return adv, adv + value
+
+
+def loss_fn(
+    params: dict,
+    tables: SemanticTables,
+    carry0: policy.NetCarry,
+    traj: Transition,
+    adv: jax.Array,
+    ret: jax.Array,
+    cfg: Config,
+) -> tuple[jax.Array, dict]:
+    """Composite PPO loss over a (T, b) minibatch of whole sequences."""
+    p = cfg.ppo
+    out, _ = policy.network_unroll(params, tables, traj.obs, traj.sem, traj.reset, carry0, cfg)
+    mask = 1.0 - traj.sem.held.astype(jnp.float32)
+    n = jnp.maximum(mask.sum(), 1.0)
+
+    def mmean(x):
+        return (x * mask).sum() / n
+
+    lp = policy.log_prob(out.mean, out.log_std, traj.action)
+    log_ratio = lp - traj.log_prob
+    ratio = jnp.exp(log_ratio)
+    a_mean = mmean(adv)
+    a_std = jnp.sqrt(mmean((adv - a_mean) ** 2) + 1e-8)
+    a = (adv - a_mean) / a_std
+    pg = -mmean(jnp.minimum(ratio * a, jnp.clip(ratio, 1 - p.clip_eps, 1 + p.clip_eps) * a))
+    v_loss = 0.5 * mmean((out.value - ret) ** 2)
+    ent = mmean(policy.entropy(out.log_std) * jnp.ones_like(mask))
+    err = (out.decoded_m - traj.clean_scan) / cfg.lidar.range_max_m
+    recon = mmean(jnp.mean(err**2, axis=-1))
+    total = pg + p.vf_coef * v_loss - p.ent_coef * ent + p.recon_coef * recon
+    stats = dict(
+        loss_total=total,
+        loss_policy=pg,
+        loss_value=v_loss,
+        loss_recon=recon,
+        entropy=ent,
+        approx_kl=mmean((ratio - 1.0) - log_ratio),
+        clip_frac=mmean((jnp.abs(ratio - 1.0) > p.clip_eps).astype(jnp.float32)),
+        ratio_mean=mmean(ratio),
+        ratio_max_dev=jnp.max(jnp.abs(ratio - 1.0) * mask),
+    )
+    return total, stats
+
+
+def learn(
+    params: dict,
+    opt: optim.AdamState,
+    carry0: policy.NetCarry,
+    traj: Transition,
+    last_value: jax.Array,
+    key: jax.Array,
+    cfg: Config,
+    tables: SemanticTables,
+) -> tuple[dict, optim.AdamState, dict]:
+    """GAE and epochs x minibatches for one seed: traj (T, B, ...), carry0 the network carry
+    the rollout started from. Returns params, optimizer state and loss metrics (scalars)."""
+    p = cfg.ppo
+    adv, ret = gae(traj.reward, traj.value, traj.terminated, traj.truncated, traj.final_value, last_value, p.gamma, p.gae_lambda)
+    b, mb = p.num_envs, p.num_envs // p.num_minibatches
+    total_steps = num_updates(cfg) * p.epochs * p.num_minibatches
+    grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+
+    def epoch(carry, k):
+        perm = jax.random.permutation(k, b).reshape(p.num_minibatches, mb)
+
+        def minibatch(carry, idx):
+            params, opt = carry
+            c0 = jax.tree.map(lambda x: jnp.take(x, idx, axis=0), carry0)
+            tr = jax.tree.map(lambda x: jnp.take(x, idx, axis=1), traj)
+            (_, stats), grads = grad_fn(params, tables, c0, tr, jnp.take(adv, idx, 1), jnp.take(ret, idx, 1), cfg)
+            lr = optim.linear_schedule(p.lr, opt.step, total_steps) if p.lr_decay else p.lr
+            stats["grad_norm"] = optim.global_norm(grads)
+            params, opt = optim.update(grads, opt, params, lr, max_grad_norm=p.max_grad_norm)
+            return (params, opt), stats
+
+        return jax.lax.scan(minibatch, carry, perm)
+
+    (params, opt), stats = jax.lax.scan(epoch, (params, opt), jax.random.split(key, p.epochs))
+    # before the first gradient step the replay must reproduce the rollout: ratio == 1
+    metrics = {k: v.mean() for k, v in stats.items() if k != "ratio_max_dev"}
+    metrics["first_minibatch_ratio_max_dev"] = stats["ratio_max_dev"][0, 0]
+    return params, opt, metrics
+
+
+def update(ts: TrainState, cfg: Config, auto: BatchedAutoReset, tables: SemanticTables) -> tuple[TrainState, dict]:
+    """One PPO update of S seeds (``ts`` stacked over S): a joint rollout, then each seed's
+    learner. Returns the new state and per-seed metrics (S,)."""
+    carry0 = ts.runner.agent.net
+    runner, traj, last_value, ep_metrics = rollout(ts.params, ts.runner, cfg, auto, tables)
+    keys = jax.vmap(jax.random.split)(runner.key)
+    runner = runner._replace(key=keys[:, 0])
+    params, opt, metrics = jax.vmap(learn, (0, 0, 0, 1, 0, 0, None, None))(
+        ts.params, ts.opt, carry0, traj, last_value, keys[:, 1], cfg, tables
+    )
+    metrics.update(ep_metrics)
+    metrics["semantic_trigger_rate"] = traj.sem.triggered.mean(axis=(0, 2))
+    metrics["semantic_query_rate"] = traj.sem.issued.mean(axis=(0, 2))
+    metrics["reward_mean"] = traj.reward.mean(axis=(0, 2))
+    env_steps = ts.env_steps + samples_per_update(cfg)
+    metrics["step"] = env_steps
+    metrics["update"] = ts.update + 1
+    return TrainState(params, opt, runner, ts.update + 1, env_steps), metrics

@@ -1,0 +1,40 @@
+"""Evaluation trials: fixed scripts shared by every policy (paired), deterministic, metrics."""
+
+import jax
+import numpy as np
+
+from qsne_jax.agent import policy
+from qsne_jax.agent.semantic import load_tables
+from qsne_jax.config import load_config
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.evaluate.trials import run_trials, summarize, trial_metrics
+
+
+def test_trials_are_paired_deterministic_and_scored():
+    cfg = load_config(None, ["world.name=lab", "env.horizon=30", "semantic.mode=off", "agent.encoder=mlp"])
+    env = NavEnv(cfg)
+    tables = load_tables(cfg)
+    p1 = policy.init(jax.random.PRNGKey(1), cfg, tables.embeddings.shape[1])
+    p2 = policy.init(jax.random.PRNGKey(2), cfg, tables.embeddings.shape[1])
+    a = run_trials(cfg, env, p1, tables, trials=3)
+    b = run_trials(cfg, env, p1, tables, trials=3)
+    c = run_trials(cfg, env, p2, tables, trials=3)
+    # same policy twice: identical; another policy meets the same starts and goals
+    np.testing.assert_array_equal(a.pose, b.pose)
+    np.testing.assert_array_equal(a.goal, c.goal)
+    np.testing.assert_array_equal(a.pose[0], c.pose[0])
+    assert a.active.shape == (30, 3) and a.noisy_m.shape == (30, 3, 720)
+    rows = trial_metrics(a, cfg.sim.ctrl_dt_s)
+    for r, n in zip(rows, a.steps):
+        assert r["steps"] == n and 1 <= n <= 30
+        assert r["collisions"] in (0, 1)
+        # an episode that neither reached the goal nor collided ran to the horizon
+        if not r["success"] and not r["collisions"]:
+            assert n == 30
+    # path length equals the summed displacement of the recorded poses
+    i = 0
+    n = int(a.steps[i])
+    moved = np.linalg.norm(np.diff(np.concatenate([a.pose[:n, i, :2], a.pose[n - 1 : n, i, :2]]), axis=0), axis=1).sum()
+    assert abs(rows[i]["path_length_m"] - moved) < 0.5
+    s = summarize(rows)
+    assert 0.0 <= s["success_rate"]["mean"] <= 1.0 and s["success_rate"]["n"] == 3

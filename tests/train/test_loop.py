@@ -1,0 +1,58 @@
+"""The training job: run folder, checkpoints, resume == uninterrupted, MCAP readable."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from qsne_jax.config import load_config
+from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.train import checkpoint
+from qsne_jax.train.loop import Trainer, load_run, parse_seeds, train
+
+
+def test_parse_seeds():
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("0,3,7") == [0, 3, 7]
+    with pytest.raises(ValueError):
+        parse_seeds("1,1")
+
+
+def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
+    cfg = load_config(None, tiny_train)
+    full = train(cfg, [0, 1], tmp_path / "full", quiet=True)
+    part = train(cfg, [0, 1], tmp_path / "part", max_updates=1, quiet=True)
+    assert checkpoint.latest(part).name == "ckpt_1.npz"
+    train(*load_run(part), part, resume=True, quiet=True)
+    assert checkpoint.latest(part).name == "ckpt_3.npz"
+    template = Trainer(cfg, [0, 1]).state_template()
+    a, meta_a = checkpoint.load(checkpoint.latest(full), template)
+    b, meta_b = checkpoint.load(checkpoint.latest(part), template)
+    assert meta_a["update"] == meta_b["update"] == 3
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # the run folder: config round trip and a readable MCAP with one message per update and seed
+    assert json.loads((full / "seeds.json").read_text()) == [0, 1]
+    assert load_run(full)[0] == cfg
+    metrics = McapLogReader(full / "train.mcap").train_metrics()
+    assert set(metrics) == {"/train/seed0/metrics", "/train/seed1/metrics"}
+    assert list(metrics["/train/seed0/metrics"]["update"]) == [1, 2, 3]
+    assert np.isfinite(metrics["/train/seed1/metrics"]["loss_total"]).all()
+
+
+def test_bad_checkpoints_fail_clearly(tmp_path, tiny_train):
+    cfg = load_config(None, tiny_train)
+    tr = Trainer(cfg, [0])
+    template = tr.state_template()
+    params = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), template)
+    path = checkpoint.save(tmp_path / "ckpt_1.npz", params, meta=dict(update=1))
+    data = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(checkpoint.CheckpointError, match="truncated or corrupt"):
+        checkpoint.load(tmp_path / "cut.npz", template)
+    other = Trainer(load_config(None, tiny_train + ["agent.lstm_size=64"]), [0]).state_template()
+    with pytest.raises(checkpoint.CheckpointError, match=r"has shape \(1, 128, 256\).*this config needs \(1, 64, 256\)"):
+        checkpoint.load(path, other)
+    with pytest.raises(checkpoint.CheckpointError, match="not found"):
+        checkpoint.load(tmp_path / "nope.npz", template)

@@ -1,0 +1,72 @@
+"""PPO pieces: GAE against a hand-computed example, the replayed ratio is exactly 1 before any
+update, and a couple of updates on a tiny world stay finite."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from qsne_jax.config import load_config
+from qsne_jax.train import ppo
+from qsne_jax.train.loop import Trainer
+
+
+
+def test_gae_hand_computed():
+    g, lam = 0.9, 0.5
+    # one env, 4 steps: step 1 truncates (bootstrap from V(final)=2), step 3 terminates
+    r = np.array([1.0, 2.0, 0.0, 3.0])
+    v = np.array([0.5, 1.0, 1.5, 2.5])
+    term = np.array([False, False, False, True])
+    trunc = np.array([False, True, False, False])
+    v_final = np.array([0.0, 2.0, 0.0, 0.0])
+    last = 7.0  # unused: the last step terminated
+    # by hand: next values [1.0, 2.0 (final), 2.5, 0]
+    d0 = 1 + g * 1.0 - 0.5
+    d1 = 2 + g * 2.0 - 1.0
+    d2 = 0 + g * 2.5 - 1.5
+    d3 = 3 + 0 - 2.5
+    a3 = d3
+    a2 = d2 + g * lam * a3
+    a1 = d1  # episode boundary after step 1
+    a0 = d0 + g * lam * a1
+    want = np.array([a0, a1, a2, a3])
+    adv, ret = ppo.gae(*(jnp.asarray(x)[:, None] for x in (r, v, term, trunc, v_final)), jnp.array([last]), g, lam)
+    np.testing.assert_allclose(np.asarray(adv[:, 0]), want, rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(ret[:, 0]), want + v, rtol=1e-6)
+    # no episode end: the last step bootstraps from last_value
+    adv2, _ = ppo.gae(jnp.ones((2, 1)), jnp.zeros((2, 1)), jnp.zeros((2, 1), bool), jnp.zeros((2, 1), bool),
+                      jnp.zeros((2, 1)), jnp.array([10.0]), g, lam)
+    np.testing.assert_allclose(np.asarray(adv2[:, 0]), [1 + g * lam * (1 + g * 10), 1 + g * 10], rtol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def trainer(tiny_train):
+    return Trainer(load_config(None, tiny_train), [0, 1])
+
+
+def test_two_updates_finite_and_ratio_one_first(trainer):
+    ts = trainer.init()
+    ts2, m = trainer.run_updates(ts, 2)
+    m = jax.tree.map(np.asarray, m)
+    assert m["loss_total"].shape == (2, 2)  # (seeds, updates)
+    # every sample of the first minibatch of the first epoch, in both updates (the second
+    # starts mid-episode from a non-zero LSTM carry): the replay reproduces the rollout
+    assert np.all(m["first_minibatch_ratio_max_dev"] < 1e-5), m["first_minibatch_ratio_max_dev"]
+    for k in ("loss_total", "loss_policy", "loss_value", "loss_recon", "entropy", "approx_kl", "clip_frac", "grad_norm"):
+        assert np.isfinite(m[k]).all(), k
+    assert np.all(m["step"][:, -1] == 2 * 4 * 8) and np.all(ts2.update == 2)
+    for leaf in jax.tree.leaves(ts2.params):
+        assert np.isfinite(np.asarray(leaf)).all()
+    # params moved, and the two seeds differ
+    p0 = jax.tree.leaves(ts.params)[0]
+    p2 = jax.tree.leaves(ts2.params)[0]
+    assert not np.allclose(np.asarray(p0), np.asarray(p2))
+    assert not np.allclose(np.asarray(p2[0]), np.asarray(p2[1]))
+    # the recon term is in r_max units: O(0.1) at init, not ~100x the policy loss
+    assert m["loss_recon"][0, 0] < 1.0
+
+
+def test_minibatches_must_divide_envs():
+    with pytest.raises(ValueError, match="divisible"):
+        ppo.check(load_config(None, ["ppo.num_envs=6", "ppo.num_minibatches=4"]))
