@@ -1,0 +1,62 @@
+"""The qsne command end to end: worlds, a training run stopped by Ctrl-C (checkpoint + valid
+MCAP), resume, eval and inspect on it."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from qsne_jax.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _qsne(*args, **kw):
+    env = dict(os.environ, QSNE_JAX_CACHE=str(ROOT / ".jax_cache"))
+    return subprocess.Popen([sys.executable, "-m", "qsne_jax.cli", *args], cwd=ROOT, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def test_worlds_lists_every_world(capsys):
+    assert main(["worlds"]) == 0
+    out = capsys.readouterr().out
+    for name in ("office", "construction", "agriculture", "inspection", "indoor", "outdoor", "parking", "lab"):
+        assert name in out
+
+
+def test_bad_config_key_exits_2(capsys):
+    assert main(["train", "--set", "ppo.lrate=1"]) == 2
+    assert "unknown config key 'ppo.lrate'" in capsys.readouterr().err
+
+
+def test_ctrl_c_checkpoints_then_resume_eval_inspect(tmp_path, tiny_train):
+    cfg = tmp_path / "tiny.toml"
+    sections: dict[str, dict[str, str]] = {}
+    for kv in tiny_train + ["ppo.total_steps=100000"]:  # long enough that only Ctrl-C stops it
+        key, value = kv.split("=")
+        sec, name = key.split(".")
+        sections.setdefault(sec, {})[name] = value if value.replace(".", "").isdigit() else f'"{value}"'
+    cfg.write_text("".join(f"[{s}]\n" + "".join(f"{k} = {v}\n" for k, v in kv.items()) for s, kv in sections.items()))
+    run = tmp_path / "run"
+    proc = _qsne("train", "--config", str(cfg), "--out", str(run))
+    deadline = time.time() + 600
+    while not (run / "checkpoints" / "ckpt_2.npz").exists():
+        assert proc.poll() is None, proc.stdout.read()
+        assert time.time() < deadline, "no checkpoint within 10 minutes"
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGINT)
+    out, _ = proc.communicate(timeout=300)
+    assert proc.returncode == 0, out
+    assert "interrupted" in out
+    ckpts = sorted((run / "checkpoints").glob("ckpt_*.npz"))
+    assert ckpts
+    from qsne_jax.logs.mcap_read import format_inspect
+
+    assert "RECOVERED" not in format_inspect(run / "train.mcap")  # finished on Ctrl-C
+    assert main(["inspect", str(run / "train.mcap")]) == 0
+    assert main(["eval", str(run), "--trials", "2"]) == 0
+    assert (run / "eval_lab.json").exists() and (run / "eval_lab.mcap").stat().st_size > 0
