@@ -9,7 +9,8 @@ from qsne_jax.agent import nn
 
 def test_orthogonal_init_is_orthogonal_and_scaled():
     for shape in [(8, 3), (3, 8), (5, 5)]:
-        w = np.asarray(nn.init_from_key(lambda normal: nn.orthogonal(normal, shape, scale=2.0), jax.random.key(0)))
+        make = jax.jit(lambda k: nn.init_from_key(lambda normal: nn.orthogonal(normal, shape, scale=2.0), k))
+        w = np.asarray(make(jax.random.key(0)))
         assert w.shape == shape
         g = w.T @ w if shape[0] >= shape[1] else w @ w.T
         np.testing.assert_allclose(g, 4.0 * np.eye(min(shape)), atol=1e-5)
@@ -17,13 +18,13 @@ def test_orthogonal_init_is_orthogonal_and_scaled():
 
 def test_lstm_matches_numpy_equations():
     n_in, hdim = 5, 4
-    p = nn.init_from_key(lambda normal: nn.lstm_init(normal, n_in, hdim), jax.random.key(1))
+    p = jax.jit(lambda k: nn.init_from_key(lambda normal: nn.lstm_init(normal, n_in, hdim), k))(jax.random.key(1))
     np.testing.assert_allclose(np.asarray(p["b"][hdim : 2 * hdim]), 1.0)  # forget bias
     rng = np.random.default_rng(0)
     x = rng.normal(size=n_in).astype(np.float32)
     h0 = rng.normal(size=hdim).astype(np.float32)
     c0 = rng.normal(size=hdim).astype(np.float32)
-    out = nn.lstm_apply(p, nn.LSTMState(jnp.asarray(h0), jnp.asarray(c0)), jnp.asarray(x))
+    out = jax.jit(nn.lstm_apply)(p, nn.LSTMState(jnp.asarray(h0), jnp.asarray(c0)), jnp.asarray(x))
 
     sig = lambda z: 1 / (1 + np.exp(-z))
     wi, wh, b = (np.asarray(p[k]) for k in ("wi", "wh", "b"))
@@ -36,11 +37,11 @@ def test_lstm_matches_numpy_equations():
 
 
 def test_mlp_and_count():
-    p = nn.init_from_key(lambda normal: nn.mlp_init(normal, (3, 4, 2)), jax.random.key(2))
+    p = jax.jit(lambda k: nn.init_from_key(lambda normal: nn.mlp_init(normal, (3, 4, 2)), k))(jax.random.key(2))
     assert nn.count_params(p) == 3 * 4 + 4 + 4 * 2 + 2
     x = np.ones(3, np.float32)
     want = np.tanh(x @ np.asarray(p["l0"]["w"]) + np.asarray(p["l0"]["b"])) @ np.asarray(p["l1"]["w"]) + np.asarray(p["l1"]["b"])
-    np.testing.assert_allclose(np.asarray(nn.mlp_apply(p, jnp.asarray(x))), want, rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(jax.jit(nn.mlp_apply)(p, jnp.asarray(x))), want, rtol=1e-5)
 
 
 def test_init_from_key_slices_one_draw_in_order():

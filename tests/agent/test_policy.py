@@ -102,7 +102,8 @@ init_j = jax.jit(policy.init, static_argnums=(1, 2))
 @pytest.mark.parametrize(
     "agent,sem_mode",
     [
-        ({"encoder": "pqc", "policy_scan": "corrected"}, "async"),  # full QSNE, corrected-scan input
+        # full QSNE structure (small widths: init's QRs and normals dominate the test otherwise)
+        ({"encoder": "pqc", "policy_scan": "corrected", **SMALL}, "async"),
         (SYNC_AGENT, "sync"),  # blocking LLM: held steps
     ],
 )
@@ -156,11 +157,11 @@ def test_replay_reproduces_rollout(agent, sem_mode):
         # the semantic embedding reached the network at least once, and gradients flow to the PQC
         assert np.asarray(out.sem.emb_valid).any()
 
-        def loss(p):
-            o, _ = policy.network_unroll(p, tables, obs, out.sem, resets, carry0.net, cfg)
-            return jnp.mean(policy.log_prob(o.mean, o.log_std, out.action)) + jnp.mean(o.value)
+        def loss(p, tables, obs, sem, resets, carry0, action):  # arrays as arguments, not constants
+            o, _ = policy.network_unroll(p, tables, obs, sem, resets, carry0, cfg)
+            return jnp.mean(policy.log_prob(o.mean, o.log_std, action)) + jnp.mean(o.value)
 
-        g = jax.jit(jax.grad(loss))(params)
+        g = jax.jit(jax.grad(loss))(params, tables, obs, out.sem, resets, carry0.net, out.action)
         assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(g))
         assert float(jnp.max(jnp.abs(g["encoder"]["weights"]))) > 0
         assert float(jnp.max(jnp.abs(g["sem_proj"]["w"]))) > 0
