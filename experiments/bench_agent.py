@@ -10,8 +10,9 @@ sampling) as one jitted call, which is what a rollout or a robot runs. The per-c
 each include one jit dispatch (the "dispatch floor" row), so they add up to more than the fused
 step. The paper's Table 1: 19.4 ms per step on board (PPO-LSTM 8.2, decoder 4.1, PQC 7.1 ms).
 
-The semantic cache is synthetic here (random prototypes and embeddings of the given sizes): the
-lookup cost depends only on the sizes. The trigger rate is measured on a static 10 m x 10 m room
+The semantic cache is the packaged one (qsne_jax/data/semantic_cache.npz) when it exists, else
+(or with --synthetic) random prototypes and embeddings of the given sizes: the lookup cost
+depends only on the sizes. The trigger rate is measured on a static 10 m x 10 m room
 scan degraded by ``cfg.degrade`` (paper: both noise and dropout), 8 episodes of 300 steps.
 """
 
@@ -143,10 +144,22 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=500)
     ap.add_argument("--prototypes", type=int, default=1024)
     ap.add_argument("--embed-in", type=int, default=384)
+    ap.add_argument("--synthetic", action="store_true", help="synthetic cache even if the packaged one exists")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args()
     cfg = Config()  # full QSNE (pqc encoder, async semantic), paper degradation
+    cache_info = {"source": "synthetic", "prototypes": args.prototypes, "embed_in_dim": args.embed_in}
     tables = semantic.synthetic_tables(0, args.prototypes, args.embed_in)
+    if not args.synthetic:
+        from qsne_jax.agent import semantic_cache
+
+        try:
+            tables = semantic.load_tables(cfg)
+            cache_info = {"source": str(semantic_cache.default_cache_path().name), "prototypes": int(tables.prototypes.shape[0]),
+                          "embed_in_dim": int(tables.embeddings.shape[1])}
+        except semantic_cache.CacheError as e:
+            print(f"no packaged cache ({e}); using a synthetic one")
+    print(f"semantic cache: {cache_info}")
 
     print(f"batch-1 latency per component, full QSNE (ms)        {'median':>10}{'p10':>10}{'p90':>10}")
     comps = bench_components(cfg, tables, args.repeats)
@@ -160,11 +173,12 @@ def main() -> None:
     dominant = max(parts, key=lambda r: r["median_ms"])
     result = {
         "what": "batch-1 agent step latency per component, act latency and parameters per variant, trigger rates",
-        "command": f"python experiments/bench_agent.py --repeats {args.repeats} --prototypes {args.prototypes} --embed-in {args.embed_in}",
+        "command": f"python experiments/bench_agent.py --repeats {args.repeats}"
+                   + (f" --synthetic --prototypes {args.prototypes} --embed-in {args.embed_in}" if args.synthetic else ""),
         "timing": "median / p10 / p90 ms of `repeats` calls after warm-up; each component jitted alone (includes one dispatch); the machine is shared, see load_average",
         "paper_table1_ms": {"ppo_lstm_policy_value": 8.2, "decoder": 4.1, "pqc": 7.1, "total_on_board": 19.4},
         "target_ms_per_step": 0.5,
-        "semantic_cache": {"prototypes": args.prototypes, "embed_in_dim": args.embed_in, "synthetic": True},
+        "semantic_cache": cache_info,
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "jax": jax.__version__,
                     "load_average_1_5_15min": os.getloadavg(),
                     "jax_backend": jax.default_backend()},

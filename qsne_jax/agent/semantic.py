@@ -40,7 +40,9 @@ Modes (``cfg.semantic.mode``):
   sync       the control loop blocks on each query: from the issuing step until the step before
              it returns, ``held`` is True (the env repeats the last command, the network does not
              advance); on the return step the policy acts with the fresh embedding, and no query
-             is issued on that step. With ~100 % triggers that is 1 / (latency + 0.1 s) ~ 1.4 Hz.
+             is issued on that step. With ~100 % triggers the policy acts at
+             1 / (ceil(latency / 0.1 s) * 0.1 s + 0.1 s): 1.2 Hz measured with the fitted
+             latency model (the paper's sync variant: 1.4 Hz).
   throttled  as async, but at most one query per ``throttle_s`` (5 s).
   off        no queries; emb_valid always False (the network then has no e_t input at all).
 
