@@ -7,9 +7,9 @@ A run folder holds ``config.json`` (the resolved config), ``seeds.json``,
 the last finished state is checkpointed and the MCAP file finished.
 
 Devices: with several devices (``XLA_FLAGS=--xla_force_host_platform_device_count=2`` on a CPU,
-or GPUs) the env batch of every seed is split over them with ``shard_map``: each device steps
-its envs and replays its minibatch slices; gradients and metrics are averaged across devices
-(``pmean``), params stay replicated. A multi-host run is the same program after
+or GPUs) the env batch of every seed is split over them with ``shard_map`` (``chunk_fn``): each
+device steps its envs and replays its minibatch slices; gradients and metrics are averaged
+across devices (``pmean``), params stay replicated. A multi-host run is the same program after
 ``jax.distributed.initialize()`` (see README).
 """
 
@@ -66,15 +66,52 @@ class Trainer:
         params = jax.eval_shape(jax.vmap(lambda k: ppo.init_params(k, self.cfg, self.tables)), keys)
         return jax.eval_shape(jax.vmap(self._init_one), keys, params)
 
+    @property
+    def n_devices(self) -> int:
+        """Devices the env batch is split over (1: everything on the default device)."""
+        n = len(jax.devices())
+        p = self.cfg.ppo
+        if n > 1 and (p.num_envs % n or (p.num_envs // n) % p.num_minibatches):
+            raise ValueError(
+                f"{n} devices: ppo.num_envs ({p.num_envs}) must split into {n} equal slices that "
+                f"ppo.num_minibatches ({p.num_minibatches}) divides"
+            )
+        return n
+
     def chunk_fn(self, n: int):
-        """Jitted ``f(states) -> (states, metrics of (S, n))`` running ``n`` updates of all seeds."""
+        """Jitted ``f(states) -> (states, metrics of (S, n))`` running ``n`` updates of all seeds.
+
+        With several devices the program is a ``shard_map`` over the env axis (axis 1 of every
+        runner leaf): each device steps its envs and replays its minibatch slices; params,
+        optimizer state and metrics are replicated (gradients ``pmean``ed)."""
         if n not in self._chunks:
             cfg, auto, tables = self.cfg, self.auto, self.tables
+            axis = "dev" if self.n_devices > 1 else None
 
             def chunk(ts):
-                ts, metrics = jax.lax.scan(lambda t, _: ppo.update(t, cfg, auto, tables), ts, None, length=n)
+                ts, metrics = jax.lax.scan(lambda t, _: ppo.update(t, cfg, auto, tables, axis), ts, None, length=n)
                 return ts, jax.tree.map(lambda m: m.T, metrics)  # (n, S) -> (S, n)
 
+            if axis is not None:
+                from jax.sharding import Mesh, PartitionSpec as P
+
+                mesh = Mesh(np.array(jax.devices()), (axis,))
+                template = self.state_template()
+                envs = P(None, axis)
+                spec = ppo.TrainState(
+                    params=jax.tree.map(lambda _: P(), template.params),
+                    opt=jax.tree.map(lambda _: P(), template.opt),
+                    runner=ppo.RunnerState(
+                        env=jax.tree.map(lambda _: envs, template.runner.env),
+                        agent=jax.tree.map(lambda _: envs, template.runner.agent),
+                        reset=envs,
+                        stats=jax.tree.map(lambda _: envs, template.runner.stats),
+                        key=P(),
+                    ),
+                    update=P(),
+                    env_steps=P(),
+                )
+                chunk = jax.shard_map(chunk, mesh=mesh, in_specs=(spec,), out_specs=(spec, P()), check_vma=False)
             self._chunks[n] = jax.jit(chunk)
         return self._chunks[n]
 

@@ -132,7 +132,12 @@ def _unflat(tree, n_seeds: int):
 
 
 def rollout(
-    params: dict, runner: RunnerState, cfg: Config, auto: BatchedAutoReset, tables: SemanticTables
+    params: dict,
+    runner: RunnerState,
+    cfg: Config,
+    auto: BatchedAutoReset,
+    tables: SemanticTables,
+    axis_name: str | None = None,
 ) -> tuple[RunnerState, Transition, jax.Array, dict]:
     """T steps of B envs for each of S seeds (``params`` and ``runner`` stacked over S).
 
@@ -141,6 +146,10 @@ def rollout(
     steps where some env finished (under a vmap over seeds they would run every step).
     Returns the new runner, transitions of (T, S, B, ...), the bootstrap value V(obs_T) (S, B),
     and metrics (S,) of the episodes that ended in this rollout.
+
+    Under ``shard_map`` over ``axis_name`` each device holds a slice of the envs: the agent's
+    sampling keys get the device index folded in (the envs' own keys differ already) and the
+    episode sums are added over devices.
     """
     n_seeds = runner.reset.shape[0]
     act = jax.vmap(policy.act_batch, (0, None, 0, 0, 0, 0, None))
@@ -150,7 +159,10 @@ def rollout(
         r, sums = carry
         keys = jax.vmap(jax.random.split)(r.key)
         obs, reset = r.env.obs, r.reset
-        agent, out = act(params, tables, r.agent, obs, reset, keys[:, 1], cfg)
+        k_act = keys[:, 1]
+        if axis_name is not None:
+            k_act = jax.vmap(jax.random.fold_in, (0, None))(k_act, jax.lax.axis_index(axis_name))
+        agent, out = act(params, tables, r.agent, obs, reset, k_act, cfg)
         env = _unflat(auto.step(_flat(r.env), out.action_exec.reshape(-1, out.action_exec.shape[-1])), n_seeds)
         term = env.info["terminated"]
         trunc = env.info["truncated"]
@@ -196,6 +208,8 @@ def rollout(
     sums0 = dict(episodes=zero, ret=zero, length=zero, success=zero, goal_steps=zero, collision=zero)
     (runner, sums), traj = jax.lax.scan(step, (runner, sums0), None, length=cfg.ppo.rollout_steps)
     last_value = jax.vmap(_bootstrap_value, (0, None, 0, None))(params, tables, runner, cfg)
+    if axis_name is not None:
+        sums = jax.lax.psum(sums, axis_name)
     n = jnp.maximum(sums["episodes"], 1.0)
     some = sums["episodes"] > 0
     ep_metrics = dict(
@@ -305,12 +319,16 @@ def learn(
     key: jax.Array,
     cfg: Config,
     tables: SemanticTables,
+    axis_name: str | None = None,
 ) -> tuple[dict, optim.AdamState, dict]:
     """GAE and epochs x minibatches for one seed: traj (T, B, ...), carry0 the network carry
-    the rollout started from. Returns params, optimizer state and loss metrics (scalars)."""
+    the rollout started from. Returns params, optimizer state and loss metrics (scalars).
+    Under ``shard_map`` B is this device's slice; gradients and metrics are averaged over
+    ``axis_name`` so the replicated params stay identical."""
     p = cfg.ppo
     adv, ret = gae(traj.reward, traj.value, traj.terminated, traj.truncated, traj.final_value, last_value, p.gamma, p.gae_lambda)
-    b, mb = p.num_envs, p.num_envs // p.num_minibatches
+    b = traj.reward.shape[1]
+    mb = b // p.num_minibatches
     total_steps = num_updates(cfg) * p.epochs * p.num_minibatches
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
 
@@ -322,6 +340,10 @@ def learn(
             c0 = jax.tree.map(lambda x: jnp.take(x, idx, axis=0), carry0)
             tr = jax.tree.map(lambda x: jnp.take(x, idx, axis=1), traj)
             (_, stats), grads = grad_fn(params, tables, c0, tr, jnp.take(adv, idx, 1), jnp.take(ret, idx, 1), cfg)
+            if axis_name is not None:
+                grads = jax.lax.pmean(grads, axis_name)
+                dev = jax.lax.pmax(stats.pop("ratio_max_dev"), axis_name)
+                stats = dict(jax.lax.pmean(stats, axis_name), ratio_max_dev=dev)
             lr = optim.linear_schedule(p.lr, opt.step, total_steps) if p.lr_decay else p.lr
             stats["grad_norm"] = optim.global_norm(grads)
             params, opt = optim.update(grads, opt, params, lr, max_grad_norm=p.max_grad_norm)
@@ -336,20 +358,28 @@ def learn(
     return params, opt, metrics
 
 
-def update(ts: TrainState, cfg: Config, auto: BatchedAutoReset, tables: SemanticTables) -> tuple[TrainState, dict]:
+def update(
+    ts: TrainState, cfg: Config, auto: BatchedAutoReset, tables: SemanticTables, axis_name: str | None = None
+) -> tuple[TrainState, dict]:
     """One PPO update of S seeds (``ts`` stacked over S): a joint rollout, then each seed's
-    learner. Returns the new state and per-seed metrics (S,)."""
+    learner. Returns the new state and per-seed metrics (S,). ``axis_name``: the device axis
+    when the env batch is sharded with ``shard_map`` (``train/loop.py``)."""
     carry0 = ts.runner.agent.net
-    runner, traj, last_value, ep_metrics = rollout(ts.params, ts.runner, cfg, auto, tables)
+    runner, traj, last_value, ep_metrics = rollout(ts.params, ts.runner, cfg, auto, tables, axis_name)
     keys = jax.vmap(jax.random.split)(runner.key)
     runner = runner._replace(key=keys[:, 0])
-    params, opt, metrics = jax.vmap(learn, (0, 0, 0, 1, 0, 0, None, None))(
-        ts.params, ts.opt, carry0, traj, last_value, keys[:, 1], cfg, tables
+    params, opt, metrics = jax.vmap(learn, (0, 0, 0, 1, 0, 0, None, None, None))(
+        ts.params, ts.opt, carry0, traj, last_value, keys[:, 1], cfg, tables, axis_name
     )
     metrics.update(ep_metrics)
-    metrics["semantic_trigger_rate"] = traj.sem.triggered.mean(axis=(0, 2))
-    metrics["semantic_query_rate"] = traj.sem.issued.mean(axis=(0, 2))
-    metrics["reward_mean"] = traj.reward.mean(axis=(0, 2))
+    rates = dict(
+        semantic_trigger_rate=traj.sem.triggered.mean(axis=(0, 2)),
+        semantic_query_rate=traj.sem.issued.mean(axis=(0, 2)),
+        reward_mean=traj.reward.mean(axis=(0, 2)),
+    )
+    if axis_name is not None:
+        rates = jax.lax.pmean(rates, axis_name)
+    metrics.update(rates)
     env_steps = ts.env_steps + samples_per_update(cfg)
     metrics["step"] = env_steps
     metrics["update"] = ts.update + 1

@@ -1,0 +1,44 @@
+"""The env batch sharded over two (virtual CPU) devices with shard_map: the same program trains,
+the replay still reproduces the rollout, params stay replicated."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+
+SCRIPT = """
+import json, sys
+import jax, numpy as np
+from qsne_jax.config import load_config
+from qsne_jax.train.loop import Trainer
+tr = Trainer(load_config(None, json.loads(sys.argv[1])), [0, 1])
+ts, m = tr.run_updates(tr.init(), 2)
+m = jax.tree.map(np.asarray, m)
+shards = [np.asarray(s.data) for s in jax.tree.leaves(ts.params)[0].addressable_shards]
+print(json.dumps(dict(
+    devices=tr.n_devices,
+    obs_spec=str(ts.runner.env.obs.sharding.spec),
+    ratio_dev=float(m["first_minibatch_ratio_max_dev"].max()),
+    finite=bool(all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(ts.params))),
+    replicated=bool(all(np.array_equal(shards[0], s) for s in shards[1:])),
+    steps=m["step"].tolist(),
+)))
+"""
+
+
+def test_two_devices(tiny_train):
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               QSNE_JAX_CACHE=str(ROOT / ".jax_cache"))
+    code = "import jax; jax.config.update('jax_compilation_cache_dir', %r)\n" % str(ROOT / ".jax_cache") + SCRIPT
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(tiny_train)], cwd=ROOT, env=env,
+                         capture_output=True, text=True, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    r = json.loads(out.stdout.strip().splitlines()[-1])
+    assert r["devices"] == 2
+    assert "'dev'" in r["obs_spec"]
+    assert r["ratio_dev"] < 1e-5
+    assert r["finite"] and r["replicated"]
+    assert r["steps"] == [[32, 64], [32, 64]]
