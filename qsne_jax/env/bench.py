@@ -122,6 +122,7 @@ def run_bench(
             cores=os.cpu_count(),
             jax=jax.__version__,
             devices=[str(d) for d in jax.devices()],
+            load_avg_1_5_15min=list(os.getloadavg()),
         ),
         note="random uniform policy, auto-reset, one jitted lax.scan per timing, best of 3",
         sim=dict(ctrl_dt_s=cfg.sim.ctrl_dt_s, sim_dt_s=cfg.sim.sim_dt_s,
