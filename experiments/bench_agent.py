@@ -82,6 +82,10 @@ def bench_components(cfg: Config, tables, repeats: int) -> list[dict]:
 
     comps = [
         ("dispatch floor (jit of x + 1)", jax.jit(lambda v: v + 1.0), (d,)),
+        # the act step moves ~60 buffers (params, carry, outputs): this row is that fixed cost,
+        # and a yardstick of how loaded the shared machine is during the run
+        ("carry round trip (13-leaf AgentCarry identity)",
+         jax.jit(lambda c: jax.tree_util.tree_map(lambda a: a + 0, c)), (carry,)),
         ("aggregation (sectors, trimmed means, goal)", jax.jit(lambda s, dd: agg.aggregate(s, dd, cfg.lidar.range_max_m)), (scan, d)),
         ("PQC (6 qubits, 4 layers)", jax.jit(pqc.expectations), (theta, params["encoder"]["weights"])),
         ("semantic step (summary, gate, key, lookup)",
@@ -169,7 +173,7 @@ def main() -> None:
     trig = trigger_rates(cfg)
 
     floor = comps[0]["median_ms"]
-    parts = [r for r in comps[1:-1]]
+    parts = [r for r in comps[2:-1]]
     dominant = max(parts, key=lambda r: r["median_ms"])
     result = {
         "what": "batch-1 agent step latency per component, act latency and parameters per variant, trigger rates",
@@ -184,6 +188,7 @@ def main() -> None:
                     "jax_backend": jax.default_backend()},
         "components": comps,
         "dispatch_floor_ms": floor,
+        "carry_round_trip_ms": comps[1]["median_ms"],
         "dominant_component": {"component": dominant["component"], "median_ms": dominant["median_ms"],
                                "above_floor_ms": dominant["median_ms"] - floor},
         "variants": variants,
