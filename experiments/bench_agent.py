@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax.agent import aggregate as agg
-from qsne_jax.agent import encoders, nn, policy, pqc, semantic
+from qsne_jax.agent import nn, policy, pqc, semantic
 from qsne_jax.config import Config, replace
 
 OUT = Path(__file__).resolve().parent / "results" / "bench_agent.json"

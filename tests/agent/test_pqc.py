@@ -3,7 +3,6 @@ gate-by-gate simulator, closed forms, and the parameter-shift rule."""
 
 import functools
 import itertools
-import math
 
 import jax
 import jax.numpy as jnp
