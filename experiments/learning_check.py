@@ -64,6 +64,8 @@ def main():
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--epochs", type=int, default=4)
+    ap.add_argument("--variants", nargs="+", default=["qsne", "ppo_lstm"])
+    ap.add_argument("--tag", default="", help="suffix of the result files, e.g. _3e5")
     args = ap.parse_args()
     enable_compilation_cache()
     from qsne_jax.train.loop import parse_seeds
@@ -73,11 +75,11 @@ def main():
            "budget": dict(env_steps_per_seed=args.steps, seeds=seeds, trials=args.trials, epochs=args.epochs,
                           world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)"),
            "variants": {}}
-    for variant in ("qsne", "ppo_lstm"):
+    for variant in args.variants:
         cfg = load_config(ROOT / "configs" / f"{variant}.toml",
                           [f"ppo.total_steps={args.steps}", f"ppo.epochs={args.epochs}", "log.updates_per_chunk=5",
                            "log.checkpoint_every_updates=10"])
-        run_dir = ROOT / "runs" / "learning_check" / variant
+        run_dir = ROOT / "runs" / f"learning_check{args.tag}" / variant
         t0 = time.perf_counter()
         train(cfg, seeds, run_dir)
         train_s = time.perf_counter() - t0
@@ -94,11 +96,12 @@ def main():
     out["random_policy"] = random_policy_success(load_config(ROOT / "configs" / "qsne.toml"), args.trials)
     print("random", out["random_policy"], flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "learning_check.json").write_text(json.dumps(out, indent=2))
+    (RESULTS / f"learning_check{args.tag}.json").write_text(json.dumps(out, indent=2))
     from qsne_jax.logs.plot import plot_training_curves
 
-    plot_training_curves(ROOT / "runs" / "learning_check" / "qsne" / "train.mcap", RESULTS / "learning_check_qsne.png")
-    plot_training_curves(ROOT / "runs" / "learning_check" / "ppo_lstm" / "train.mcap", RESULTS / "learning_check_ppo_lstm.png")
+    for variant in args.variants:
+        plot_training_curves(ROOT / "runs" / f"learning_check{args.tag}" / variant / "train.mcap",
+                             RESULTS / f"learning_check{args.tag}_{variant}.png")
 
 
 if __name__ == "__main__":
