@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 import jax
-import numpy as np
 
 from qsne_jax.agent.semantic import load_tables
 from qsne_jax.config import replace
@@ -33,8 +32,6 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int = 10
     out.mkdir(parents=True, exist_ok=True)
     name = cfg.world.name
     rows = []
-    boxes = np.concatenate([w.boxes for w in env.worlds[:1]])
-    posts = env.worlds[0].posts
     with McapLogWriter(out / f"eval_{name}.mcap") as log:
         for i, seed in enumerate(seeds):
             p = jax.tree.map(lambda x: x[i], params)
@@ -44,11 +41,12 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int = 10
             if i < record_seeds:
                 for j in range(trials):
                     n = int(ep.steps[j])
+                    world = env.worlds[int(ep.layout[j])]
                     log.write_episode(
                         noisy_m=ep.noisy_m[:n, j], valid=ep.valid[:n, j], pose=ep.pose[:n, j],
                         cmd_vel=ep.cmd_vel[:n, j], goal_xy=ep.goal[j], corrected_m=ep.corrected_m[:n, j],
-                        clean_m=ep.clean_m[:n, j], boxes=boxes if ep.layout[j] == 0 else env.worlds[int(ep.layout[j])].boxes,
-                        posts=posts, semantic_trigger=ep.triggered[:n, j],
+                        clean_m=ep.clean_m[:n, j], boxes=world.boxes,
+                        posts=world.posts, semantic_trigger=ep.triggered[:n, j],
                         info=dict(seed=seed, trial=j, world=name, success=bool(ep.success[j]),
                                   collision=bool(ep.collision[j]), steps=n),
                         dt_s=cfg.sim.ctrl_dt_s,

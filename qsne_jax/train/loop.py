@@ -3,7 +3,8 @@ chunks that only reports progress, logs MCAP and writes checkpoints.
 
 A run folder holds ``config.json`` (the resolved config), ``seeds.json``,
 ``checkpoints/ckpt_<update>.npz`` (``train/checkpoint.py``) and ``train.mcap`` (one
-``/train/seed<s>/metrics`` message per update and seed). Ctrl-C stops after the chunk in flight:
+``/train/seed<s>/metrics`` message per update and seed; a resumed run writes
+``train_resumed_<update>.mcap`` beside it). Ctrl-C stops after the chunk in flight:
 the last finished state is checkpointed and the MCAP file finished.
 
 Devices: with several devices (``XLA_FLAGS=--xla_force_host_platform_device_count=2`` on a CPU,
