@@ -54,8 +54,6 @@ class Transition(NamedTuple):
     truncated: jax.Array  # (B,) bool
     final_value: jax.Array  # (B,) V(final obs) where truncated, else 0
     clean_scan: jax.Array  # (B, 720) reconstruction target for obs
-    success: jax.Array  # (B,) bool
-    collision: jax.Array  # (B,) bool
 
 
 class EpisodeStats(NamedTuple):
@@ -199,8 +197,6 @@ def rollout(
             truncated=trunc,
             final_value=v_final,
             clean_scan=r.env.info["clean_scan"],
-            success=succ,
-            collision=coll,
         )
         return (RunnerState(env, agent, done, stats, keys[:, 0]), sums), tr
 
@@ -292,7 +288,7 @@ def loss_fn(
     a = (adv - a_mean) / a_std
     pg = -mmean(jnp.minimum(ratio * a, jnp.clip(ratio, 1 - p.clip_eps, 1 + p.clip_eps) * a))
     v_loss = 0.5 * mmean((out.value - ret) ** 2)
-    ent = mmean(policy.entropy(out.log_std) * jnp.ones_like(mask))
+    ent = mmean(policy.entropy(out.log_std))
     err = (out.decoded_m - traj.clean_scan) / cfg.lidar.range_max_m
     recon = mmean(jnp.mean(err**2, axis=-1))
     total = pg + p.vf_coef * v_loss - p.ent_coef * ent + p.recon_coef * recon
