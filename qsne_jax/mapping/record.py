@@ -1,0 +1,125 @@
+"""Record mapping episodes: a scripted exploration route driven through ``NavEnv`` while agent
+networks run along on the degraded scans and publish their corrected scans.
+
+Who drives: the script (``route.py``, pure pursuit on the *true* pose), never the policy: a
+trained policy does not yet drive well enough to map a world, and a scripted route keeps the
+trajectory, the degradation noise and therefore the raw and clean streams identical across
+agents, so their corrected streams are compared on the same data. The agents see exactly what
+a deployed QSNE would (the env's 725-d observation, goal = end of the route) and their
+decoder's ``scan_corrected`` is recorded; their actions are discarded. Collisions do not end an
+episode here (the env never resets itself); they are counted.
+
+Trial ``i`` uses env key ``PRNGKey(TRIAL_KEY_BASE + i)`` (the degradation noise stream, paired
+across agents and streams like ``evaluate/trials.py``) and route start ``i`` of
+``route.route_starts``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qsne_jax.agent import policy
+from qsne_jax.config import Config
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+from qsne_jax.mapping import route
+
+
+class Agent(NamedTuple):
+    """A network that runs along: its own config (architecture), params and semantic tables."""
+
+    name: str
+    cfg: Config
+    params: dict
+    tables: object
+
+
+class Recording(NamedTuple):
+    """(N, T, ...) per-step records of N trials."""
+
+    noisy_m: np.ndarray  # (N, T, 720) degraded scan, NULL_RANGE_M (-1) on null rays
+    valid: np.ndarray  # (N, T, 720)
+    clean_m: np.ndarray  # (N, T, 720)
+    corrected_m: dict  # name -> (N, T, 720) decoder output of that agent
+    pose: np.ndarray  # (N, T, 3) true pose at the scan
+    cmd_vel: np.ndarray  # (N, T, 2)
+    collision: np.ndarray  # (N, T) bool
+    route_done: np.ndarray  # (N, T) bool the route's end was reached
+    paths: list  # N arrays (P_i, 2)
+    dt_s: float
+
+
+def plan_trials(occupancy: np.ndarray, cell_m: float, trials: int, clearance_m: float, spacing_m: float,
+                seed: int = 0) -> tuple[np.ndarray, list]:
+    """(start poses (N, 3), paths): trial i starts at ``route_starts`` i facing its path."""
+    starts_xy = route.route_starts(occupancy, cell_m, trials, seed=seed)
+    paths, starts = [], []
+    for xy in starts_xy:
+        p = route.plan_route(occupancy, cell_m, xy, clearance_m=clearance_m, spacing_m=spacing_m)
+        ahead = p[min(5, len(p) - 1)] - p[0]
+        starts.append([xy[0], xy[1], float(np.arctan2(ahead[1], ahead[0]))])
+        paths.append(p)
+    return np.asarray(starts, np.float32), paths
+
+
+def record_routes(
+    env: NavEnv,
+    agents: list[Agent],
+    starts: np.ndarray,
+    paths: list,
+    steps: int,
+    v_cruise_mps: float = 1.0,
+) -> Recording:
+    """Drive N routes for ``steps`` control steps (one batched ``lax.scan``).
+
+    Args:
+      env: the world (layout 0 is used).
+      agents: networks that run along (may be empty: then no corrected stream).
+      starts: (N, 3) start poses; paths: N arrays (P_i, 2).
+    """
+    n = len(paths)
+    p_max = max(len(p) for p in paths)
+    padded = np.stack([np.concatenate([p, np.repeat(p[-1:], p_max - len(p), 0)]) for p in paths]).astype(np.float32)
+    n_valid = jnp.asarray([len(p) for p in paths], jnp.int32)
+    keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(n)])
+    goals = jnp.asarray(padded[:, -1])
+    cfg = env.cfg
+
+    @jax.jit
+    def run(params_list, paths_j, starts_j):
+        state = jax.vmap(env.reset_to, (0, 0, 0, None))(keys, starts_j, goals, 0)
+        carries = [policy.init_carry(a.cfg, (n,)) for a in agents]
+        fol = route.Follower(jnp.zeros(n, jnp.int32))
+
+        def step(c, k):
+            state, carries, fol, first = c
+            new_carries, decoded = [], []
+            for a, p, carry in zip(agents, params_list, carries):
+                carry, out = policy.act_batch(p, a.tables, carry, state.obs, first, k, a.cfg, deterministic=True)
+                new_carries.append(carry)
+                decoded.append(out.decoded_m)
+            pose = state.info["pose"]
+            cmd, fol_new = jax.vmap(lambda q, pa, nv, f: route.pure_pursuit(q, pa, nv, f, v_cruise_mps,
+                                                                             cfg.sim.max_w_radps))(
+                pose, paths_j, n_valid, fol)
+            done = jnp.all(cmd == 0.0, axis=1)
+            nxt = jax.vmap(env.step)(state, cmd)
+            rec = (state.obs[:, :720], state.info["valid"], state.info["clean_scan"], decoded, pose, cmd,
+                   nxt.info["collision"], done)
+            return (nxt, new_carries, fol_new, jnp.zeros_like(first)), rec
+
+        init = (state, carries, fol, jnp.ones(n, bool))
+        _, rec = jax.lax.scan(step, init, jax.random.split(jax.random.PRNGKey(0), steps))
+        return rec
+
+    rec = run([a.params for a in agents], jnp.asarray(padded), jnp.asarray(starts, jnp.float32))
+    noisy, valid, clean, decoded, pose, cmd, coll, done = jax.tree.map(lambda x: np.swapaxes(np.asarray(x), 0, 1), rec)
+    return Recording(
+        noisy_m=noisy, valid=valid, clean_m=clean,
+        corrected_m={a.name: d for a, d in zip(agents, decoded)},
+        pose=pose, cmd_vel=cmd, collision=coll, route_done=done, paths=list(paths), dt_s=cfg.sim.ctrl_dt_s,
+    )

@@ -1,0 +1,181 @@
+"""The mapping experiment of one world: record scripted routes with agents running along, then
+map every scan stream under every pose mode and score the maps (paper 3.2, Tables 5 and 7).
+
+Streams: ``raw`` (the degraded scan, nulls skipped), ``clean`` (the simulator's exact scan) and
+``corrected:<agent>`` (that agent's decoder output, every ray used). Pose modes: ``gt`` (true
+poses), ``odom`` (drifting odometry, ``odometry.py``) and ``scanmatch`` (odometry corrected by
+Karto on the stream being mapped, ``scanmatch.py``). Odometry noise of trial i is seeded with
+20000 + i, so every stream of a trial drifts the same way.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qsne_jax.config import Config, replace
+from qsne_jax.mapping import grid, metrics, odometry, record, scanmatch
+from qsne_jax.sim.worlds import build_world
+
+ODOM_SEED_BASE = 20_000
+POSE_MODES = ("gt", "odom", "scanmatch")
+
+
+@dataclass(frozen=True)
+class RouteSettings:
+    """Per-world route planning (``route.py``): viewpoint spacing and clearance (m)."""
+
+    spacing_m: float
+    clearance_m: float = 0.45
+
+
+ROUTES = {
+    "lab": RouteSettings(4.0),
+    "indoor": RouteSettings(5.0),
+    "outdoor": RouteSettings(6.0),
+    # 0.55 m: the 1.0 m gaps between parked cars stay closed, routes keep to the lanes
+    "parking": RouteSettings(8.0, 0.55),
+}
+
+
+@dataclass(frozen=True)
+class MappingSettings:
+    trials: int = 10
+    v_cruise_mps: float = 1.0
+    idle_s: float = 20.0  # standing still after the route, so a converged map can be seen
+    every: int = 2  # integrate one scan in ``every`` (5 Hz at the 10 Hz control rate)
+    drift: odometry.OdomDrift = field(default_factory=lambda: odometry.DEFAULT_DRIFT)
+    matcher: scanmatch.MatcherSettings = field(default_factory=scanmatch.MatcherSettings)
+    model: grid.SensorModel = field(default_factory=grid.SensorModel)
+    pose_modes: tuple[str, ...] = POSE_MODES
+    window_s: float = 15.0
+
+
+def agent_from_run(run_dir: str | Path, name: str | None = None) -> tuple[record.Agent, dict]:
+    """An agent from a run folder's latest checkpoint (seed 0) and a description of it."""
+    from qsne_jax.agent.semantic import load_tables
+    from qsne_jax.train.loop import load_params
+
+    cfg, seeds, params, update = load_params(run_dir)
+    p0 = jax.tree.map(lambda x: x[0], params)
+    name = name or Path(run_dir).name
+    info = {"run": str(run_dir), "update": update, "seed": seeds[0], "encoder": cfg.agent.encoder,
+                "semantic": cfg.semantic.mode, "train_world": cfg.world.name,
+                "env_steps": update * cfg.ppo.num_envs * cfg.ppo.rollout_steps}
+    return record.Agent(name, cfg, p0, load_tables(cfg)), info
+
+
+def world_config(base: Config, world: str, steps: int) -> Config:
+    return replace(base, world={"name": world, "seed": 0, "num_layouts": 1}, env={"horizon": steps + 1})
+
+
+def record_world(base_cfg: Config, world: str, agents: list[record.Agent], s: MappingSettings):
+    """(Recording, World, planning info) of ``s.trials`` routes in ``world``."""
+    from qsne_jax.env.nav import NavEnv
+
+    w = build_world(world, 0)
+    rs = ROUTES.get(world, RouteSettings(5.0))
+    starts, paths = record.plan_trials(w.occupancy, w.cell_m, s.trials, rs.clearance_m, rs.spacing_m)
+    lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in paths]
+    # turning on the spot at corners costs ~40 % over the straight-line time (measured on lab)
+    steps = int(np.ceil((max(lengths) / s.v_cruise_mps * 1.4 + s.idle_s) / base_cfg.sim.ctrl_dt_s))
+    cfg = world_config(base_cfg, world, steps)
+    env = NavEnv(cfg)
+    t0 = time.time()
+    rec = record.record_routes(env, agents, starts, paths, steps, s.v_cruise_mps)
+    return rec, w, {"route_length_m": lengths, "steps": steps, "record_wall_s": time.time() - t0,
+                        "route": asdict(rs)}
+
+
+def streams_of(rec: record.Recording) -> dict[str, np.ndarray]:
+    out = {"raw": rec.noisy_m, "clean": rec.clean_m}
+    for name, d in rec.corrected_m.items():
+        out[f"corrected:{name}"] = d
+    return out
+
+
+def poses_for(mode: str, stream_m: np.ndarray, rec: record.Recording, odom: np.ndarray, s: MappingSettings):
+    """(N, T, 3) poses of ``mode`` for one stream, plus per-trial matcher stats."""
+    if mode == "gt":
+        return rec.pose, None
+    if mode == "odom":
+        return odom, None
+    out, stats = [], []
+    for i in range(len(stream_m)):
+        p, st = scanmatch.scanmatch_poses(stream_m[i], odom[i], settings=s.matcher)
+        out.append(p)
+        stats.append(st)
+    return np.stack(out), stats
+
+
+def pose_error(est: np.ndarray, true: np.ndarray) -> dict:
+    """Mean translation (m) and absolute yaw (rad) error of (N, T, 3) poses."""
+    d = np.hypot(est[..., 0] - true[..., 0], est[..., 1] - true[..., 1])
+    dyaw = np.abs(odometry.wrap(est[..., 2] - true[..., 2]))
+    return {"trans_m": float(d.mean()), "yaw_rad": float(dyaw.mean()), "final_trans_m": float(d[:, -1].mean())}
+
+
+def map_world(rec: record.Recording, w, s: MappingSettings, keep_maps: int = 1) -> dict:
+    """Every stream x pose mode: per-trial scores, mapping times, pose errors; the final
+    probability maps of the first ``keep_maps`` trials (for figures)."""
+    n, t_steps, _ = rec.noisy_m.shape
+    spec = grid.GridSpec.for_world(w.size_m, w.cell_m)
+    gt = metrics.gt_surface(w.occupancy)
+    odom = np.stack([odometry.drift_odometry(rec.pose[i], s.drift, ODOM_SEED_BASE + i) for i in range(n)])
+    active = np.zeros((n, t_steps), bool)
+    active[:, :: s.every] = True
+    dt_map_s = rec.dt_s * s.every
+    results, maps = {}, {}
+    for sname, stream in streams_of(rec).items():
+        for mode in s.pose_modes:
+            t0 = time.time()
+            poses, sm_stats = poses_for(mode, stream, rec, odom, s)
+            t_sm = time.time() - t0
+            run = grid.build_maps(jnp.asarray(poses, jnp.float32), jnp.asarray(stream, jnp.float32),
+                                  jnp.asarray(active), spec, s.model)
+            lo = np.asarray(run.logodds)
+            changes = np.asarray(run.changes)[:, :: s.every]
+            t_map = time.time() - t0 - t_sm
+            trials = []
+            for i in range(n):
+                prob = grid.probabilities(lo[i])
+                sc = metrics.score_map(prob, gt, w.cell_m)
+                mt, conv = metrics.mapping_time(changes[i], dt_map_s, s.window_s)
+                trials.append({
+                    "accuracy": sc.accuracy, "completeness": sc.completeness, "error_m": sc.error_m,
+                    "mapping_time_s": mt, "converged": conv, "tp": sc.tp, "fp": sc.fp, "fn": sc.fn,
+                    "registration": sc.registration._asdict(),
+                    "matcher": sm_stats[i] if sm_stats else None})
+                if i < keep_maps:
+                    maps[(sname, mode, i)] = prob.astype(np.float32)
+            results[f"{sname}|{mode}"] = {
+                "stream": sname, "pose_mode": mode, "trials": trials, "pose_error": pose_error(poses, rec.pose),
+                "wall_s": {"poses": t_sm, "grid": t_map, "score": time.time() - t0 - t_sm - t_map}}
+    return {"results": results, "maps": maps, "gt": gt, "odom_error": pose_error(odom, rec.pose)}
+
+
+def decoder_error(rec: record.Recording) -> dict:
+    """How good each corrected stream is as a scan: mean |corrected - clean| (m) over all rays,
+    and the raw stream's over its valid rays (for scale)."""
+    out = {"raw_valid": float(np.abs(rec.noisy_m - rec.clean_m)[rec.valid].mean())}
+    for name, d in rec.corrected_m.items():
+        out[f"corrected:{name}"] = float(np.abs(d - rec.clean_m).mean())
+    return out
+
+
+def summarize(trials: list[dict]) -> dict:
+    """mean, std (ddof 1), n of each metric over trials; mapping time over all trials (censored
+    ones at the episode length) plus the converged fraction."""
+    out = {}
+    for k in ("accuracy", "completeness", "error_m", "mapping_time_s"):
+        v = np.array([t[k] for t in trials], float)
+        v = v[np.isfinite(v)]
+        out[k] = {"mean": float(v.mean()) if len(v) else float("nan"),
+                      "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "n": len(v)}
+    out["converged"] = float(np.mean([t["converged"] for t in trials]))
+    return out
