@@ -164,6 +164,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_map(args: argparse.Namespace) -> int:
+    enable_compilation_cache()
+    from qsne_jax.mapping.run import format_map_summary, map_command
+
+    doc = map_command(args.run_dir, args.world, args.trials, args.out, tuple(args.pose_modes))
+    print(format_map_summary(doc))
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="qsne", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -181,6 +190,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=10)
     p.add_argument("--out", default=None, help="folder for eval_<world>.json/.mcap (default: the run)")
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("map", help="map a world from raw / corrected / clean scans on a scripted route; map metrics")
+    p.add_argument("--run", dest="run_dir", default=None, help="run folder whose decoder gives the corrected stream")
+    p.add_argument("--world", default="lab")
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--pose-modes", nargs="+", default=["gt", "scanmatch"], choices=["gt", "odom", "scanmatch"])
+    p.add_argument("--out", default="map_out", help="folder for map_<world>.json/.npz")
+    p.set_defaults(func=_cmd_map)
 
     p = sub.add_parser("worlds", help="list the named worlds")
     p.add_argument("--seed", type=int, default=0)

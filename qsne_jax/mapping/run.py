@@ -179,3 +179,43 @@ def summarize(trials: list[dict]) -> dict:
                       "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "n": len(v)}
     out["converged"] = float(np.mean([t["converged"] for t in trials]))
     return out
+
+
+def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | Path,
+                pose_modes: tuple[str, ...] = ("gt", "scanmatch")) -> dict:
+    """``qsne map``: scripted routes in ``world`` with the run's network (if any) running along;
+    maps and scores of every stream x pose mode; writes ``<out>/map_<world>.json`` and
+    ``<out>/map_<world>.npz`` (final probability maps of trial 0, ground truth, path)."""
+    import json
+
+    from qsne_jax.config import load_config
+
+    s = MappingSettings(trials=trials, pose_modes=tuple(pose_modes))
+    agents, info = [], None
+    if run_dir:
+        agent, info = agent_from_run(run_dir, "qsne")
+        agents, base = [agent], agent.cfg
+    else:
+        base = load_config(None)
+    rec, w, pinfo = record_world(base, world, agents, s)
+    res = map_world(rec, w, s)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    summary = {k: {"summary": summarize(r["trials"]), "pose_error": r["pose_error"]} for k, r in res["results"].items()}
+    doc = {"world": world, "trials": trials, "decoder": info, "plan": pinfo, "scan_error_m": decoder_error(rec),
+               "collisions_per_trial": rec.collision.sum(1).tolist(), "summary": summary,
+               "driver": "scripted exploration route (pure pursuit on the true pose)"}
+    (out / f"map_{world}.json").write_text(json.dumps(doc, indent=1, default=float))
+    np.savez_compressed(out / f"map_{world}.npz", gt=res["gt"], path=rec.paths[0],
+                        **{f"{sn}|{m}": p for (sn, m, _), p in res["maps"].items()})
+    return doc
+
+
+def format_map_summary(doc: dict) -> str:
+    lines = [f"{doc['world']}: {doc['trials']} trials, {doc['plan']['steps']} steps, driver: {doc['driver']}",
+             f"{'stream|poses':<28}{'F1 %':>8}{'compl %':>9}{'err m':>8}{'time s':>8}{'conv':>6}"]
+    for k, r in doc["summary"].items():
+        s = r["summary"]
+        lines.append(f"{k:<28}{100 * s['accuracy']['mean']:>8.1f}{100 * s['completeness']['mean']:>9.1f}"
+                     f"{s['error_m']['mean']:>8.3f}{s['mapping_time_s']['mean']:>8.1f}{100 * s['converged']:>5.0f}%")
+    return "\n".join(lines)
