@@ -173,6 +173,26 @@ def _cmd_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_ablate(args: argparse.Namespace) -> int:
+    from qsne_jax.ablate.spec import SpecError, load_spec
+
+    try:
+        spec = load_spec(args.spec, budget=args.budget, extra_set=tuple(args.set))
+    except SpecError as e:
+        print(f"qsne: spec error: {e}", file=sys.stderr)
+        return 2
+    if args.dry_run:
+        for c in spec.cells():
+            print(f"{c.cell_id}  seeds {list(c.seeds)}  eval {list(c.eval_worlds)}  {' '.join(c.overrides)}")
+        return 0
+    enable_compilation_cache()
+    from qsne_jax.ablate.runner import run_study
+
+    done = run_study(spec, out=args.out, jobs=args.jobs, backend=args.backend, address=args.address)
+    print(f"{len(done['ok'])} cells run, {len(done['skipped'])} skipped (finished), {len(done['failed'])} failed")
+    return 1 if done["failed"] else 0
+
+
 def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="qsne", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -198,6 +218,18 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--pose-modes", nargs="+", default=["gt", "scanmatch"], choices=["gt", "odom", "scanmatch"])
     p.add_argument("--out", default="map_out", help="folder for map_<world>.json/.npz")
     p.set_defaults(func=_cmd_map)
+
+    p = sub.add_parser("ablate", help="run a study spec: variants x worlds x seeds, paired trials, tables, figures")
+    p.add_argument("spec", help="a study TOML (experiments/ablate_*.toml)")
+    p.add_argument("--jobs", type=int, default=1, help="cells in parallel local processes")
+    p.add_argument("--out", default=None, help="results folder (default experiments/results/ablate_<name>)")
+    p.add_argument("--budget", default=None, help="a [budgets.<name>] table of the spec (default: full size)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override for every cell (after the spec's)")
+    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--address", default=None, help="ray: cluster address (default: auto)")
+    p.add_argument("--dry-run", action="store_true", help="list the cells and exit")
+    p.set_defaults(func=_cmd_ablate)
 
     p = sub.add_parser("worlds", help="list the named worlds")
     p.add_argument("--seed", type=int, default=0)

@@ -1,0 +1,238 @@
+"""One cell of a study: train a config for all its seeds in one vmapped program, evaluate every
+seed on the paper's fixed trials in each evaluation world, and write the results atomically.
+
+Cell folder ``<study>/cells/<cell_id>/``:
+  cell.json     the cell (variant, overrides, seeds, worlds), written first
+  run/          the training run folder (``train/loop.py``); a half-finished one is resumed
+  trials.csv    one row per (eval world, seed, trial)
+  curves.json   the training curves per seed (step, success_rate, episodic_return, entropy)
+  result.json   written last (atomically): its presence marks the cell as finished
+  error.txt     the traceback of a failed attempt (removed when the cell later succeeds)
+
+``run_cell`` is a plain top-level function of JSON-able arguments so a process pool or a Ray
+task can run it; it never raises (a failure comes back as ``status="failed"``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+import traceback
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from qsne_jax.ablate.spec import Cell
+
+TRIAL_FIELDS = ("variant", "train_world", "world", "seed", "trial", "success", "path_length_m", "time_to_goal_s",
+                "collisions", "steps", "trigger_rate", "staleness_s", "layout", "start_x_m", "start_y_m",
+                "goal_x_m", "goal_y_m")
+CURVE_KEYS = ("step", "success_rate", "episodic_return", "entropy", "steps_to_goal", "steps_per_s")
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write to a temp file beside ``path`` and rename: a reader never sees half a file."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def is_finished(cell_dir: Path) -> bool:
+    try:
+        return json.loads((cell_dir / "result.json").read_text()).get("status") == "ok"
+    except (FileNotFoundError, json.JSONDecodeError):
+        return False
+
+
+def steps_to_threshold(step: np.ndarray, success: np.ndarray, threshold: float) -> float:
+    """First env step at which the training success rate reaches ``threshold``; NaN if never.
+    ``step`` and ``success`` are (U,) per update (success NaN where no episode ended)."""
+    ok = np.isfinite(success) & (success >= threshold)
+    return float(step[np.argmax(ok)]) if ok.any() else float("nan")
+
+
+def early_mean(step: np.ndarray, values: np.ndarray, early_steps: int) -> float:
+    """Mean of ``values`` (U,) over updates whose env step is <= ``early_steps`` (at least the
+    first update, so a run shorter than the window still reports a number)."""
+    m = step <= early_steps
+    m[0] = True
+    v = values[m]
+    v = v[np.isfinite(v)]
+    return float(v.mean()) if len(v) else float("nan")
+
+
+def _curves(run_dir: Path, seeds: tuple[int, ...]) -> dict:
+    """{seed: {metric: list}} from every train*.mcap of the run (a resumed run has several)."""
+    from qsne_jax.logs.mcap_read import McapLogReader
+
+    out: dict[str, dict[str, list]] = {}
+    files = sorted(run_dir.glob("train*.mcap"), key=lambda p: (p.name != "train.mcap", p.stat().st_mtime))
+    for f in files:
+        try:
+            tm = McapLogReader(f).train_metrics()
+        except Exception as e:  # noqa: BLE001 - an unfinished log of a killed run; its updates are redone
+            warnings.warn(f"{f}: unreadable ({e}); its updates are taken from the resumed log", stacklevel=2)
+            continue
+        for topic, m in tm.items():
+            seed = topic.rstrip("/").split("seed")[-1].split("/")[0]
+            d = out.setdefault(seed, {k: [] for k in CURVE_KEYS})
+            n = len(m.get("step", []))
+            for k in CURVE_KEYS:
+                d[k].extend(np.asarray(m.get(k, np.full(n, np.nan)), float).tolist())
+    # a resumed run may repeat updates after the last checkpoint: keep the last of each step
+    for d in out.values():
+        step = np.asarray(d["step"])
+        keep = {int(s): i for i, s in enumerate(step)}
+        idx = sorted(keep.values(), key=lambda i: step[i])
+        for k in CURVE_KEYS:
+            d[k] = [None if not math.isfinite(d[k][i]) else d[k][i] for i in idx]
+    return {str(s): out.get(str(s), {k: [] for k in CURVE_KEYS}) for s in seeds}
+
+
+def _latency_ms(cfg, params, tables, calls: int = 200) -> dict:
+    """Batch-1 deterministic act (semantic step + network + head), jitted: median and p95 ms."""
+    import jax
+    import jax.numpy as jnp
+
+    from qsne_jax.agent import policy
+
+    p = jax.tree.map(lambda x: x[0], params)
+    act = policy.jit_act_batch(cfg, deterministic=True)
+    carry = policy.init_carry(cfg, (1,))
+    obs = jnp.full((1, policy.OBS_DIM), 5.0, jnp.float32)
+    reset = jnp.zeros((1,), bool)
+    key = jax.random.PRNGKey(0)
+    jax.block_until_ready(act(p, tables, carry, obs, reset, key))
+    times = []
+    for _ in range(calls):
+        t0 = time.perf_counter()
+        carry, out = act(p, tables, carry, obs, reset, key)
+        jax.block_until_ready(out.action)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return {"median_ms": float(np.median(times)), "p95_ms": float(np.percentile(times, 95)), "calls": calls}
+
+
+def run_cell(cell_json: dict, study_dir: str, quiet: bool = True) -> dict:
+    """Train + evaluate one cell; returns {"cell_id", "status": "ok"|"failed"|"skipped", ...}."""
+    cell = Cell.from_json(cell_json)
+    cdir = Path(study_dir) / "cells" / cell.cell_id
+    if is_finished(cdir):
+        return {"cell_id": cell.cell_id, "status": "skipped"}
+    cdir.mkdir(parents=True, exist_ok=True)
+    write_atomic(cdir / "cell.json", json.dumps(cell.to_json(), indent=2))
+    t_start = time.perf_counter()
+    try:
+        result = _run(cell, cdir, quiet)
+    except BaseException as e:
+        tb = traceback.format_exc()
+        write_atomic(cdir / "error.txt", tb)
+        if isinstance(e, KeyboardInterrupt):
+            raise
+        return {"cell_id": cell.cell_id, "status": "failed", "error": f"{type(e).__name__}: {e}",
+                    "wall_s": time.perf_counter() - t_start}
+    (cdir / "error.txt").unlink(missing_ok=True)
+    return result
+
+
+def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
+    from qsne_jax.cli import enable_compilation_cache
+
+    enable_compilation_cache()
+    import jax
+
+    from qsne_jax.agent import policy
+    from qsne_jax.agent.semantic import load_tables
+    from qsne_jax.env.nav import NavEnv
+    from qsne_jax.evaluate.trials import run_trials, trial_metrics
+    from qsne_jax.train import checkpoint
+    from qsne_jax.train.loop import load_params, train
+
+    cfg = cell.config()
+    seeds = list(cell.seeds)
+    run_dir = cdir / "run"
+    # resume a half-trained run (interrupted study); a run folder without checkpoint restarts
+    resume = (run_dir / "config.json").is_file() and checkpoint.latest(run_dir) is not None
+    t0 = time.perf_counter()
+    train(cfg, seeds, run_dir, resume=resume, quiet=quiet)
+    train_wall_s = time.perf_counter() - t0
+    prev = _previous_train_s(cdir)
+    if resume:
+        train_wall_s += prev
+    write_atomic(cdir / "train_time.json", json.dumps({"train_wall_s": train_wall_s}))
+
+    t1 = time.perf_counter()
+    cfg, seeds_run, params, update = load_params(run_dir)
+    assert list(seeds_run) == seeds
+    tables = load_tables(cfg)
+    rows = []
+    for world in cell.eval_worlds:
+        ecfg = eval_config(cfg, cell.eval_set, world)
+        env = NavEnv(ecfg)
+        for i, seed in enumerate(seeds):
+            p = jax.tree.map(lambda x, i=i: x[i], params)
+            ep = run_trials(ecfg, env, p, tables, cell.trials, record=False)
+            for j, r in enumerate(trial_metrics(ep, ecfg.sim.ctrl_dt_s)):
+                # the trial's script, so anyone can check the pairing across variants and seeds
+                script = {"layout": int(ep.layout[j]), "start_x_m": float(ep.pose[0, j, 0]),
+                              "start_y_m": float(ep.pose[0, j, 1]), "goal_x_m": float(ep.goal[j, 0]),
+                              "goal_y_m": float(ep.goal[j, 1])}
+                rows.append(dict(variant=cell.variant, train_world=cell.world, world=world, seed=seed, **r, **script))
+    eval_wall_s = time.perf_counter() - t1
+    with open(cdir / ".trials.csv.tmp", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r[k] for k in TRIAL_FIELDS})
+    os.replace(cdir / ".trials.csv.tmp", cdir / "trials.csv")
+
+    curves = _curves(run_dir, cell.seeds)
+    write_atomic(cdir / "curves.json", json.dumps(curves))
+    per_seed = {}
+    for s, c in curves.items():
+        step = np.asarray(c["step"], float)
+        if not len(step):
+            continue
+        succ = np.asarray([np.nan if v is None else v for v in c["success_rate"]], float)
+        ent = np.asarray([np.nan if v is None else v for v in c["entropy"]], float)
+        per_seed[s] = {"steps_to_threshold": steps_to_threshold(step, succ, cell.success_threshold),
+                           "early_entropy_nats": early_mean(step, ent, cell.early_steps),
+                           "final_step": float(step[-1])}
+    extra: dict = {}
+    if "latency" in cell.measure:
+        extra["latency"] = _latency_ms(cfg, params, tables)
+    # parameter counts are cheap (shapes only): always recorded
+    pc = policy.param_count(cfg, tables.embeddings.shape[1])
+    extra["params"] = {"encoder": int(pc.get("encoder", 0)), "total": int(pc["total"])}
+    result = dict(cell_id=cell.cell_id, status="ok", variant=cell.variant, world=cell.world,
+                  eval_worlds=list(cell.eval_worlds), seeds=seeds, trials=cell.trials, update=update,
+                  env_steps_per_seed=int(per_seed and max(v["final_step"] for v in per_seed.values()) or 0),
+                  train_wall_s=train_wall_s, eval_wall_s=eval_wall_s, resumed=resume, per_seed=per_seed, **extra)
+    write_atomic(cdir / "result.json", json.dumps(result, indent=2))
+    return result
+
+
+def eval_config(cfg, eval_set: tuple[str, ...], world: str):
+    """The evaluation config: the trained ``cfg`` with the ``eval_set`` overrides and ``world``
+    (validated like any config)."""
+    from qsne_jax.config import parse_override, replace
+
+    sections: dict = {}
+    for text in eval_set:
+        keys, value = parse_override(text)
+        node = sections
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+        node[keys[-1]] = value
+    sections.setdefault("world", {})["name"] = world
+    return replace(cfg, **sections)
+
+
+def _previous_train_s(cdir: Path) -> float:
+    try:
+        return float(json.loads((cdir / "train_time.json").read_text())["train_wall_s"])
+    except (FileNotFoundError, json.JSONDecodeError, KeyError):
+        return 0.0

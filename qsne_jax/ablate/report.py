@@ -1,0 +1,329 @@
+"""The report of a study from its finished cells: trials.csv, summary.json, table.md and the
+figures (polar plots per environment as the paper's Figure 12, learning curves per variant).
+
+Polar normalisation (Figure 12): over all environments and variants of the study, a
+higher-is-better metric (success) is v / max; a lower-is-better one (path length, time to goal,
+collisions) is (max - v) / (max - min) (1 at the best value seen, 0 at the worst; 1 when all are
+equal). A mean that does not exist (no successful trial: no path length or time) is drawn at 0.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from qsne_jax.ablate import stats
+from qsne_jax.ablate.cells import TRIAL_FIELDS, is_finished, write_atomic
+from qsne_jax.ablate.spec import Spec
+
+# (metric, column title, scale, decimals)
+PAPER_COLUMNS = (
+    ("success", "Success Rate (%)", 100.0, 0),
+    ("path_length_m", "Path Length (m)", 1.0, 1),
+    ("time_to_goal_s", "Time to Goal (s)", 1.0, 0),
+    ("collisions", "Collisions/Trial", 1.0, 2),
+)
+TESTED = ("success", "path_length_m", "time_to_goal_s", "collisions")
+POLAR_AXES = (("success", "Success ↑", True), ("path_length_m", "Length ↓", False),
+              ("time_to_goal_s", "Time to Goal ↓", False), ("collisions", "Collisions ↓", False))
+
+
+def _num(v: str):
+    if v in ("True", "False"):
+        return v == "True"
+    try:
+        f = float(v)
+    except ValueError:
+        return v
+    return int(f) if f.is_integer() and "." not in v and "e" not in v.lower() and v.lower() != "nan" else f
+
+
+def read_trials(path: Path) -> list[dict]:
+    with open(path, newline="") as f:
+        return [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+
+
+def env_label(train_world: str, world: str) -> str:
+    return world if world == train_world else f"{world} (trained on {train_world})"
+
+
+def collect(spec: Spec, out: Path) -> tuple[list[dict], dict[str, dict], dict[str, dict]]:
+    """Trial rows, results and curves of the finished cells of ``spec`` (cells of other specs or
+    budgets in the same folder are ignored)."""
+    rows, results, curves = [], {}, {}
+    for c in spec.cells():
+        cdir = out / "cells" / c.cell_id
+        if not is_finished(cdir):
+            continue
+        rows += read_trials(cdir / "trials.csv")
+        results[c.cell_id] = json.loads((cdir / "result.json").read_text())
+        curves[c.cell_id] = json.loads((cdir / "curves.json").read_text()) if (cdir / "curves.json").is_file() else {}
+    for r in rows:
+        r["env"] = env_label(r["train_world"], r["world"])
+    return rows, results, curves
+
+
+def _groups(rows: list[dict], variants: list[str]) -> tuple[list[str], dict]:
+    envs = list(dict.fromkeys(r["env"] for r in rows))
+    g: dict[tuple[str, str], list[dict]] = {}
+    for r in rows:
+        g.setdefault((r["env"], r["variant"]), []).append(r)
+    return envs, g
+
+
+def _metric_values(rs: list[dict], metric: str) -> list[float]:
+    return [stats.value(r, metric) for r in rs]
+
+
+def summarize(spec: Spec, rows: list[dict]) -> dict:
+    variants = list(spec.variants)
+    envs, g = _groups(rows, variants)
+    desc, tests = {}, []
+    for env in envs:
+        for v in variants:
+            rs = g.get((env, v))
+            if not rs:
+                continue
+            desc[f"{env}|{v}"] = dict(env=env, variant=v, seeds=len({r["seed"] for r in rs}),
+                                      trials=len({r["trial"] for r in rs}),
+                                      **{m: stats.describe(_metric_values(rs, m)) for m in stats.METRICS})
+        base = g.get((env, spec.baseline))
+        for v in variants:
+            if v == spec.baseline or not base or (env, v) not in g:
+                continue
+            for m in TESTED:
+                for t in stats.compare(g[(env, v)], base, m):
+                    tests.append(dict(env=env, variant=v, baseline=spec.baseline, **t))
+    return {"describe": desc, "tests": tests, "envs": envs, "variants": variants}
+
+
+def _pm(d: dict, scale: float, dec: int) -> str:
+    if d["n"] == 0:
+        return "n/a"
+    return f"{d['mean'] * scale:.{dec}f} ± {d['std'] * scale:.{dec}f}"
+
+
+def _ci(d: dict, scale: float, dec: int) -> str:
+    if d["n"] < 2:
+        return "n/a" if d["n"] == 0 else f"{d['mean'] * scale:.{dec}f} (n=1)"
+    return f"{d['mean'] * scale:.{dec}f} [{d['ci_low'] * scale:.{dec}f}, {d['ci_high'] * scale:.{dec}f}]"
+
+
+def _extras(spec: Spec, results: dict[str, dict]) -> list[str]:
+    thr = f"{spec.success_threshold:.0%}"
+    head = ["Variant", "Train world", "Env steps/seed", "Train time (min)", "Encoder params",
+            f"Steps to {thr} (seeds reaching)", f"Early entropy (nats, ≤{spec.early_steps} steps)"]
+    lat = any("latency" in r for r in results.values())
+    if lat:
+        head.append("Inference latency (ms, batch-1 act, median [p95])")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for r in results.values():
+        ps = r.get("per_seed", {})
+        reach = [v["steps_to_threshold"] for v in ps.values() if v["steps_to_threshold"] is not None
+                 and math.isfinite(v["steps_to_threshold"])]
+        s80 = f"{np.mean(reach):,.0f} ({len(reach)}/{len(ps)})" if reach else f"n/a (0/{len(ps)})"
+        ent = [v["early_entropy_nats"] for v in ps.values() if v["early_entropy_nats"] is not None
+               and math.isfinite(v["early_entropy_nats"])]
+        ent_s = f"{np.mean(ent):.2f} ± {np.std(ent, ddof=1) if len(ent) > 1 else 0.0:.2f}" if ent else "n/a"
+        row = [r["variant"], r["world"], f"{r.get('env_steps_per_seed', 0):,}", f"{r['train_wall_s'] / 60:.1f}",
+               str(r.get("params", {}).get("encoder", "?")), s80, ent_s]
+        if lat:
+            la = r.get("latency")
+            row.append(f"{la['median_ms']:.2f} [{la['p95_ms']:.2f}]" if la else "-")
+        lines.append("| " + " | ".join(row) + " |")
+    return lines
+
+
+def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: list[str]) -> str:
+    d = summ["describe"]
+    seeds = len(spec.seeds)
+    out = [f"# Study `{spec.name}`" + (f" — paper: {spec.paper}" if spec.paper else ""), ""]
+    if spec.description:
+        out += [spec.description, ""]
+    out += [f"Budget: **{spec.budget}**" + (f" ({spec.budget_description})" if spec.budget_description else "")
+            + f"; seeds {list(spec.seeds)}; {spec.trials} trials per world per seed (trial i = the same "
+            "start/goal/noise script for every variant and seed); deterministic policy; the config's degradation.",
+            f"Overrides for every cell: `{' '.join(spec.set) or '(none)'}`.", ""]
+    out += ["## Navigation (paper layout: mean ± std over seeds × trials)", "",
+            "| Environment | Variant | " + " | ".join(c[1] for c in PAPER_COLUMNS) + " | Seeds × trials |",
+            "|" + "---|" * (len(PAPER_COLUMNS) + 3)]
+    for env in summ["envs"]:
+        for v in summ["variants"]:
+            x = d.get(f"{env}|{v}")
+            if x:
+                out.append(f"| {env} | {v} | " + " | ".join(_pm(x[m], s, k) for m, _, s, k in PAPER_COLUMNS)
+                           + f" | {x['seeds']} × {x['trials']} |")
+    out += ["", ("Path length and time to goal are over successful trials only (n below). Collisions per "
+            "trial are 0 or 1: an episode ends at its first contact (the env's definition), so this is the "
+            "fraction of trials that collided, not a count of contacts."), "",
+            "## 95 % confidence intervals of the mean (Student t, n − 1 d.f.)", "",
+            "| Environment | Variant | " + " | ".join(c[1] for c in PAPER_COLUMNS)
+            + " | n (success/path/time/coll.) | Trigger rate | Staleness (s) |",
+            "|" + "---|" * (len(PAPER_COLUMNS) + 5)]
+    for env in summ["envs"]:
+        for v in summ["variants"]:
+            x = d.get(f"{env}|{v}")
+            if x:
+                ns = "/".join(str(x[m]["n"]) for m, *_ in PAPER_COLUMNS)
+                out.append(f"| {env} | {v} | " + " | ".join(_ci(x[m], s, k) for m, _, s, k in PAPER_COLUMNS)
+                           + f" | {ns} | {_pm(x['trigger_rate'], 1, 3)} | {_pm(x['staleness_s'], 1, 2)} |")
+    out += ["", "## Training and cost", ""] + _extras(spec, results)
+    out += ["", f"## Paired tests against `{spec.baseline}` (pairs: world, seed, trial)", "",
+            ("Two-sided. `paired t` = scipy.stats.ttest_rel (the paper's test); `McNemar exact` = binomial test "
+            "on discordant pairs (binary metrics); `Wilcoxon signed-rank` = scipy.stats.wilcoxon (continuous). "
+            "Path length and time are paired only where both variants succeeded."), "",
+            "| Environment | Variant | Metric | Test | Statistic | p | Pairs | Seeds | Mean (variant) | Mean (baseline) | Note |",
+            "|" + "---|" * 11]
+    for t in summ["tests"]:
+        stat = "n/a" if not math.isfinite(t["statistic"]) else f"{t['statistic']:.3g}"
+        ma = "n/a" if not math.isfinite(t["mean_a"]) else f"{t['mean_a']:.3g}"
+        mb = "n/a" if not math.isfinite(t["mean_b"]) else f"{t['mean_b']:.3g}"
+        out.append(f"| {t['env']} | {t['variant']} | {t['metric']} | {t['test']} | {stat} | {stats.fmt_p(t['p'])} | "
+                   f"{t['n_pairs']} | {t['n_seeds']} | {ma} | {mb} | {t['note']} |")
+    if failed or missing:
+        out += ["", "## Cells not in this report", ""]
+        out += [f"- FAILED `{cid}`: {err} (see cells/{cid}/error.txt)" for cid, err in failed.items()]
+        out += [f"- not finished `{cid}`" for cid in missing if cid not in failed]
+    out += ["", f"Seeds per cell: {seeds}. Every trial is in `trials.csv`; numbers in `summary.json`."]
+    return "\n".join(out) + "\n"
+
+
+def polar_scores(summ: dict) -> dict[str, dict[str, list[float]]]:
+    """{env: {variant: [score per POLAR_AXES]}} normalised over all envs and variants."""
+    d = summ["describe"]
+    vals = {m: [x[m]["mean"] for x in d.values() if math.isfinite(x[m]["mean"])] for m, *_ in POLAR_AXES}
+    out: dict[str, dict[str, list[float]]] = {}
+    for x in d.values():
+        sc = []
+        for m, _, higher in POLAR_AXES:
+            v, allv = x[m]["mean"], vals[m]
+            if not math.isfinite(v) or not allv:
+                sc.append(0.0)
+            elif higher:
+                sc.append(v / max(allv) if max(allv) > 0 else 0.0)
+            else:
+                lo, hi = min(allv), max(allv)
+                sc.append((hi - v) / (hi - lo) if hi > lo else 1.0)
+        out.setdefault(x["env"], {})[x["variant"]] = sc
+    return out
+
+
+def plot_polar(summ: dict, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scores = polar_scores(summ)
+    envs = list(scores)
+    n = max(1, len(envs))
+    cols = min(4, n)
+    rows = math.ceil(n / cols)
+    fig = plt.figure(figsize=(4.0 * cols, 4.0 * rows))
+    ang = np.linspace(0, 2 * np.pi, len(POLAR_AXES), endpoint=False)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, env in enumerate(envs):
+        ax = fig.add_subplot(rows, cols, i + 1, projection="polar")
+        for j, v in enumerate(summ["variants"]):
+            if v not in scores[env]:
+                continue
+            s = scores[env][v]
+            ax.plot(np.r_[ang, ang[0]], np.r_[s, s[0]], color=colors[j % len(colors)], label=v, lw=1.8)
+            ax.fill(np.r_[ang, ang[0]], np.r_[s, s[0]], color=colors[j % len(colors)], alpha=0.12)
+        ax.set_xticks(ang)
+        ax.set_xticklabels([a[1] for a in POLAR_AXES], fontsize=8)
+        ax.set_ylim(0, 1.05)
+        ax.set_yticks([0.25, 0.5, 0.75, 1.0])
+        ax.set_yticklabels([])
+        ax.set_title(env, fontsize=10)
+    handles, labels = fig.axes[0].get_legend_handles_labels() if fig.axes else ([], [])
+    fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels) or 1), fontsize=8)
+    fig.suptitle("Normalised means (1 = best seen in the study; lower-is-better axes inverted)", fontsize=10)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.95))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_curves(spec: Spec, results: dict, curves: dict, out: Path) -> list[Path]:
+    """One PNG per training world: success rate, episodic return and policy entropy against
+    env steps, a line per variant (mean over seeds), band from min to max over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = (("success_rate", "training success rate", 100.0), ("episodic_return", "episodic return", 1.0),
+              ("entropy", "policy entropy (nats)", 1.0))
+    paths = []
+    worlds = list(dict.fromkeys(r["world"] for r in results.values()))
+    for w in worlds:
+        fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 8.0), sharex=True)
+        for cid, r in results.items():
+            if r["world"] != w or not curves.get(cid):
+                continue
+            seeds = [c for c in curves[cid].values() if c["step"]]
+            if not seeds:
+                continue
+            n = min(len(c["step"]) for c in seeds)
+            x = np.asarray(seeds[0]["step"][:n], float)
+            for ax, (k, title, scale) in zip(axes, panels):
+                y = np.array([[np.nan if v is None else v for v in c[k][:n]] for c in seeds], float) * scale
+                with np.errstate(all="ignore"), _quiet():
+                    m, lo, hi = np.nanmean(y, 0), np.nanmin(y, 0), np.nanmax(y, 0)
+                (line,) = ax.plot(x, m, label=f"{r['variant']} ({len(seeds)} seeds)", lw=1.5)
+                ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
+                ax.set_ylabel(title)
+        axes[-1].set_xlabel("environment steps per seed")
+        axes[0].legend(fontsize=8)
+        axes[0].set_title(f"{spec.name}: learning curves on {w} (mean over seeds, band min..max)")
+        fig.tight_layout()
+        p = out / f"curves_{w}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+    return paths
+
+
+class _quiet:
+    def __enter__(self):
+        import warnings
+
+        self._w = warnings.catch_warnings()
+        self._w.__enter__()
+        warnings.simplefilter("ignore", RuntimeWarning)
+
+    def __exit__(self, *a):
+        self._w.__exit__(*a)
+
+
+def write_report(spec: Spec, out: str | Path, failed: dict | None = None) -> dict:
+    """Write trials.csv, summary.json, table.md and the figures; returns the summary."""
+    out = Path(out)
+    rows, results, curves = collect(spec, out)
+    ids = [c.cell_id for c in spec.cells()]
+    missing = [cid for cid in ids if cid not in results]
+    failed = dict(failed or {})
+    for cid in missing:  # failures of earlier invocations are still failures
+        err = out / "cells" / cid / "error.txt"
+        if cid not in failed and err.is_file():
+            failed[cid] = err.read_text().strip().splitlines()[-1]
+    tmp = out / ".trials.csv.tmp"
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r[k] for k in TRIAL_FIELDS})
+    tmp.replace(out / "trials.csv")
+    summ = summarize(spec, rows)
+    summ.update(cells=results, missing=missing, failed=failed, spec=spec.summary())
+    write_atomic(out / "summary.json", json.dumps(summ, indent=2, default=float))
+    write_atomic(out / "table.md", format_table(spec, summ, results, failed, missing))
+    if rows:
+        plot_polar(summ, out / "polar.png")
+        plot_curves(spec, results, curves, out)
+    return summ

@@ -1,0 +1,170 @@
+"""``qsne ablate``: run every cell of a study (resumable), then write its report.
+
+Results layout (``--out``, default ``experiments/results/ablate_<name>``):
+
+    study.json          the spec as resolved (budget, seeds, trials, variants), machine, cell ids
+    cells/<cell_id>/    one per (variant, training world): see ``cells.py``
+    trials.csv          every trial of every finished cell of this spec
+    summary.json        mean/std/CI per (variant, world, metric) and the paired tests
+    table.md            the paper's table layout, CIs, extra columns, paired tests, failures
+    polar.png           Figure 12 style: one panel per evaluation world
+    curves_<world>.png  learning curves per variant (mean over seeds, band = min..max)
+
+Backends: ``local`` runs cells one after another (``jobs=1``) or in ``jobs`` spawned processes;
+``ray`` submits each cell as a Ray task to a running cluster (``address``) or to the Ray runtime
+already initialised in this process. A cell returns its small files (trials, curves, result) in
+its return value and the driver writes them, so a Ray cluster without a shared filesystem still
+fills the same layout here; resuming a half-trained cell needs the run folder, i.e. a shared
+``--out`` (or the same node).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+from qsne_jax.ablate.cells import is_finished, run_cell, write_atomic
+from qsne_jax.ablate.spec import Spec
+
+ROOT = Path(__file__).resolve().parent.parent.parent
+CELL_FILES = ("trials.csv", "curves.json", "result.json")
+
+
+def default_out(spec: Spec) -> Path:
+    return ROOT / "experiments" / "results" / f"ablate_{spec.name}"
+
+
+def machine() -> dict:
+    import jax
+
+    try:
+        load = os.getloadavg()
+    except OSError:
+        load = None
+    return {"host_cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(), "python": platform.python_version(),
+                "jax": jax.__version__, "backend": jax.default_backend(), "loadavg_at_start": load}
+
+
+def _with_files(fn: Callable, cell_json: dict, study_dir: str) -> dict:
+    """Run ``fn`` and attach the cell's small result files to its return value."""
+    res = fn(cell_json, study_dir)
+    if res.get("status") == "ok":
+        cdir = Path(study_dir) / "cells" / res["cell_id"]
+        res["_files"] = {n: (cdir / n).read_text() for n in CELL_FILES if (cdir / n).is_file()}
+    return res
+
+
+def _store(study_dir: Path, res: dict) -> None:
+    files = res.pop("_files", None)
+    if not files:
+        return
+    cdir = study_dir / "cells" / res["cell_id"]
+    cdir.mkdir(parents=True, exist_ok=True)
+    for name in CELL_FILES:  # result.json last: it marks the cell finished
+        if name in files:
+            write_atomic(cdir / name, files[name])
+
+
+def run_study(
+    spec: Spec,
+    out: str | Path | None = None,
+    jobs: int = 1,
+    backend: str = "local",
+    address: str | None = None,
+    cell_fn: Callable = run_cell,
+    log: Callable[[str], None] = print,
+    report: bool = True,
+) -> dict:
+    """Run the unfinished cells of ``spec`` and write the report; returns
+    {"ok": [ids], "skipped": [ids], "failed": {id: error}, "out": path}."""
+    out = Path(out) if out else default_out(spec)
+    (out / "cells").mkdir(parents=True, exist_ok=True)
+    cells = spec.cells()
+    info = dict(spec.summary(), machine=machine(), cells=[c.cell_id for c in cells],
+                started=time.strftime("%Y-%m-%d %H:%M:%S"))
+    write_atomic(out / "study.json", json.dumps(info, indent=2))
+    todo = [c for c in cells if not is_finished(out / "cells" / c.cell_id)]
+    done = {"ok": [], "skipped": [c.cell_id for c in cells if c not in todo], "failed": {}, "out": str(out)}
+    for cid in done["skipped"]:
+        log(f"skip   {cid} (finished)")
+    log(f"{spec.name}: {len(cells)} cells, {len(todo)} to run, backend {backend}, jobs {jobs}")
+
+    def record(res: dict, t0: float) -> None:
+        _store(out, res)
+        cid = res["cell_id"]
+        if res["status"] == "ok":
+            done["ok"].append(cid)
+            log(f"done   {cid} in {time.perf_counter() - t0:.0f} s")
+        elif res["status"] == "skipped":
+            done["skipped"].append(cid)
+        else:
+            done["failed"][cid] = res.get("error", "?")
+            log(f"FAILED {cid}: {res.get('error')} (traceback in cells/{cid}/error.txt)")
+
+    args = [(c.to_json(), str(out)) for c in todo]
+    t0 = time.perf_counter()
+    if backend == "ray":
+        _run_ray(args, cell_fn, address, record, t0, log)
+    elif backend != "local":
+        raise ValueError(f"unknown backend {backend!r}; valid: local, ray")
+    elif jobs <= 1:
+        for a in args:
+            log(f"run    {_cell_id(a)}")
+            record(_safe(cell_fn, *a), t0)
+    else:
+        import multiprocessing as mp
+
+        # spawn: a forked child would inherit JAX's threads mid-flight
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
+            futs = {ex.submit(_with_files, cell_fn, *a): a for a in args}
+            for f in as_completed(futs):
+                try:
+                    res = f.result()
+                except Exception as e:  # noqa: BLE001 - the worker process itself died: report, go on
+                    res = {"cell_id": _cell_id(futs[f]), "status": "failed", "error": f"{type(e).__name__}: {e}"}
+                record(res, t0)
+    if report:
+        from qsne_jax.ablate.report import write_report
+
+        write_report(spec, out, failed=done["failed"])
+        log(f"report: {out / 'table.md'}")
+    return done
+
+
+def _cell_id(args: tuple) -> str:
+    from qsne_jax.ablate.spec import Cell
+
+    return Cell.from_json(args[0]).cell_id
+
+
+def _safe(fn: Callable, cell_json: dict, study_dir: str) -> dict:
+    try:
+        return fn(cell_json, study_dir)
+    except Exception as e:  # noqa: BLE001 - a cell_fn that raises instead of reporting: go on
+        return {"cell_id": _cell_id((cell_json,)), "status": "failed", "error": f"{type(e).__name__}: {e}"}
+
+
+def _run_ray(args, cell_fn, address, record, t0, log) -> None:
+    try:
+        import ray
+    except ImportError as e:
+        raise RuntimeError("--backend ray needs Ray: pip install -e '.[ray]'") from e
+    if not ray.is_initialized():
+        ray.init(address=address or "auto", log_to_driver=False)
+    task = ray.remote(num_cpus=1, max_retries=0)(_with_files)
+    pending = {task.remote(cell_fn, *a): a for a in args}
+    log(f"ray: {len(pending)} tasks on {ray.cluster_resources().get('CPU', 0):.0f} CPUs")
+    while pending:
+        ready, _ = ray.wait(list(pending), num_returns=1)
+        ref = ready[0]
+        a = pending.pop(ref)
+        try:
+            res = ray.get(ref)
+        except Exception as e:  # noqa: BLE001 - the task or its worker died: report, go on
+            res = {"cell_id": _cell_id(a), "status": "failed", "error": f"{type(e).__name__}: {e}"}
+        record(res, t0)

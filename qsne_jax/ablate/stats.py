@@ -1,0 +1,132 @@
+"""Statistics of a study: mean +- std, Student-t 95 % confidence intervals, and paired tests
+between variants on the shared trials. Every p-value carries the name of its test.
+
+Pairing: trial ``i`` of a world is the same start/goal/noise script for every variant and seed
+(``evaluate/trials.py``), so variant A and B are paired on the key (world, seed, trial): seed
+``s`` of A against seed ``s`` of B, trial by trial. With S seeds and N trials that is S*N pairs
+per world (the paper pairs by trial index over 10 trials).
+
+Tests (scipy):
+  * ``paired t``: ``scipy.stats.ttest_rel`` on the per-pair values, two-sided. Used by the
+    paper for every metric, binary success included.
+  * ``Wilcoxon signed-rank``: ``scipy.stats.wilcoxon`` (zero differences dropped, "wilcox"),
+    two-sided; the non-parametric check for continuous metrics.
+  * ``McNemar exact``: for a binary metric (success, collision), the two-sided binomial test
+    (``scipy.stats.binomtest``, p = 1/2) on the discordant pairs; a t-test on 0/1 data with
+    many ties is questionable, this is the test that fits.
+Path length and time to goal exist only for successful trials, so they are paired only where
+both variants succeeded (n_pairs says how many).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+from scipy import stats as st
+
+# metric -> (higher is better, binary, only over successful trials)
+METRICS = {
+    "success": (True, True, False),
+    "path_length_m": (False, False, True),
+    "time_to_goal_s": (False, False, True),
+    "collisions": (False, True, False),
+    "trigger_rate": (None, False, False),
+    "staleness_s": (None, False, False),
+}
+
+
+def describe(values: Iterable[float], confidence: float = 0.95) -> dict:
+    """mean, std (ddof 1), n and the Student-t confidence interval of the mean over the finite
+    values: mean +- t_{(1+c)/2, n-1} * std / sqrt(n). n < 2: std 0 and no interval (NaN)."""
+    x = np.asarray([float(v) for v in values], float)
+    x = x[np.isfinite(x)]
+    n = len(x)
+    if n == 0:
+        return {"mean": math.nan, "std": math.nan, "n": 0, "ci_low": math.nan, "ci_high": math.nan, "ci_half": math.nan}
+    mean = float(x.mean())
+    std = float(x.std(ddof=1)) if n > 1 else 0.0
+    half = float(st.t.ppf((1 + confidence) / 2, n - 1) * std / math.sqrt(n)) if n > 1 else math.nan
+    return {"mean": mean, "std": std, "n": n, "ci_low": mean - half, "ci_high": mean + half, "ci_half": half}
+
+
+def paired_t(a: Sequence[float], b: Sequence[float]) -> dict:
+    """Two-sided paired t-test of a vs b (same length, paired by position)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    n = len(a)
+    if n < 2:
+        return {"test": "paired t", "statistic": math.nan, "p": math.nan, "n_pairs": n, "note": "fewer than 2 pairs"}
+    d = a - b
+    if np.all(d == d[0]):
+        # zero variance of the differences: t is undefined (scipy gives NaN and a warning)
+        note = "all pairs equal" if d[0] == 0 else "constant non-zero difference"
+        return {"test": "paired t", "statistic": math.nan, "p": math.nan, "n_pairs": n, "note": f"{note}: t undefined"}
+    r = st.ttest_rel(a, b)
+    return {"test": "paired t", "statistic": float(r.statistic), "p": float(r.pvalue), "n_pairs": n, "note": ""}
+
+
+def wilcoxon(a: Sequence[float], b: Sequence[float]) -> dict:
+    """Two-sided Wilcoxon signed-rank test (zero differences dropped)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    d = a - b
+    nz = int(np.count_nonzero(d))
+    if len(a) == 0:
+        return {"test": "Wilcoxon signed-rank", "statistic": math.nan, "p": math.nan, "n_pairs": 0, "note": "no pairs"}
+    if nz == 0:
+        return {"test": "Wilcoxon signed-rank", "statistic": math.nan, "p": 1.0, "n_pairs": len(a), "note": "all pairs equal"}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = st.wilcoxon(a, b, zero_method="wilcox")
+    return {"test": "Wilcoxon signed-rank", "statistic": float(r.statistic), "p": float(r.pvalue), "n_pairs": len(a),
+                "note": f"{nz} non-zero differences"}
+
+
+def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> dict:
+    """Exact McNemar test of paired binary outcomes: binomial test of the discordant pairs.
+    statistic = pairs where a is 1 and b is 0; n_discordant = all pairs where they differ."""
+    a = np.asarray(a, bool)
+    b = np.asarray(b, bool)
+    n10 = int(np.sum(a & ~b))
+    n01 = int(np.sum(~a & b))
+    nd = n10 + n01
+    p = 1.0 if nd == 0 else float(st.binomtest(n10, nd, 0.5, alternative="two-sided").pvalue)
+    return {"test": "McNemar exact", "statistic": float(n10), "p": p, "n_pairs": len(a),
+                "note": f"discordant {n10} vs {n01}"}
+
+
+def value(row: dict, metric: str) -> float:
+    """The trial's value of ``metric``; NaN for a success-only metric of a failed trial."""
+    if METRICS.get(metric, (None, False, False))[2] and not row["success"]:
+        return math.nan
+    return float(row[metric])
+
+
+def pair(rows_a: list[dict], rows_b: list[dict], metric: str) -> tuple[np.ndarray, np.ndarray, list[tuple]]:
+    """Align two variants' trial rows on (world, seed, trial); values of ``metric``. Pairs with a
+    non-finite value on either side (no successful trial: no path length) are dropped.
+    Returns (a, b, keys) in sorted key order."""
+    ka = {(r["world"], int(r["seed"]), int(r["trial"])): value(r, metric) for r in rows_a}
+    kb = {(r["world"], int(r["seed"]), int(r["trial"])): value(r, metric) for r in rows_b}
+    keys = sorted(k for k in ka.keys() & kb.keys() if math.isfinite(ka[k]) and math.isfinite(kb[k]))
+    return np.array([ka[k] for k in keys]), np.array([kb[k] for k in keys]), keys
+
+
+def compare(rows_a: list[dict], rows_b: list[dict], metric: str) -> list[dict]:
+    """All tests that fit ``metric`` for variant A vs B; each dict names its test."""
+    a, b, keys = pair(rows_a, rows_b, metric)
+    binary = METRICS.get(metric, (None, False, False))[1]
+    seeds = len({k[1] for k in keys})
+    out = [paired_t(a, b)]
+    out.append(mcnemar_exact(a > 0.5, b > 0.5) if binary else wilcoxon(a, b))
+    for r in out:
+        r.update(metric=metric, n_seeds=seeds, mean_a=float(a.mean()) if len(a) else math.nan,
+                 mean_b=float(b.mean()) if len(b) else math.nan)
+    return out
+
+
+def fmt_p(p: float) -> str:
+    if not math.isfinite(p):
+        return "n/a"
+    return "<0.001" if p < 1e-3 else f"{p:.3f}"

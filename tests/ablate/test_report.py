@@ -1,0 +1,57 @@
+"""Report of a study from finished cells (written by the stand-in cell): tables in the paper's
+layout with named tests, Figure 12 normalisation, figure files."""
+
+import math
+
+from ablate_fakes import fake_cell
+
+from qsne_jax.ablate.report import polar_scores
+from qsne_jax.ablate.runner import run_study
+from qsne_jax.ablate.spec import load_spec
+
+SPEC = """
+[study]
+name = "rep"
+seeds = "0-2"
+trials = 6
+worlds = ["lab", "indoor"]
+baseline = "none"
+[study.eval_worlds]
+indoor = ["office"]
+[variants.none]
+agent.encoder = "none"
+[variants.good]
+agent.encoder = "mlp"
+"""
+
+
+def test_report_files_tables_and_polar_normalisation(tmp_path):
+    p = tmp_path / "ablate_rep.toml"
+    p.write_text(SPEC)
+    spec = load_spec(p)
+    out = tmp_path / "out"
+    run_study(spec, out, cell_fn=fake_cell, log=lambda s: None)
+    for name in ("trials.csv", "summary.json", "table.md", "polar.png", "curves_lab.png", "curves_indoor.png"):
+        assert (out / name).stat().st_size > 0, name
+    table = (out / "table.md").read_text()
+    assert "| Environment | Variant | Success Rate (%) | Path Length (m) | Time to Goal (s) | Collisions/Trial |" in table
+    # "good" succeeds on trials 0, 2, 4 of 6 for each of 3 seeds: 50 %; std over 18 0/1 values
+    std = math.sqrt(18 * 0.25 / 17) * 100  # sum of squared deviations 18 * 0.5^2, n - 1 = 17
+    assert f"| lab | good | 50 ± {std:.0f} |" in table
+    assert "| office (trained on indoor) | good |" in table
+    assert "| lab | good | success | McNemar exact |" in table and "| lab | good | success | paired t |" in table
+    assert "| lab | good | path_length_m | Wilcoxon signed-rank |" in table
+    assert "Seeds × trials" in table and "| 3 × 6 |" in table
+    import json
+
+    summ = json.loads((out / "summary.json").read_text())
+    # McNemar: "good" wins 9 of 18 pairs, never loses: p = 2 / 2^9
+    t = next(t for t in summ["tests"] if t["env"] == "lab" and t["metric"] == "success" and t["test"] == "McNemar exact")
+    assert t["n_pairs"] == 18 and t["n_seeds"] == 3 and abs(t["p"] - 2 / 2**9) < 1e-12
+    sc = polar_scores(summ)
+    # success: v / max; "none" never succeeds, so it has no path length or time (drawn at 0);
+    # collisions (lower is better, (max - v) / (max - min)): "none" 2/6 = the worst, "good" 1/6 = the best;
+    # "good" has the same path length and time everywhere (all equal -> 1)
+    for env in ("lab", "indoor", "office (trained on indoor)"):
+        assert sc[env]["none"] == [0.0, 0.0, 0.0, 0.0]
+        assert sc[env]["good"] == [1.0, 1.0, 1.0, 1.0]

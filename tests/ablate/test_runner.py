@@ -1,0 +1,90 @@
+"""Runner bookkeeping with a stand-in cell (``ablate_fakes.fake_cell``): finished cells are
+skipped on rerun, a failed cell is reported and the rest go on (and it is retried next time),
+cells run in parallel processes and as Ray tasks into the same layout."""
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+from ablate_fakes import fake_cell
+
+from qsne_jax.ablate.runner import run_study
+from qsne_jax.ablate.spec import load_spec
+
+SPEC = """
+[study]
+name = "fake"
+seeds = "0-1"
+trials = 4
+worlds = ["lab"]
+baseline = "none"
+[variants.none]
+agent.encoder = "none"
+[variants.good]
+agent.encoder = "mlp"
+[variants.broken]
+agent.encoder = "fourier"
+"""
+
+
+def _spec(tmp_path, text=SPEC):
+    p = tmp_path / "ablate_fake.toml"
+    p.write_text(text)
+    return load_spec(p)
+
+
+def _calls(out: Path) -> list[str]:
+    f = out / "calls.log"
+    return f.read_text().split() if f.is_file() else []
+
+
+def test_failed_cell_is_reported_others_finish_and_rerun_skips_finished(tmp_path):
+    spec = _spec(tmp_path)
+    out = tmp_path / "out"
+    ids = {c.variant: c.cell_id for c in spec.cells()}
+    done = run_study(spec, out, cell_fn=fake_cell, log=lambda s: None)
+    assert sorted(done["ok"]) == sorted([ids["none"], ids["good"]])
+    assert list(done["failed"]) == [ids["broken"]] and "always fails" in done["failed"][ids["broken"]]
+    table = (out / "table.md").read_text()
+    assert f"FAILED `{ids['broken']}`" in table
+    assert len(_calls(out)) == 3
+    # rerun: the two finished cells are skipped, the failed one is tried again (and fails again)
+    done2 = run_study(spec, out, cell_fn=fake_cell, log=lambda s: None)
+    assert sorted(done2["skipped"]) == sorted([ids["none"], ids["good"]]) and list(done2["failed"]) == [ids["broken"]]
+    assert _calls(out)[3:] == [ids["broken"]]
+    # a cell whose result was lost (interrupted before result.json) runs again, alone
+    (out / "cells" / ids["good"] / "result.json").unlink()
+    run_study(spec, out, cell_fn=fake_cell, log=lambda s: None)
+    assert sorted(_calls(out)[4:]) == sorted([ids["good"], ids["broken"]])
+    assert (out / "trials.csv").read_text().count("\n") == 1 + 2 * 2 * 4  # header + 2 variants x 2 seeds x 4
+
+
+def test_parallel_processes_fill_the_same_layout(tmp_path):
+    spec = _spec(tmp_path)
+    out = tmp_path / "out"
+    done = run_study(spec, out, jobs=2, cell_fn=fake_cell, log=lambda s: None)
+    assert len(done["ok"]) == 2 and len(done["failed"]) == 1
+    for cid in done["ok"]:
+        assert json.loads((out / "cells" / cid / "result.json").read_text())["status"] == "ok"
+    assert len(_calls(out)) == 3
+
+
+def test_ray_backend_on_a_local_two_cpu_runtime(tmp_path):
+    ray = pytest.importorskip("ray", reason="Ray is the optional 'ray' extra: pip install -e '.[ray]'")
+    here = str(Path(__file__).resolve().parent)
+    root = str(Path(__file__).resolve().parents[2])
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False,
+             runtime_env={"env_vars": {"PYTHONPATH": os.pathsep.join([here, root])}})
+    try:
+        spec = _spec(tmp_path)
+        out = tmp_path / "out"
+        done = run_study(spec, out, backend="ray", cell_fn=fake_cell, log=lambda s: None)
+        assert len(done["ok"]) == 2 and len(done["failed"]) == 1
+        assert "always fails" in next(iter(done["failed"].values()))
+        rows = (out / "trials.csv").read_text().splitlines()
+        assert len(rows) == 1 + 2 * 2 * 4
+        done2 = run_study(spec, out, backend="ray", cell_fn=fake_cell, log=lambda s: None)
+        assert len(done2["skipped"]) == 2
+    finally:
+        ray.shutdown()

@@ -1,0 +1,94 @@
+"""Spec loading: validation messages, grids and named variants, budgets, stable cell ids, and
+every shipped experiments/ablate_*.toml (full size and each budget)."""
+
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from qsne_jax.ablate.spec import SpecError, load_spec
+
+ROOT = Path(__file__).resolve().parents[2]
+SPECS = sorted((ROOT / "experiments").glob("ablate_*.toml"))
+
+
+def _write(tmp_path, text, name="ablate_t.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_unknown_config_key_is_rejected_naming_the_key_and_the_valid_ones(tmp_path):
+    p = _write(tmp_path, '[study]\nworlds = ["lab"]\n[axes]\nagent.encodr = ["pqc", "mlp"]\n')
+    with pytest.raises(SpecError) as e:
+        load_spec(p)
+    msg = str(e.value)
+    assert "'agent.encodr'" in msg and "encoder" in msg and "n_qubits" in msg
+
+
+def test_bad_value_unknown_spec_key_and_unknown_world(tmp_path):
+    p = _write(tmp_path, '[axes]\nagent.encoder = ["pqc", "quantum"]\n')
+    with pytest.raises(SpecError, match="agent.encoder = 'quantum' is not valid.*'mlp'"):
+        load_spec(p)
+    p = _write(tmp_path, '[study]\ntrails = 10\n[axes]\nagent.encoder = ["pqc"]\n')
+    with pytest.raises(SpecError, match=r"(?s)unknown key .study.trails.*trials:"):
+        load_spec(p)
+    p = _write(tmp_path, '[study]\nworlds = ["moon"]\n[axes]\nagent.encoder = ["pqc"]\n')
+    with pytest.raises(SpecError, match="unknown world 'moon'; valid worlds: office"):
+        load_spec(p)
+    p = _write(tmp_path, '[stduy]\n')
+    with pytest.raises(SpecError, match="unknown spec table 'stduy'"):
+        load_spec(p)
+    p = _write(tmp_path, '[study]\nset = ["ppo.lrr=1"]\n[axes]\nagent.encoder = ["pqc"]\n')
+    with pytest.raises(SpecError, match="'ppo.lrr'"):
+        load_spec(p)
+
+
+def test_grid_cells_budget_and_stable_ids(tmp_path):
+    p = _write(tmp_path, """
+[study]
+seeds = "0-2"
+trials = 4
+worlds = ["lab", "indoor"]
+[study.eval_worlds]
+indoor = ["office"]
+[axes]
+agent.encoder = ["none", "pqc"]
+semantic.mode = ["off", "async"]
+[budgets.small]
+set = ["ppo.total_steps=96"]
+seeds = [0]
+worlds = ["indoor"]
+""")
+    spec = load_spec(p)
+    assert list(spec.variants) == ["encoder=none,mode=off", "encoder=none,mode=async",
+                                   "encoder=pqc,mode=off", "encoder=pqc,mode=async"]
+    cells = spec.cells()
+    assert len(cells) == 8 and spec.baseline == "encoder=none,mode=off"
+    c = next(c for c in cells if c.world == "indoor" and c.variant == "encoder=pqc,mode=async")
+    cfg = c.config()
+    assert (cfg.agent.encoder, cfg.semantic.mode, cfg.world.name) == ("pqc", "async", "indoor")
+    assert c.eval_worlds == ("indoor", "office") and c.seeds == (0, 1, 2) and c.trials == 4
+    assert [x.cell_id for x in load_spec(p).cells()] == [x.cell_id for x in cells]  # stable
+    small = load_spec(p, budget="small")
+    assert small.seeds == (0,) and small.worlds == ("indoor",) and small.budget == "small"
+    sc = small.cells()
+    assert len(sc) == 4 and sc[0].config().ppo.total_steps == 96
+    assert not {x.cell_id for x in sc} & {x.cell_id for x in cells}  # another budget: other cells
+    with pytest.raises(SpecError, match="unknown budget 'big'; this spec has: full, small"):
+        load_spec(p, budget="big")
+
+
+@pytest.mark.parametrize("path", SPECS, ids=lambda p: p.name)
+def test_shipped_specs_load_at_full_size_and_every_budget(path):
+    spec = load_spec(path)
+    assert spec.seeds == (0, 1, 2, 3, 4) and spec.trials == 10  # the paper's protocol at full size
+    for c in spec.cells():
+        c.config()
+    for b in tomllib.loads(path.read_text()).get("budgets", {}):
+        assert load_spec(path, budget=b).cells()
+
+
+def test_all_six_studies_are_shipped():
+    assert {p.stem for p in SPECS} >= {"ablate_ablation", "ablate_encoders", "ablate_pqc_sweep", "ablate_odom_frame",
+                                       "ablate_semantic", "ablate_policy_scan"}

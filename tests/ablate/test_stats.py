@@ -1,0 +1,95 @@
+"""Statistics against scipy and hand values on fixed numbers; pairing by (world, seed, trial)."""
+
+import math
+import random
+
+import numpy as np
+import pytest
+from scipy import stats as st
+
+from qsne_jax.ablate import stats
+
+A = [1.0, 2.0, 3.0, 4.0, 5.0]
+B = [1.5, 1.8, 3.9, 4.1, 6.0]
+
+
+def test_describe_student_t_interval():
+    d = stats.describe(A + [float("nan")])  # NaN (no value) is left out
+    assert d["n"] == 5 and d["mean"] == 3.0
+    assert d["std"] == pytest.approx(math.sqrt(2.5))
+    # t_{0.975, 4} = 2.776445105 (tables); half-width = t * s / sqrt(n)
+    assert d["ci_half"] == pytest.approx(2.776445105 * math.sqrt(2.5) / math.sqrt(5), rel=1e-8)
+    assert (d["ci_low"], d["ci_high"]) == pytest.approx((3.0 - d["ci_half"], 3.0 + d["ci_half"]))
+    # the paper's rule of thumb: n = 10 -> half-width ~ 0.72 std
+    ten = stats.describe(np.arange(10.0))
+    assert ten["ci_half"] / ten["std"] == pytest.approx(st.t.ppf(0.975, 9) / math.sqrt(10)) and \
+        abs(ten["ci_half"] / ten["std"] - 0.715) < 0.001
+    one = stats.describe([2.0])
+    assert one["n"] == 1 and one["std"] == 0.0 and math.isnan(one["ci_half"])
+
+
+def test_paired_t_matches_scipy_and_hand_formula():
+    r = stats.paired_t(A, B)
+    ref = st.ttest_rel(A, B)
+    assert r["test"] == "paired t" and r["n_pairs"] == 5
+    assert r["statistic"] == pytest.approx(ref.statistic) and r["p"] == pytest.approx(ref.pvalue)
+    d = np.subtract(A, B)
+    t = d.mean() / (d.std(ddof=1) / math.sqrt(5))
+    assert r["statistic"] == pytest.approx(t)
+    assert r["p"] == pytest.approx(2 * st.t.sf(abs(t), 4))
+    same = stats.paired_t(A, A)
+    assert math.isnan(same["p"]) and "all pairs equal" in same["note"]
+
+
+def test_wilcoxon_matches_scipy():
+    r = stats.wilcoxon(A, B)
+    ref = st.wilcoxon(A, B)
+    assert r["test"] == "Wilcoxon signed-rank"
+    assert r["statistic"] == pytest.approx(ref.statistic) and r["p"] == pytest.approx(ref.pvalue)
+
+
+def test_mcnemar_exact_on_discordant_pairs():
+    # pairs: 3 both succeed, 1 only a, 6 only b, 2 neither
+    a = [1, 1, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0]
+    b = [1, 1, 1, 0, 1, 1, 1, 1, 1, 1, 0, 0]
+    r = stats.mcnemar_exact(a, b)
+    # two-sided exact binomial on 7 discordant pairs, 1 vs 6: 2 * (C(7,0) + C(7,1)) / 2^7
+    assert r["test"] == "McNemar exact" and r["statistic"] == 1.0
+    assert r["p"] == pytest.approx(2 * (1 + 7) / 2**7)
+    assert r["note"] == "discordant 1 vs 6" and r["n_pairs"] == 12
+    assert stats.mcnemar_exact([1, 0], [1, 0])["p"] == 1.0
+
+
+def _rows(variant, values, success=None, drop=()):
+    rows = []
+    for i, v in enumerate(values):
+        seed, trial = divmod(i, 3)
+        if (seed, trial) in drop:
+            continue
+        rows.append({"variant": variant, "world": "lab", "seed": seed, "trial": trial, "path_length_m": v,
+                         "success": True if success is None else success[i], "collisions": 0})
+    return rows
+
+
+def test_pairing_is_by_world_seed_trial_not_row_order():
+    a = _rows("a", [1, 2, 3, 4, 5, 6])
+    b = _rows("b", [10, 20, 30, 40, 50, 60], drop={(1, 2)})  # b lacks seed 1 trial 2
+    random.Random(0).shuffle(b)
+    x, y, keys = stats.pair(a, b, "path_length_m")
+    assert keys == [("lab", 0, 0), ("lab", 0, 1), ("lab", 0, 2), ("lab", 1, 0), ("lab", 1, 1)]
+    np.testing.assert_array_equal(y, 10 * x)
+
+
+def test_path_length_is_paired_only_where_both_succeeded():
+    a = _rows("a", [1, 2, 3, 4, 5, 6], success=[1, 1, 0, 1, 1, 1])
+    b = _rows("b", [2, 3, 4, 5, 6, 7], success=[1, 0, 1, 1, 1, 1])
+    _x, _y, keys = stats.pair(a, b, "path_length_m")
+    assert [k[1:] for k in keys] == [(0, 0), (1, 0), (1, 1), (1, 2)]
+    tests = stats.compare(a, b, "path_length_m")
+    assert [t["test"] for t in tests] == ["paired t", "Wilcoxon signed-rank"]
+    assert tests[0]["n_pairs"] == 4 and tests[0]["n_seeds"] == 2
+    assert [t["test"] for t in stats.compare(a, b, "success")] == ["paired t", "McNemar exact"]
+
+
+def test_fmt_p():
+    assert stats.fmt_p(0.0004) == "<0.001" and stats.fmt_p(0.0312) == "0.031" and stats.fmt_p(float("nan")) == "n/a"
