@@ -2,6 +2,7 @@
 
 Results layout (``--out``, default ``experiments/results/ablate_<name>``):
 
+    .gitignore          cells/*/run/ (checkpoints and MCAP logs stay out of git)
     study.json          the spec as resolved (budget, seeds, trials, variants), machine, cell ids
     cells/<cell_id>/    one per (variant, training world): see ``cells.py``
     trials.csv          every trial of every finished cell of this spec
@@ -84,6 +85,8 @@ def run_study(
     {"ok": [ids], "skipped": [ids], "failed": {id: error}, "out": path}."""
     out = Path(out) if out else default_out(spec)
     (out / "cells").mkdir(parents=True, exist_ok=True)
+    if not (out / ".gitignore").is_file():  # run folders (checkpoints, MCAP) are large; results are not
+        (out / ".gitignore").write_text("cells/*/run/\n")
     cells = spec.cells()
     info = dict(spec.summary(), machine=machine(), cells=[c.cell_id for c in cells],
                 started=time.strftime("%Y-%m-%d %H:%M:%S"))

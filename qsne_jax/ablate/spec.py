@@ -51,7 +51,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from qsne_jax.config import Config, ConfigError, load_config, parse_override, to_dict
+from qsne_jax.config import (
+    Config,
+    ConfigError,
+    from_dict,
+    load_config,
+    parse_override,
+    to_dict,
+)
 from qsne_jax.sim.worlds import WORLD_NAMES
 
 
@@ -96,8 +103,13 @@ class Cell:
     eval_set: tuple[str, ...]
     early_steps: int
     success_threshold: float
+    # the config resolved when the spec was loaded (JSON): a base file edited while a study runs
+    # changes neither the cells' ids nor their configs
+    resolved: str = ""
 
     def config(self) -> Config:
+        if self.resolved:
+            return from_dict(json.loads(self.resolved))
         return load_config(self.base or None, self.overrides)
 
     @property
@@ -152,8 +164,10 @@ class Spec:
             for w in self.worlds:
                 ov = tuple(self.set) + tuple(_override(k, x) for k, x in keys.items()) + (f'world.name="{w}"',)
                 ev = (w,) + tuple(e for e in self.eval_worlds.get(w, ()) if e != w)
+                cfg = load_config(self.base or None, ov)
                 out.append(Cell(v, w, ov, self.seeds, ev, self.trials, self.measure, self.base,
-                                self.eval_set, self.early_steps, self.success_threshold))
+                                self.eval_set, self.early_steps, self.success_threshold,
+                                json.dumps(to_dict(cfg), sort_keys=True)))
         return out
 
     def summary(self) -> dict:

@@ -1,0 +1,85 @@
+"""The runner end to end on a tiny spec with real training (2 variants x the lab world x 2 seeds
+x 2 trials, 3 PPO updates of the tests' TINY_TRAIN shape, so the compile cache hits): the trials
+are paired by index, the report is written, a rerun trains nothing, and a cell whose result was
+lost resumes from its checkpoint and reproduces its trials exactly."""
+
+import csv
+import json
+
+import pytest
+
+from qsne_jax.ablate.runner import run_study
+from qsne_jax.ablate.spec import load_spec
+
+
+@pytest.fixture(scope="module")
+def study(tmp_path_factory, tiny_train):
+    tmp = tmp_path_factory.mktemp("ablate_tiny")
+    p = tmp / "ablate_tiny.toml"
+    p.write_text(f"""
+[study]
+name = "tiny"
+set = {json.dumps(tiny_train)}
+eval_set = ["env.horizon=60"]  # short evaluation episodes: this test checks bookkeeping, not skill
+seeds = "0-1"
+trials = 2
+worlds = ["lab"]
+baseline = "qsne"
+[variants.qsne]
+[variants.mlp]
+agent.encoder = "mlp"
+""")
+    spec = load_spec(p)
+    out = tmp / "out"
+    done = run_study(spec, out, log=lambda s: None)
+    return spec, out, done
+
+
+def _rows(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def test_tiny_study_trials_are_paired_and_reported(study):
+    _, out, done = study
+    assert len(done["ok"]) == 2 and not done["failed"]
+    rows = _rows(out / "trials.csv")
+    assert len(rows) == 2 * 2 * 2
+    script = {}
+    for r in rows:
+        s = (r["layout"], r["start_x_m"], r["start_y_m"], r["goal_x_m"], r["goal_y_m"])
+        script.setdefault(r["trial"], set()).add(s)
+        assert int(r["steps"]) <= 60
+    # one script per trial index, shared by both variants and both seeds; the two trials differ
+    assert all(len(s) == 1 for s in script.values()) and script["0"] != script["1"]
+    for name in ("table.md", "summary.json", "polar.png", "curves_lab.png"):
+        assert (out / name).stat().st_size > 0
+    res = {json.loads((out / "cells" / c / "result.json").read_text())["variant"]: c for c in done["ok"]}
+    pqc = json.loads((out / "cells" / res["qsne"] / "result.json").read_text())
+    assert pqc["params"]["encoder"] == 6 * 4 * 2 and pqc["env_steps_per_seed"] == 96 and pqc["update"] == 3
+    curves = json.loads((out / "cells" / res["mlp"] / "curves.json").read_text())
+    assert set(curves) == {"0", "1"} and curves["0"]["step"] == [32.0, 64.0, 96.0]
+    table = (out / "table.md").read_text()
+    assert "| lab | mlp |" in table and "| lab | mlp | success | McNemar exact |" in table
+
+
+def test_rerun_skips_finished_cells_and_a_lost_result_resumes(study, monkeypatch):
+    spec, out, _ = study
+    from qsne_jax.train import loop
+
+    calls = []
+    real = loop.train
+
+    def counting(cfg, seeds, out_dir, resume=False, **kw):
+        calls.append(resume)
+        return real(cfg, seeds, out_dir, resume=resume, **kw)
+
+    monkeypatch.setattr(loop, "train", counting)
+    done = run_study(spec, out, log=lambda s: None)
+    assert calls == [] and len(done["skipped"]) == 2
+    cid = next(c.cell_id for c in spec.cells() if c.variant == "mlp")
+    before = _rows(out / "cells" / cid / "trials.csv")
+    (out / "cells" / cid / "result.json").unlink()  # as if killed after training, before the result
+    done = run_study(spec, out, log=lambda s: None)
+    assert calls == [True] and done["ok"] == [cid]
+    assert _rows(out / "cells" / cid / "trials.csv") == before
