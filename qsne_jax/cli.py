@@ -188,7 +188,11 @@ def _cmd_ablate(args: argparse.Namespace) -> int:
     enable_compilation_cache()
     from qsne_jax.ablate.runner import run_study
 
-    done = run_study(spec, out=args.out, jobs=args.jobs, backend=args.backend, address=args.address)
+    try:
+        done = run_study(spec, out=args.out, jobs=args.jobs, backend=args.backend, address=args.address)
+    except KeyboardInterrupt:
+        print("qsne: interrupted; finished cells are kept, rerun the same command to continue", file=sys.stderr)
+        return 130
     print(f"{len(done['ok'])} cells run, {len(done['skipped'])} skipped (finished), {len(done['failed'])} failed")
     return 1 if done["failed"] else 0
 

@@ -127,11 +127,10 @@ def run_cell(cell_json: dict, study_dir: str, quiet: bool = True) -> dict:
     t_start = time.perf_counter()
     try:
         result = _run(cell, cdir, quiet)
-    except BaseException as e:
-        tb = traceback.format_exc()
-        write_atomic(cdir / "error.txt", tb)
-        if isinstance(e, KeyboardInterrupt):
-            raise
+    except KeyboardInterrupt:
+        raise  # not a failure: the cell stays unfinished and resumes on the next run
+    except Exception as e:  # noqa: BLE001 - a failed cell is reported, the study goes on
+        write_atomic(cdir / "error.txt", traceback.format_exc())
         return {"cell_id": cell.cell_id, "status": "failed", "error": f"{type(e).__name__}: {e}",
                     "wall_s": time.perf_counter() - t_start}
     (cdir / "error.txt").unlink(missing_ok=True)
@@ -148,7 +147,7 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
     from qsne_jax.agent.semantic import load_tables
     from qsne_jax.env.nav import NavEnv
     from qsne_jax.evaluate.trials import run_trials, trial_metrics
-    from qsne_jax.train import checkpoint
+    from qsne_jax.train import checkpoint, ppo
     from qsne_jax.train.loop import load_params, train
 
     cfg = cell.config()
@@ -167,6 +166,10 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
     t1 = time.perf_counter()
     cfg, seeds_run, params, update = load_params(run_dir)
     assert list(seeds_run) == seeds
+    if update < ppo.num_updates(cfg):
+        # train() returns normally after Ctrl-C / SIGTERM (it checkpoints first): the cell is
+        # not finished, and the study stops here; a rerun resumes from the checkpoint
+        raise KeyboardInterrupt(f"training stopped at update {update} of {ppo.num_updates(cfg)}")
     tables = load_tables(cfg)
     rows = []
     for world in cell.eval_worlds:

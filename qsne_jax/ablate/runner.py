@@ -111,6 +111,23 @@ def run_study(
 
     args = [(c.to_json(), str(out)) for c in todo]
     t0 = time.perf_counter()
+    interrupted = False
+    try:
+        _dispatch(args, backend, jobs, cell_fn, address, record, t0, log)
+    except KeyboardInterrupt:
+        interrupted = True
+        log("interrupted: the report covers the finished cells; rerun to continue")
+    if report:
+        from qsne_jax.ablate.report import write_report
+
+        write_report(spec, out, failed=done["failed"])
+        log(f"report: {out / 'table.md'}")
+    if interrupted:
+        raise KeyboardInterrupt
+    return done
+
+
+def _dispatch(args, backend, jobs, cell_fn, address, record, t0, log) -> None:
     if backend == "ray":
         _run_ray(args, cell_fn, address, record, t0, log)
     elif backend != "local":
@@ -131,12 +148,6 @@ def run_study(
                 except Exception as e:  # noqa: BLE001 - the worker process itself died: report, go on
                     res = {"cell_id": _cell_id(futs[f]), "status": "failed", "error": f"{type(e).__name__}: {e}"}
                 record(res, t0)
-    if report:
-        from qsne_jax.ablate.report import write_report
-
-        write_report(spec, out, failed=done["failed"])
-        log(f"report: {out / 'table.md'}")
-    return done
 
 
 def _cell_id(args: tuple) -> str:

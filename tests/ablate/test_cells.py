@@ -75,11 +75,21 @@ def test_rerun_skips_finished_cells_and_a_lost_result_resumes(study, monkeypatch
         return real(cfg, seeds, out_dir, resume=resume, **kw)
 
     monkeypatch.setattr(loop, "train", counting)
-    done = run_study(spec, out, log=lambda s: None)
+    done = run_study(spec, out, log=lambda s: None, report=False)
     assert calls == [] and len(done["skipped"]) == 2
     cid = next(c.cell_id for c in spec.cells() if c.variant == "mlp")
-    before = _rows(out / "cells" / cid / "trials.csv")
-    (out / "cells" / cid / "result.json").unlink()  # as if killed after training, before the result
+    cdir = out / "cells" / cid
+    before = _rows(cdir / "trials.csv")
+    # as if killed during update 2 of 3: the last checkpoint is update 1 and there is no result
+    for f in ("result.json", "run/checkpoints/ckpt_2.npz", "run/checkpoints/ckpt_3.npz"):
+        (cdir / f).unlink()
+    # an interrupted training (train() returns after checkpointing) leaves the cell unfinished
+    monkeypatch.setattr(loop, "train", lambda *a, **kw: counting(*a, **dict(kw, max_updates=1)))
+    with pytest.raises(KeyboardInterrupt):
+        run_study(spec, out, log=lambda s: None, report=False)
+    assert calls == [True] and not (cdir / "result.json").exists()
+    monkeypatch.setattr(loop, "train", counting)
     done = run_study(spec, out, log=lambda s: None)
-    assert calls == [True] and done["ok"] == [cid]
-    assert _rows(out / "cells" / cid / "trials.csv") == before
+    assert calls == [True, True] and done["ok"] == [cid]
+    # resumed training is bit-identical, so are the deterministic trials
+    assert _rows(cdir / "trials.csv") == before
