@@ -113,15 +113,26 @@ def _ci(d: dict, scale: float, dec: int) -> str:
     return f"{d['mean'] * scale:.{dec}f} [{d['ci_low'] * scale:.{dec}f}, {d['ci_high'] * scale:.{dec}f}]"
 
 
-def _extras(spec: Spec, results: dict[str, dict]) -> list[str]:
+def _throughput(curves: dict) -> float:
+    """Median env steps/s per seed over the logged updates after the first chunk (which pays the
+    compile); NaN without a log. ``curves``: {seed: {"steps_per_s": [...]}}."""
+    v = []
+    for c in curves.values():
+        x = [y for y in c.get("steps_per_s", [])[1:] if y is not None]
+        v += x
+    return float(np.median(v)) if v else math.nan
+
+
+def _extras(spec: Spec, results: dict[str, dict], curves: dict[str, dict]) -> list[str]:
     thr = f"{spec.success_threshold:.0%}"
-    head = ["Variant", "Train world", "Env steps/seed", "Train time (min)", "Encoder params",
+    head = ["Variant", "Train world", "Env steps/seed", "Train time (min, incl. compile)",
+            "Throughput (env steps/s/seed)", "Encoder params",
             f"Steps to {thr} (seeds reaching)", f"Early entropy (nats, ≤{spec.early_steps} steps)"]
     lat = any("latency" in r for r in results.values())
     if lat:
         head.append("Inference latency (ms, batch-1 act, median [p95])")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for r in results.values():
+    for cid, r in results.items():
         ps = r.get("per_seed", {})
         reach = [v["steps_to_threshold"] for v in ps.values() if v["steps_to_threshold"] is not None
                  and math.isfinite(v["steps_to_threshold"])]
@@ -129,8 +140,10 @@ def _extras(spec: Spec, results: dict[str, dict]) -> list[str]:
         ent = [v["early_entropy_nats"] for v in ps.values() if v["early_entropy_nats"] is not None
                and math.isfinite(v["early_entropy_nats"])]
         ent_s = f"{np.mean(ent):.2f} ± {np.std(ent, ddof=1) if len(ent) > 1 else 0.0:.2f}" if ent else "n/a"
+        tp = _throughput(curves.get(cid, {}))
         row = [r["variant"], r["world"], f"{r.get('env_steps_per_seed', 0):,}", f"{r['train_wall_s'] / 60:.1f}",
-               str(r.get("params", {}).get("encoder", "?")), s80, ent_s]
+               "n/a" if not math.isfinite(tp) else f"{tp:,.0f}", str(r.get("params", {}).get("encoder", "?")),
+               s80, ent_s]
         if lat:
             la = r.get("latency")
             row.append(f"{la['median_ms']:.2f} [{la['p95_ms']:.2f}]" if la else "-")
@@ -138,7 +151,8 @@ def _extras(spec: Spec, results: dict[str, dict]) -> list[str]:
     return lines
 
 
-def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: list[str]) -> str:
+def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: list[str],
+                 curves: dict | None = None) -> str:
     d = summ["describe"]
     seeds = len(spec.seeds)
     out = [f"# Study `{spec.name}`" + (f" — paper: {spec.paper}" if spec.paper else ""), ""]
@@ -171,7 +185,7 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
                 ns = "/".join(str(x[m]["n"]) for m, *_ in PAPER_COLUMNS)
                 out.append(f"| {env} | {v} | " + " | ".join(_ci(x[m], s, k) for m, _, s, k in PAPER_COLUMNS)
                            + f" | {ns} | {_pm(x['trigger_rate'], 1, 3)} | {_pm(x['staleness_s'], 1, 2)} |")
-    out += ["", "## Training and cost", ""] + _extras(spec, results)
+    out += ["", "## Training and cost", ""] + _extras(spec, results, curves or {})
     out += ["", f"## Paired tests against `{spec.baseline}` (pairs: world, seed, trial)", "",
             ("Two-sided. `paired t` = scipy.stats.ttest_rel (the paper's test); `McNemar exact` = binomial test "
             "on discordant pairs (binary metrics); `Wilcoxon signed-rank` = scipy.stats.wilcoxon (continuous). "
@@ -322,7 +336,7 @@ def write_report(spec: Spec, out: str | Path, failed: dict | None = None) -> dic
     summ = summarize(spec, rows)
     summ.update(cells=results, missing=missing, failed=failed, spec=spec.summary())
     write_atomic(out / "summary.json", json.dumps(summ, indent=2, default=float))
-    write_atomic(out / "table.md", format_table(spec, summ, results, failed, missing))
+    write_atomic(out / "table.md", format_table(spec, summ, results, failed, missing, curves))
     if rows:
         plot_polar(summ, out / "polar.png")
         plot_curves(spec, results, curves, out)
