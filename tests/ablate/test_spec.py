@@ -92,3 +92,15 @@ def test_shipped_specs_load_at_full_size_and_every_budget(path):
 def test_all_six_studies_are_shipped():
     assert {p.stem for p in SPECS} >= {"ablate_ablation", "ablate_encoders", "ablate_pqc_sweep", "ablate_odom_frame",
                                        "ablate_semantic", "ablate_policy_scan"}
+
+
+def test_cli_rejects_a_bad_spec_with_exit_2_and_lists_cells(tmp_path, capsys):
+    from qsne_jax.cli import main
+
+    bad = _write(tmp_path, '[axes]\nagent.encodr = ["pqc"]\n', "ablate_bad.toml")
+    assert main(["ablate", str(bad)]) == 2
+    assert "spec error" in capsys.readouterr().err
+    good = _write(tmp_path, '[study]\nworlds = ["lab"]\nseeds = [0, 1]\n[axes]\nagent.encoder = ["pqc", "mlp"]\n')
+    assert main(["ablate", str(good), "--dry-run"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 2 and out[0].startswith("pqc__lab__") and "seeds [0, 1]" in out[0]
