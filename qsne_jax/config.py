@@ -81,6 +81,8 @@ class EnvConfig:
     reward_collision: float = -10.0
     reward_step: float = -0.01
     reward_no_progress: float = -0.5
+    # Not in the paper (0 there): reward per metre of approach, (d_{t-1} - d_t) * this.
+    reward_progress_per_m: float = 0.0
     # "body": d_t = [dx_body, dy_body, dphi, v, w] (paper contribution 4); "world": [x, y, yaw, v, w].
     odom_frame: Literal["body", "world"] = "body"
 

@@ -16,7 +16,8 @@ Observation (725,) float32:
            robot frame (m), dphi = atan2(dy_body, dx_body) the goal bearing (rad), (v, w) the
            achieved body velocities of the last step. ``"world"``: [x, y, yaw, v, w].
 
-Reward: +10 within 0.5 m of the goal; else -10 on collision; else -0.01 - 0.5 * 1[d_t >= d_{t-1}].
+Reward (``step_reward``): +10 within 0.5 m of the goal; else -10 on collision; else -0.01 - 0.5 * 1[d_t >= d_{t-1}]
+(the paper) + env.reward_progress_per_m * (d_{t-1} - d_t) (0 in the paper, see below).
 Collision is geometric contact of the chassis with any obstacle (MJX contacts, penetration
 distance < 0) at any physics substep of the control step; MJX evaluates contacts on the pose at
 the start of each substep, so the pose reached at the very end of a step is checked at the start
@@ -33,7 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from qsne_jax.config import Config
+from qsne_jax.config import Config, EnvConfig
 from qsne_jax.sim import lidar, model, worlds
 from qsne_jax.sim.degrade import degrade
 
@@ -289,8 +290,7 @@ class NavEnv:
         dist = jnp.linalg.norm(sim.goal_xy - pose[:2])
         success = dist < cfg.env.goal_radius_m
         e = cfg.env
-        shaping = e.reward_step + e.reward_no_progress * (dist >= sim.prev_dist_m)
-        reward = jnp.where(success, e.reward_goal, jnp.where(collision, e.reward_collision, shaping))
+        reward = step_reward(e, dist, sim.prev_dist_m, success, collision)
         step_len = jnp.linalg.norm(pose[:2] - robot_pose(sim.data)[:2])
         new_sim = sim.replace(
             data=data,
@@ -318,6 +318,17 @@ class NavEnv:
         metrics = dict(success=success.astype(jnp.float32), collision=collision.astype(jnp.float32))
         done = (terminated | truncated).astype(jnp.float32)
         return State(new_sim, obs, reward.astype(jnp.float32), done, metrics, info)
+
+
+def step_reward(e: EnvConfig, dist_m: jax.Array, prev_dist_m: jax.Array, success: jax.Array, collision: jax.Array) -> jax.Array:
+    """Paper 2.1: +reward_goal at the goal, else reward_collision on contact, else
+    reward_step + reward_no_progress * 1[d_t >= d_{t-1}] + reward_progress_per_m * (d_{t-1} - d_t).
+    The last term is not in the paper (0 there): shaping by the potential -k d (up to the
+    discount), which pays for approach in proportion and sums to k (d_0 - d_T) over an episode,
+    so it cannot be farmed; unlike the indicator it does not charge for turning on the spot.
+    Scalars or any common shape."""
+    shaping = e.reward_step + e.reward_no_progress * (dist_m >= prev_dist_m) + e.reward_progress_per_m * (prev_dist_m - dist_m)
+    return jnp.where(success, e.reward_goal, jnp.where(collision, e.reward_collision, shaping))
 
 
 def robot_pose(data: mjx.Data) -> jax.Array:

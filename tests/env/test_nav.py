@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from qsne_jax.config import ConfigError, load_config
-from qsne_jax.env.nav import NavEnv, goal_in_body
+from qsne_jax.env.nav import NavEnv, goal_in_body, step_reward
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.sim.degrade import NULL_RANGE_M
 from qsne_jax.sim.model import HUSKY_LENGTH_M
@@ -104,6 +104,26 @@ def test_drive_to_goal_gives_plus_10(env, fns):
     # within 0.5 m after travelling 2.0 m at 0.15 m per step
     assert len(rewards) == 14
     np.testing.assert_allclose(float(traj[-1].info["path_length_m"]), 14 * 0.15, atol=1e-3)
+
+
+def test_step_reward_hand_values():
+    paper = load_config(None).env
+    shaped = load_config(None, ["env.reward_no_progress=0.0", "env.reward_progress_per_m=2.0"]).env
+    f = jnp.bool_(False)
+    t = jnp.bool_(True)
+    # paper: approach -0.01, no approach (equal counts) -0.51, goal beats collision
+    assert float(step_reward(paper, 4.9, 5.0, f, f)) == pytest.approx(-0.01)
+    assert float(step_reward(paper, 5.0, 5.0, f, f)) == pytest.approx(-0.51)
+    assert float(step_reward(paper, 0.4, 0.5, t, t)) == 10.0
+    assert float(step_reward(paper, 3.0, 3.1, f, t)) == -10.0
+    # shaped: -0.01 + 2 * (d_prev - d); turning on the spot costs only the step penalty
+    assert float(step_reward(shaped, 4.9, 5.0, f, f)) == pytest.approx(-0.01 + 0.2)
+    assert float(step_reward(shaped, 5.1, 5.0, f, f)) == pytest.approx(-0.01 - 0.2)
+    assert float(step_reward(shaped, 5.0, 5.0, f, f)) == pytest.approx(-0.01)
+    # the approach terms telescope: an episode's sum is 2 * (d_0 - d_T) whatever the path
+    d = jnp.array([5.0, 4.0, 4.5, 3.0, 3.2, 2.0])
+    total = step_reward(shaped, d[1:], d[:-1], jnp.zeros(5, bool), jnp.zeros(5, bool)).sum()
+    assert float(total) == pytest.approx(5 * -0.01 + 2.0 * (5.0 - 2.0))
 
 
 def test_stand_still_then_truncate(env, fns):
