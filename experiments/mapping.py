@@ -3,12 +3,14 @@
 For each world: plan ``--trials`` scripted exploration routes (``qsne_jax/mapping/route.py``),
 drive them through NavEnv with the agents' networks running along on the degraded scans
 (``mapping/record.py``: the script drives, never the policy), then map the raw, corrected and
-clean streams with true poses and with Karto-scan-matched drifting odometry, and score every
-map (``mapping/metrics.py``, paper 3.2).
+clean streams with true poses (gt), with drifting odometry alone (odom) and with
+Karto-scan-matched drifting odometry (scanmatch), and score every map (``mapping/metrics.py``,
+paper 3.2). Mapping time is given by the paper's literal rule and with a stated tolerance
+(``mapping/run.py``).
 
 Table 5: raw vs corrected (``--qsne`` checkpoint) vs clean, every world. Table 7: lab, one
 corrected stream per ablation checkpoint given (``--variant name=run_dir``); variants without a
-checkpoint are listed as missing.
+checkpoint are listed as missing. A variant whose run is the Table 5 run reuses its stream.
 
     python experiments/mapping.py                 # the issue's size: 4 worlds x 10 trials
     python experiments/mapping.py --trials 2 --worlds lab --tag smoke
@@ -64,7 +66,8 @@ def figure(world_name, out, res, gt, path, streams, mode, trial=0):
         t = res["results"][f"{s}|{mode}"]["trials"][trial]
         ax.set_title(s.replace("corrected:", "corrected "), fontsize=9)
         ax.text(0.02, 0.98, f"F1 {100 * t['accuracy']:.0f}%  Cmp {100 * t['completeness']:.0f}%\n"
-                f"Err {t['error_m']:.2f} m  T {t['mapping_time_s']:.0f} s{'' if t['converged'] else '*'}",
+                f"Err {t['error_m']:.2f} m  T {t['mapping_time_s']:.0f} s{'' if t['converged'] else '*'}"
+                f" (tol {t['mapping_time_tol_s']:.0f} s{'' if t['converged_tol'] else '*'})",
                 transform=ax.transAxes, va="top", fontsize=7, color="tab:red",
                 bbox={"facecolor": "white", "alpha": 0.7, "lw": 0})
     for ax in axes:
@@ -81,10 +84,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--worlds", nargs="+", default=["indoor", "outdoor", "parking", "lab"])
     ap.add_argument("--trials", type=int, default=10)
-    ap.add_argument("--qsne", default="runs/learning_check_3e5/qsne", help="checkpoint of the Table 5 decoder")
+    ap.add_argument("--qsne", default="runs/learning_check/qsne", help="run whose latest checkpoint is the Table 5 decoder")
     ap.add_argument("--variant", action="append", default=None, metavar="NAME=RUN_DIR",
                     help="Table 7 checkpoints (lab); default ppo_lstm and qsne of runs/learning_check")
-    ap.add_argument("--pose-modes", nargs="+", default=["gt", "scanmatch"])
+    ap.add_argument("--pose-modes", nargs="+", default=["gt", "odom", "scanmatch"])
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
     args = ap.parse_args()
@@ -101,21 +104,26 @@ def main() -> int:
     s = mrun.MappingSettings(trials=args.trials, pose_modes=tuple(args.pose_modes))
     t_start = time.time()
     main_agent, main_info = mrun.agent_from_run(ROOT / args.qsne, "qsne")
-    t7_agents, t7_info = [], {}
+    t7_agents, t7_info, t7_stream = [], {}, {}
     for name, rd in variants.items():
+        if (ROOT / rd).resolve() == (ROOT / args.qsne).resolve():
+            t7_info[name], t7_stream[name] = main_info, "corrected:qsne"  # the same network: reuse its stream
+            continue
         a, info = mrun.agent_from_run(ROOT / rd, f"t7_{name}")
         t7_agents.append(a)
-        t7_info[name] = info
+        t7_info[name], t7_stream[name] = info, f"corrected:t7_{name}"
     result = {
         "machine": {"cpu": platform.machine(), "cores": os.cpu_count(), "jax": jax.__version__,
                      "load_avg_start": os.getloadavg()},
         "settings": {"trials": args.trials, "every": s.every, "v_cruise_mps": s.v_cruise_mps, "idle_s": s.idle_s,
                       "drift": s.drift.__dict__, "matcher": s.matcher.__dict__, "sensor": s.model.__dict__,
                       "pose_modes": list(s.pose_modes), "window_s": s.window_s,
+                      "tol_window_cells": s.tol_window_cells, "routes": {k: v.__dict__ for k, v in mrun.ROUTES.items()},
                       "env_keys": "PRNGKey(10000 + trial)", "odom_seeds": "20000 + trial",
                       "route_starts": "route.route_starts(seed 0)", "world_seed": 0},
         "driver": "scripted exploration route, pure pursuit on the true pose (the policy does not drive)",
-        "decoder_table5": main_info, "decoders_table7": t7_info, "worlds": {},
+        "decoder_table5": main_info, "decoders_table7": t7_info, "table7_streams": t7_stream,
+        "checkpoints_final": (ROOT / "runs" / "learning_check" / "DONE_NEW").exists(), "worlds": {},
     }
     for world in args.worlds:
         t0 = time.time()
@@ -130,7 +138,7 @@ def main() -> int:
                                       "wall_s": r["wall_s"], "trials": r["trials"]}
         entry["wall_s"] = time.time() - t0
         result["worlds"][world] = entry
-        streams = ["raw", "corrected:qsne", "clean"] + ([f"corrected:t7_{n}" for n in variants] if world == "lab" else [])
+        streams = ["raw", "corrected:qsne", "clean"] + ([f"corrected:t7_{a.name[3:]}" for a in t7_agents] if world == "lab" else [])
         for mode in s.pose_modes:
             figure(world, out_dir / f"{stem}_{world}_{mode}.png", res, res["gt"], rec.paths[0], streams, mode)
         print(f"{world}: {entry['wall_s']:.0f} s", flush=True)
@@ -143,56 +151,119 @@ def main() -> int:
     return 0
 
 
+def _rng(vals, spec=".2f", scale=1.0):
+    vals = [v * scale for v in vals]
+    return f"{format(min(vals), spec)}-{format(max(vals), spec)}" if len(vals) > 1 else format(vals[0], spec)
+
+
+def _ckpt(info) -> str:
+    rw = info.get("reward", {})
+    rws = ", ".join(f"{k.removeprefix('reward_')} {v:g}" for k, v in rw.items())
+    return (f"`{info.get('checkpoint', info['run'])}` (update {info['update']}, {info['env_steps']} env steps, "
+            f"trained on {info['train_world']}, encoder {info['encoder']}, semantic {info['semantic']}; reward: {rws})")
+
+
 def markdown(result, variants) -> str:
-    lines = [f"# Mapping from corrected scans ({result['settings']['trials']} trials per world)", "",
-             (f"Driver: {result['driver']}. Table 5 decoder: {result['decoder_table5']['run']} "
-             f"(update {result['decoder_table5']['update']}, {result['decoder_table5']['env_steps']} env steps, "
-             f"trained on {result['decoder_table5']['train_world']}). Machine: {result['machine']}. "
-             f"Wall {result.get('wall_s', float('nan')):.0f} s."), ""]
-    for mode in result["settings"]["pose_modes"]:
+    st = result["settings"]
+    worlds = result["worlds"]
+    modes = st["pose_modes"]
+    lines = [f"# Mapping from corrected scans ({st['trials']} trials per world)", ""]
+    # the headline, stated plainly: is the decoder's stream any good for mapping?
+    if worlds:
+        err_c = [e["scan_error_m"]["corrected:qsne"] for e in worlds.values()]
+        err_r = [e["scan_error_m"]["raw_valid"] for e in worlds.values()]
+        f1 = {k: [e["rows"][f"{k}|gt"]["summary"]["accuracy"]["mean"] for e in worlds.values() if f"{k}|gt" in e["rows"]]
+              for k in ("raw", "corrected:qsne", "clean")}
+        lines += ["**Result, stated plainly: the decoder's corrected scans are (so far) worse than the raw "
+                  "degraded scans for mapping.** "
+                  f"Their mean |corrected - clean| range error is {_rng(err_c)} m over all rays (per world), against "
+                  f"{_rng(err_r)} m for the raw stream over its valid rays (the raw stream's nulls are skipped, "
+                  "the decoder fills every ray, and fills them badly). "
+                  + (f"With true poses the maps reach F1 {_rng(f1['corrected:qsne'], '.0f', 100)} % from corrected scans, "
+                     f"{_rng(f1['raw'], '.0f', 100)} % from raw and {_rng(f1['clean'], '.0f', 100)} % from clean ones. "
+                     if all(f1.values()) else "")
+                  + "The paper's claim (corrected close to clean, far above raw) is not reproduced by this checkpoint.", ""]
+    lines += [f"Table 5 decoder: {_ckpt(result['decoder_table5'])}. "
+              + ("Checkpoints final (runs/learning_check/DONE_NEW present at the start)." if result.get("checkpoints_final")
+                 else "**runs/learning_check/DONE_NEW was absent at the start: the checkpoints used may not be the final retrained ones.**"),
+              "",
+              f"Driver: {result['driver']}. Machine: {result['machine']}. Wall {result.get('wall_s', float('nan')):.0f} s.", "",
+              ("Definitions. Streams: raw = degraded scan, null rays skipped; corrected = the decoder's output, every ray "
+              "used; clean = the simulator's exact scan. Poses: gt = true; odom = drifting odometry alone "
+              f"(drift {st['drift']}); scanmatch = that odometry corrected by Karto scan matching on the stream being mapped. "
+              f"Mapping time, paper rule: first scan until no trinary cell change for {st['window_s']:.0f} s (a run that never "
+              "gets such a window counts at the episode length; 'conv' = share of trials that got one). Mapping time, "
+              f"tolerant: the same with a window counting as quiet when fewer than {st['tol_window_cells']} cells "
+              "(0.5 m^2) change in it in all: noisy streams flip a few cells at almost every scan, so the paper rule "
+              "rarely fires for them. F1 and completeness over occupied cells (p > 0.65) after rigid registration; "
+              "map error = mean distance (m) of the registered occupied cells to the ground-truth surface."), ""]
+    for mode in modes:
         lines += [f"## Table 5 layout, poses: {mode}", "",
-                  "| world | stream | map error (m) | mapping time (s) | converged | completeness (%) | accuracy F1 (%) | pose error (m) |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for world, e in result["worlds"].items():
-            for st in ("raw", "corrected:qsne", "clean"):
-                r = e["rows"].get(f"{st}|{mode}")
+                  ("| world | stream | map error (m) | mapping time (s), paper rule | conv | mapping time (s), tol. | conv | "
+                  "completeness (%) | accuracy F1 (%) | pose error (m) |"),
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        for world, e in worlds.items():
+            for stn in ("raw", "corrected:qsne", "clean"):
+                r = e["rows"].get(f"{stn}|{mode}")
                 if r is None:
                     continue
-                s = r["summary"]
-                lines.append(f"| {world} | {st.replace(':qsne', '')} | {_pm(s, 'error_m')} | {_pm(s, 'mapping_time_s', 1, '.0f')} | "
-                             f"{100 * s['converged']:.0f}% | {_pm(s, 'completeness', 100, '.0f')} | {_pm(s, 'accuracy', 100, '.0f')} | "
+                sm = r["summary"]
+                lines.append(f"| {world} | {stn.replace(':qsne', '')} | {_pm(sm, 'error_m')} | "
+                             f"{_pm(sm, 'mapping_time_s', 1, '.0f')} | {100 * sm['converged']:.0f}% | "
+                             f"{_pm(sm, 'mapping_time_tol_s', 1, '.0f')} | {100 * sm['converged_tol']:.0f}% | "
+                             f"{_pm(sm, 'completeness', 100, '.0f')} | {_pm(sm, 'accuracy', 100, '.0f')} | "
                              f"{r['pose_error']['trans_m']:.2f} |")
         lines.append("")
-    lines += ["Scan error (mean |scan - clean| in m; raw over its valid rays):", ""]
-    for world, e in result["worlds"].items():
+    if {"odom", "scanmatch"} <= set(modes):
+        lines += ["## What scan matching buys (F1 %, mean over trials; pose error = mean translation error, m)", "",
+                  "| world | stream | F1 gt | F1 odom | F1 scanmatch | pose err odom | pose err scanmatch |",
+                  "|---|---|---|---|---|---|---|"]
+        for world, e in worlds.items():
+            for stn in ("raw", "corrected:qsne", "clean"):
+                rows = {m: e["rows"].get(f"{stn}|{m}") for m in ("gt", "odom", "scanmatch")}
+                if any(v is None for v in rows.values()):
+                    continue
+                f = {m: 100 * v["summary"]["accuracy"]["mean"] for m, v in rows.items()}
+                lines.append(f"| {world} | {stn.replace(':qsne', '')} | {f['gt']:.0f} | {f['odom']:.0f} | {f['scanmatch']:.0f} | "
+                             f"{rows['odom']['pose_error']['trans_m']:.2f} | {rows['scanmatch']['pose_error']['trans_m']:.2f} |")
+        lines.append("")
+    lines += ["## Scans and routes", "", "Scan error (mean |scan - clean| in m; raw over its valid rays, corrected over all rays):", ""]
+    for world, e in worlds.items():
+        lane = e["plan"].get("route_in_mover_lanes_m")
         lines.append(f"- {world}: " + ", ".join(f"{k} {v:.2f}" for k, v in e["scan_error_m"].items())
-                     + f"; collisions per trial {e['collisions_per_trial']}; route lengths (m) "
-                     + ", ".join(f"{x:.0f}" for x in e["plan"]["route_length_m"]))
+                     + f"; collision steps per trial {e['collisions_per_trial']}; route lengths (m) "
+                     + ", ".join(f"{x:.0f}" for x in e["plan"]["route_length_m"])
+                     + (f"; route length in the movers' lanes (m) {', '.join(f'{x:.1f}' for x in lane)}" if lane else ""))
     lines.append("")
-    if "lab" in result["worlds"]:
-        e = result["worlds"]["lab"]
-        for mode in result["settings"]["pose_modes"]:
+    if "lab" in worlds:
+        e = worlds["lab"]
+        t7s = result.get("table7_streams", {v: f"corrected:t7_{v}" for v in variants})
+        for mode in modes:
             lines += [f"## Table 7 layout (lab, poses: {mode})", "",
-                      "| variant | checkpoint | accuracy (%) | Δ acc (pp) | mapping time (s) | Δ time (s) | completeness (%) | Δ comp (pp) |",
+                      ("| variant | checkpoint | accuracy (%) | Δ acc (pp) | mapping time (s) paper / tol. | Δ time tol. (s) | "
+                      "completeness (%) | Δ comp (pp) |"),
                       "|---|---|---|---|---|---|---|---|"]
-            base = e["rows"].get(f"corrected:t7_ppo_lstm|{mode}")
+            base = e["rows"].get(f"{t7s.get('ppo_lstm', '')}|{mode}")
             for v in VARIANTS_T7:
-                r = e["rows"].get(f"corrected:t7_{v}|{mode}")
+                r = e["rows"].get(f"{t7s.get(v, '')}|{mode}")
                 if r is None:
                     lines.append(f"| {v} | missing (no trained checkpoint) | | | | | | |")
                     continue
-                s = r["summary"]
+                sm = r["summary"]
                 info = result["decoders_table7"][v]
                 if base is not None:
                     b = base["summary"]
-                    da = f"{100 * (s['accuracy']['mean'] - b['accuracy']['mean']):+.1f}"
-                    dt = f"{s['mapping_time_s']['mean'] - b['mapping_time_s']['mean']:+.1f}"
-                    dc = f"{100 * (s['completeness']['mean'] - b['completeness']['mean']):+.1f}"
+                    da = f"{100 * (sm['accuracy']['mean'] - b['accuracy']['mean']):+.1f}"
+                    dt = f"{sm['mapping_time_tol_s']['mean'] - b['mapping_time_tol_s']['mean']:+.1f}"
+                    dc = f"{100 * (sm['completeness']['mean'] - b['completeness']['mean']):+.1f}"
                 else:
                     da = dt = dc = ""
-                lines.append(f"| {v} | {info['run']} ({info['env_steps']} steps) | {_pm(s, 'accuracy', 100, '.0f')} | {da} | "
-                             f"{_pm(s, 'mapping_time_s', 1, '.0f')} | {dt} | {_pm(s, 'completeness', 100, '.0f')} | {dc} |")
+                lines.append(f"| {v} | {info.get('checkpoint', info['run'])} ({info['env_steps']} steps) | "
+                             f"{_pm(sm, 'accuracy', 100, '.0f')} | {da} | "
+                             f"{_pm(sm, 'mapping_time_s', 1, '.0f')} / {_pm(sm, 'mapping_time_tol_s', 1, '.0f')} | {dt} | "
+                             f"{_pm(sm, 'completeness', 100, '.0f')} | {dc} |")
             lines.append("")
+        lines += ["Table 7 checkpoints: " + "; ".join(f"{v}: {_ckpt(i)}" for v, i in result["decoders_table7"].items()), ""]
     return "\n".join(lines) + "\n"
 
 

@@ -33,6 +33,9 @@ centres falling outside the grid count as false positives):
     (checked at every scan, 10 Hz; the paper's "no occupancy change on the published map").
     The time is that of the last change before the quiet window. An episode that never has
     such a window is reported as not converged with the episode's duration (censored).
+    A noisy stream flips a few cells at almost every scan, so the strict criterion rarely holds;
+    ``max_window_changes`` gives the tolerant variant reported beside it (``mapping/run.py``:
+    fewer than 50 cells changing within the 15 s window).
 """
 
 from __future__ import annotations
@@ -219,7 +222,8 @@ def nearest_distance_m(xy: np.ndarray, gt_occ: np.ndarray, cell_m: float) -> np.
     return d
 
 
-def mapping_time(changes: np.ndarray, dt_s: float, window_s: float = 15.0, tol_cells: int = 0) -> tuple[float, bool]:
+def mapping_time(changes: np.ndarray, dt_s: float, window_s: float = 15.0, tol_cells: int = 0,
+                 max_window_changes: int | None = None) -> tuple[float, bool]:
     """Mapping time (s) of one episode and whether the map converged.
 
     Args:
@@ -227,13 +231,23 @@ def mapping_time(changes: np.ndarray, dt_s: float, window_s: float = 15.0, tol_c
         step 0 is the first scan.
       window_s: quiet window that declares convergence (paper: 15 s).
       tol_cells: changes per scan still counted as "no change" (0: the paper's criterion).
+      max_window_changes: if given, a window is quiet when the changes of all its scans sum to
+        at most this (a tolerance on the whole window; ``tol_cells`` is then not used).
     Returns:
-      (t_s, converged): t_s = step of the last change before the first quiet window, times
-      dt_s; (T * dt_s, False) when no window of ``window_s`` is quiet.
+      (t_s, converged): t_s = step of the last scan before the first quiet window, times dt_s
+      (for the strict criterion: the last change); (T * dt_s, False) when no window of
+      ``window_s`` is quiet.
     """
     ch = np.asarray(changes)
     n = len(ch)
     w = round(window_s / dt_s)
+    if max_window_changes is not None:
+        # s[k] = sum of ch[k : k + w]; the window after step t is ch[t + 1 : t + 1 + w]
+        c = np.concatenate([[0], np.cumsum(ch)])
+        for t in range(n - w):
+            if c[t + 1 + w] - c[t + 1] <= max_window_changes:
+                return float(t * dt_s), True
+        return float(n * dt_s), False
     quiet = ch <= tol_cells
     # run[k] = number of consecutive quiet steps starting at k
     run = np.zeros(n + 1, np.int64)

@@ -54,12 +54,16 @@ class Recording(NamedTuple):
 
 
 def plan_trials(occupancy: np.ndarray, cell_m: float, trials: int, clearance_m: float, spacing_m: float,
-                seed: int = 0) -> tuple[np.ndarray, list]:
-    """(start poses (N, 3), paths): trial i starts at ``route_starts`` i facing its path."""
-    starts_xy = route.route_starts(occupancy, cell_m, trials, seed=seed)
+                seed: int = 0, coverage: np.ndarray | None = None, avoid_max: float = 0.01) -> tuple[np.ndarray, list]:
+    """(start poses (N, 3), paths): trial i starts at ``route_starts`` i facing its path.
+    ``coverage`` (``route.mover_coverage``): starts and viewpoints off the movers' lanes, lane
+    crossings only where needed (``route.plan_route``)."""
+    exclude = None if coverage is None else coverage > avoid_max
+    starts_xy = route.route_starts(occupancy, cell_m, trials, seed=seed, exclude=exclude)
     paths, starts = [], []
     for xy in starts_xy:
-        p = route.plan_route(occupancy, cell_m, xy, clearance_m=clearance_m, spacing_m=spacing_m)
+        p = route.plan_route(occupancy, cell_m, xy, clearance_m=clearance_m, spacing_m=spacing_m,
+                             coverage=coverage, avoid_max=avoid_max)
         ahead = p[min(5, len(p) - 1)] - p[0]
         starts.append([xy[0], xy[1], float(np.arctan2(ahead[1], ahead[0]))])
         paths.append(p)

@@ -15,6 +15,16 @@ Planning (``plan_route``) on the world's 0.1 m static grid:
     cheapest 8-connected paths on the drivable cells (scipy ``csgraph.dijkstra``), resampled
     at ``step_m`` (0.1 m).
 
+Moving obstacles (``mover_coverage``): a route must not drive where the world's movers drive
+(parking's main lane carries two cars at 5-10 m/s; its pedestrians cross through the gaps
+between bays). Each mover shuttles at constant speed between its end points, so over time its
+centre is uniform along its segment; a cell's *coverage* is the fraction of that time the
+mover's footprint, inflated by ``margin_m`` (0.55 m: the Husky capsule's 0.5 m half-length plus
+5 cm), covers the cell's centre, summed over movers. The planner puts no viewpoint and no start
+on a covered cell (coverage > ``avoid_max``, 1 %) and charges ``avoid_weight`` (200) x coverage
+per cell driven over, so a route only crosses a mover's lane where it must, and then where the
+movers are rarest (parking: at the lane's ends, beside the cars' turning points).
+
 Following (``pure_pursuit``): steer to the first path point at least ``lookahead_m`` ahead of
 the last reached point, w = clip(k_w * heading error), v = v_cruise * max(cos(err), 0)^2 (turn
 on the spot at sharp corners); stop at the end of the path.
@@ -62,10 +72,14 @@ def plan_route(
     spacing_m: float = 4.0,
     step_m: float = 0.1,
     keep_off_m: float = 1.0,
+    coverage: np.ndarray | None = None,
+    avoid_weight: float = 200.0,
+    avoid_max: float = 0.01,
 ) -> np.ndarray:
     """(P, 2) path (m) from ``start_xy_m`` through the viewpoints of the reachable free space.
     Cells closer than ``keep_off_m`` to an obstacle cost up to 3x to drive through, so paths
-    keep to the middle of corridors where they can."""
+    keep to the middle of corridors where they can. ``coverage`` (H, W) (``mover_coverage``):
+    no viewpoint on cells above ``avoid_max``, and ``avoid_weight`` x coverage extra cost."""
     dist_m = ndimage.distance_transform_edt(~occupancy) * cell_m
     free = dist_m > clearance_m
     h, w = free.shape
@@ -76,14 +90,24 @@ def plan_route(
     region = labels == labels[si, sj]
     ii, jj = np.nonzero(region)
     xy = np.stack([(jj + 0.5) * cell_m, (ii + 0.5) * cell_m], 1)
+    if coverage is not None:
+        view_ok = coverage[ii, jj] <= avoid_max
+        xy_v, ii_v, jj_v = xy[view_ok], ii[view_ok], jj[view_ok]
+    else:
+        xy_v, ii_v, jj_v = xy, ii, jj
     views = []
     for gx in np.arange(spacing_m / 2, w * cell_m, spacing_m):
         for gy in np.arange(spacing_m / 2, h * cell_m, spacing_m):
-            d = np.hypot(xy[:, 0] - gx, xy[:, 1] - gy)
+            if len(xy_v) == 0:
+                continue
+            d = np.hypot(xy_v[:, 0] - gx, xy_v[:, 1] - gy)
             k = int(np.argmin(d))
             if d[k] < spacing_m / 2:
-                views.append(ii[k] * w + jj[k])
-    g = _graph(region, 1.0 + 2.0 * np.clip(1.0 - dist_m / keep_off_m, 0.0, 1.0))
+                views.append(ii_v[k] * w + jj_v[k])
+    cost = 1.0 + 2.0 * np.clip(1.0 - dist_m / keep_off_m, 0.0, 1.0)
+    if coverage is not None:
+        cost = cost + avoid_weight * coverage
+    g = _graph(region, cost)
     cur = si * w + sj
     todo = set(views) - {cur}
     cells = [cur]
@@ -108,10 +132,14 @@ def plan_route(
     return resample(pts, step_m)
 
 
-def route_starts(occupancy: np.ndarray, cell_m: float, n: int, clearance_m: float = 0.75, seed: int = 0) -> np.ndarray:
+def route_starts(occupancy: np.ndarray, cell_m: float, n: int, clearance_m: float = 0.75, seed: int = 0,
+                 exclude: np.ndarray | None = None) -> np.ndarray:
     """(n, 2) start positions: cells of the largest region with ``clearance_m`` (room to turn on
-    the spot), drawn with a fixed seed and spread out (farthest-point order)."""
+    the spot) and not in ``exclude`` (H, W bool, e.g. movers' lanes), drawn with a fixed seed and
+    spread out (farthest-point order)."""
     free = drivable(occupancy, cell_m, clearance_m)
+    if exclude is not None:
+        free &= ~exclude
     labels, k = ndimage.label(free, structure=np.ones((3, 3)))
     sizes = ndimage.sum(free, labels, index=np.arange(1, k + 1))
     ii, jj = np.nonzero(labels == 1 + int(np.argmax(sizes)))
@@ -123,6 +151,47 @@ def route_starts(occupancy: np.ndarray, cell_m: float, n: int, clearance_m: floa
         picks.append(int(np.argmax(d)))
         d = np.minimum(d, np.hypot(*(xy - xy[picks[-1]]).T))
     return xy[picks]
+
+
+def mover_coverage(movers, shape: tuple[int, int], cell_m: float, margin_m: float = 0.55,
+                   samples: int = 200) -> np.ndarray:
+    """(H, W) float: time fraction each cell centre lies in a mover's footprint inflated by
+    ``margin_m``, summed over movers (``sim.worlds.Movers``: kind 0 pedestrian circle of radius
+    size[0], kind 1 car box of half extents size along its path). Zeros for a world without
+    movers."""
+    h, w = shape
+    cov = np.zeros(shape)
+    if len(movers.kind) == 0:
+        return cov
+    xs = (np.arange(w) + 0.5) * cell_m
+    ys = (np.arange(h) + 0.5) * cell_m
+    gx, gy = np.meshgrid(xs, ys)
+    frac = (np.arange(samples) + 0.5) / samples
+    for kind, a, b, size in zip(movers.kind, movers.a_m, movers.b_m, movers.size_m):
+        a, b = np.asarray(a, float), np.asarray(b, float)
+        seg = b - a
+        heading = np.arctan2(seg[1], seg[0])
+        c, s = np.cos(heading), np.sin(heading)
+        # bounding box of the sweep, to keep the work small
+        r = float(np.hypot(*size)) + margin_m
+        box = ((gx > min(a[0], b[0]) - r) & (gx < max(a[0], b[0]) + r)
+               & (gy > min(a[1], b[1]) - r) & (gy < max(a[1], b[1]) + r))
+        px, py = gx[box], gy[box]
+        hits = np.zeros(len(px))
+        for f in frac:
+            cx, cy = a + f * seg
+            dx, dy = px - cx, py - cy
+            if kind == 1:
+                lx, ly = c * dx + s * dy, -s * dx + c * dy
+                # rounded box: the footprint grown by margin_m in every direction
+                ex = np.maximum(np.abs(lx) - size[0], 0.0)
+                ey = np.maximum(np.abs(ly) - size[1], 0.0)
+                inside = ex**2 + ey**2 <= margin_m**2
+            else:
+                inside = dx**2 + dy**2 <= (size[0] + margin_m) ** 2
+            hits += inside
+        cov[box] += hits / samples
+    return cov
 
 
 def resample(pts: np.ndarray, step_m: float) -> np.ndarray:

@@ -6,6 +6,15 @@ Streams: ``raw`` (the degraded scan, nulls skipped), ``clean`` (the simulator's 
 poses), ``odom`` (drifting odometry, ``odometry.py``) and ``scanmatch`` (odometry corrected by
 Karto on the stream being mapped, ``scanmatch.py``). Odometry noise of trial i is seeded with
 20000 + i, so every stream of a trial drifts the same way.
+
+Mapping time is reported twice (``metrics.mapping_time``): ``mapping_time_s`` is the paper's
+literal definition (no trinary cell change at all for 15 s); on a noisy stream some cell flips
+at almost every scan, so it rarely converges and then reads the episode length (censored).
+``mapping_time_tol_s`` counts a 15 s window as quiet when fewer than ``tol_window_cells`` (50,
+i.e. 0.5 m^2 of map) cells change in it in all, so the column says when the map stopped growing.
+
+Routes keep off the movers' lanes (``route.mover_coverage``): parking's main lane carries the
+moving cars, so its routes start and look around outside it and cross it only at its ends.
 """
 
 from __future__ import annotations
@@ -32,14 +41,16 @@ class RouteSettings:
 
     spacing_m: float
     clearance_m: float = 0.45
+    avoid_movers: bool = True  # viewpoints/starts off the movers' sweeps, crossings where rarest
 
 
 ROUTES = {
     "lab": RouteSettings(4.0),
     "indoor": RouteSettings(5.0),
     "outdoor": RouteSettings(6.0),
-    # 0.55 m: the 1.0 m gaps between parked cars stay closed, routes keep to the lanes
-    "parking": RouteSettings(8.0, 0.55),
+    # 0.45 m opens the 1.0 m aisles between the car rows and the side strips, so the route can
+    # look around outside the main lane (the movers' lane) and cross it at its ends
+    "parking": RouteSettings(8.0, 0.45),
 }
 
 
@@ -54,19 +65,25 @@ class MappingSettings:
     model: grid.SensorModel = field(default_factory=grid.SensorModel)
     pose_modes: tuple[str, ...] = POSE_MODES
     window_s: float = 15.0
+    tol_window_cells: int = 50  # the tolerant mapping time: < 50 cells change in a 15 s window
 
 
 def agent_from_run(run_dir: str | Path, name: str | None = None) -> tuple[record.Agent, dict]:
     """An agent from a run folder's latest checkpoint (seed 0) and a description of it."""
     from qsne_jax.agent.semantic import load_tables
+    from qsne_jax.train import checkpoint
     from qsne_jax.train.loop import load_params
 
     cfg, seeds, params, update = load_params(run_dir)
     p0 = jax.tree.map(lambda x: x[0], params)
     name = name or Path(run_dir).name
-    info = {"run": str(run_dir), "update": update, "seed": seeds[0], "encoder": cfg.agent.encoder,
-                "semantic": cfg.semantic.mode, "train_world": cfg.world.name,
-                "env_steps": update * cfg.ppo.num_envs * cfg.ppo.rollout_steps}
+    ckpt = checkpoint.latest(run_dir)
+    info = {"run": str(run_dir), "checkpoint": str(ckpt), "checkpoint_mtime_utc": time.strftime(
+                "%Y-%m-%dT%H:%M:%SZ", time.gmtime(Path(ckpt).stat().st_mtime)),
+            "update": update, "seed": seeds[0], "encoder": cfg.agent.encoder,
+            "semantic": cfg.semantic.mode, "train_world": cfg.world.name,
+            "env_steps": update * cfg.ppo.num_envs * cfg.ppo.rollout_steps,
+            "reward": {k: v for k, v in asdict(cfg.env).items() if k.startswith("reward")}}
     return record.Agent(name, cfg, p0, load_tables(cfg)), info
 
 
@@ -77,10 +94,13 @@ def world_config(base: Config, world: str, steps: int) -> Config:
 def record_world(base_cfg: Config, world: str, agents: list[record.Agent], s: MappingSettings):
     """(Recording, World, planning info) of ``s.trials`` routes in ``world``."""
     from qsne_jax.env.nav import NavEnv
+    from qsne_jax.mapping import route
 
     w = build_world(world, 0)
     rs = ROUTES.get(world, RouteSettings(5.0))
-    starts, paths = record.plan_trials(w.occupancy, w.cell_m, s.trials, rs.clearance_m, rs.spacing_m)
+    cov = route.mover_coverage(w.movers, w.occupancy.shape, w.cell_m) if rs.avoid_movers else None
+    starts, paths = record.plan_trials(w.occupancy, w.cell_m, s.trials, rs.clearance_m, rs.spacing_m, coverage=cov)
+    lane_m = [lane_exposure_m(p, cov, w.cell_m) for p in paths] if cov is not None and cov.any() else None
     lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in paths]
     # turning on the spot at corners costs ~40 % over the straight-line time (measured on lab)
     steps = int(np.ceil((max(lengths) / s.v_cruise_mps * 1.4 + s.idle_s) / base_cfg.sim.ctrl_dt_s))
@@ -89,7 +109,14 @@ def record_world(base_cfg: Config, world: str, agents: list[record.Agent], s: Ma
     t0 = time.time()
     rec = record.record_routes(env, agents, starts, paths, steps, s.v_cruise_mps)
     return rec, w, {"route_length_m": lengths, "steps": steps, "record_wall_s": time.time() - t0,
-                        "route": asdict(rs)}
+                    "route": asdict(rs), "route_in_mover_lanes_m": lane_m}
+
+
+def lane_exposure_m(path: np.ndarray, coverage: np.ndarray, cell_m: float, thresh: float = 0.01) -> float:
+    """Length (m) of ``path`` over cells a mover covers more than ``thresh`` of the time."""
+    ij = np.clip(np.floor(path[:, ::-1] / cell_m).astype(int), 0, np.array(coverage.shape) - 1)
+    seg = np.hypot(*np.diff(path, axis=0).T)
+    return float(seg[coverage[ij[1:, 0], ij[1:, 1]] > thresh].sum())
 
 
 def streams_of(rec: record.Recording) -> dict[str, np.ndarray]:
@@ -127,8 +154,10 @@ def map_world(rec: record.Recording, w, s: MappingSettings, keep_maps: int = 1) 
     spec = grid.GridSpec.for_world(w.size_m, w.cell_m)
     gt = metrics.gt_surface(w.occupancy)
     odom = np.stack([odometry.drift_odometry(rec.pose[i], s.drift, ODOM_SEED_BASE + i) for i in range(n)])
-    active = np.zeros((n, t_steps), bool)
-    active[:, :: s.every] = True
+    # only the integrated scans (one in ``every``) go through the grid's scan: the others would
+    # leave the map unchanged anyway, and skipping them halves the grid's work
+    sel = np.arange(0, t_steps, s.every)
+    active = np.ones((n, len(sel)), bool)
     dt_map_s = rec.dt_s * s.every
     results, maps = {}, {}
     for sname, stream in streams_of(rec).items():
@@ -136,19 +165,25 @@ def map_world(rec: record.Recording, w, s: MappingSettings, keep_maps: int = 1) 
             t0 = time.time()
             poses, sm_stats = poses_for(mode, stream, rec, odom, s)
             t_sm = time.time() - t0
-            run = grid.build_maps(jnp.asarray(poses, jnp.float32), jnp.asarray(stream, jnp.float32),
+            run = grid.build_maps(jnp.asarray(poses[:, sel], jnp.float32), jnp.asarray(stream[:, sel], jnp.float32),
                                   jnp.asarray(active), spec, s.model)
             lo = np.asarray(run.logodds)
-            changes = np.asarray(run.changes)[:, :: s.every]
+            changes = np.asarray(run.changes)
             t_map = time.time() - t0 - t_sm
             trials = []
             for i in range(n):
                 prob = grid.probabilities(lo[i])
                 sc = metrics.score_map(prob, gt, w.cell_m)
                 mt, conv = metrics.mapping_time(changes[i], dt_map_s, s.window_s)
+                mt_tol, conv_tol = metrics.mapping_time(changes[i], dt_map_s, s.window_s,
+                                                        max_window_changes=s.tol_window_cells - 1)
+                tail = changes[i][-round(s.window_s / dt_map_s):]
                 trials.append({
                     "accuracy": sc.accuracy, "completeness": sc.completeness, "error_m": sc.error_m,
-                    "mapping_time_s": mt, "converged": conv, "tp": sc.tp, "fp": sc.fp, "fn": sc.fn,
+                    "mapping_time_s": mt, "converged": conv,
+                    "mapping_time_tol_s": mt_tol, "converged_tol": conv_tol,
+                    "changes_last_window": int(tail.sum()),
+                    "tp": sc.tp, "fp": sc.fp, "fn": sc.fn,
                     "registration": sc.registration._asdict(),
                     "matcher": sm_stats[i] if sm_stats else None})
                 if i < keep_maps:
@@ -172,17 +207,21 @@ def summarize(trials: list[dict]) -> dict:
     """mean, std (ddof 1), n of each metric over trials; mapping time over all trials (censored
     ones at the episode length) plus the converged fraction."""
     out = {}
-    for k in ("accuracy", "completeness", "error_m", "mapping_time_s"):
+    for k in ("accuracy", "completeness", "error_m", "mapping_time_s", "mapping_time_tol_s", "changes_last_window"):
+        if k not in trials[0]:
+            continue
         v = np.array([t[k] for t in trials], float)
         v = v[np.isfinite(v)]
         out[k] = {"mean": float(v.mean()) if len(v) else float("nan"),
-                      "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "n": len(v)}
+                  "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "n": len(v)}
     out["converged"] = float(np.mean([t["converged"] for t in trials]))
+    if "converged_tol" in trials[0]:
+        out["converged_tol"] = float(np.mean([t["converged_tol"] for t in trials]))
     return out
 
 
 def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | Path,
-                pose_modes: tuple[str, ...] = ("gt", "scanmatch")) -> dict:
+                pose_modes: tuple[str, ...] = POSE_MODES) -> dict:
     """``qsne map``: scripted routes in ``world`` with the run's network (if any) running along;
     maps and scores of every stream x pose mode; writes ``<out>/map_<world>.json`` and
     ``<out>/map_<world>.npz`` (final probability maps of trial 0, ground truth, path)."""
@@ -203,6 +242,8 @@ def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | 
     out.mkdir(parents=True, exist_ok=True)
     summary = {k: {"summary": summarize(r["trials"]), "pose_error": r["pose_error"]} for k, r in res["results"].items()}
     doc = {"world": world, "trials": trials, "decoder": info, "plan": pinfo, "scan_error_m": decoder_error(rec),
+           "odom_error": res["odom_error"], "settings": {"drift": asdict(s.drift), "window_s": s.window_s,
+                                                       "tol_window_cells": s.tol_window_cells, "every": s.every},
                "collisions_per_trial": rec.collision.sum(1).tolist(), "summary": summary,
                "driver": "scripted exploration route (pure pursuit on the true pose)"}
     (out / f"map_{world}.json").write_text(json.dumps(doc, indent=1, default=float))
@@ -212,10 +253,19 @@ def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | 
 
 
 def format_map_summary(doc: dict) -> str:
+    dec = doc.get("decoder")
     lines = [f"{doc['world']}: {doc['trials']} trials, {doc['plan']['steps']} steps, driver: {doc['driver']}",
-             f"{'stream|poses':<28}{'F1 %':>8}{'compl %':>9}{'err m':>8}{'time s':>8}{'conv':>6}"]
+             "decoder: " + (f"{dec['checkpoint']} ({dec['env_steps']} env steps)" if dec else "none (no --run)"),
+             "scan error vs clean (m): " + ", ".join(f"{k} {v:.2f}" for k, v in doc["scan_error_m"].items()),
+             f"collision steps per trial: {doc['collisions_per_trial']}",
+             f"{'stream|poses':<28}{'F1 %':>8}{'compl %':>9}{'err m':>8}{'time s':>8}{'conv':>6}{'tol s':>8}{'conv':>6}"]
     for k, r in doc["summary"].items():
         s = r["summary"]
+        tol = s.get("mapping_time_tol_s", {"mean": float("nan")})["mean"]
         lines.append(f"{k:<28}{100 * s['accuracy']['mean']:>8.1f}{100 * s['completeness']['mean']:>9.1f}"
-                     f"{s['error_m']['mean']:>8.3f}{s['mapping_time_s']['mean']:>8.1f}{100 * s['converged']:>5.0f}%")
+                     f"{s['error_m']['mean']:>8.3f}{s['mapping_time_s']['mean']:>8.1f}{100 * s['converged']:>5.0f}%"
+                     f"{tol:>8.1f}{100 * s.get('converged_tol', float('nan')):>5.0f}%")
+    lines.append("time s: the paper's mapping time (no cell change for 15 s); tol s: fewer than "
+                 f"{MappingSettings.tol_window_cells} cells change in the 15 s window; conv: share of trials that converged "
+                 "(the others count at the episode length)")
     return "\n".join(lines)

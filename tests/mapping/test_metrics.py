@@ -74,3 +74,7 @@ def test_mapping_time():
     ch[150] = 1  # 101..149 is 9.8 s and 151..199 is 9.8 s: never converges
     assert metrics.mapping_time(ch, dt) == (200 * dt, False)
     assert metrics.mapping_time(ch, dt, tol_cells=1) == (39 * dt, True)
+    # the tolerant variant: at most k changes in the whole 15 s window
+    assert metrics.mapping_time(ch, dt, max_window_changes=0) == (200 * dt, False)  # = strict
+    assert metrics.mapping_time(ch, dt, max_window_changes=1) == (39 * dt, True)  # ch[100] tolerated
+    assert metrics.mapping_time(ch, dt, max_window_changes=10) == (38 * dt, True)  # 5 + 1 left in it
