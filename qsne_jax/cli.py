@@ -306,7 +306,7 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"qsne: config error: {e}", file=sys.stderr)
         return 2
-    except (CheckpointError, FileNotFoundError) as e:
+    except (CheckpointError, FileNotFoundError, FileExistsError) as e:
         print(f"qsne: {e}", file=sys.stderr)
         return 2
 

@@ -55,8 +55,11 @@ def run_trials(
     tables: SemanticTables,
     trials: int,
     record: bool = True,
+    deterministic: bool = True,
 ) -> Episodes:
-    """Run ``trials`` deterministic episodes in parallel for one params pytree."""
+    """Run ``trials`` episodes in parallel for one params pytree: the paper's deterministic
+    policy (the Gaussian's mean, clipped), or with ``deterministic=False`` the sampled policy
+    the agent trains with (the action noise stream is fixed, PRNGKey(0), so it is repeatable)."""
     horizon = cfg.env.horizon
     keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(trials)])
     lo = jnp.array([0.0, -cfg.sim.max_w_radps])
@@ -71,7 +74,7 @@ def run_trials(
 
         def step(c, k):
             state, carry, active, first, age_sum, age_n = c
-            carry, out = policy.act_batch(params, tables, carry, state.obs, first, k, cfg, deterministic=True)
+            carry, out = policy.act_batch(params, tables, carry, state.obs, first, k, cfg, deterministic=deterministic)
             cmd = jnp.clip(out.action_exec, lo, hi)
             nxt = jax.vmap(env.step)(state, cmd)
             # staleness: steps since the embedding in use was issued

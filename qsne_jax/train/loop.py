@@ -188,6 +188,10 @@ def train(
         ts = jax.tree.map(jnp.asarray, ts)
         mcap_path = out_dir / f"train_resumed_{int(meta['update'])}.mcap"
     else:
+        if checkpoint.latest(out_dir) is not None:
+            # a fresh run beside another run's checkpoints would resume from theirs later
+            raise FileExistsError(f"{out_dir} already holds a run's checkpoints: continue it with "
+                                  f"--resume {out_dir}, or train into a new folder")
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
         (out_dir / "seeds.json").write_text(json.dumps(seeds))

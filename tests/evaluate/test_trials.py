@@ -38,3 +38,9 @@ def test_trials_are_paired_deterministic_and_scored():
     assert abs(rows[i]["path_length_m"] - moved) < 0.5
     s = summarize(rows)
     assert 0.0 <= s["success_rate"]["mean"] <= 1.0 and s["success_rate"]["n"] == 3
+    # the sampled policy: repeatable (fixed noise stream), and it executes mean + std * noise
+    d1 = run_trials(cfg, env, p1, tables, trials=3, deterministic=False)
+    d2 = run_trials(cfg, env, p1, tables, trials=3, deterministic=False)
+    np.testing.assert_array_equal(d1.cmd_vel, d2.cmd_vel)
+    np.testing.assert_array_equal(d1.pose[0], a.pose[0])
+    assert np.abs(d1.cmd_vel[0] - a.cmd_vel[0]).max() > 1e-3

@@ -24,6 +24,9 @@ def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
     full = train(cfg, [0, 1], tmp_path / "full", quiet=True)
     part = train(cfg, [0, 1], tmp_path / "part", max_updates=1, quiet=True)
     assert checkpoint.latest(part).name == "ckpt_1.npz"
+    # a fresh run into a folder with another run's checkpoints is refused (it would mix them)
+    with pytest.raises(FileExistsError, match="--resume"):
+        train(cfg, [0, 1], part, max_updates=1, quiet=True)
     train(*load_run(part), part, resume=True, quiet=True)
     assert checkpoint.latest(part).name == "ckpt_3.npz"
     template = Trainer(cfg, [0, 1]).state_template()
