@@ -1,17 +1,21 @@
 """Does it learn? Full QSNE and PPO-LSTM trained on office under the standard degradation
-(p_drop 0.5, N(0, 2 m) on half the rest), then 10 fixed evaluation trials each, beside a
-uniform random policy on the same trials.
+(p_drop 0.5, N(0, 2 m) on half the rest), then 10 fixed evaluation trials each (the paper's
+deterministic policy), beside a uniform random policy on the same trials. For a tighter
+estimate each is also run on ``--wide-trials`` (100) trials, deterministic and sampled (the
+stochastic policy it trains with; fixed noise stream).
 
-    python experiments/learning_check.py [--steps 100000] [--seeds 0]
+    python experiments/learning_check.py [--steps 200000] [--seeds 0-1]
 
 Writes experiments/results/learning_check.json (curves, success rates, budget, machine) and
 experiments/results/learning_check.png. Runs go to runs/learning_check/<variant>.
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
+import shutil
 import time
 from pathlib import Path
 
@@ -25,7 +29,8 @@ from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.run import evaluate_run
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
 from qsne_jax.logs.mcap_read import McapLogReader
-from qsne_jax.train.loop import train
+from qsne_jax.train.loop import load_params, train
+from qsne_jax.train.ppo import num_updates
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
@@ -58,12 +63,34 @@ def random_policy_success(cfg, trials: int) -> dict:
     return dict(success_rate=float(succ.mean()), collision_rate=float(coll.mean()), trials=trials)
 
 
+def wide_eval(run_dir: Path, trials: int) -> dict:
+    """Success / collision / timeout rates on ``trials`` trials, deterministic and sampled:
+    per seed and pooled over seeds."""
+    from qsne_jax.agent.semantic import load_tables
+    from qsne_jax.evaluate.trials import run_trials
+    cfg, seeds, params, _ = load_params(run_dir)
+    env, tables = NavEnv(cfg), load_tables(cfg)
+    out = {}
+    for mode in ("deterministic", "sampled"):
+        succ, coll = [], []
+        for i in range(len(seeds)):
+            p = jax.tree.map(lambda x: x[i], params)
+            ep = run_trials(cfg, env, p, tables, trials, record=False, deterministic=mode == "deterministic")
+            succ.append(np.asarray(ep.success))
+            coll.append(np.asarray(ep.collision))
+        succ, coll = np.stack(succ), np.stack(coll)
+        out[mode] = dict(success_rate=float(succ.mean()), collision_rate=float(coll.mean()),
+                         timeout_rate=float((~succ & ~coll).mean()), trials=trials, seeds=list(seeds),
+                         success_rate_per_seed=succ.mean(1).tolist())
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--steps", type=int, default=100_000)
-    ap.add_argument("--seeds", default="0")
+    ap.add_argument("--steps", type=int, default=200_000)
+    ap.add_argument("--seeds", default="0-1")
     ap.add_argument("--trials", type=int, default=10)
-    ap.add_argument("--epochs", type=int, default=4)
+    ap.add_argument("--wide-trials", type=int, default=100)
     ap.add_argument("--variants", nargs="+", default=["qsne", "ppo_lstm"])
     ap.add_argument("--tag", default="", help="suffix of the result files, e.g. _3e5")
     args = ap.parse_args()
@@ -72,28 +99,34 @@ def main():
 
     seeds = parse_seeds(args.seeds)
     out = {"machine": dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__),
-           "budget": dict(env_steps_per_seed=args.steps, seeds=seeds, trials=args.trials, epochs=args.epochs,
+           "budget": dict(env_steps_per_seed=args.steps, seeds=seeds, trials=args.trials, wide_trials=args.wide_trials,
                           world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)"),
            "variants": {}}
     for variant in args.variants:
         cfg = load_config(ROOT / "configs" / f"{variant}.toml",
-                          [f"ppo.total_steps={args.steps}", f"ppo.epochs={args.epochs}", "log.updates_per_chunk=5",
-                           "log.checkpoint_every_updates=10"])
+                          [f"ppo.total_steps={args.steps}", "log.updates_per_chunk=7",
+                           "log.checkpoint_every_updates=14"])
         run_dir = ROOT / "runs" / f"learning_check{args.tag}" / variant
+        shutil.rmtree(run_dir, ignore_errors=True)  # a rerun starts over
         t0 = time.perf_counter()
         train(cfg, seeds, run_dir)
         train_s = time.perf_counter() - t0
+        if load_params(run_dir)[3] < num_updates(cfg):  # Ctrl-C / SIGTERM: train() checkpointed and returned
+            raise SystemExit(f"{variant}: training was interrupted; nothing written to {RESULTS}")
         ev = evaluate_run(run_dir, trials=args.trials)
         curves = McapLogReader(run_dir / "train.mcap").train_metrics()
         out["variants"][variant] = dict(
             train_wall_s=train_s,
+            config=dataclasses.asdict(cfg),
             eval=ev["summary"],
+            eval_wide=wide_eval(run_dir, args.wide_trials),
             curves={topic: {k: [None if not np.isfinite(x) else float(x) for x in v]
                             for k, v in m.items() if k in ("step", "episodic_return", "success_rate", "steps_to_goal")}
                     for topic, m in curves.items()},
         )
         print(variant, json.dumps(ev["summary"]["success_rate"]), flush=True)
     out["random_policy"] = random_policy_success(load_config(ROOT / "configs" / "qsne.toml"), args.trials)
+    out["random_policy_wide"] = random_policy_success(load_config(ROOT / "configs" / "qsne.toml"), args.wide_trials)
     print("random", out["random_policy"], flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"learning_check{args.tag}.json").write_text(json.dumps(out, indent=2))
