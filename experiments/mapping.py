@@ -123,7 +123,7 @@ def main() -> int:
                       "route_starts": "route.route_starts(seed 0)", "world_seed": 0},
         "driver": "scripted exploration route, pure pursuit on the true pose (the policy does not drive)",
         "decoder_table5": main_info, "decoders_table7": t7_info, "table7_streams": t7_stream,
-        "checkpoints_final": (ROOT / "runs" / "learning_check" / "DONE_NEW").exists(), "worlds": {},
+        "worlds": {},
     }
     for world in args.worlds:
         t0 = time.time()
@@ -183,10 +183,7 @@ def markdown(result, variants) -> str:
                      f"{_rng(f1['raw'], '.0f', 100)} % from raw and {_rng(f1['clean'], '.0f', 100)} % from clean ones. "
                      if all(f1.values()) else "")
                   + "The paper's claim (corrected close to clean, far above raw) is not reproduced by this checkpoint.", ""]
-    lines += [f"Table 5 decoder: {_ckpt(result['decoder_table5'])}. "
-              + ("Checkpoints final (runs/learning_check/DONE_NEW present at the start)." if result.get("checkpoints_final")
-                 else "**runs/learning_check/DONE_NEW was absent at the start: the checkpoints used may not be the final retrained ones.**"),
-              "",
+    lines += [f"Table 5 decoder: {_ckpt(result['decoder_table5'])}.", "",
               f"Driver: {result['driver']}. Machine: {result['machine']}. Wall {result.get('wall_s', float('nan')):.0f} s.", "",
               ("Definitions. Streams: raw = degraded scan, null rays skipped; corrected = the decoder's output, every ray "
               "used; clean = the simulator's exact scan. Poses: gt = true; odom = drifting odometry alone "
