@@ -14,9 +14,15 @@ from qsne_jax.cli import main
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def _default_sigint():
+    # a shell's background job inherits SIGINT ignored, and Python then never raises
+    # KeyboardInterrupt: give the child the default disposition so Ctrl-C is testable anywhere
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _qsne(*args, **kw):
     env = dict(os.environ, QSNE_JAX_CACHE=str(ROOT / ".jax_cache"))
-    return subprocess.Popen([sys.executable, "-m", "qsne_jax.cli", *args], cwd=ROOT, env=env,
+    return subprocess.Popen([sys.executable, "-m", "qsne_jax.cli", *args], cwd=ROOT, env=env, preexec_fn=_default_sigint,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
 
 
