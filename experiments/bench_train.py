@@ -1,6 +1,6 @@
 """End-to-end training throughput: env steps/s including the learner, and the wall time of a
-1e5-step full-QSNE run with the paper's PPO settings (configs/qsne.toml: 16 envs x 128 steps,
-10 epochs x 4 minibatches), compile time reported apart.
+1e5-step full-QSNE run (configs/qsne.toml: 16 envs x 128 steps, 4 epochs x 16 minibatches;
+configs/paper.toml has the paper's 10 x 4), compile time reported apart.
 
     python experiments/bench_train.py [--config configs/qsne.toml] [--steps 100000]
 
