@@ -256,8 +256,8 @@ def plot_polar(summ: dict, path: Path) -> Path:
         ax.set_title(env, fontsize=10)
     handles, labels = fig.axes[0].get_legend_handles_labels() if fig.axes else ([], [])
     fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels) or 1), fontsize=8)
-    fig.suptitle("Normalised means (1 = best seen in the study; lower-is-better axes inverted)", fontsize=10)
-    fig.tight_layout(rect=(0, 0.07, 1, 0.95))
+    fig.suptitle("Normalised means\n(1 = best seen in the study; lower-is-better axes inverted)", fontsize=9)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.92))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
