@@ -14,15 +14,16 @@ from qsne_jax.cli import main
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _default_sigint():
-    # a shell's background job inherits SIGINT ignored, and Python then never raises
-    # KeyboardInterrupt: give the child the default disposition so Ctrl-C is testable anywhere
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+# A shell's background job inherits SIGINT ignored, and Python then never raises
+# KeyboardInterrupt: the child restores the default handler itself, so the Ctrl-C drill works
+# however pytest was started (a preexec_fn would fork the multithreaded JAX process).
+_CHILD = ("import runpy, signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+          "sys.argv[0] = 'qsne'; runpy.run_module('qsne_jax.cli', run_name='__main__')")
 
 
 def _qsne(*args, **kw):
     env = dict(os.environ, QSNE_JAX_CACHE=str(ROOT / ".jax_cache"))
-    return subprocess.Popen([sys.executable, "-m", "qsne_jax.cli", *args], cwd=ROOT, env=env, preexec_fn=_default_sigint,
+    return subprocess.Popen([sys.executable, "-c", _CHILD, *args], cwd=ROOT, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, **kw)
 
 
