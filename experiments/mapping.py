@@ -138,7 +138,8 @@ def main() -> int:
                                       "wall_s": r["wall_s"], "trials": r["trials"]}
         entry["wall_s"] = time.time() - t0
         result["worlds"][world] = entry
-        streams = ["raw", "corrected:qsne", "clean"] + ([f"corrected:t7_{a.name[3:]}" for a in t7_agents] if world == "lab" else [])
+        t7_only = [v for v in t7_stream.values() if v != "corrected:qsne"]  # the Table 5 stream is drawn already
+        streams = ["raw", "corrected:qsne", "clean"] + (t7_only if world == "lab" else [])
         for mode in s.pose_modes:
             figure(world, out_dir / f"{stem}_{world}_{mode}.png", res, res["gt"], rec.paths[0], streams, mode)
         print(f"{world}: {entry['wall_s']:.0f} s", flush=True)
@@ -146,8 +147,8 @@ def main() -> int:
     result["machine"]["load_avg_end"] = os.getloadavg()
     result["wall_s"] = time.time() - t_start
     (out_dir / f"{stem}.json").write_text(json.dumps(result, indent=1, default=float))
-    (out_dir / f"{stem}.md").write_text(markdown(result, variants))
-    print(markdown(result, variants))
+    (out_dir / f"{stem}.md").write_text(markdown(result))
+    print(markdown(result))
     return 0
 
 
@@ -163,7 +164,7 @@ def _ckpt(info) -> str:
             f"trained on {info['train_world']}, encoder {info['encoder']}, semantic {info['semantic']}; reward: {rws})")
 
 
-def markdown(result, variants) -> str:
+def markdown(result) -> str:
     st = result["settings"]
     worlds = result["worlds"]
     modes = st["pose_modes"]
@@ -234,7 +235,7 @@ def markdown(result, variants) -> str:
     lines.append("")
     if "lab" in worlds:
         e = worlds["lab"]
-        t7s = result.get("table7_streams", {v: f"corrected:t7_{v}" for v in variants})
+        t7s = result["table7_streams"]
         for mode in modes:
             lines += [f"## Table 7 layout (lab, poses: {mode})", "",
                       ("| variant | checkpoint | accuracy (%) | Δ acc (pp) | mapping time (s) paper / tol. | Δ time tol. (s) | "

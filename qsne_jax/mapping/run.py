@@ -41,7 +41,6 @@ class RouteSettings:
 
     spacing_m: float
     clearance_m: float = 0.45
-    avoid_movers: bool = True  # viewpoints/starts off the movers' sweeps, crossings where rarest
 
 
 ROUTES = {
@@ -98,9 +97,9 @@ def record_world(base_cfg: Config, world: str, agents: list[record.Agent], s: Ma
 
     w = build_world(world, 0)
     rs = ROUTES.get(world, RouteSettings(5.0))
-    cov = route.mover_coverage(w.movers, w.occupancy.shape, w.cell_m) if rs.avoid_movers else None
+    cov = route.mover_coverage(w.movers, w.occupancy.shape, w.cell_m)  # zeros without movers
     starts, paths = record.plan_trials(w.occupancy, w.cell_m, s.trials, rs.clearance_m, rs.spacing_m, coverage=cov)
-    lane_m = [lane_exposure_m(p, cov, w.cell_m) for p in paths] if cov is not None and cov.any() else None
+    lane_m = [lane_exposure_m(p, cov, w.cell_m) for p in paths] if cov.any() else None
     lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in paths]
     # turning on the spot at corners costs ~40 % over the straight-line time (measured on lab)
     steps = int(np.ceil((max(lengths) / s.v_cruise_mps * 1.4 + s.idle_s) / base_cfg.sim.ctrl_dt_s))
