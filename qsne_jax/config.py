@@ -105,6 +105,10 @@ class AgentConfig:
     fourier_std: float = 3.141592653589793
     # Bias of the policy mean head at init, (v_mps, w_radps).
     init_action_mean: tuple[float, float] = (0.0, 0.0)
+    # Not in the paper: a robust scan input to the LSTM beside f_t, a circular 1-D conv over
+    # (near-field range, validity mask) per ray (agent/scan_conv.py); "off" keeps the paper net.
+    scan_features: Literal["off", "conv"] = "off"
+    scan_features_dim: int = 64
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,9 @@
            b ~ U(0, 2 pi) (6,) drawn by numpy from ``cfg.agent.fourier_seed``. Zero trainable
            parameters: regenerated deterministically at trace time (a jit constant), never
            stored in params, so the optimizer cannot touch them and a checkpoint needs nothing.
-  none     plain PPO-LSTM: the 725-d observation, scaled to O(1) (``normalised_observation``),
-           through dense 725 -> ``cfg.agent.none_features`` tanh.
+  none     plain PPO-LSTM: the 725-d observation as 726 O(1) numbers (``normalised_observation``:
+           720 scaled ranges and 6 odometry features), through dense 726 ->
+           ``cfg.agent.none_features`` tanh.
 
 All take one sample: ``apply(params, cfg, scan_m (720,), d (5,)) -> (feature_dim(cfg),)``;
 batch with ``jax.vmap(..., in_axes=(None, None, 0, 0))`` (the PQC unitary is then built once).
@@ -29,6 +30,13 @@ from qsne_jax.agent import nn, pqc
 from qsne_jax.config import Config
 
 MLP_SIZES = (6, 4, 6)
+# ``normalised_observation``'s odometry block: [x, y, cos, sin, v, w], see there.
+NUM_ODOM_FEATURES = 6
+# Length scales of that block's first two numbers: body-frame goal offsets (goals lie 1.5-15 m
+# away) and world-frame positions (maps are 12-100 m across). Both clipped to +-ODOM_CLIP.
+GOAL_SCALE_M = 10.0
+WORLD_SCALE_M = 50.0
+ODOM_CLIP = 3.0
 
 
 def feature_dim(cfg: Config) -> int:
@@ -61,7 +69,7 @@ def init_from_normal(normal: nn.Normal, cfg: Config) -> dict:
     if e == "fourier":
         return {}
     if e == "none":
-        n_in = agg.NUM_RAYS + 5
+        n_in = agg.NUM_RAYS + NUM_ODOM_FEATURES
         return {"dense": nn.dense_init(normal, n_in, cfg.agent.none_features, scale=2**0.5)}
     raise ValueError(f"unknown encoder {e!r}")
 
@@ -75,17 +83,27 @@ def fourier_features(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
 
 
 def normalised_observation(scan_m: jnp.ndarray, d: jnp.ndarray, cfg: Config) -> jnp.ndarray:
-    """(..., 720), (..., 5) -> (..., 725) O(1) input of the ``none`` encoder.
+    """(..., 720), (..., 5) -> (..., 726) O(1) input of the ``none`` encoder.
 
-    Valid rays r / r_max in [0, 1]; null rays -1 (distinct from "obstacle at 0 m").
-    d: first two / rho_max (50 m), third / pi, v / max_v, w / max_w.
+    Ranges: valid rays r / r_max in [0, 1]; null rays -1 (any negative range; distinct from
+    "obstacle at 0 m", and kept as a sentinel rather than a 720-wide mask so the dense layer
+    stays 726 wide).
+    Odometry, 6 numbers, all O(1) so the goal is not drowned by 720 ranges (the old d / 50 m put
+    a 5 m goal at 0.1 beside ranges of order 0.5):
+      body  d = [dx, dy, bearing, v, w] -> [clip(dx / 10 m), clip(dy / 10 m), cos(bearing),
+            sin(bearing), v / max_v, w / max_w]: a unit vector to the goal at every distance
+            (even past the clip), the offsets for how far.
+      world d = [x, y, yaw, v, w] -> [clip(x / 50 m), clip(y / 50 m), cos(yaw), sin(yaw),
+            v / max_v, w / max_w]: no wrap-around jump of the yaw at +-pi.
+    clip is to [-3, 3].
     """
     r_max = cfg.lidar.range_max_m
     scan = jnp.where(scan_m >= 0.0, scan_m / r_max, -1.0)
-    scale = jnp.array(
-        [agg.RHO_MAX_M, agg.RHO_MAX_M, math.pi, cfg.sim.max_v_mps, cfg.sim.max_w_radps], jnp.float32
-    )
-    return jnp.concatenate([scan, d / scale], axis=-1)
+    length_m = GOAL_SCALE_M if cfg.env.odom_frame == "body" else WORLD_SCALE_M
+    xy = jnp.clip(d[..., :2] / length_m, -ODOM_CLIP, ODOM_CLIP)
+    angle = d[..., 2:3]  # goal bearing (body) or yaw (world), rad
+    vel = d[..., 3:5] / jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps], jnp.float32)
+    return jnp.concatenate([scan, xy, jnp.cos(angle), jnp.sin(angle), vel], axis=-1)
 
 
 def apply(params: dict, cfg: Config, scan_m: jnp.ndarray, d: jnp.ndarray) -> jnp.ndarray:

@@ -41,7 +41,7 @@ def apply_j(cfg):
         ("pqc", {"n_qubits": 8, "n_layers": 6}, 96, 8),
         ("mlp", {}, 58, 6),
         ("fourier", {}, 0, 6),
-        ("none", {}, 725 * 64 + 64, 64),
+        ("none", {}, 726 * 64 + 64, 64),
     ],
 )
 def test_param_counts_and_output_dims(encoder, agent, n_params, dim):
@@ -94,7 +94,32 @@ def test_none_encoder_sees_the_normalised_raw_observation():
     x = np.asarray(encoders.normalised_observation(scan, d, cfg))
     s = np.asarray(scan)
     np.testing.assert_allclose(x[:720], np.where(s >= 0, s / 30.0, -1.0), rtol=1e-6)
-    np.testing.assert_allclose(x[720:], np.asarray(d) / [50, 50, math.pi, 2.0, 1.0], rtol=1e-6)
+    dx, dy, bearing, v, w = np.asarray(d)
+    want_odom = [dx / 10, dy / 10, math.cos(bearing), math.sin(bearing), v / 2.0, w / 1.0]
+    np.testing.assert_allclose(x[720:], want_odom, rtol=1e-6)
     p = init(jax.random.key(3), cfg)
     want = np.tanh(x @ np.asarray(p["dense"]["w"]) + np.asarray(p["dense"]["b"]))
     np.testing.assert_allclose(np.asarray(apply_j(cfg)(p, scan, d)), want, atol=1e-5)
+
+
+def test_normalised_observation_keeps_the_goal_visible():
+    cfg = cfg_for("none")
+    scan = jnp.full(720, 20.0, jnp.float32)
+    ahead = jnp.array([5.0, 0.0, 0.0, 0.0, 0.0], jnp.float32)  # goal 5 m ahead, robot at rest
+    left = jnp.array([5.0 * math.cos(math.pi / 2), 5.0, math.pi / 2, 0.0, 0.0], jnp.float32)
+    norm = jax.jit(lambda s, d: encoders.normalised_observation(s, d, cfg))
+    x_ahead, x_left = np.asarray(norm(scan, ahead))[720:], np.asarray(norm(scan, left))[720:]
+    # [dx / 10, dy / 10, cos bearing, sin bearing, v / 2, w / 1], by hand
+    np.testing.assert_allclose(x_ahead, [0.5, 0.0, 1.0, 0.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(x_left, [0.0, 0.5, 0.0, 1.0, 0.0, 0.0], atol=1e-6)
+    assert np.abs(x_ahead[0]) > 0.3 and np.abs(x_ahead[2]) > 0.3  # O(1), not 5 / 50 = 0.1
+    # the two goals differ by O(1) in four channels, as much as a valid range does
+    assert np.sum(np.abs(x_ahead - x_left)) == pytest.approx(3.0, abs=1e-5)
+    # far goals clip the offsets, never the direction; null rays stay -1
+    x_far = np.asarray(norm(scan.at[0].set(NULL_RANGE_M), jnp.array([-80.0, 0.0, math.pi, 1.0, -0.5])))
+    np.testing.assert_allclose(x_far[720:], [-3.0, 0.0, -1.0, 0.0, 0.5, -0.5], atol=1e-6)
+    assert x_far[0] == -1.0 and x_far[1] == pytest.approx(20.0 / 30.0)
+    # world frame: positions over 50 m, the yaw as a unit vector
+    cfg_w = replace(cfg, env={"odom_frame": "world"})
+    x_w = np.asarray(encoders.normalised_observation(scan, jnp.array([25.0, 10.0, -math.pi, 0.0, 0.0]), cfg_w))
+    np.testing.assert_allclose(x_w[720:], [0.5, 0.2, -1.0, 0.0, 0.0, 0.0], atol=1e-6)

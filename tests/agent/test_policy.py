@@ -22,7 +22,7 @@ def lstm_block(n_in, h=128):
 
 HEADS = (128 * 64 + 64 + 64 * 64 + 64 + 64 * 2 + 2) + 2 + (128 * 64 + 64 + 64 * 64 + 64 + 64 + 1)
 DECODER = 128 * 256 + 256 + 256 * 720 + 720
-NONE_ENC = 725 * 64 + 64
+NONE_ENC = 726 * 64 + 64  # encoders.normalised_observation: 720 ranges + 6 odometry
 
 
 @pytest.mark.parametrize(
