@@ -83,6 +83,12 @@ class EnvConfig:
     reward_no_progress: float = -0.5
     # Not in the paper (0 there): reward per metre of approach, (d_{t-1} - d_t) * this.
     reward_progress_per_m: float = 0.0
+    # Not in the paper: which distance d_t the progress terms (reward_no_progress and
+    # reward_progress_per_m) measure. "euclidean": the straight line to the goal; "geodesic":
+    # the shortest collision-free path on the world's static grid (sim/geodesic.py), so the
+    # potential leads through doors instead of into the wall before a goal in the next room.
+    # Reward only (privileged state, never observed); success and info distances stay Euclidean.
+    progress_distance: Literal["euclidean", "geodesic"] = "euclidean"
     # "body": d_t = [dx_body, dy_body, dphi, v, w] (paper contribution 4); "world": [x, y, yaw, v, w].
     odom_frame: Literal["body", "world"] = "body"
 

@@ -18,6 +18,19 @@ Observation (725,) float32:
 
 Reward (``step_reward``): +10 within 0.5 m of the goal; else -10 on collision; else -0.01 - 0.5 * 1[d_t >= d_{t-1}]
 (the paper) + env.reward_progress_per_m * (d_{t-1} - d_t) (0 in the paper, see below).
+d_t is the progress distance of ``env.progress_distance``: the straight line to the goal
+("euclidean", the paper) or the geodesic distance, the shortest collision-free path on the
+static grid ("geodesic", not in the paper; ``sim/geodesic.py``), read by bilinear interpolation
+of a precomputed field of the episode's goal cell. Success (within goal_radius_m) and the
+``info`` distances are Euclidean in both modes.
+
+Goals. Every layout has a fixed set of ``GOAL_CELLS`` (256) goal cells, every 16th of the world's
+``free_cells_m`` (those are sorted row-major, so a stride spreads them over the whole map; the
+first 256 would all lie at the bottom). ``reset`` draws goals from them in both modes, so the
+evaluation trials are the same whichever distance shapes the reward; the geodesic fields exist
+for those goals only. ``reset_to`` with any goal uses the field of the nearest goal cell when the
+goal lies within ``GOAL_SNAP_M`` (one field cell, 0.25 m) of it, else the straight line
+(``SimState.goal_index`` = -1).
 Collision is geometric contact of the chassis with any obstacle (MJX contacts, penetration
 distance < 0) at any physics substep of the control step; MJX evaluates contacts on the pose at
 the start of each substep, so the pose reached at the very end of a step is checked at the start
@@ -35,11 +48,13 @@ import numpy as np
 from mujoco import mjx
 
 from qsne_jax.config import Config, EnvConfig
-from qsne_jax.sim import lidar, model, worlds
+from qsne_jax.sim import geodesic, lidar, model, worlds
 from qsne_jax.sim.degrade import degrade
 
 OBS_SIZE = 725
 ACTION_SIZE = 2
+GOAL_CELLS = 256  # goal cells per layout (the geodesic fields: L x 256 x Hc x Wc floats)
+GOAL_SNAP_M = geodesic.COARSE_CELL_M  # reset_to: a goal this close to a goal cell uses its field
 
 
 @jax.tree_util.register_dataclass
@@ -51,7 +66,8 @@ class SimState:
     rng: jax.Array
     layout: jax.Array  # () int32, which layout of the world
     goal_xy: jax.Array  # (2,)
-    prev_dist_m: jax.Array  # ()
+    goal_index: jax.Array  # () int32 goal cell of the geodesic field; -1: none (straight line)
+    prev_progress_m: jax.Array  # () d_{t-1}, the progress distance (env.progress_distance)
     path_length_m: jax.Array  # ()
     t: jax.Array  # () int32 control steps into the episode
 
@@ -77,6 +93,14 @@ def wrap_angle(a: jax.Array) -> jax.Array:
     return (a + jnp.pi) % (2 * jnp.pi) - jnp.pi
 
 
+def goal_cells(w: worlds.World) -> np.ndarray:
+    """(GOAL_CELLS, 2) float32 the layout's goal cells: every (F // GOAL_CELLS)-th free cell.
+    ``free_cells_m`` is a uniform sample sorted row-major, so the stride spreads the goals over
+    the whole map (each takes one of 256 consecutive bands of the sample)."""
+    stride = len(w.free_cells_m) // GOAL_CELLS
+    return np.ascontiguousarray(w.free_cells_m[::stride][:GOAL_CELLS])
+
+
 class WorldArrays:
     """Static per-layout arrays of one world name, stacked over L layouts."""
 
@@ -89,6 +113,8 @@ class WorldArrays:
         self.boxes = jnp.asarray(boxes[:, ~aligned])  # (L, N_rotated, 5)
         self.posts = jnp.asarray(np.stack([w.posts for w in ws]))  # (L, M, 3)
         self.free_cells = jnp.asarray(np.stack([w.free_cells_m for w in ws]))  # (L, F, 2)
+        self.goal_cells_np = np.stack([goal_cells(w) for w in ws])  # (L, G, 2)
+        self.goal_cells = jnp.asarray(self.goal_cells_np)
         mv = [w.movers for w in ws]
         self.mover_kind = np.asarray(mv[0].kind)  # same structure in every layout
         self.mover_a = jnp.asarray(np.stack([m.a_m for m in mv]).reshape(len(ws), -1, 2))
@@ -135,6 +161,19 @@ class NavEnv:
         self._car = jnp.asarray(self.arrays.mover_kind == 1)
         mocap_bodies = np.nonzero(np.asarray(self.mx.body_mocapid) >= 0)[0]
         self._mover_z = float(np.asarray(self.mx.body_pos)[mocap_bodies[0], 2]) if self.n_movers else 0.0
+        # (L, G, Hc, Wc) geodesic distance from each coarse cell to each goal cell, built only
+        # when the reward uses it (~0.7 s of one core per office layout; memoised per world
+        # content in geodesic.goal_fields_cached). uint16 codes x geo_step_m (office: ~1.5 mm):
+        # a jitted step closes over this array and XLA embeds it in the compiled program, so
+        # bytes cost compile time and cache size (office, 4 layouts: 39 MB, float32 would be 79).
+        self.geo_fields, self.geo_step_m = None, 1.0
+        if cfg.env.progress_distance == "geodesic":
+            fields = np.stack([
+                geodesic.goal_fields_cached(wd.occupancy, wd.cell_m, g)
+                for wd, g in zip(self.worlds, self.arrays.goal_cells_np)
+            ])
+            codes, self.geo_step_m = geodesic.quantize(fields)
+            self.geo_fields = jnp.asarray(codes)
 
     # --- Brax Env protocol -------------------------------------------------------------------
 
@@ -191,6 +230,25 @@ class NavEnv:
         aabbs, boxes, circles = self.obstacles(layout, time_s)
         return lidar.cast(pose, aabbs, boxes, circles, self.cfg.lidar.range_max_m, self.cfg.lidar.num_rays)
 
+    def progress_distance(self, layout: jax.Array, goal_index: jax.Array, goal_xy: jax.Array, xy: jax.Array) -> jax.Array:
+        """() d_t of the progress reward at robot position ``xy`` (2,): the straight line to
+        ``goal_xy`` (2,), or with ``env.progress_distance = "geodesic"`` the field of goal cell
+        ``goal_index`` of ``layout`` read by bilinear interpolation (the straight line where
+        ``goal_index`` is -1)."""
+        euclid = jnp.linalg.norm(goal_xy - xy)
+        if self.geo_fields is None:
+            return euclid
+        field = self.geo_fields[layout, jnp.maximum(goal_index, 0)]
+        geo = geodesic.bilinear(field, xy, geodesic.COARSE_CELL_M, self.geo_step_m)
+        return jnp.where(goal_index >= 0, geo, euclid)
+
+    def goal_index_of(self, layout: jax.Array, goal_xy: jax.Array) -> jax.Array:
+        """() int32 the goal cell of ``layout`` nearest to ``goal_xy`` (2,) if it is within
+        ``GOAL_SNAP_M``, else -1."""
+        d = jnp.linalg.norm(self.arrays.goal_cells[layout] - goal_xy, axis=1)
+        i = jnp.argmin(d).astype(jnp.int32)
+        return jnp.where(d[i] <= GOAL_SNAP_M, i, jnp.int32(-1))
+
     def _observe(self, sim: SimState, vel_body: jax.Array, key: jax.Array):
         cfg = self.cfg
         pose = robot_pose(sim.data)
@@ -205,35 +263,42 @@ class NavEnv:
 
     # --- reset / step ------------------------------------------------------------------------
 
-    def sample_start_goal(self, key: jax.Array, layout: jax.Array) -> tuple[jax.Array, jax.Array]:
-        """Start pose (3,) and goal (2,) from the layout's reachable free cells, the goal at a
-        start-goal distance in [start_goal_min_m, start_goal_max_m] where one of 64 candidates
-        allows it (else the candidate nearest to that range)."""
+    def sample_start_goal(self, key: jax.Array, layout: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """Start pose (3,) from the layout's reachable free cells, goal (2,) and its index ()
+        int32 among the layout's goal cells, the goal at a start-goal distance (straight line)
+        in [start_goal_min_m, start_goal_max_m] where one of 64 candidate goal cells allows it
+        (else the candidate nearest to that range)."""
         w = self.cfg.world
         cells = self.arrays.free_cells[layout]
+        goals = self.arrays.goal_cells[layout]
         k_s, k_yaw, k_g = jax.random.split(key, 3)
         start = cells[jax.random.randint(k_s, (), 0, cells.shape[0])]
-        cand = cells[jax.random.randint(k_g, (64,), 0, cells.shape[0])]
-        d = jnp.linalg.norm(cand - start, axis=1)
+        cand = jax.random.randint(k_g, (64,), 0, goals.shape[0])
+        d = jnp.linalg.norm(goals[cand] - start, axis=1)
         miss = jnp.maximum(w.start_goal_min_m - d, 0.0) + jnp.maximum(d - w.start_goal_max_m, 0.0)
-        goal = cand[jnp.argmin(miss)]  # argmin takes the first candidate that is in range
+        goal_index = cand[jnp.argmin(miss)].astype(jnp.int32)  # argmin: the first one in range
         yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi)
-        return jnp.concatenate([start, yaw[None]]), goal
+        return jnp.concatenate([start, yaw[None]]), goals[goal_index], goal_index
 
     def reset(self, rng: jax.Array) -> State:
         """A new episode: random layout, start pose and goal."""
         k_layout, k_sg, k_rest = jax.random.split(rng, 3)
         layout = jax.random.randint(k_layout, (), 0, self.cfg.world.num_layouts)
-        start, goal = self.sample_start_goal(k_sg, layout)
-        return self.reset_to(k_rest, start, goal, layout)
+        start, goal, goal_index = self.sample_start_goal(k_sg, layout)
+        return self.reset_to(k_rest, start, goal, layout, goal_index)
 
-    def reset_to(self, rng: jax.Array, start: jax.Array, goal_xy: jax.Array, layout: jax.Array | int = 0) -> State:
+    def reset_to(self, rng: jax.Array, start: jax.Array, goal_xy: jax.Array, layout: jax.Array | int = 0,
+                 goal_index: jax.Array | int | None = None) -> State:
         """A new episode from a given start pose (3,) [x, y, yaw] and goal (2,) in ``layout``
-        (scripted trials, tests)."""
+        (scripted trials, tests). ``goal_index`` names the goal cell whose geodesic field shapes
+        the reward (-1: the straight line); None looks it up (``goal_index_of``)."""
         k_obs, k_next = jax.random.split(rng)
         layout = jnp.asarray(layout, jnp.int32)
         start = jnp.asarray(start, jnp.float32)
         goal = jnp.asarray(goal_xy, jnp.float32)
+        if goal_index is None:
+            goal_index = self.goal_index_of(layout, goal)
+        goal_index = jnp.asarray(goal_index, jnp.int32)
         data = self.data0.replace(qpos=start, qvel=jnp.zeros(3))
         data = self._mocap(data, layout, jnp.float32(0.0))
         zero = jnp.float32(0.0)
@@ -242,7 +307,8 @@ class NavEnv:
             rng=k_next,
             layout=layout,
             goal_xy=goal,
-            prev_dist_m=jnp.linalg.norm(goal - start[:2]),
+            goal_index=goal_index,
+            prev_progress_m=self.progress_distance(layout, goal_index, goal, start[:2]),
             path_length_m=zero,
             t=jnp.int32(0),
         )
@@ -290,12 +356,13 @@ class NavEnv:
         dist = jnp.linalg.norm(sim.goal_xy - pose[:2])
         success = dist < cfg.env.goal_radius_m
         e = cfg.env
-        reward = step_reward(e, dist, sim.prev_dist_m, success, collision)
+        progress_m = self.progress_distance(sim.layout, sim.goal_index, sim.goal_xy, pose[:2])
+        reward = step_reward(e, progress_m, sim.prev_progress_m, success, collision)
         step_len = jnp.linalg.norm(pose[:2] - robot_pose(sim.data)[:2])
         new_sim = sim.replace(
             data=data,
             rng=k_next,
-            prev_dist_m=dist,
+            prev_progress_m=progress_m,
             path_length_m=sim.path_length_m + step_len,
             t=sim.t + 1,
         )
@@ -326,7 +393,8 @@ def step_reward(e: EnvConfig, dist_m: jax.Array, prev_dist_m: jax.Array, success
     The last term is not in the paper (0 there): shaping by the potential -k d (up to the
     discount), which pays for approach in proportion and sums to k (d_0 - d_T) over an episode,
     so it cannot be farmed; unlike the indicator it does not charge for turning on the spot.
-    Scalars or any common shape."""
+    d is the progress distance (``NavEnv.progress_distance``: straight line or geodesic) in both
+    progress terms. Scalars or any common shape."""
     shaping = e.reward_step + e.reward_no_progress * (dist_m >= prev_dist_m) + e.reward_progress_per_m * (prev_dist_m - dist_m)
     return jnp.where(success, e.reward_goal, jnp.where(collision, e.reward_collision, shaping))
 

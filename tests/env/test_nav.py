@@ -9,6 +9,7 @@ import pytest
 from qsne_jax.config import ConfigError, load_config
 from qsne_jax.env.nav import NavEnv, goal_in_body, step_reward
 from qsne_jax.env.wrappers import BatchedAutoReset
+from qsne_jax.sim import geodesic
 from qsne_jax.sim.degrade import NULL_RANGE_M
 from qsne_jax.sim.model import HUSKY_LENGTH_M
 
@@ -160,7 +161,87 @@ def test_start_goal_sampling(env):
     lo, hi = env.cfg.world.start_goal_min_m, env.cfg.world.start_goal_max_m
     assert ((d >= lo) & (d <= hi)).mean() > 0.95
     assert np.isfinite(np.asarray(states.obs)).all()
-    assert len(np.unique(np.asarray(states.info["goal"]), axis=0)) > 200
+    # goals are the layout's GOAL_CELLS (256) goal cells, with their index kept for the reward
+    gi = np.asarray(states.pipeline_state.goal_index)
+    np.testing.assert_array_equal(np.asarray(states.info["goal"]), env.arrays.goal_cells_np[0][gi])
+    assert len(np.unique(gi)) > 120  # 256 draws from 256 cells: ~160 distinct when uniform
+    # spread over the map, not the bottom rows of the row-major free cells
+    goals = env.arrays.goal_cells_np[0]
+    assert goals[:, 1].max() - goals[:, 1].min() > 0.8 * (w.free_cells_m[:, 1].max() - w.free_cells_m[:, 1].min())
+
+
+@pytest.fixture(scope="module")
+def geo_env():
+    cfg = load_config(None, ["world.name=office", "env.progress_distance=geodesic", "env.reward_no_progress=0.0",
+                             "env.reward_progress_per_m=1.0", f"env.horizon={HORIZON}", "sim.slip_std=0.0"])
+    return NavEnv(cfg)
+
+
+def test_geodesic_progress_pays_for_the_door_not_the_wall(geo_env):
+    """Office: a start in the room next to a goal cell, the wall between them and the route
+    through a door behind the robot. One 0.1 m step straight at the goal (at the wall) costs,
+    one along the route pays; the straight-line potential would pay for the wall."""
+    env = geo_env
+    with pytest.raises(ConfigError, match="env.progress_distance = 'manhattan'.*'euclidean', 'geodesic'"):
+        load_config(None, ["env.progress_distance=manhattan"])
+    goals = env.arrays.goal_cells_np[0]
+    step_m = 0.1  # 1 m/s for one 0.1 s control step
+
+    @jax.jit
+    def potential(gi, xy):  # (P,) geodesic distance of goal cell gi at points xy (P, 2)
+        field = env.geo_fields[0, gi]
+        return jax.vmap(lambda p: geodesic.bilinear(field, p, geodesic.COARSE_CELL_M, env.geo_step_m))(xy)
+
+    # the (start, goal cell) pair 2-6 m apart where a step straight at the goal adds the most
+    starts = env.worlds[0].free_cells_m
+    best = (-np.inf, None, None)
+    for gi in range(0, len(goals), 4):
+        d = np.linalg.norm(starts - goals[gi], axis=1)
+        u = (goals[gi] - starts) / np.maximum(d, 1e-6)[:, None]
+        gain = np.asarray(potential(gi, jnp.asarray(starts + step_m * u))) - np.asarray(potential(gi, jnp.asarray(starts)))
+        gain = np.where((d > 2.0) & (d < 6.0), gain, -np.inf)  # fixed shapes: one compile
+        k = int(np.argmax(gain))
+        if gain[k] > best[0]:
+            best = (gain[k], gi, starts[k])
+    _, gi, start = best
+    goal = goals[gi]
+    straight = float(np.linalg.norm(goal - start))
+    assert float(potential(gi, jnp.asarray(start[None]))[0]) > 2 * straight
+    # a wall between them: the segment crosses occupied cells
+    w = env.worlds[0]
+    seg = start + np.linspace(0, 1, 200)[:, None] * (goal - start)
+    assert w.occupancy[(seg[:, 1] / w.cell_m).astype(int), (seg[:, 0] / w.cell_m).astype(int)].any()
+    # the heading that descends the field fastest: toward the door
+    yaws = np.linspace(-np.pi, np.pi, 64, endpoint=False)
+    ahead = start + step_m * np.stack([np.cos(yaws), np.sin(yaws)], 1)
+    door_yaw = yaws[int(np.argmin(np.asarray(potential(gi, jnp.asarray(ahead)))))]
+    goal_yaw = float(np.arctan2(*(goal - start)[::-1]))
+
+    reset_to, step = jax.jit(env.reset_to), jax.jit(env.step)
+    rewards = {}
+    for name, yaw in (("wall", goal_yaw), ("door", door_yaw)):
+        s0 = reset_to(jax.random.PRNGKey(0), jnp.asarray([*start, yaw], jnp.float32), jnp.asarray(goal))
+        assert int(s0.pipeline_state.goal_index) == gi
+        s1 = step(s0, jnp.asarray([1.0, 0.0]))
+        assert not bool(s1.info["collision"])
+        p0, p1 = start, np.asarray(s1.info["pose"][:2])
+        np.testing.assert_allclose(np.linalg.norm(p1 - p0), step_m, atol=1e-4)
+        want = -0.01 + float(potential(gi, jnp.asarray(p0[None]))[0] - potential(gi, jnp.asarray(p1[None]))[0])
+        assert float(s1.reward) == pytest.approx(want, abs=1e-4)
+        rewards[name] = (float(s1.reward), -0.01 + np.linalg.norm(goal - p0) - np.linalg.norm(goal - p1))
+    (wall_geo, wall_euclid), (door_geo, _) = rewards["wall"], rewards["door"]
+    assert wall_geo < -0.05 and door_geo > 0.05
+    assert wall_euclid > 0.05  # the straight-line potential pays for driving at the wall
+
+    # a goal farther than GOAL_SNAP_M from every goal cell: the straight line, goal_index -1
+    far = np.min(np.linalg.norm(starts[:, None] - goals[None], axis=-1), axis=1)
+    odd = starts[int(np.argmax(far))]
+    assert far.max() > geodesic.COARSE_CELL_M
+    s0 = reset_to(jax.random.PRNGKey(0), jnp.asarray([*start, goal_yaw], jnp.float32), jnp.asarray(odd))
+    assert int(s0.pipeline_state.goal_index) == -1
+    s1 = step(s0, jnp.asarray([1.0, 0.0]))
+    p1 = np.asarray(s1.info["pose"][:2])
+    assert float(s1.reward) == pytest.approx(-0.01 + np.linalg.norm(odd - start) - np.linalg.norm(odd - p1), abs=1e-4)
 
 
 def test_batched_auto_reset_draws_fresh_episodes(env):
