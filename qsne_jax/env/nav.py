@@ -5,7 +5,7 @@ on one environment; batch with ``jax.vmap`` (or Brax's training wrappers). ``Sta
 ``pipeline_state`` (the MJX data plus episode bookkeeping, so Brax's wrappers can cache and
 restore it), ``obs``, ``reward``, ``done``, ``metrics`` and ``info``. ``info["terminated"]``
 (goal or collision) and ``info["truncated"]`` (horizon) are kept apart; ``done`` is their OR as
-float32, as Brax expects. This env does not reset itself: ``env/wrappers.py`` ``AutoReset``
+float32, as Brax expects. This env does not reset itself: ``env/wrappers.py`` ``BatchedAutoReset``
 draws a fresh start/goal and keeps the final observation.
 
 Observation (725,) float32:
@@ -382,7 +382,8 @@ class NavEnv:
             path_length_m=new_sim.path_length_m,
             episode_steps=new_sim.t,
         )
-        metrics = dict(success=success.astype(jnp.float32), collision=collision.astype(jnp.float32))
+        # keep keys a wrapper added (Brax's EpisodeWrapper adds "reward" and expects it back)
+        metrics = dict(state.metrics, success=success.astype(jnp.float32), collision=collision.astype(jnp.float32))
         done = (terminated | truncated).astype(jnp.float32)
         return State(new_sim, obs, reward.astype(jnp.float32), done, metrics, info)
 

@@ -293,6 +293,17 @@ def test_brax_training_wrappers():
     assert np.all(np.asarray(s.info["truncation"]) == 1) and np.all(np.asarray(s.info["steps"]) == 3)
 
 
+def test_step_keeps_metrics_a_wrapper_added(env, fns):
+    # Brax's EpisodeWrapper adds metrics["reward"] and reads it back after every step
+    reset_to, step = fns
+    cell = env.worlds[0].free_cells_m[0]
+    s = reset_to(jax.random.PRNGKey(0), jnp.array([*cell, 0.0], jnp.float32), jnp.asarray(cell, jnp.float32))
+    s = s.replace(metrics=dict(s.metrics, reward=jnp.float32(3.0)))
+    n = step(s, jnp.zeros(2))  # standing on the goal: success, no contact
+    assert set(n.metrics) == {"reward", "success", "collision"} and float(n.metrics["reward"]) == 3.0
+    assert float(n.metrics["success"]) == 1.0 and float(n.metrics["collision"]) == 0.0
+
+
 def test_bad_config_value_is_a_clear_error():
     with pytest.raises(ConfigError, match="degrade.condition = 'fog'.*'both'"):
         load_config(None, ["degrade.condition=fog"])

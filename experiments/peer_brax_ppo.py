@@ -1,0 +1,355 @@
+"""Peer check: Brax's own PPO trainer beside `qsne train`, on our env, at the same budget, on the
+same evaluation trials, one after the other on this machine.
+
+Both learn the NavEnv of one qsne config (world, degradation, rewards, goal distances) for the
+same number of env steps; both are then scored on the same fixed trials (evaluate/trials.py:
+trial i starts from env.reset(PRNGKey(TRIAL_KEY_BASE + i)); deterministic policy; an episode
+ends at the goal, the first collision or env.horizon) at every evaluation point of training.
+
+Brax side: ``brax.training.agents.ppo.train``, feed-forward, its default network factory
+(tanh-Gaussian policy MLP 4x32, value MLP 5x256), ``normalize_observations=True``.
+  env stack   VmapWrapper > EpisodeWrapper (episode_length = env.horizon) > BraxAutoReset
+              (env/wrappers.py: fresh start/goal per episode, horizon ends count as truncation)
+              > UnitActions (its [-1, 1]^2 actions mapped onto [0, v_max] x [-w_max, w_max]:
+              raw, half its speed range would be clipped to standing still and it could never
+              go faster than 1 m/s)
+  PPO shape   the config's [ppo]: num_envs, unroll_length = rollout_steps, minibatches of
+              num_envs / num_minibatches whole sequences, num_updates_per_batch = epochs, lr,
+              gamma, gae_lambda, clip_eps, vf_coef, ent_coef, max_grad_norm (``brax_kwargs``);
+              ``--brax-set key=value`` overrides any ppo.train keyword.
+Budget: ceil(--steps / samples per update) updates, rounded up to ``--evals`` equal intervals;
+both run exactly that. Wall seconds count from just before each trainer is built (env
+construction, compilation and training; evaluation runs afterwards and is not counted). Our
+side's times are the MCAP log stamps of the updates that end each chunk (train/loop.py).
+
+    python experiments/peer_brax_ppo.py [--config configs/qsne.toml] [--steps 1000000]
+        [--evals 10] [--trials 100] [--seed 0] [--set key=value ...] [--brax-set key=value ...]
+
+Writes experiments/results/peer_brax_ppo.json (machine, load, config, budget, both curves) and
+experiments/results/peer_brax_ppo.png; our run folder is runs/peer_brax_ppo/qsne.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.wrappers import training as brax_wrappers
+from brax.training.agents.ppo import train as brax_ppo
+
+from qsne_jax.config import Config, SimConfig, load_config, replace, to_dict
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.env.wrappers import BraxAutoReset
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "experiments" / "results"
+
+
+def _device_put_replicated(x, devices):
+    """``x`` stacked once per device along a new leading axis, one slice on each device. The
+    mesh axis is named like Brax's pmap axis ("i") so the state matches the sharding of its pmap
+    outputs: another name compiled the training epoch a second time after the first epoch."""
+    sharding = jax.sharding.NamedSharding(jax.sharding.Mesh(np.array(devices), ("i",)), jax.sharding.PartitionSpec("i"))
+    return jax.tree.map(lambda a: jax.device_put(jnp.stack([jnp.asarray(a)] * len(devices)), sharding), x)
+
+
+# brax 0.14.2 (the newest release) replicates its training state with jax.device_put_replicated,
+# which JAX 0.10 removed; this script only, so nothing else sees a patched jax.
+if not hasattr(jax, "device_put_replicated"):
+    jax.device_put_replicated = _device_put_replicated
+
+
+# --- the Brax side ---------------------------------------------------------------------------
+
+
+def unit_to_command(action: jax.Array, sim: SimConfig) -> jax.Array:
+    """(..., 2) actions in [-1, 1] -> (..., 2) [v_mps in [0, max_v], w_radps in [-max_w, max_w]]."""
+    lo = jnp.array([0.0, -sim.max_w_radps])
+    hi = jnp.array([sim.max_v_mps, sim.max_w_radps])
+    return lo + (jnp.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (hi - lo)
+
+
+class UnitActions(brax_wrappers.Wrapper):
+    """Brax's tanh policy acts in [-1, 1]^2; the env takes (v, w) commands."""
+
+    def __init__(self, env, sim: SimConfig):
+        super().__init__(env)
+        self.sim = sim
+
+    def step(self, state, action):
+        return self.env.step(state, unit_to_command(action, self.sim))
+
+
+def wrap_for_brax(cfg: Config):
+    """The ``wrap_env_fn`` for ``ppo.train``: Brax's ``envs.training.wrap`` with our fresh
+    auto-reset in the place of its ``AutoResetWrapper``, and ``UnitActions`` outside."""
+
+    def wrap(env, episode_length: int, action_repeat: int = 1, randomization_fn=None):
+        if randomization_fn is not None:
+            raise ValueError("no domain randomization here: NavEnv draws its layouts itself")
+        env = brax_wrappers.EpisodeWrapper(brax_wrappers.VmapWrapper(env), episode_length, action_repeat)
+        return UnitActions(BraxAutoReset(env), cfg.sim)
+
+    return wrap
+
+
+def brax_kwargs(cfg: Config, num_timesteps: int, n_intervals: int, seed: int, overrides: dict | None = None) -> dict:
+    """``ppo.train`` keywords with our PPO shape and hyperparameters (``[ppo]`` of ``cfg``).
+    ``num_evals`` counts the evaluation at step 0, so ``n_intervals`` + 1."""
+    p = cfg.ppo
+    kw = dict(
+        num_timesteps=num_timesteps,
+        num_evals=n_intervals + 1,
+        run_evals=False,  # we score the snapshots on our trials; Brax's evaluator would cost a horizon per point
+        num_eval_envs=1,  # its evaluator is still built (one reset); keep that small
+        episode_length=cfg.env.horizon,
+        num_envs=p.num_envs,
+        unroll_length=p.rollout_steps,
+        batch_size=p.num_envs // p.num_minibatches,  # sequences per minibatch, as ours
+        num_minibatches=p.num_minibatches,
+        num_updates_per_batch=p.epochs,
+        learning_rate=p.lr,
+        entropy_cost=p.ent_coef,
+        discounting=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clipping_epsilon=p.clip_eps,
+        vf_loss_coefficient=p.vf_coef,
+        max_grad_norm=p.max_grad_norm,
+        normalize_observations=True,
+        seed=seed,
+    )
+    kw.update(overrides or {})
+    return kw
+
+
+def train_brax(cfg: Config, kwargs: dict, quiet: bool = False) -> tuple:
+    """Run Brax's PPO. Returns (make_policy, points, train_metrics): ``points`` one dict per
+    evaluation point (``env_steps``, ``wall_s``, ``params`` copied to host numpy), and
+    ``train_metrics`` Brax's loss/sps metrics at each point after the first."""
+    points, train_metrics, holder = [], [], {}
+    t0 = time.perf_counter()
+
+    def on_params(step, make_policy, params):
+        holder["make_policy"] = make_policy
+        wall_s = 0.0 if step == 0 else time.perf_counter() - t0  # step 0: the untrained policy
+        points.append(dict(env_steps=int(step), wall_s=wall_s, params=jax.device_get(params)))
+
+    def on_progress(step, metrics):
+        row = dict(env_steps=int(step), **{k: float(v) for k, v in metrics.items()})
+        train_metrics.append(row)
+        if not quiet:
+            print(f"brax ppo: step {step} {row.get('training/sps', float('nan')):,.0f} steps/s "
+                  f"wall {time.perf_counter() - t0:.1f} s", flush=True)
+
+    env = NavEnv(cfg)
+    brax_ppo.train(env, wrap_env_fn=wrap_for_brax(cfg), policy_params_fn=on_params, progress_fn=on_progress, **kwargs)
+    return holder["make_policy"], points, train_metrics
+
+
+def brax_trials(cfg: Config, make_policy, trials: int):
+    """Jitted ``f(params) -> (success (N,), collision (N,))`` of Brax's deterministic policy on
+    the first ``trials`` evaluation trials (the masked rollout of evaluate/trials.py: counting
+    stops at each trial's first done)."""
+    env = NavEnv(cfg)
+    keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(trials)])
+
+    @jax.jit
+    def run(params):
+        policy = make_policy(params, deterministic=True)
+        s = jax.vmap(env.reset)(keys)
+
+        def step(c, _):
+            s, active, succ, coll = c
+            action, _ = policy(s.obs, jax.random.PRNGKey(0))  # deterministic: the key is unused
+            n = jax.vmap(env.step)(s, unit_to_command(action, cfg.sim))
+            succ = succ | (active & n.info["success"])
+            coll = coll | (active & n.info["collision"])
+            return (n, active & ~(n.done > 0), succ, coll), None
+
+        z = jnp.zeros(trials, bool)
+        (_, _, succ, coll), _ = jax.lax.scan(step, (s, ~z, z, z), None, cfg.env.horizon)
+        return succ, coll
+
+    return run
+
+
+# --- our side --------------------------------------------------------------------------------
+
+
+def train_ours(cfg: Config, seed: int, run_dir: Path, quiet: bool = False) -> list[dict]:
+    """``qsne train`` for one seed (checkpoint at every chunk end). Returns one dict per
+    checkpoint: ``update``, ``env_steps``, ``wall_s`` (since just before ``train``)."""
+    from qsne_jax.logs.mcap_read import McapLogReader
+    from qsne_jax.train import checkpoint
+    from qsne_jax.train.loop import train
+
+    shutil.rmtree(run_dir, ignore_errors=True)  # a rerun starts over
+    t0_ns = time.time_ns()
+    train(cfg, [seed], run_dir, quiet=quiet)
+    # the last update of a chunk is stamped when the chunk returned to the host
+    log = McapLogReader(run_dir / "train.mcap")
+    stamp = {int(m.data["update"]): m.log_time_ns for m in log.iter_messages(f"/train/seed{seed}/metrics")}
+    points = []
+    for path in sorted((run_dir / "checkpoints").glob("ckpt_*.npz"), key=lambda p: int(p.stem.split("_")[1])):
+        meta = checkpoint.read_meta(path)
+        u = int(meta["update"])
+        points.append(dict(update=u, env_steps=int(meta["env_steps"]), wall_s=(stamp[u] - t0_ns) / 1e9, path=str(path)))
+    return points
+
+
+def our_trials(cfg: Config, seed: int, points: list[dict], trials: int) -> list[tuple]:
+    """(success (N,), collision (N,)) of our deterministic policy at the untrained params and at
+    each checkpoint of ``points``, through ``run_trials``."""
+    from qsne_jax.evaluate.trials import run_trials
+    from qsne_jax.train import checkpoint
+    from qsne_jax.train.loop import Trainer
+
+    trainer = Trainer(cfg, [seed])
+    template = trainer.state_template()
+    params = [trainer.init_params()] + [checkpoint.load(p["path"], template)[0].params for p in points]
+    out = []
+    for p in params:
+        p = jax.tree.map(lambda x: jnp.asarray(x)[0], p)  # the one seed
+        ep = run_trials(cfg, trainer.env, p, trainer.tables, trials, record=False)
+        out.append((np.asarray(ep.success), np.asarray(ep.collision)))
+    return out
+
+
+# --- both ------------------------------------------------------------------------------------
+
+
+def rates(success: np.ndarray, collision: np.ndarray) -> dict:
+    success, collision = np.asarray(success, bool), np.asarray(collision, bool)
+    return dict(success_rate=float(success.mean()), collision_rate=float(collision.mean()),
+                timeout_rate=float((~success & ~collision).mean()), trials=int(success.size))
+
+
+def budget(cfg: Config, steps: int, evals: int) -> dict:
+    """Whole updates of ``cfg``'s PPO shape for ``steps``, rounded up to ``evals`` equal intervals."""
+    spu = cfg.ppo.num_envs * cfg.ppo.rollout_steps
+    n_updates = max(1, math.ceil(steps / spu))
+    per = math.ceil(n_updates / max(1, min(evals, n_updates)))
+    intervals = math.ceil(n_updates / per)
+    return dict(env_steps_requested=steps, samples_per_update=spu, updates_per_interval=per, intervals=intervals,
+                updates=per * intervals, env_steps=per * intervals * spu)
+
+
+def plot(result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for name, label in (("qsne", "qsne train (ours)"), ("brax_ppo", "Brax PPO (feed-forward)")):
+        c = result[name]["curve"]
+        for ax, x in zip(axes, ("env_steps", "wall_s")):
+            ax.plot([p[x] for p in c], [100 * p["success_rate"] for p in c], "o-", label=label)
+    b = result["budget"]
+    axes[0].set_xlabel("env steps")
+    axes[1].set_xlabel("wall-clock seconds (build + compile + train)")
+    axes[0].set_ylabel(f"success % ({b['trials']} fixed trials, deterministic)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.suptitle(f"{result['config']['world']['name']}: Brax PPO vs qsne train, {b['env_steps']:,} env steps, seed {b['seed']}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _parse_brax_set(items: list[str]) -> dict:
+    out = {}
+    for text in items:
+        key, _, raw = text.partition("=")
+        try:
+            out[key.strip()] = ast.literal_eval(raw.strip())
+        except (ValueError, SyntaxError):
+            out[key.strip()] = raw.strip()
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "qsne.toml"))
+    ap.add_argument("--set", action="append", default=[], help="config override, e.g. ppo.num_envs=64")
+    ap.add_argument("--steps", type=int, default=1_000_000, help="env steps per learner")
+    ap.add_argument("--evals", type=int, default=10, help="evaluation intervals (plus the untrained policy)")
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--brax-set", action="append", default=[], help="ppo.train keyword, e.g. unroll_length=20")
+    ap.add_argument("--run-dir", default=str(ROOT / "runs" / "peer_brax_ppo"))
+    ap.add_argument("--out", default=str(RESULTS / "peer_brax_ppo"), help="result path without suffix")
+    args = ap.parse_args(argv)
+    from qsne_jax.cli import enable_compilation_cache
+
+    enable_compilation_cache()
+    import brax
+
+    load = {"start": os.getloadavg()}
+    base = load_config(args.config, args.set)
+    b = budget(base, args.steps, args.evals)
+    b.update(trials=args.trials, seed=args.seed)
+    # ours: one chunk (and checkpoint) per evaluation interval, exactly b["updates"] updates
+    cfg = replace(base, ppo={"total_steps": b["env_steps"]},
+                  log={"updates_per_chunk": b["updates_per_interval"], "checkpoint_every_updates": b["updates_per_interval"]})
+    kwargs = brax_kwargs(cfg, b["env_steps"], b["intervals"], args.seed, _parse_brax_set(args.brax_set))
+
+    t = time.perf_counter()
+    make_policy, brax_points, brax_metrics = train_brax(cfg, kwargs)
+    brax_train_s = time.perf_counter() - t
+    load["after_brax_train"] = os.getloadavg()
+    t = time.perf_counter()
+    our_points = train_ours(cfg, args.seed, Path(args.run_dir) / "qsne")
+    our_train_s = time.perf_counter() - t
+    load["after_qsne_train"] = os.getloadavg()
+
+    t = time.perf_counter()
+    run = brax_trials(cfg, make_policy, args.trials)
+    brax_curve = [dict(env_steps=p["env_steps"], wall_s=p["wall_s"], **rates(*run(p["params"]))) for p in brax_points]
+    ours = our_trials(cfg, args.seed, our_points, args.trials)  # the untrained params first
+    our_curve = [dict(env_steps=p["env_steps"], wall_s=p["wall_s"], **rates(s, c))
+                 for p, (s, c) in zip([dict(env_steps=0, wall_s=0.0)] + our_points, ours)]
+    eval_s = time.perf_counter() - t
+    load["end"] = os.getloadavg()
+
+    result = dict(
+        command=" ".join([Path(sys.argv[0]).name] + (sys.argv[1:] if argv is None else argv)),
+        machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), devices=[str(d) for d in jax.devices()],
+                     jax=jax.__version__, brax=brax.__version__, python=platform.python_version()),
+        load_avg_1_5_15m=load,
+        config_file=str(args.config), overrides=args.set, config=to_dict(cfg),
+        budget=b,
+        wall_s_meaning="since just before the trainer was built: env construction + compilation + training; "
+                       "0 at the untrained point; evaluation not counted",
+        eval_wall_s=eval_s,
+        brax_ppo=dict(ppo_train_kwargs=kwargs, network="brax default make_ppo_networks (policy 4x32, value 5x256, tanh-Gaussian)",
+                      action_map="[-1, 1]^2 -> [0, max_v] x [-max_w, max_w]", train_wall_s=brax_train_s,
+                      curve=brax_curve, train_metrics=brax_metrics),
+        qsne=dict(run_dir=str(Path(args.run_dir) / "qsne"), train_wall_s=our_train_s, curve=our_curve,
+                  not_mapped_to_brax="agent.*, semantic.*, ppo.recon_coef, ppo.lr_decay"),
+    )
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(result, indent=2))
+    plot(result, out.with_suffix(".png"))
+    for name in ("brax_ppo", "qsne"):
+        print(name, [(p["env_steps"], round(p["wall_s"], 1), p["success_rate"]) for p in result[name]["curve"]], flush=True)
+    print("wrote", out.with_suffix(".json"), out.with_suffix(".png"))
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,61 @@
+"""experiments/peer_brax_ppo.py: Brax's own PPO trainer runs on our env through the script's
+functions, and the fresh auto-reset it trains with starts a new start/goal after an episode."""
+
+import importlib.util
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qsne_jax.config import load_config
+from qsne_jax.env.nav import NavEnv
+
+_SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "peer_brax_ppo.py"
+_spec = importlib.util.spec_from_file_location("peer_brax_ppo", _SCRIPT)
+peer = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(peer)
+
+# 4 envs x 4 steps per update (16 env steps), minibatches of 2 sequences, 6-step episodes
+TINY = ["world.name=lab", "env.horizon=6", "ppo.num_envs=4", "ppo.rollout_steps=4", "ppo.num_minibatches=2",
+        "ppo.epochs=1"]
+
+
+def test_brax_ppo_two_iterations_on_our_env():
+    cfg = load_config(None, TINY)
+    b = peer.budget(cfg, steps=32, evals=2)
+    assert (b["updates"], b["intervals"], b["env_steps"]) == (2, 2, 32)
+    kwargs = peer.brax_kwargs(cfg, b["env_steps"], b["intervals"], seed=0)
+    make_policy, points, metrics = peer.train_brax(cfg, kwargs, quiet=True)
+    assert [p["env_steps"] for p in points] == [0, 16, 32]
+    assert points[0]["wall_s"] == 0.0 and 0 < points[1]["wall_s"] < points[2]["wall_s"]
+    assert [m["env_steps"] for m in metrics] == [16, 32]
+    assert all(np.isfinite(v) for m in metrics for v in m.values()) and "training/total_loss" in metrics[0]
+    # trained params moved; the masked trial rollout scores them
+    moved = jax.tree.map(lambda a, b: np.abs(np.asarray(a) - np.asarray(b)).max(), points[0]["params"][1], points[2]["params"][1])
+    assert max(jax.tree.leaves(moved)) > 0
+    succ, coll = peer.brax_trials(cfg, make_policy, 3)(points[-1]["params"])
+    r = peer.rates(succ, coll)
+    assert r["trials"] == 3 and abs(r["success_rate"] + r["collision_rate"] + r["timeout_rate"] - 1) < 1e-9
+
+
+def test_fresh_reset_after_an_episode_ends():
+    cfg = load_config(None, ["world.name=lab", "env.horizon=3", "sim.slip_std=0.0"])
+    env = peer.wrap_for_brax(cfg)(NavEnv(cfg), episode_length=cfg.env.horizon)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    s = reset(jax.random.split(jax.random.PRNGKey(3), 4))
+    first_goal = np.asarray(s.pipeline_state.goal_xy)
+    still = jnp.array([[-1.0, 0.0]] * 4)  # unit action -> v = 0, w = 0
+    np.testing.assert_allclose(np.asarray(peer.unit_to_command(still, cfg.sim)), 0.0, atol=1e-7)
+    for _ in range(3):
+        s = step(s, still)
+    # the horizon ended every episode: a truncation (not a termination) for Brax's GAE ...
+    assert np.all(np.asarray(s.done) == 1) and np.all(np.asarray(s.info["truncation"]) == 1)
+    # ... and each env starts over with a new goal, not Brax's cached first one
+    new_goal = np.asarray(s.pipeline_state.goal_xy)
+    assert np.all(np.linalg.norm(new_goal - first_goal, axis=1) > 1e-3)
+    np.testing.assert_array_equal(np.asarray(s.info["goal"]), new_goal)
+    assert np.all(np.asarray(s.pipeline_state.t) == 0)
+    s = step(s, still)
+    assert np.all(np.asarray(s.done) == 0) and np.all(np.asarray(s.info["steps"]) == 1)
+    np.testing.assert_array_equal(np.asarray(s.pipeline_state.goal_xy), new_goal)
