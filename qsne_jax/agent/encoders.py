@@ -108,16 +108,35 @@ def normalised_observation(scan_m: jnp.ndarray, d: jnp.ndarray, cfg: Config) -> 
 
 def apply(params: dict, cfg: Config, scan_m: jnp.ndarray, d: jnp.ndarray) -> jnp.ndarray:
     """f_t for one sample. scan_m: (720,) ranges (null < 0); d: (5,) -> (feature_dim(cfg),)."""
+    return apply_batch(params, cfg, scan_m[None], d[None])[0]
+
+
+def uses_aggregate(cfg: Config) -> bool:
+    """The encoder reads the 6-number aggregate u (pqc, mlp, fourier), not the raw scan."""
+    return cfg.agent.encoder != "none"
+
+
+def apply_batch(params: dict, cfg: Config, scan_m: jnp.ndarray, d: jnp.ndarray,
+                u: jnp.ndarray | None = None) -> jnp.ndarray:
+    """``apply`` over a flat batch: scan_m (N, 720), d (N, 5) -> (N, feature_dim(cfg)).
+
+    ``u`` (N, 6): the aggregate of these samples when already computed. It is param-free and
+    its trimmed means cost more than the whole PQC on this CPU (~40 us per sample), so the
+    learner computes it once per update, not once per epoch and minibatch. The PQC runs as
+    one batch sharing the weights (``pqc.expectations_batch``: statewise for a few circuits,
+    one circuit unitary and one matmul for many)."""
     e = cfg.agent.encoder
     if e == "none":
         return jnp.tanh(nn.dense_apply(params["dense"], normalised_observation(scan_m, d, cfg)))
-    u = agg.aggregate(scan_m, d, cfg.lidar.range_max_m, cfg.env.odom_frame)  # (6,)
+    if u is None:
+        u = agg.aggregate(scan_m, d, cfg.lidar.range_max_m, cfg.env.odom_frame)  # (N, 6)
     if e == "pqc":
         theta = agg.encoding_angles(pqc.wire_inputs(u, cfg.agent.n_qubits))
-        return pqc.expectations(theta, params["weights"])
+        return pqc.expectations_batch(theta, params["weights"])
     if e == "mlp":
         return nn.mlp_apply(params, u, act=jnp.tanh, final_act=jnp.tanh)
     if e == "fourier":
         omega, b = fourier_features(cfg)
         return jnp.cos(u @ omega + b)
     raise ValueError(f"unknown encoder {e!r}")
+

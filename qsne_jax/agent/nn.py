@@ -116,7 +116,18 @@ def lstm_init(normal: Normal, n_in: int, hidden: int, forget_bias: float = 1.0) 
 
 def lstm_apply(p: dict, state: LSTMState, x: jnp.ndarray) -> LSTMState:
     """One step. x: (..., n_in); state h, c: (..., H) -> new state (h is the output)."""
-    z = x @ p["wi"] + state.h @ p["wh"] + p["b"]
+    return lstm_apply_projected(p, state, lstm_input_projection(p, x))
+
+
+def lstm_input_projection(p: dict, x: jnp.ndarray) -> jnp.ndarray:
+    """x (..., n_in) -> x W_i + b (..., 4H): the part of the gates that does not depend on the
+    state, so a replay over known inputs computes it for all steps in one matmul."""
+    return x @ p["wi"] + p["b"]
+
+
+def lstm_apply_projected(p: dict, state: LSTMState, xw: jnp.ndarray) -> LSTMState:
+    """One step from the projected input ``xw`` (..., 4H) (``lstm_input_projection``)."""
+    z = xw + state.h @ p["wh"]
     i, f, g, o = jnp.split(z, 4, axis=-1)
     c = jax.nn.sigmoid(f) * state.c + jax.nn.sigmoid(i) * jnp.tanh(g)
     h = jax.nn.sigmoid(o) * jnp.tanh(c)

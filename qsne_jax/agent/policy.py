@@ -1,17 +1,20 @@
 """The QSNE network (paper 2.4-2.5): i_t = [f_t, e_t] -> LSTM(128) -> h_t -> three heads.
 
   f_t   encoder output (``encoders``; 6 for pqc/mlp/fourier, ``none_features`` for none)
+  s_t   (not in the paper; only when ``cfg.agent.scan_features == "conv"``) the robust scan
+        features of ``scan_conv`` (``scan_features_dim``), between f_t and e_t
   e_t   tanh(dense(E_in -> 256)) of the cached prototype embedding; exactly 0 when
         ``emb_valid`` is False (cold start, timeout, failed answer). Absent (not even zeros)
         when ``cfg.semantic.mode == "off"``.
   heads on h_t:
-        policy  2 x 64 tanh -> mean (v_mps, w_radps); state-independent log std, init
-                log(cfg.agent.init_std) = log [0.1, 0.05]
+        policy  2 x 64 tanh -> mean of the raw action u (2,); state-independent log std, init
+                log(cfg.agent.init_std); the command is ``command(u)`` (``action_dist``:
+                "gaussian" = u clipped by the env, the paper; "tanh" = squashed into the box)
         value   2 x 64 tanh -> V
         decoder 128 -> 256 ReLU -> 720, sigmoid * r_max: the corrected scan in [0, r_max] m
 
-Variants (``variant_config``): ppo_lstm (encoder none, semantic off), pqc (pqc, off),
-llm (none, async), qsne (pqc, async).
+Variants (``variant_config``, and the files ``configs/{ppo_lstm,pqc,llm,qsne}.toml``): ppo_lstm
+(encoder none, semantic off), pqc (pqc, off), llm (none, async), qsne (pqc, async).
 
 Scan switch ``cfg.agent.policy_scan``: "raw" feeds the degraded scan of obs to the encoder;
 "corrected" feeds the previous step's decoder output (stop-gradient, kept in the carry) instead,
@@ -23,7 +26,7 @@ Split for recurrent PPO. Per step the rollout does
   2. ``network_step(params, tables, obs, sem_out, reset, carry)``: zeroes the carry where
      ``reset`` (the pre-step flag: this obs is the first of a new episode), runs the network,
      returns NetOut and the new carry;
-  3. samples the action from NetOut and stores the raw sample and its log-prob (the env clips).
+  3. samples the raw action from NetOut and stores it and the log-density of its command.
 ``act`` / ``act_batch`` do all three. The learner replays whole sequences with
 ``network_unroll`` (lax.scan) from the carry saved at rollout start and the stored obs,
 SemanticOut and resets; that reproduces the rollout's NetOut, so the PPO ratio starts at 1.
@@ -46,7 +49,7 @@ import jax
 import jax.numpy as jnp
 
 from qsne_jax.agent import aggregate as agg
-from qsne_jax.agent import encoders, nn
+from qsne_jax.agent import encoders, nn, scan_conv
 from qsne_jax.agent.semantic import SemanticOut, SemanticTables, SemState, init_state, semantic_step
 from qsne_jax.config import Config, replace
 
@@ -79,9 +82,9 @@ class AgentCarry(NamedTuple):
 
 
 class ActOut(NamedTuple):
-    action: jnp.ndarray  # (2,) raw sample (mean if deterministic): store this, the env clips
-    action_exec: jnp.ndarray  # (2,) what the env must execute (= last action where held)
-    log_prob: jnp.ndarray  # () log-prob of ``action`` under the policy
+    action: jnp.ndarray  # (2,) raw sample u (mean if deterministic): store this
+    action_exec: jnp.ndarray  # (2,) the command the env must execute, command(u) (= last where held)
+    log_prob: jnp.ndarray  # () log-density of the command under the policy (action_log_prob)
     value: jnp.ndarray  # ()
     decoded_m: jnp.ndarray  # (720,)
     sem: SemanticOut  # store this too (the network replays on it)
@@ -110,7 +113,8 @@ def uses_semantic(cfg: Config) -> bool:
 
 
 def lstm_input_dim(cfg: Config) -> int:
-    return encoders.feature_dim(cfg) + (cfg.semantic.embed_dim if uses_semantic(cfg) else 0)
+    sem = cfg.semantic.embed_dim if uses_semantic(cfg) else 0
+    return encoders.feature_dim(cfg) + scan_conv.feature_dim(cfg) + sem
 
 
 # --------------------------------------------------------------------------------------------
@@ -133,9 +137,11 @@ def _init(normal: nn.Normal, cfg: Config, embed_in_dim: int) -> dict:
     }
     if uses_semantic(cfg):
         p["sem_proj"] = nn.dense_init(normal, embed_in_dim, cfg.semantic.embed_dim, scale=1.0)
+    if a.scan_features != "off":
+        p["scan"] = scan_conv.init(normal, cfg)
     # policy mean: small last layer (near-constant initial mean, the PPO convention)
     pi = nn.mlp_init(normal, (a.lstm_size, a.head_hidden, a.head_hidden, ACTION_DIM), out_scale=0.01)
-    pi["l2"]["b"] = jnp.asarray(a.init_action_mean, jnp.float32)
+    pi["l2"]["b"] = initial_mean_raw(cfg)
     p["pi"] = pi
     p["log_std"] = jnp.log(jnp.asarray(a.init_std, jnp.float32))
     p["v"] = nn.mlp_init(normal, (a.lstm_size, a.head_hidden, a.head_hidden, 1), out_scale=1.0)
@@ -179,23 +185,66 @@ def policy_scan_input(carry: NetCarry, obs: jnp.ndarray, cfg: Config) -> jnp.nda
     return raw
 
 
-def semantic_embedding(params: dict, tables: SemanticTables, sem_out: SemanticOut) -> jnp.ndarray:
-    """e_t (embed_dim,): tanh(W E[proto] + b), exactly 0 where not emb_valid."""
-    raw = tables.embeddings[sem_out.proto]
-    e = jnp.tanh(nn.dense_apply(params["sem_proj"], raw))
+def semantic_table(params: dict, tables: SemanticTables) -> jnp.ndarray:
+    """(K, embed_dim) tanh(W E_k + b) of every prototype: cheaper than per sample when a batch
+    holds more samples than the cache has prototypes (the learner's replay)."""
+    return jnp.tanh(nn.dense_apply(params["sem_proj"], tables.embeddings))
+
+
+def semantic_embedding(params: dict, tables: SemanticTables, sem_out: SemanticOut,
+                       table: jnp.ndarray | None = None) -> jnp.ndarray:
+    """e_t (embed_dim,): tanh(W E[proto] + b), exactly 0 where not emb_valid; from the
+    projected ``table`` (``semantic_table``) when given."""
+    if table is None:
+        e = jnp.tanh(nn.dense_apply(params["sem_proj"], tables.embeddings[sem_out.proto]))
+    else:
+        e = table[sem_out.proto]
     return jnp.where(sem_out.emb_valid, e, 0.0)
 
 
+def lstm_input(params: dict, tables: SemanticTables, scan_m: jnp.ndarray, d: jnp.ndarray,
+               sem_out: SemanticOut, cfg: Config, table: jnp.ndarray | None = None) -> jnp.ndarray:
+    """i_t (lstm_input_dim,) for one sample: [f_t, scan features, e_t]. scan_m (720,), d (5,)."""
+    one = jax.tree_util.tree_map(lambda x: x[None], sem_out)
+    return lstm_input_batch(params, tables, scan_m[None], d[None], one, cfg, table)[0]
+
+
+def lstm_input_batch(params: dict, tables: SemanticTables, scan_m: jnp.ndarray, d: jnp.ndarray,
+                     sem_out: SemanticOut, cfg: Config, table: jnp.ndarray | None = None,
+                     u: jnp.ndarray | None = None) -> jnp.ndarray:
+    """``lstm_input`` over a flat batch: scan_m (N, 720), d (N, 5), sem_out of (N,) arrays, u
+    (N, 6) the precomputed aggregate or None -> (N, lstm_input_dim). The encoder runs batch-wise
+    (``encoders.apply_batch``)."""
+    parts = [encoders.apply_batch(params["encoder"], cfg, scan_m, d, u)]
+    if cfg.agent.scan_features != "off":
+        parts.append(jax.vmap(scan_conv.apply, (None, 0))(params["scan"], scan_m))
+    if uses_semantic(cfg):
+        parts.append(jax.vmap(lambda s: semantic_embedding(params, tables, s, table))(sem_out))
+    return jnp.concatenate(parts, axis=-1)
+
+
 def heads(params: dict, h: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
-    """h (H,) -> (mean (2,), log_std (2,), value ())."""
+    """h (..., H) -> (mean (..., 2), log_std (2,), value (...))."""
     mean = nn.mlp_apply(params["pi"], h, act=jnp.tanh)
     value = nn.mlp_apply(params["v"], h, act=jnp.tanh)[..., 0]
     return mean, params["log_std"], value
 
 
-def decoder(params: dict, h: jnp.ndarray, range_max_m: float) -> jnp.ndarray:
-    """h (H,) -> corrected scan (720,) in [0, r_max] m."""
-    return jax.nn.sigmoid(nn.mlp_apply(params["dec"], h, act=jax.nn.relu)) * range_max_m
+def decoder(params: dict, h: jnp.ndarray, range_max_m: float, rays: jnp.ndarray | None = None) -> jnp.ndarray:
+    """h (..., H) -> corrected scan (..., 720) in [0, r_max] m; only the rays ``rays`` (n,)
+    when given (..., n): the learner's reconstruction loss on a random subset of rays."""
+    dec = params["dec"]
+    hidden = jax.nn.relu(nn.dense_apply(dec["l0"], h))
+    w, b = dec["l1"]["w"], dec["l1"]["b"]
+    if rays is not None:
+        w, b = w[:, rays], b[rays]
+    return jax.nn.sigmoid(hidden @ w + b) * range_max_m
+
+
+def _reset_carry(carry: NetCarry, reset: jnp.ndarray, cfg: Config) -> NetCarry:
+    zero = init_net_carry(cfg, reset.shape)
+    r = lambda z, c: jnp.where(reset.reshape(reset.shape + (1,) * (c.ndim - reset.ndim)), z, c)
+    return jax.tree_util.tree_map(r, zero, carry)
 
 
 def network_step(
@@ -208,16 +257,15 @@ def network_step(
     cfg: Config,
 ) -> tuple[NetOut, NetCarry]:
     """One env, one step. obs (725,), reset () bool (pre-step: obs starts an episode)."""
-    zero = init_net_carry(cfg)
-    carry = jax.tree_util.tree_map(lambda z, c: jnp.where(reset, z, c), zero, carry)
-    scan_m = policy_scan_input(carry, obs, cfg)
-    x = encoders.apply(params["encoder"], cfg, scan_m, obs[agg.NUM_RAYS :])
-    if uses_semantic(cfg):
-        x = jnp.concatenate([x, semantic_embedding(params, tables, sem_out)])
+    carry = _reset_carry(carry, reset, cfg)
+    x = lstm_input(params, tables, policy_scan_input(carry, obs, cfg), obs[agg.NUM_RAYS :], sem_out, cfg)
     lstm = nn.lstm_apply(params["lstm"], carry.lstm, x)
     mean, log_std, value = heads(params, lstm.h)
     decoded = decoder(params, lstm.h, cfg.lidar.range_max_m)
-    new = NetCarry(lstm, jax.lax.stop_gradient(decoded), jnp.ones((), jnp.float32))
+    # The decoder output enters the carry only where the policy reads it back, so a rollout in
+    # "raw" mode that does not keep it does not compute it.
+    prev = jax.lax.stop_gradient(decoded) if cfg.agent.policy_scan == "corrected" else carry.prev_scan_m
+    new = NetCarry(lstm, prev, jnp.ones((), jnp.float32))
     if cfg.semantic.mode == "sync":
         # The control loop is blocked: nothing is observed, the recurrent state stands still.
         new = jax.tree_util.tree_map(lambda c, n: jnp.where(sem_out.held, c, n), carry, new)
@@ -229,6 +277,15 @@ def network_step_batch(params, tables, obs, sem_out, reset, carry, cfg: Config):
     return jax.vmap(network_step, (None, None, 0, 0, 0, 0, None))(params, tables, obs, sem_out, reset, carry, cfg)
 
 
+def replay_aggregate(obs: jnp.ndarray, cfg: Config) -> jnp.ndarray | None:
+    """(T, B, 6) the param-free aggregate of stored observations (T, B, 725) for
+    ``network_unroll(agg_u=...)``, or None where the replay cannot use one (encoder none, or
+    the corrected scan, which depends on the carry)."""
+    if not encoders.uses_aggregate(cfg) or cfg.agent.policy_scan == "corrected":
+        return None
+    return agg.aggregate(obs[..., : agg.NUM_RAYS], obs[..., agg.NUM_RAYS :], cfg.lidar.range_max_m, cfg.env.odom_frame)
+
+
 def network_unroll(
     params: dict,
     tables: SemanticTables,
@@ -237,23 +294,60 @@ def network_unroll(
     resets: jnp.ndarray,
     carry0: NetCarry,
     cfg: Config,
+    decode_rays: jnp.ndarray | None = None,
+    agg_u: jnp.ndarray | None = None,
 ) -> tuple[NetOut, NetCarry]:
-    """Replay T steps of B envs with lax.scan.
+    """Replay T steps of B envs.
 
     Args:
       obs: (T, B, 725); sem_out: SemanticOut of (T, B) arrays; resets: (T, B) bool pre-step
-        reset flags; carry0: NetCarry of (B, ...) saved before step 0.
+        reset flags; carry0: NetCarry of (B, ...) saved before step 0; decode_rays: (n,) ray
+        indices to decode (default all 720); agg_u: (T, B, 6) ``replay_aggregate(obs)`` when
+        already computed (raw policy scan only).
     Returns:
-      NetOut of (T, B, ...) arrays and the carry after step T-1.
+      NetOut of (T, B, ...) arrays (decoded_m (T, B, n)) and the carry after step T-1.
+
+    With the raw scan as policy input nothing before the LSTM depends on the carry, so the
+    inputs and their input-to-hidden product are computed for all T * B samples at once and
+    only h @ W_hh runs step by step; the heads then run on the stacked h. That is the same
+    arithmetic as ``network_step`` (the rollout), in a few large matmuls instead of T small
+    ones. The "corrected" scan depends on the previous step's decoder, so that mode steps.
     """
+    if cfg.agent.policy_scan == "corrected":
+        def body(carry, xs):
+            o, s, r = xs
+            out, carry = network_step_batch(params, tables, o, s, r, carry, cfg)
+            return carry, out
+
+        carry_t, outs = jax.lax.scan(body, carry0, (obs, sem_out, resets))
+        if decode_rays is not None:
+            outs = outs._replace(decoded_m=outs.decoded_m[..., decode_rays])
+        return outs, carry_t
+
+    t, b = resets.shape
+    # projecting every prototype pays off only when the replay holds more samples than the cache
+    table = semantic_table(params, tables) if uses_semantic(cfg) and t * b >= tables.embeddings.shape[0] else None
+    flat = lambda x: x.reshape((t * b,) + x.shape[2:])
+    u = None if agg_u is None else flat(agg_u)
+    o = flat(obs)
+    x = lstm_input_batch(params, tables, o[:, : agg.NUM_RAYS], o[:, agg.NUM_RAYS :], jax.tree_util.tree_map(flat, sem_out),
+                         cfg, table, u)
+    x = x.reshape(t, b, -1)
+    xw = nn.lstm_input_projection(params["lstm"], x)  # (T, B, 4H)
+    held = sem_out.held if cfg.semantic.mode == "sync" else jnp.zeros_like(resets)
 
     def body(carry, xs):
-        o, s, r = xs
-        out, carry = network_step_batch(params, tables, o, s, r, carry, cfg)
-        return carry, out
+        z, r, hd = xs
+        carry = _reset_carry(carry, r, cfg)
+        lstm = nn.lstm_apply_projected(params["lstm"], carry.lstm, z)
+        new = NetCarry(lstm, carry.prev_scan_m, jnp.ones_like(carry.has_prev))
+        new = jax.tree_util.tree_map(lambda c, n: jnp.where(hd.reshape(hd.shape + (1,) * (c.ndim - 1)), c, n), carry, new)
+        return new, lstm.h
 
-    carry_t, outs = jax.lax.scan(body, carry0, (obs, sem_out, resets))
-    return outs, carry_t
+    carry_t, h = jax.lax.scan(body, carry0, (xw, resets, held))
+    mean, log_std, value = heads(params, h)
+    decoded = decoder(params, h, cfg.lidar.range_max_m, decode_rays)
+    return NetOut(mean, log_std, value, decoded), carry_t
 
 
 # --------------------------------------------------------------------------------------------
@@ -273,6 +367,52 @@ def entropy(log_std: jnp.ndarray) -> jnp.ndarray:
 
 def sample(key: jax.Array, mean: jnp.ndarray, log_std: jnp.ndarray) -> jnp.ndarray:
     return mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+
+
+# The action distribution (``cfg.agent.action_dist``). The stored action is always the raw
+# Gaussian sample u ~ N(mean, std) (..., 2); ``command`` maps it to (v_mps, w_radps):
+#   "gaussian" (the paper): the command is u itself, clipped by the env to [0, v_max] x
+#              [-w_max, w_max]; a mean below 0 m/s then stands still.
+#   "tanh"     (not in the paper): lo + (hi - lo) (tanh(u) + 1) / 2, so every mean is inside
+#              the box and the deterministic policy cannot sit beyond a clip. The log-density
+#              of the command is the Gaussian's minus log |da/du| (change of variables).
+
+
+def action_bounds(cfg: Config) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(lo (2,), hi (2,)) of the command (v_mps, w_radps)."""
+    s = cfg.sim
+    return jnp.array([0.0, -s.max_w_radps], jnp.float32), jnp.array([s.max_v_mps, s.max_w_radps], jnp.float32)
+
+
+def command(action: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+    """Raw action u (..., 2) -> the command the env executes (..., 2)."""
+    if cfg.agent.action_dist == "gaussian":
+        return action
+    lo, hi = action_bounds(cfg)
+    return lo + (hi - lo) * 0.5 * (jnp.tanh(action) + 1.0)
+
+
+def action_log_prob(mean: jnp.ndarray, log_std: jnp.ndarray, action: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+    """Log density (...) of the command ``command(action)`` for a raw sample ``action`` (..., 2).
+    For "tanh": log N(u) - sum log((hi - lo) / 2 (1 - tanh(u)^2)), with
+    log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2 u)) (stable for large |u|)."""
+    lp = log_prob(mean, log_std, action)
+    if cfg.agent.action_dist == "gaussian":
+        return lp
+    lo, hi = action_bounds(cfg)
+    log_det = jnp.log(0.5 * (hi - lo)) + 2.0 * (math.log(2.0) - action - jax.nn.softplus(-2.0 * action))
+    return lp - jnp.sum(log_det, axis=-1)
+
+
+def initial_mean_raw(cfg: Config) -> jnp.ndarray:
+    """(2,) raw mean u whose command is ``cfg.agent.init_action_mean`` (the policy head's bias
+    at init; for "tanh" the inverse squash, the command clipped inside the open box)."""
+    a = jnp.asarray(cfg.agent.init_action_mean, jnp.float32)
+    if cfg.agent.action_dist == "gaussian":
+        return a
+    lo, hi = action_bounds(cfg)
+    frac = jnp.clip((a - lo) / (hi - lo), 0.01, 0.99)
+    return jnp.arctanh(2.0 * frac - 1.0)
 
 
 # --------------------------------------------------------------------------------------------
@@ -309,9 +449,9 @@ def act_batch(
         action = net_out.mean
     else:
         action = sample(k_act, net_out.mean, net_out.log_std)
-    lp = log_prob(net_out.mean, net_out.log_std, action)
+    lp = action_log_prob(net_out.mean, net_out.log_std, action, cfg)
     last = jnp.where(reset[:, None], 0.0, carry.last_action)
-    action_exec = jnp.where(sem_out.held[:, None], last, action)
+    action_exec = jnp.where(sem_out.held[:, None], last, command(action, cfg))
     out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out)
     return AgentCarry(net, sem, action_exec), out
 

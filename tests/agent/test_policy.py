@@ -56,6 +56,43 @@ def test_gaussian_log_prob_and_entropy():
     np.testing.assert_allclose(float(policy.entropy(log_std)), want_h, rtol=1e-5)
 
 
+def test_tanh_log_prob_is_the_density_of_the_command():
+    """The squashed policy's log-prob is a density over the command box: it integrates to 1
+    over [0, v_max] x [-w_max, w_max] and equals N(u) / |d command / du| with the Jacobian
+    taken by finite differences of ``command``."""
+    cfg = replace(Config(), agent={"action_dist": "tanh"})
+    mean = jnp.array([-0.4, 0.3])
+    log_std = jnp.log(jnp.array([0.5, 0.8]))
+    # density on a midpoint grid of the box, through the inverse squash
+    n = 400
+    v = (np.arange(n) + 0.5) / n * cfg.sim.max_v_mps
+    w = ((np.arange(n) + 0.5) / n * 2 - 1) * cfg.sim.max_w_radps
+    vv, ww = np.meshgrid(v, w, indexing="ij")
+    u = np.stack([np.arctanh(vv / cfg.sim.max_v_mps * 2 - 1), np.arctanh(ww / cfg.sim.max_w_radps)], -1)
+    lp = np.asarray(policy.action_log_prob(mean, log_std, jnp.asarray(u, jnp.float32), cfg))
+    cell = (cfg.sim.max_v_mps / n) * (2 * cfg.sim.max_w_radps / n)
+    np.testing.assert_allclose(np.exp(lp).sum() * cell, 1.0, atol=5e-3)
+    # change of variables by hand at a few raw samples, large |u| included: the squash written
+    # out in float64, its Jacobian by central differences
+    lo = np.array([0.0, -cfg.sim.max_w_radps])
+    hi = np.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
+    squash = lambda x: lo + (hi - lo) * (np.tanh(x) + 1) / 2
+    for raw in ([0.2, -0.7], [2.5, 3.0], [-4.0, 0.0]):
+        raw = np.array(raw, np.float64)
+        np.testing.assert_allclose(np.asarray(policy.command(jnp.asarray(raw, jnp.float32), cfg)), squash(raw), atol=1e-6)
+        eps = 1e-6
+        jac = [(squash(raw + eps * e) - squash(raw - eps * e))[i] / (2 * eps) for i, e in enumerate(np.eye(2))]
+        want = (stats.norm.logpdf(raw, np.asarray(mean), np.exp(np.asarray(log_std))).sum()
+                - np.log(np.abs(jac)).sum())
+        got = float(policy.action_log_prob(mean, log_std, jnp.asarray(raw, jnp.float32), cfg))
+        np.testing.assert_allclose(got, want, rtol=2e-3, atol=2e-3)
+    # commands stay inside the box, the initial mean maps to the configured command
+    c = np.asarray(policy.command(jnp.array([[-30.0, 30.0], [30.0, -30.0]]), cfg))
+    assert c.min(0)[0] >= 0.0 and c.max(0)[0] <= cfg.sim.max_v_mps and np.abs(c[:, 1]).max() <= cfg.sim.max_w_radps
+    cfg2 = replace(cfg, agent={"init_action_mean": (0.5, 0.25)})
+    np.testing.assert_allclose(np.asarray(policy.command(policy.initial_mean_raw(cfg2), cfg2)), [0.5, 0.25], atol=1e-5)
+
+
 def random_obs(rng, t, b):
     scan = rng.uniform(0.3, 30.0, (t, b, 720)).astype(np.float32)
     scan[rng.uniform(size=scan.shape) < 0.5] = NULL_RANGE_M
@@ -87,7 +124,7 @@ def jit_replay(cfg):
     @jax.jit
     def go(params, tables, obs, sem_out, resets, carry0, actions):
         net, carry_t = policy.network_unroll(params, tables, obs, sem_out, resets, carry0, cfg)
-        return net, carry_t, policy.log_prob(net.mean, net.log_std, actions)
+        return net, carry_t, policy.action_log_prob(net.mean, net.log_std, actions, cfg)
 
     return go
 
@@ -105,6 +142,8 @@ init_j = jax.jit(policy.init, static_argnums=(1, 2))
         # full QSNE structure (small widths: init's QRs and normals dominate the test otherwise)
         ({"encoder": "pqc", "policy_scan": "corrected", **SMALL}, "async"),
         (SYNC_AGENT, "sync"),  # blocking LLM: held steps
+        # the batched replay path (raw scan): precomputed inputs, tanh actions, conv scan features
+        ({"encoder": "pqc", "action_dist": "tanh", "scan_features": "conv", "scan_features_dim": 8, **SMALL}, "async"),
     ],
 )
 def test_replay_reproduces_rollout(agent, sem_mode):
@@ -150,9 +189,15 @@ def test_replay_reproduces_rollout(agent, sem_mode):
         # a held step leaves the carry as it was: replaying with held dropped changes h
     else:
         assert not held.any()
-        np.testing.assert_array_equal(np.asarray(out.action_exec), np.asarray(out.action))
-        # corrected-scan input: the carry holds the last decoded scan
-        np.testing.assert_allclose(np.asarray(carry_t.net.prev_scan_m), dec[-1], atol=1e-5)
+        np.testing.assert_array_equal(np.asarray(out.action_exec), np.asarray(policy.command(out.action, cfg)))
+        if cfg.agent.action_dist == "tanh":
+            assert not np.array_equal(np.asarray(out.action_exec), np.asarray(out.action))
+        if cfg.agent.policy_scan == "corrected":
+            # corrected-scan input: the carry holds the last decoded scan
+            np.testing.assert_allclose(np.asarray(carry_t.net.prev_scan_m), dec[-1], atol=1e-5)
+        else:
+            # raw input: the decoder output never enters the carry (the rollout need not run it)
+            assert not np.asarray(carry_t.net.prev_scan_m).any()
         assert np.all(np.asarray(carry_t.net.has_prev) == 1.0)
         # the semantic embedding reached the network at least once, and gradients flow to the PQC
         assert np.asarray(out.sem.emb_valid).any()
