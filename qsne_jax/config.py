@@ -111,6 +111,9 @@ class AgentConfig:
     fourier_std: float = 3.141592653589793
     # Bias of the policy mean head at init, (v_mps, w_radps).
     init_action_mean: tuple[float, float] = (0.0, 0.0)
+    # "gaussian": the command is the raw sample, clipped by the env (the paper). "tanh" (not in
+    # the paper): squashed into [0, max_v] x [-max_w, max_w] (agent/policy.py, ``command``).
+    action_dist: Literal["gaussian", "tanh"] = "gaussian"
     # Not in the paper: a robust scan input to the LSTM beside f_t, a circular 1-D conv over
     # (near-field range, validity mask) per ray (agent/scan_conv.py); "off" keeps the paper net.
     scan_features: Literal["off", "conv"] = "off"
@@ -149,7 +152,28 @@ class PPOConfig:
     vf_coef: float = 0.5
     ent_coef: float = 0.01
     recon_coef: float = 0.1
+    # Not in the paper (all 720 there): the reconstruction loss of each minibatch on this many
+    # rays drawn at random, an unbiased estimate of the all-ray mean at a fraction of the
+    # decoder's cost (its 256 x 720 output layer is the learner's largest matmul).
+    recon_rays: int = 720
     max_grad_norm: float = 0.5
+
+
+@dataclass(frozen=True)
+class CurriculumConfig:
+    """Not in the paper: a curriculum on the start-goal distance of training episodes.
+
+    Each seed starts with goals up to ``start_max_m``; once the training episodes finished since
+    the cap last rose number at least ``min_episodes`` and succeeded at ``advance_success`` or
+    more, the cap grows by ``step_m``, up to world.start_goal_max_m. Below the max, goals are
+    drawn in [min(start_goal_min_m, cap / 2), cap] (``NavEnv.goal_range_m``). Evaluation always
+    uses the world's range."""
+
+    enabled: bool = False
+    start_max_m: float = 4.0
+    step_m: float = 1.0
+    advance_success: float = 0.5
+    min_episodes: int = 32
 
 
 @dataclass(frozen=True)
@@ -171,6 +195,7 @@ class Config:
     agent: AgentConfig = field(default_factory=AgentConfig)
     semantic: SemanticConfig = field(default_factory=SemanticConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     log: LogConfig = field(default_factory=LogConfig)
 
 
@@ -219,6 +244,45 @@ def _coerce(key: str, value: Any, tp: Any) -> Any:
     raise TypeError(f"unsupported config annotation {tp!r} for {key}")
 
 
+# Valid ranges of numeric keys: (lowest, highest, lowest excluded). A key not named here only
+# has its type checked.
+_POS, _NONNEG, _PROB = (0.0, None, True), (0.0, None, False), (0.0, 1.0, False)
+_COUNT = (1, None, False)
+_BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
+    "world.num_layouts": _COUNT, "world.start_goal_min_m": _NONNEG, "world.start_goal_max_m": _POS,
+    "world.clearance_m": _NONNEG, "world.grid_cell_m": _POS,
+    "sim.ctrl_dt_s": _POS, "sim.sim_dt_s": _POS, "sim.max_v_mps": _POS, "sim.max_w_radps": _POS,
+    "sim.slip_std": _NONNEG, "sim.solver_iterations": _COUNT, "sim.solver_ls_iterations": _COUNT,
+    "sim.solver_tolerance": _POS,
+    "lidar.range_max_m": _POS,
+    "degrade.p_drop": _PROB, "degrade.p_noise": _PROB, "degrade.noise_std_m": _NONNEG,
+    "env.horizon": _COUNT, "env.goal_radius_m": _POS,
+    "agent.n_layers": _COUNT, "agent.lstm_size": _COUNT, "agent.head_hidden": _COUNT,
+    "agent.decoder_hidden": _COUNT, "agent.none_features": _COUNT, "agent.scan_features_dim": _COUNT,
+    "agent.init_std[0]": _POS, "agent.init_std[1]": _POS,
+    "semantic.trigger_every_steps": _COUNT, "semantic.variance_tau_m2": _NONNEG, "semantic.throttle_s": _NONNEG,
+    "semantic.timeout_s": _POS, "semantic.latency_median_s": _POS, "semantic.latency_p95_s": _POS,
+    "semantic.embed_dim": _COUNT,
+    "ppo.total_steps": _COUNT, "ppo.num_envs": _COUNT, "ppo.rollout_steps": _COUNT, "ppo.epochs": _COUNT,
+    "ppo.num_minibatches": _COUNT, "ppo.lr": _POS, "ppo.gamma": _PROB, "ppo.gae_lambda": _PROB,
+    "ppo.clip_eps": _POS, "ppo.vf_coef": _NONNEG, "ppo.ent_coef": _NONNEG, "ppo.recon_coef": _NONNEG,
+    "ppo.recon_rays": (1, 720, False), "ppo.max_grad_norm": _POS,
+    "curriculum.start_max_m": _POS, "curriculum.step_m": _POS, "curriculum.advance_success": _PROB,
+    "curriculum.min_episodes": (0, None, False),
+    "log.updates_per_chunk": _COUNT, "log.checkpoint_every_updates": _COUNT, "log.eval_trials": _COUNT,
+}
+
+
+def _check_range(key: str, value: Any) -> None:
+    bounds = _BOUNDS.get(key)
+    if bounds is None or not isinstance(value, (int, float)):
+        return
+    lo, hi, lo_open = bounds
+    if (lo is not None and (value <= lo if lo_open else value < lo)) or (hi is not None and value > hi):
+        want = (f"> {lo}" if lo_open else f">= {lo}") if hi is None else f"in [{lo}, {hi}]"
+        raise ConfigError(f"{key} = {value!r} is out of range: expected a value {want}")
+
+
 def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
     hints = get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
@@ -236,6 +300,9 @@ def _build(cls: type, data: dict[str, Any], prefix: str) -> Any:
             kwargs[key] = _build(tp, value, dotted + ".")
         else:
             kwargs[key] = _coerce(dotted, value, tp)
+            values = kwargs[key] if isinstance(kwargs[key], tuple) else (kwargs[key],)
+            for i, v in enumerate(values):
+                _check_range(f"{dotted}[{i}]" if isinstance(kwargs[key], tuple) else dotted, v)
     return cls(**kwargs)
 
 
@@ -286,13 +353,19 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 
 def from_dict(data: dict[str, Any]) -> Config:
-    return _build(Config, data, "")
+    cfg = _build(Config, data, "")
+    w = cfg.world
+    if w.start_goal_min_m > w.start_goal_max_m:
+        raise ConfigError(f"world.start_goal_min_m ({w.start_goal_min_m}) must not exceed "
+                          f"world.start_goal_max_m ({w.start_goal_max_m})")
+    return cfg
 
 
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
     """Load ``path`` (with its ``extends`` chain) and apply dotted ``overrides``.
 
-    ``path=None`` gives the dataclass defaults (the paper's values)."""
+    ``path=None`` gives the dataclass defaults (mostly the paper's values; ``configs/paper.toml``
+    states them all)."""
     data = _read_toml(Path(path)) if path is not None else {}
     for text in overrides:
         keys, value = parse_override(text)

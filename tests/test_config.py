@@ -37,6 +37,15 @@ def test_extends_and_overrides(tmp_path):
         ("ppo.lr_decay=1", r"expected true or false"),
         ("ppo", r"must look like section.key=value"),
         ("ppo.lr.x=1", r"ppo.lr = \{'x': 1\}: expected a number"),
+        # ranges
+        ("ppo.total_steps=-5", r"ppo.total_steps = -5 is out of range: expected a value >= 1"),
+        ("degrade.p_drop=1.5", r"degrade.p_drop = 1.5 is out of range: expected a value in \[0.0, 1.0\]"),
+        ("ppo.recon_rays=0", r"ppo.recon_rays = 0 is out of range: expected a value in \[1, 720\]"),
+        ("ppo.lr=0", r"ppo.lr = 0.0 is out of range: expected a value > 0.0"),
+        ("agent.init_std=[0.3, 0]", r"agent.init_std\[1\] = 0.0 is out of range"),
+        ("curriculum.advance_success=2", r"curriculum.advance_success = 2.0 is out of range"),
+        ("agent.action_dist=beta", r"agent.action_dist = 'beta' is not valid: expected one of 'gaussian', 'tanh'"),
+        ("world.start_goal_min_m=20", r"world.start_goal_min_m \(20.0\) must not exceed world.start_goal_max_m"),
     ],
 )
 def test_bad_overrides_name_the_key(override, match):

@@ -70,6 +70,9 @@ class SimState:
     prev_progress_m: jax.Array  # () d_{t-1}, the progress distance (env.progress_distance)
     path_length_m: jax.Array  # ()
     t: jax.Array  # () int32 control steps into the episode
+    # () cap on the start-goal distance of the episodes this env starts next: the training
+    # curriculum's level (train/ppo.py), world.start_goal_max_m without one
+    goal_max_m: jax.Array
 
     def replace(self, **kw: Any) -> "SimState":
         return dataclasses.replace(self, **kw)
@@ -263,35 +266,48 @@ class NavEnv:
 
     # --- reset / step ------------------------------------------------------------------------
 
-    def sample_start_goal(self, key: jax.Array, layout: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+    def goal_range_m(self, goal_max_m: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
+        """(lo, hi) start-goal distance: the world's [start_goal_min_m, start_goal_max_m], or
+        under a curriculum cap c below the max: hi = c, lo = min(start_goal_min_m, c / 2)."""
+        w = self.cfg.world
+        if goal_max_m is None:
+            return jnp.float32(w.start_goal_min_m), jnp.float32(w.start_goal_max_m)
+        hi = jnp.minimum(goal_max_m, w.start_goal_max_m)
+        lo = jnp.where(hi >= w.start_goal_max_m, w.start_goal_min_m, jnp.minimum(w.start_goal_min_m, 0.5 * hi))
+        return lo, hi
+
+    def sample_start_goal(self, key: jax.Array, layout: jax.Array,
+                          goal_max_m: jax.Array | None = None) -> tuple[jax.Array, jax.Array, jax.Array]:
         """Start pose (3,) from the layout's reachable free cells, goal (2,) and its index ()
         int32 among the layout's goal cells, the goal at a start-goal distance (straight line)
-        in [start_goal_min_m, start_goal_max_m] where one of 64 candidate goal cells allows it
-        (else the candidate nearest to that range)."""
-        w = self.cfg.world
+        in ``goal_range_m(goal_max_m)`` where one of 64 candidate goal cells allows it (else the
+        candidate nearest to that range)."""
+        lo, hi = self.goal_range_m(goal_max_m)
         cells = self.arrays.free_cells[layout]
         goals = self.arrays.goal_cells[layout]
         k_s, k_yaw, k_g = jax.random.split(key, 3)
         start = cells[jax.random.randint(k_s, (), 0, cells.shape[0])]
         cand = jax.random.randint(k_g, (64,), 0, goals.shape[0])
         d = jnp.linalg.norm(goals[cand] - start, axis=1)
-        miss = jnp.maximum(w.start_goal_min_m - d, 0.0) + jnp.maximum(d - w.start_goal_max_m, 0.0)
+        miss = jnp.maximum(lo - d, 0.0) + jnp.maximum(d - hi, 0.0)
         goal_index = cand[jnp.argmin(miss)].astype(jnp.int32)  # argmin: the first one in range
         yaw = jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi)
         return jnp.concatenate([start, yaw[None]]), goals[goal_index], goal_index
 
-    def reset(self, rng: jax.Array) -> State:
-        """A new episode: random layout, start pose and goal."""
+    def reset(self, rng: jax.Array, goal_max_m: jax.Array | None = None) -> State:
+        """A new episode: random layout, start pose and goal (within the curriculum cap
+        ``goal_max_m`` () when given, which the new state keeps)."""
         k_layout, k_sg, k_rest = jax.random.split(rng, 3)
         layout = jax.random.randint(k_layout, (), 0, self.cfg.world.num_layouts)
-        start, goal, goal_index = self.sample_start_goal(k_sg, layout)
-        return self.reset_to(k_rest, start, goal, layout, goal_index)
+        start, goal, goal_index = self.sample_start_goal(k_sg, layout, goal_max_m)
+        return self.reset_to(k_rest, start, goal, layout, goal_index, goal_max_m)
 
     def reset_to(self, rng: jax.Array, start: jax.Array, goal_xy: jax.Array, layout: jax.Array | int = 0,
-                 goal_index: jax.Array | int | None = None) -> State:
+                 goal_index: jax.Array | int | None = None, goal_max_m: jax.Array | None = None) -> State:
         """A new episode from a given start pose (3,) [x, y, yaw] and goal (2,) in ``layout``
         (scripted trials, tests). ``goal_index`` names the goal cell whose geodesic field shapes
-        the reward (-1: the straight line); None looks it up (``goal_index_of``)."""
+        the reward (-1: the straight line); None looks it up (``goal_index_of``). ``goal_max_m``:
+        the curriculum cap the state carries on (default world.start_goal_max_m)."""
         k_obs, k_next = jax.random.split(rng)
         layout = jnp.asarray(layout, jnp.int32)
         start = jnp.asarray(start, jnp.float32)
@@ -311,6 +327,7 @@ class NavEnv:
             prev_progress_m=self.progress_distance(layout, goal_index, goal, start[:2]),
             path_length_m=zero,
             t=jnp.int32(0),
+            goal_max_m=jnp.asarray(self.cfg.world.start_goal_max_m if goal_max_m is None else goal_max_m, jnp.float32),
         )
         obs, clean, valid, pose = self._observe(sim, jnp.zeros(2), k_obs)
         false = jnp.bool_(False)

@@ -31,9 +31,13 @@ class BatchedAutoReset:
         self._reset = jax.vmap(env.reset)
         self._step = jax.vmap(env.step)
 
-    def reset(self, key: jax.Array) -> State:
-        """Reset ``batch_size`` envs from one key."""
-        state = self._reset(jax.random.split(key, self.batch_size))
+    def reset(self, key: jax.Array, goal_max_m: jax.Array | None = None) -> State:
+        """Reset ``batch_size`` envs from one key (under a curriculum cap () when given)."""
+        keys = jax.random.split(key, self.batch_size)
+        if goal_max_m is None:
+            state = self._reset(keys)
+        else:
+            state = self._reset(keys, jnp.broadcast_to(goal_max_m, (self.batch_size,)))
         state.info["final_obs"] = state.obs
         return state
 
@@ -49,14 +53,14 @@ class BatchedAutoReset:
 def start_fresh(reset_batch, state: State, done: jax.Array) -> State:
     """``state`` (B envs) with the envs where ``done`` (B,) bool holds replaced by new episodes
     from ``reset_batch`` (``jax.vmap(NavEnv.reset)``), each reset keyed off its env's rng (which
-    is split every call, reset or not). Only ``pipeline_state``, ``obs`` and the
-    observation-describing info change; reward, done, metrics and the transition info still
+    is split every call, reset or not) under the env's own curriculum cap ``goal_max_m``. Only
+    ``pipeline_state``, ``obs`` and the observation-describing info change; reward, done, metrics and the transition info still
     describe the step just taken."""
     keys = jax.vmap(jax.random.split)(state.pipeline_state.rng)  # (B, 2, 2)
     state = state.replace(pipeline_state=state.pipeline_state.replace(rng=keys[:, 0]))
 
     def with_resets(nxt: State) -> State:
-        fresh = reset_batch(keys[:, 1])
+        fresh = reset_batch(keys[:, 1], nxt.pipeline_state.goal_max_m)  # each env keeps its cap
 
         def pick(a, b):
             return jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)

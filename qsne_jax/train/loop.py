@@ -108,6 +108,7 @@ class Trainer:
                         reset=envs,
                         stats=jax.tree.map(lambda _: envs, template.runner.stats),
                         key=P(),
+                        curriculum_counts=P(),
                     ),
                     update=P(),
                     env_steps=P(),

@@ -71,6 +71,8 @@ class RunnerState(NamedTuple):
     reset: jax.Array  # (B,) bool pre-step flag of env.obs
     stats: EpisodeStats
     key: jax.Array
+    # (2,) episodes finished and goals reached since the curriculum cap last rose
+    curriculum_counts: jax.Array
 
 
 class TrainState(NamedTuple):
@@ -107,7 +109,7 @@ def init_train_state(key: jax.Array, params: dict, cfg: Config, auto: BatchedAut
     """``params`` from ``init_params(key, ...)`` (kept apart: the orthogonal init's QR hangs
     under ``vmap`` on the CPU backend, so seeds get their params one by one)."""
     k_env, k_run = jax.random.split(key)
-    env_state = auto.reset(k_env)
+    env_state = auto.reset(k_env, curriculum_start_m(cfg))
     b = cfg.ppo.num_envs
     zeros = jnp.zeros((b,), jnp.float32)
     runner = RunnerState(
@@ -116,8 +118,31 @@ def init_train_state(key: jax.Array, params: dict, cfg: Config, auto: BatchedAut
         reset=jnp.ones((b,), bool),
         stats=EpisodeStats(zeros, zeros),
         key=k_run,
+        curriculum_counts=jnp.zeros((2,), jnp.float32),
     )
     return TrainState(params, optim.init(params), runner, jnp.int32(0), jnp.int32(0))
+
+
+def curriculum_start_m(cfg: Config) -> float | None:
+    """The first curriculum cap on goal distances (None: no curriculum)."""
+    return cfg.curriculum.start_max_m if cfg.curriculum.enabled else None
+
+
+def advance_curriculum(runner: RunnerState, success_rate: jax.Array, episodes: jax.Array, cfg: Config) -> RunnerState:
+    """Count the rollout's finished episodes (``episodes`` (S,), ``success_rate`` (S,), NaN when
+    none) into each seed's tally since its cap last rose; where the tally holds at least
+    ``min_episodes`` episodes at ``advance_success`` or better, raise the cap (S,) by
+    ``step_m`` and start a new tally. (Counted over updates: when episodes grow long a single
+    rollout may finish only a few.)"""
+    c = cfg.curriculum
+    sim = runner.env.pipeline_state
+    level = sim.goal_max_m  # (S, B), one value per seed
+    counts = runner.curriculum_counts + jnp.stack([episodes, episodes * jnp.nan_to_num(success_rate)], -1)
+    ok = (counts[:, 0] >= jnp.maximum(c.min_episodes, 1)) & (counts[:, 1] >= c.advance_success * counts[:, 0])
+    ok = ok & (level[:, 0] < cfg.world.start_goal_max_m)
+    new = jnp.where(ok[:, None], jnp.minimum(level + c.step_m, cfg.world.start_goal_max_m), level)
+    counts = jnp.where(ok[:, None], 0.0, counts)
+    return runner._replace(env=runner.env.replace(pipeline_state=sim.replace(goal_max_m=new)), curriculum_counts=counts)
 
 
 def _flat(tree):
@@ -198,7 +223,7 @@ def rollout(
             final_value=v_final,
             clean_scan=r.env.info["clean_scan"],
         )
-        return (RunnerState(env, agent, done, stats, keys[:, 0]), sums), tr
+        return (r._replace(env=env, agent=agent, reset=done, stats=stats, key=keys[:, 0]), sums), tr
 
     zero = jnp.zeros((n_seeds,), jnp.float32)
     sums0 = dict(episodes=zero, ret=zero, length=zero, success=zero, goal_steps=zero, collision=zero)
@@ -270,17 +295,26 @@ def loss_fn(
     adv: jax.Array,
     ret: jax.Array,
     cfg: Config,
+    key: jax.Array | None = None,
+    agg_u: jax.Array | None = None,
 ) -> tuple[jax.Array, dict]:
-    """Composite PPO loss over a (T, b) minibatch of whole sequences."""
+    """Composite PPO loss over a (T, b) minibatch of whole sequences. ``key`` draws the
+    ``ppo.recon_rays`` rays of the reconstruction term (all 720 when it is 720 or no key);
+    ``agg_u`` (T, b, 6) is the observations' precomputed aggregate (``policy.replay_aggregate``)."""
     p = cfg.ppo
-    out, _ = policy.network_unroll(params, tables, traj.obs, traj.sem, traj.reset, carry0, cfg)
+    n_rays = traj.clean_scan.shape[-1]
+    rays = None
+    if key is not None and p.recon_rays < n_rays:
+        rays = jax.random.choice(key, n_rays, (p.recon_rays,), replace=False)
+    out, _ = policy.network_unroll(params, tables, traj.obs, traj.sem, traj.reset, carry0, cfg, rays, agg_u)
+    clean = traj.clean_scan if rays is None else traj.clean_scan[..., rays]
     mask = 1.0 - traj.sem.held.astype(jnp.float32)
     n = jnp.maximum(mask.sum(), 1.0)
 
     def mmean(x):
         return (x * mask).sum() / n
 
-    lp = policy.log_prob(out.mean, out.log_std, traj.action)
+    lp = policy.action_log_prob(out.mean, out.log_std, traj.action, cfg)
     log_ratio = lp - traj.log_prob
     ratio = jnp.exp(log_ratio)
     a_mean = mmean(adv)
@@ -289,7 +323,7 @@ def loss_fn(
     pg = -mmean(jnp.minimum(ratio * a, jnp.clip(ratio, 1 - p.clip_eps, 1 + p.clip_eps) * a))
     v_loss = 0.5 * mmean((out.value - ret) ** 2)
     ent = mmean(policy.entropy(out.log_std))
-    err = (out.decoded_m - traj.clean_scan) / cfg.lidar.range_max_m
+    err = (out.decoded_m - clean) / cfg.lidar.range_max_m
     recon = mmean(jnp.mean(err**2, axis=-1))
     total = pg + p.vf_coef * v_loss - p.ent_coef * ent + p.recon_coef * recon
     stats = dict(
@@ -327,15 +361,18 @@ def learn(
     mb = b // p.num_minibatches
     total_steps = num_updates(cfg) * p.epochs * p.num_minibatches
     grad_fn = jax.value_and_grad(loss_fn, has_aux=True)
+    agg_u = policy.replay_aggregate(traj.obs, cfg)  # once per update, not per minibatch
 
     def epoch(carry, k):
         perm = jax.random.permutation(k, b).reshape(p.num_minibatches, mb)
 
-        def minibatch(carry, idx):
+        def minibatch(carry, xs):
+            idx, k_rays = xs
             params, opt = carry
             c0 = jax.tree.map(lambda x: jnp.take(x, idx, axis=0), carry0)
             tr = jax.tree.map(lambda x: jnp.take(x, idx, axis=1), traj)
-            (_, stats), grads = grad_fn(params, tables, c0, tr, jnp.take(adv, idx, 1), jnp.take(ret, idx, 1), cfg)
+            u = None if agg_u is None else jnp.take(agg_u, idx, 1)
+            (_, stats), grads = grad_fn(params, tables, c0, tr, jnp.take(adv, idx, 1), jnp.take(ret, idx, 1), cfg, k_rays, u)
             if axis_name is not None:
                 grads = jax.lax.pmean(grads, axis_name)
                 dev = jax.lax.pmax(stats.pop("ratio_max_dev"), axis_name)
@@ -345,7 +382,8 @@ def learn(
             params, opt = optim.update(grads, opt, params, lr, max_grad_norm=p.max_grad_norm)
             return (params, opt), stats
 
-        return jax.lax.scan(minibatch, carry, perm)
+        k_rays = jax.random.split(jax.random.fold_in(k, 1), p.num_minibatches)
+        return jax.lax.scan(minibatch, carry, (perm, k_rays))
 
     (params, opt), stats = jax.lax.scan(epoch, (params, opt), jax.random.split(key, p.epochs))
     # before the first gradient step the replay must reproduce the rollout: ratio == 1
@@ -362,6 +400,10 @@ def update(
     when the env batch is sharded with ``shard_map`` (``train/loop.py``)."""
     carry0 = ts.runner.agent.net
     runner, traj, last_value, ep_metrics = rollout(ts.params, ts.runner, cfg, auto, tables, axis_name)
+    # the cap the rollout trained under (the next rollout's may be higher)
+    ep_metrics["curriculum_goal_max_m"] = runner.env.pipeline_state.goal_max_m[:, 0]
+    if cfg.curriculum.enabled:
+        runner = advance_curriculum(runner, ep_metrics["success_rate"], ep_metrics["episodes"], cfg)
     keys = jax.vmap(jax.random.split)(runner.key)
     runner = runner._replace(key=keys[:, 0])
     params, opt, metrics = jax.vmap(learn, (0, 0, 0, 1, 0, 0, None, None, None))(

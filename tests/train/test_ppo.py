@@ -70,3 +70,41 @@ def test_two_updates_finite_and_ratio_one_first(trainer):
 def test_minibatches_must_divide_envs():
     with pytest.raises(ValueError, match="divisible"):
         ppo.check(load_config(None, ["ppo.num_envs=6", "ppo.num_minibatches=4"]))
+
+
+def test_curriculum_advances_on_success_and_stops_at_the_world_max(tiny_train):
+    """The cap grows by step_m for the seeds whose rollout met advance_success over at least
+    min_episodes finished episodes, never past world.start_goal_max_m, and new episodes are
+    drawn under each env's own cap."""
+    cfg = load_config(None, tiny_train + ["curriculum.enabled=true", "curriculum.start_max_m=4.0",
+                                                        "curriculum.step_m=2.5", "curriculum.advance_success=0.5",
+                                                        "curriculum.min_episodes=3", "world.start_goal_max_m=8.0"])
+    tr = Trainer(cfg, [0, 1, 2, 3])
+    ts = tr.init()
+    level = np.asarray(ts.runner.env.pipeline_state.goal_max_m)
+    assert level.shape == (4, cfg.ppo.num_envs) and np.all(level == 4.0)
+    # seed 0: succeeded; 1: too few episodes (yet); 2: below the bar; 3: no episode ended (NaN)
+    succ = jnp.array([0.6, 1.0, 0.4, jnp.nan])
+    eps = jnp.array([3.0, 2.0, 10.0, 0.0])
+    level = lambda r: np.asarray(r.env.pipeline_state.goal_max_m)[:, 0]
+    r = ppo.advance_curriculum(ts.runner, succ, eps, cfg)
+    np.testing.assert_array_equal(level(r), [6.5, 4.0, 4.0, 4.0])
+    np.testing.assert_allclose(np.asarray(r.curriculum_counts), [[0, 0], [2, 2], [10, 4], [0, 0]], atol=1e-6)
+    # seed 1's tally reaches min_episodes over two rollouts (4 episodes, all goals)
+    r = ppo.advance_curriculum(r, succ, eps, cfg)
+    np.testing.assert_array_equal(level(r), [8.0, 6.5, 4.0, 4.0])
+    # at the world max the cap stays, whatever the tally
+    r = ppo.advance_curriculum(r, succ, eps, cfg)
+    np.testing.assert_array_equal(level(r), [8.0, 6.5, 4.0, 4.0])
+    # resets under the cap: distances in [min(3, cap / 2), cap] (the world's range once at the max)
+    env = tr.env
+    keys = jax.random.split(jax.random.PRNGKey(3), 256)
+    for cap, (lo, hi) in ((4.0, (2.0, 4.0)), (8.0, (3.0, 8.0))):
+        s = jax.vmap(env.reset, (0, None))(keys, jnp.float32(cap))
+        d = np.linalg.norm(np.asarray(s.info["goal"]) - np.asarray(s.info["pose"])[:, :2], axis=1)
+        assert np.mean((d >= lo - 1e-4) & (d <= hi + 1e-4)) > 0.9, (cap, d.min(), d.max())
+        assert np.all(np.asarray(s.pipeline_state.goal_max_m) == cap)
+    # the trainer logs the cap it trained under
+    _, m = tr.run_updates(ts, 1)
+    np.testing.assert_array_equal(np.asarray(m["curriculum_goal_max_m"])[:, 0], 4.0)
+
