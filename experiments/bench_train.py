@@ -1,74 +1,139 @@
-"""End-to-end training throughput: env steps/s including the learner, and the wall time of a
-1e5-step full-QSNE run (configs/qsne.toml: 16 envs x 128 steps, 4 epochs x 16 minibatches;
-configs/paper.toml has the paper's 10 x 4), compile time reported apart.
+"""End-to-end training throughput: env steps/s including the learner, where an update's time
+goes, compile times, and the learner's FLOPs per env step.
 
-    python experiments/bench_train.py [--config configs/qsne.toml] [--steps 100000]
+    python experiments/bench_train.py [--config configs/qsne.toml] [--updates 6] [--seeds 1]
 
-Writes experiments/results/bench_train.json.
+Parts, each jitted alone on the config's batch (best of ``--repeats``, wall clock):
+  env      the batched env (physics, LiDAR, degradation, auto-reset) stepping random commands
+           for one rollout's T steps
+  rollout  the trainer's rollout: env stepping + acting (semantic step, network, sampling) +
+           bookkeeping; "acting" is rollout - env
+  learner  GAE + epochs x minibatches of replay, loss, backward and Adam
+  update   the trainer's jitted chunk per update (rollout + learner in one program); "host" is
+           the wall time of a ``qsne train`` chunk (metrics to numpy, MCAP, progress line)
+           beyond it
+FLOPs: XLA's cost analysis of the compiled learner (multiply-add = 2) counts each loop body
+once (not times its trip count: epochs x minibatches x T), so it is a lower bound; the README
+gives the count by hand. Cold compile: point QSNE_JAX_CACHE at an empty folder; warm: run again.
+Writes experiments/results/bench_train.json (``--out``); run it on a quiet machine (the JSON
+records the load average).
 """
 
 import argparse
 import json
 import os
 import platform
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
 import jax
-import numpy as np
+import jax.numpy as jnp
 
 from qsne_jax.cli import enable_compilation_cache
 from qsne_jax.config import load_config
 from qsne_jax.train import ppo
-from qsne_jax.train.loop import Trainer
+from qsne_jax.train.loop import Trainer, train
 
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def best_of(f, args, repeats):
+    out = f(*args)
+    jax.block_until_ready(out)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        out = f(*args)
+        jax.block_until_ready(out)
+        times.append(time.perf_counter() - t0)
+    return min(times), out
+
+
 def main():
-    ap = argparse.ArgumentParser()
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "qsne.toml"))
-    ap.add_argument("--steps", type=int, default=100_000)
+    ap.add_argument("--set", nargs="*", default=[], dest="overrides")
+    ap.add_argument("--updates", type=int, default=6, help="updates timed in the jitted chunk")
     ap.add_argument("--seeds", type=int, default=1)
-    ap.add_argument("--chunk", type=int, default=7, help="updates per jitted chunk")
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_train.json"))
     args = ap.parse_args()
     enable_compilation_cache()
-    cfg = load_config(args.config, [f"ppo.total_steps={args.steps}"])
-    trainer = Trainer(cfg, list(range(args.seeds)))
-    n = trainer.n_updates
+    load0 = os.getloadavg()[0]
+    cfg = load_config(args.config, args.overrides)
     t0 = time.perf_counter()
+    trainer = Trainer(cfg, list(range(args.seeds)))
     ts = trainer.init()
     jax.block_until_ready(ts)
     init_s = time.perf_counter() - t0
-    chunk = trainer.chunk_fn(args.chunk)
+    n_step = ppo.samples_per_update(cfg) * args.seeds
+
+    # the whole update, as `qsne train` runs it (chunks of updates in one program)
+    chunk = trainer.chunk_fn(1)
     t0 = time.perf_counter()
     compiled = chunk.lower(ts).compile()
     compile_s = time.perf_counter() - t0
-    done, t_run = 0, 0.0
-    while done + args.chunk <= n:
-        t0 = time.perf_counter()
-        ts, m = compiled(ts)
-        jax.block_until_ready(ts)
-        t_run += time.perf_counter() - t0
-        done += args.chunk
-    steps = done * ppo.samples_per_update(cfg) * args.seeds
+    ts, _ = compiled(ts)
+    jax.block_until_ready(ts)
+    t0 = time.perf_counter()
+    for _ in range(args.updates):
+        ts, _ = compiled(ts)
+    jax.block_until_ready(ts)
+    update_s = (time.perf_counter() - t0) / args.updates
+
+    # parts
+    auto, tables = trainer.auto, trainer.tables
+    roll = jax.jit(lambda ts: ppo.rollout(ts.params, ts.runner, cfg, auto, tables))
+    rollout_s, (runner, traj, last_value, _) = best_of(roll, (ts,), args.repeats)
+    learn = jax.jit(lambda ts, traj, lv: jax.vmap(ppo.learn, (0, 0, 0, 1, 0, 0, None, None, None))(
+        ts.params, ts.opt, ts.runner.agent.net, traj, lv, jax.random.split(jax.random.PRNGKey(0), args.seeds), cfg, tables, None))
+    learner_s, _ = best_of(learn, (ts, traj, last_value), args.repeats)
+    cost = learn.lower(ts, traj, last_value).compile().cost_analysis()
+    cost = cost[0] if isinstance(cost, (list, tuple)) else cost
+    learner_flops = float(cost.get("flops", float("nan")))
+    b = cfg.ppo.num_envs * args.seeds
+    lo, hi = jnp.array([0.0, -cfg.sim.max_w_radps]), jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
+    env0 = jax.tree.map(lambda x: x.reshape((b,) + x.shape[2:]), ts.runner.env)
+    from qsne_jax.env.wrappers import BatchedAutoReset
+
+    auto_all = BatchedAutoReset(trainer.env, b)
+
+    @jax.jit
+    def env_only(state):
+        def body(s, k):
+            return auto_all.step(s, jax.random.uniform(k, (b, 2), minval=lo, maxval=hi)), None
+
+        return jax.lax.scan(body, state, jax.random.split(jax.random.PRNGKey(1), cfg.ppo.rollout_steps))[0]
+
+    env_s, _ = best_of(env_only, (env0,), args.repeats)
+
+    # host work: a short `qsne train` into a scratch folder, chunk wall time per update
+    tmp = Path(tempfile.mkdtemp())
+    small = load_config(args.config, [*args.overrides, f"ppo.total_steps={3 * ppo.samples_per_update(cfg)}",
+                                      "log.updates_per_chunk=1", "log.checkpoint_every_updates=100"])
+    t0 = time.perf_counter()
+    train(small, list(range(args.seeds)), tmp / "run", quiet=True)
+    train3_s = time.perf_counter() - t0
+    shutil.rmtree(tmp, ignore_errors=True)
+
     result = dict(
         machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
-                     load_avg_1min=os.getloadavg()[0]),
-        config=Path(args.config).name,
-        seeds=args.seeds,
-        updates=done,
-        env_steps=steps,
-        samples_per_update=ppo.samples_per_update(cfg),
-        epochs=cfg.ppo.epochs,
-        num_minibatches=cfg.ppo.num_minibatches,
+                     devices=len(jax.devices()), load_avg_1min_start=load0, load_avg_1min_end=os.getloadavg()[0]),
+        config=Path(args.config).name, overrides=args.overrides, seeds=args.seeds,
+        ppo=dict(num_envs=cfg.ppo.num_envs, rollout_steps=cfg.ppo.rollout_steps, epochs=cfg.ppo.epochs,
+                 num_minibatches=cfg.ppo.num_minibatches, recon_rays=cfg.ppo.recon_rays),
+        env_steps_per_update=n_step,
+        steps_per_s_including_learner=n_step / update_s,
+        update_s=update_s,
+        breakdown_s=dict(env_stepping=env_s, acting=max(rollout_s - env_s, 0.0), learner=learner_s,
+                         host_and_dispatch=max(update_s - rollout_s - learner_s, 0.0)),
+        rollout_s=rollout_s,
+        learner_flops_per_update_xla_loop_bodies_once=learner_flops,
+                compile_s=dict(update_program=compile_s, cache_dir=os.environ.get("QSNE_JAX_CACHE", "~/.cache/qsne_jax/xla")),
         init_s=init_s,
-        compile_s=compile_s,
-        run_s=t_run,
-        steps_per_s=steps / t_run,
-        wall_s_for_1e5_steps_excl_compile=1e5 / (steps / t_run) * args.seeds,
-        final_success_rate=float(np.nanmean(np.asarray(m["success_rate"]))),
+        train_3_updates_wall_s=train3_s,
     )
     print(json.dumps(result, indent=2))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

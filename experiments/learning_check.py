@@ -20,14 +20,13 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax.cli import enable_compilation_cache
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.run import evaluate_run
-from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+from qsne_jax.evaluate.trials import random_commands, run_commands
 from qsne_jax.logs.mcap_read import McapLogReader
 from qsne_jax.train.loop import load_params, train
 from qsne_jax.train.ppo import num_updates
@@ -38,28 +37,7 @@ RESULTS = ROOT / "experiments" / "results"
 
 def random_policy_success(cfg, trials: int) -> dict:
     """The same fixed trials as ``evaluate`` with uniform random commands."""
-    env = NavEnv(cfg)
-    keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(trials)])
-    lo = jnp.array([0.0, -cfg.sim.max_w_radps])
-    hi = jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
-
-    @jax.jit
-    def run():
-        s = jax.vmap(env.reset)(keys)
-
-        def step(c, k):
-            s, active, succ, coll = c
-            a = jax.random.uniform(k, (trials, 2), minval=lo, maxval=hi)
-            n = jax.vmap(env.step)(s, a)
-            succ = succ | (active & n.info["success"])
-            coll = coll | (active & n.info["collision"])
-            return (n, active & ~(n.done > 0), succ, coll), None
-
-        z = jnp.zeros(trials, bool)
-        (s, _, succ, coll), _ = jax.lax.scan(step, (s, ~z, z, z), jax.random.split(jax.random.PRNGKey(0), cfg.env.horizon))
-        return succ, coll
-
-    succ, coll = map(np.asarray, run())
+    succ, coll, _ = run_commands(cfg, NavEnv(cfg), random_commands(cfg), trials)
     return dict(success_rate=float(succ.mean()), collision_rate=float(coll.mean()), trials=trials)
 
 

@@ -21,12 +21,11 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from qsne_jax.cli import enable_compilation_cache
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
-from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+from qsne_jax.evaluate.trials import run_commands
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
@@ -50,26 +49,12 @@ def command(obs: jax.Array, scan_m: jax.Array) -> jax.Array:
 
 def run(cfg, trials: int, scan: str) -> dict:
     env = NavEnv(cfg)
-    keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(trials)])
 
-    @jax.jit
-    def episodes():
-        s = jax.vmap(env.reset)(keys)
+    def commands(s, _):
+        src = s.info["clean_scan"] if scan == "clean" else s.obs[:, :720]
+        return jax.vmap(command)(s.obs, src)
 
-        def step(c, _):
-            s, active, succ, coll, steps = c
-            src = s.info["clean_scan"] if scan == "clean" else s.obs[:, :720]
-            n = jax.vmap(env.step)(s, jax.vmap(command)(s.obs, src))
-            succ = succ | (active & n.info["success"])
-            coll = coll | (active & n.info["collision"])
-            steps = steps + active
-            return (n, active & ~(n.done > 0), succ, coll, steps), None
-
-        z = jnp.zeros(trials, bool)
-        (_, _, succ, coll, steps), _ = jax.lax.scan(step, (s, ~z, z, z, jnp.zeros(trials, jnp.int32)), None, cfg.env.horizon)
-        return succ, coll, steps
-
-    succ, coll, steps = map(np.asarray, episodes())
+    succ, coll, steps = run_commands(cfg, env, commands, trials)
     return dict(
         success_rate=float(succ.mean()),
         collision_rate=float(coll.mean()),

@@ -26,6 +26,9 @@ from qsne_jax.config import Config
 from qsne_jax.env.nav import NavEnv
 
 TRIAL_KEY_BASE = 10_000
+# Trials for choosing settings (experiments/tune_office.py): keys disjoint from the reported
+# trials above, so no reported number was picked on its own trials.
+VALIDATION_KEY_BASE = 20_000
 
 
 class Episodes(NamedTuple):
@@ -56,12 +59,14 @@ def run_trials(
     trials: int,
     record: bool = True,
     deterministic: bool = True,
+    key_base: int = TRIAL_KEY_BASE,
 ) -> Episodes:
     """Run ``trials`` episodes in parallel for one params pytree: the paper's deterministic
-    policy (the Gaussian's mean, clipped), or with ``deterministic=False`` the sampled policy
-    the agent trains with (the action noise stream is fixed, PRNGKey(0), so it is repeatable)."""
+    policy (the Gaussian's mean as the command), or with ``deterministic=False`` the sampled
+    policy the agent trains with (the action noise stream is fixed, PRNGKey(0), so it is
+    repeatable). Trial i starts from ``env.reset(PRNGKey(key_base + i))``."""
     horizon = cfg.env.horizon
-    keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(trials)])
+    keys = jnp.stack([jax.random.PRNGKey(key_base + i) for i in range(trials)])
     lo = jnp.array([0.0, -cfg.sim.max_w_radps])
     hi = jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
     dt = cfg.sim.ctrl_dt_s
@@ -127,6 +132,48 @@ def run_trials(
         path_length_m=plen[last, idx],
         staleness_s=np.where(age_n > 0, age_sum / np.maximum(age_n, 1), np.nan),
     )
+
+
+class CommandOutcome(NamedTuple):
+    """(N,) outcomes of N trials driven by a param-free command function."""
+
+    success: np.ndarray
+    collision: np.ndarray
+    steps: np.ndarray
+
+
+def run_commands(cfg: Config, env: NavEnv, command_fn, trials: int, key_base: int = TRIAL_KEY_BASE) -> CommandOutcome:
+    """The trials of ``run_trials`` driven by ``command_fn(state, key) -> (N, 2)`` commands for
+    the batch of N env states (random and scripted controllers: no params, no carry). Episodes
+    end at the goal, the first collision or the horizon; finished episodes are frozen."""
+    keys = jnp.stack([jax.random.PRNGKey(key_base + i) for i in range(trials)])
+
+    @jax.jit
+    def run():
+        s = jax.vmap(env.reset)(keys)
+
+        def step(c, k):
+            s, active, succ, coll, steps = c
+            n = jax.vmap(env.step)(s, command_fn(s, k))
+            succ = succ | (active & n.info["success"])
+            coll = coll | (active & n.info["collision"])
+            steps = steps + active
+            s = jax.tree.map(lambda a, b: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - 1)), a, b), n, s)
+            return (s, active & ~(n.done > 0), succ, coll, steps), None
+
+        z = jnp.zeros(trials, bool)
+        init = (s, ~z, z, z, jnp.zeros(trials, jnp.int32))
+        (_, _, succ, coll, steps), _ = jax.lax.scan(step, init, jax.random.split(jax.random.PRNGKey(0), cfg.env.horizon))
+        return succ, coll, steps
+
+    return CommandOutcome(*map(np.asarray, run()))
+
+
+def random_commands(cfg: Config):
+    """``command_fn`` of the uniform random policy over the command box."""
+    lo = jnp.array([0.0, -cfg.sim.max_w_radps])
+    hi = jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
+    return lambda s, k: jax.random.uniform(k, (s.obs.shape[0], 2), minval=lo, maxval=hi)
 
 
 def trial_metrics(ep: Episodes, ctrl_dt_s: float) -> list[dict]:

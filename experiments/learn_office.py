@@ -1,0 +1,193 @@
+"""Does it solve the task? The paper's protocol on office (standard degradation: p_drop 0.5,
+N(0, 2 m) on half the rest; the world's 3-15 m start-goal distances): each variant trained for
+its config's step budget on several seeds (all seeds in one vmapped program), then the
+deterministic policy on the fixed evaluation trials (keys 10000 + i, never used to choose a
+setting: experiments/tune_office.py chooses on keys 20000 + i) of the training layouts and of
+layouts never seen in training (world seeds from ``--unseen-seed``), beside a uniform random
+policy and the scripted reactive controller on the same trials.
+
+    python experiments/learn_office.py [--variants qsne ppo_lstm pqc llm paper] [--seeds 0-4]
+        [--trials 100] [--set k=v ...] [--tag _x]
+
+Writes experiments/results/learn_office<tag>.json (per seed and pooled rates with Student-t 95 %
+CIs over seeds, training curves against env steps and wall seconds, wall times, machine,
+load) and learn_office<tag>.png (success / collision / timeout of the training episodes against
+env steps and against seconds, the floors as lines). Runs go to runs/learn_office<tag>/<variant>.
+A variant whose run folder already holds a finished training is evaluated, not retrained.
+"""
+
+import argparse
+import importlib.util
+import json
+import os
+import platform
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from qsne_jax.ablate.stats import describe
+from qsne_jax.agent.semantic import load_tables
+from qsne_jax.cli import enable_compilation_cache
+from qsne_jax.config import load_config, replace, to_dict
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, random_commands, run_commands, run_trials
+from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.train import checkpoint
+from qsne_jax.train.loop import load_params, parse_seeds, train
+from qsne_jax.train.ppo import num_updates
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "experiments" / "results"
+CURVE_KEYS = ("step", "success_rate", "collision_rate", "episode_length", "curriculum_goal_max_m")
+
+
+def scripted_command():
+    """The reactive controller of experiments/scripted_baseline.py (loaded from its file: one
+    definition of it)."""
+    spec = importlib.util.spec_from_file_location("scripted_baseline", ROOT / "experiments" / "scripted_baseline.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.command
+
+
+def rates(succ: np.ndarray, coll: np.ndarray) -> dict:
+    return dict(success=float(succ.mean()), collision=float(coll.mean()), timeout=float((~succ & ~coll).mean()))
+
+
+def evaluate(cfg, seeds, params, trials: int) -> dict:
+    """Per-seed rates on the evaluation trials of ``cfg``'s layouts; pooled with t CIs over seeds."""
+    env, tables = NavEnv(cfg), load_tables(cfg)
+    per_seed = []
+    for i, seed in enumerate(seeds):
+        p = jax.tree.map(lambda x: x[i], params)
+        ep = run_trials(cfg, env, p, tables, trials, record=False)
+        succ, coll = np.asarray(ep.success), np.asarray(ep.collision)
+        per_seed.append(dict(seed=seed, **rates(succ, coll),
+                             steps_success_mean=float(ep.steps[succ].mean()) if succ.any() else None))
+    pooled = {k: describe([r[k] for r in per_seed]) for k in ("success", "collision", "timeout")}
+    return dict(per_seed=per_seed, over_seeds=pooled, world_seed=cfg.world.seed, layouts=cfg.world.num_layouts)
+
+
+def curves(run_dir: Path, seeds: list[int], t0_s: float | None) -> dict:
+    """Training-episode rates per update and seed against env steps and wall seconds since the
+    training started (``t0_s``, Unix time; None when the training ran in an earlier call)."""
+    out = {}
+    for path in sorted(run_dir.glob("train*.mcap")):
+        log = McapLogReader(path)
+        for seed in seeds:
+            topic = f"/train/seed{seed}/metrics"
+            for m in log.iter_messages(topic):
+                c = out.setdefault(str(seed), {k: [] for k in CURVE_KEYS + ("wall_s",)})
+                for k in CURVE_KEYS:
+                    v = m.data.get(k)
+                    c[k].append(None if v is None or not np.isfinite(v) else float(v))
+                c["wall_s"].append(None if t0_s is None else m.log_time_ns / 1e9 - t0_s)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variants", nargs="+", default=["qsne", "ppo_lstm", "pqc", "llm", "paper"])
+    ap.add_argument("--seeds", default="0-4")
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--unseen-seed", type=int, default=100, help="first world seed of the unseen layouts")
+    ap.add_argument("--set", nargs="*", default=[], dest="overrides", help="config overrides for every variant")
+    ap.add_argument("--tag", default="")
+    args = ap.parse_args()
+    enable_compilation_cache()
+    seeds = parse_seeds(args.seeds)
+    out_path = RESULTS / f"learn_office{args.tag}.json"
+    out = json.loads(out_path.read_text()) if out_path.exists() else {}
+    out.update(command="python experiments/learn_office.py " + " ".join(os.sys.argv[1:]),
+               machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__),
+               protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)", seeds=seeds,
+                             trials=args.trials, trial_keys=f"{TRIAL_KEY_BASE} + i", policy="deterministic (mean)",
+                             unseen_world_seeds=f"{args.unseen_seed}.."))
+    out.setdefault("variants", {})
+    base_cfg = None
+    for variant in args.variants:
+        cfg = load_config(ROOT / "configs" / f"{variant}.toml", args.overrides)
+        base_cfg = base_cfg or cfg
+        run_dir = ROOT / "runs" / f"learn_office{args.tag}" / variant
+        last = checkpoint.latest(run_dir)
+        t0 = None
+        if last is None or checkpoint.read_meta(last)["update"] < num_updates(cfg):
+            t0 = time.time()
+            load0 = os.getloadavg()[0]
+            train(cfg, seeds, run_dir, resume=last is not None)
+            wall = time.time() - t0
+            if load_params(run_dir)[3] < num_updates(cfg):
+                raise SystemExit(f"{variant}: training was interrupted; rerun to resume")
+            out["variants"].setdefault(variant, {})["train"] = dict(
+                wall_s=round(wall, 1), seeds=len(seeds), env_steps_per_seed=num_updates(cfg) * cfg.ppo.num_envs * cfg.ppo.rollout_steps,
+                load_avg_1min_at_start=load0, load_avg_1min_at_end=os.getloadavg()[0], resumed=last is not None)
+        cfg, seeds_run, params, _ = load_params(run_dir)
+        v = out["variants"].setdefault(variant, {})
+        v["config"] = to_dict(cfg)
+        v["eval_training_layouts"] = evaluate(cfg, seeds_run, params, args.trials)
+        v["eval_unseen_layouts"] = evaluate(replace(cfg, world={"seed": args.unseen_seed}), seeds_run, params, args.trials)
+        if t0 is not None or "curves" not in v:
+            v["curves"] = curves(run_dir, seeds_run, t0)
+        tr, un = v["eval_training_layouts"]["over_seeds"]["success"], v["eval_unseen_layouts"]["over_seeds"]["success"]
+        print(f"{variant}: success {tr['mean']:.0%} (+- {tr['ci_half']:.0%}) on training layouts, "
+              f"{un['mean']:.0%} on unseen; per seed {[r['success'] for r in v['eval_training_layouts']['per_seed']]}",
+              flush=True)
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(json.dumps(out, indent=1))
+    floors = {}
+    env = NavEnv(base_cfg)
+    r = run_commands(base_cfg, env, random_commands(base_cfg), args.trials)
+    floors["random"] = rates(r.success, r.collision)
+    cmd = scripted_command()
+    r = run_commands(base_cfg, env, lambda s, _: jax.vmap(cmd)(s.obs, s.obs[:, :720]), args.trials)
+    floors["scripted_degraded_scan"] = rates(r.success, r.collision)
+    out["floors"] = floors
+    out_path.write_text(json.dumps(out, indent=1))
+    print("floors", floors, flush=True)
+    plot(out, RESULTS / f"learn_office{args.tag}.png")
+
+
+def plot(out: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 2, figsize=(11, 9), sharey="row")
+    for row, (key, label) in enumerate([("success_rate", "success"), ("collision_rate", "collision"),
+                                        ("timeout", "timeout")]):
+        for col, xkey in enumerate(("step", "wall_s")):
+            ax = axes[row, col]
+            for name, v in out["variants"].items():
+                xs, ys = [], []
+                for c in v.get("curves", {}).values():
+                    x = np.array([np.nan if a is None else a for a in c[xkey]], float)
+                    s = np.array([np.nan if a is None else a for a in c["success_rate"]], float)
+                    k = np.array([np.nan if a is None else a for a in c["collision_rate"]], float)
+                    y = s if key == "success_rate" else k if key == "collision_rate" else 1 - s - k
+                    xs.append(x)
+                    ys.append(y)
+                if not xs or np.all(np.isnan(xs[0])):
+                    continue
+                n = min(len(x) for x in xs)
+                x = np.nanmean([x[:n] for x in xs], 0)
+                y = np.nanmean([y[:n] for y in ys], 0)
+                ax.plot(x, y, label=f"{name} ({len(xs)} seeds)")
+            for fname, f in out.get("floors", {}).items():
+                ax.axhline(f[label], ls="--", lw=1, color="grey" if fname == "random" else "black", label=fname)
+            ax.set_xlabel("env steps per seed" if xkey == "step" else "wall seconds (all seeds together)")
+            ax.set_ylabel(f"{label} rate (training episodes)")
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("office, standard degradation: training-episode rates (lines); random and scripted "
+                 "controllers on the evaluation trials (dashed)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()

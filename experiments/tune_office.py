@@ -1,0 +1,86 @@
+"""Choosing settings, on trials that are never reported: train named override sets on office
+(standard degradation) and evaluate each on the VALIDATION trials (keys 20000 + i, disjoint from
+the reported trials 10000 + i of ``qsne eval`` and experiments/learn_office.py).
+
+    python experiments/tune_office.py --name NAME --config configs/qsne.toml --set k=v ... \
+        [--steps 500000] [--seeds 0] [--trials 100]
+
+Each call trains one setting (all seeds in one vmapped program) and adds one entry to
+experiments/results/tune_office.json (the entry of the same name is replaced), so a study is a
+list of calls and nothing finished is lost when one is interrupted. Runs go to runs/tune/<name>.
+"""
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from qsne_jax.agent.semantic import load_tables
+from qsne_jax.cli import enable_compilation_cache
+from qsne_jax.config import load_config, to_dict
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE, run_trials
+from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.train.loop import load_params, parse_seeds, train
+from qsne_jax.train.ppo import num_updates
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "experiments" / "results" / "tune_office.json"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--name", required=True)
+    ap.add_argument("--config", default=str(ROOT / "configs" / "qsne.toml"))
+    ap.add_argument("--set", nargs="*", default=[], dest="overrides")
+    ap.add_argument("--steps", type=int, default=500_000)
+    ap.add_argument("--seeds", default="0")
+    ap.add_argument("--trials", type=int, default=100)
+    args = ap.parse_args()
+    enable_compilation_cache()
+    seeds = parse_seeds(args.seeds)
+    cfg = load_config(args.config, [*args.overrides, f"ppo.total_steps={args.steps}", "log.updates_per_chunk=4",
+                                    "log.checkpoint_every_updates=8"])
+    run_dir = ROOT / "runs" / "tune" / args.name
+    shutil.rmtree(run_dir, ignore_errors=True)
+    t0 = time.perf_counter()
+    train(cfg, seeds, run_dir)
+    train_s = time.perf_counter() - t0
+    cfg, seeds, params, update = load_params(run_dir)
+    if update < num_updates(cfg):
+        raise SystemExit(f"{args.name}: training was interrupted; nothing written")
+    env, tables = NavEnv(cfg), load_tables(cfg)
+    per_seed = []
+    for i, seed in enumerate(seeds):
+        p = jax.tree.map(lambda x: x[i], params)
+        ep = run_trials(cfg, env, p, tables, args.trials, record=False, key_base=VALIDATION_KEY_BASE)
+        succ, coll = np.asarray(ep.success), np.asarray(ep.collision)
+        per_seed.append(dict(seed=seed, success_rate=float(succ.mean()), collision_rate=float(coll.mean()),
+                             timeout_rate=float((~succ & ~coll).mean())))
+    curves = McapLogReader(run_dir / "train.mcap").train_metrics()
+    curve = {topic: {k: [None if not np.isfinite(x) else round(float(x), 4) for x in v[::4]]
+                     for k, v in m.items() if k in ("step", "success_rate", "collision_rate", "episode_length")}
+             for topic, m in curves.items()}
+    entry = dict(name=args.name, config=Path(args.config).name, overrides=args.overrides, steps=args.steps,
+                 seeds=seeds, trials=args.trials, trial_keys=f"{VALIDATION_KEY_BASE} + i", train_wall_s=round(train_s, 1),
+                 machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(),
+                              load_avg_1min=os.getloadavg()[0]),
+                 validation=per_seed,
+                 success_rate_mean=float(np.mean([r["success_rate"] for r in per_seed])),
+                 resolved=to_dict(cfg), curves=curve)
+    data = json.loads(OUT.read_text()) if OUT.exists() else {"entries": []}
+    data["entries"] = [e for e in data["entries"] if e["name"] != args.name] + [entry]
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text(json.dumps(data, indent=1))
+    print(f"{args.name}: validation success {entry['success_rate_mean']:.0%} "
+          f"({[r['success_rate'] for r in per_seed]}), train {train_s:.0f} s", flush=True)
+
+
+if __name__ == "__main__":
+    main()
