@@ -22,7 +22,8 @@ the first gradient step the ratio is exactly 1. One composite objective and one 
 The reconstruction term is in r_max units (the authors' m^2 MSE was ~100x the policy loss at
 init). Its mask, like the policy terms', drops steps where the network did not run (sync
 semantic mode: the loop is blocked and the held command is not the sample); every ray of the
-clean scan is a target, "no return" (r_max) included, since a map needs free space too.
+clean scan is a target, "no return" (r_max) included, since a map needs free space too (with
+``ppo.recon_rays`` < 720, a random subset of them per minibatch, an unbiased estimate).
 """
 
 from __future__ import annotations
