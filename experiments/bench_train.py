@@ -33,6 +33,7 @@ import jax.numpy as jnp
 
 from qsne_jax.cli import enable_compilation_cache
 from qsne_jax.config import load_config
+from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.train import ppo
 from qsne_jax.train.loop import Trainer, train
 
@@ -96,8 +97,6 @@ def main():
     b = cfg.ppo.num_envs * args.seeds
     lo, hi = jnp.array([0.0, -cfg.sim.max_w_radps]), jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
     env0 = jax.tree.map(lambda x: x.reshape((b,) + x.shape[2:]), ts.runner.env)
-    from qsne_jax.env.wrappers import BatchedAutoReset
-
     auto_all = BatchedAutoReset(trainer.env, b)
 
     @jax.jit

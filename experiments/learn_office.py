@@ -21,6 +21,7 @@ import importlib.util
 import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -100,7 +101,7 @@ def main():
     seeds = parse_seeds(args.seeds)
     out_path = RESULTS / f"learn_office{args.tag}.json"
     out = json.loads(out_path.read_text()) if out_path.exists() else {}
-    out.update(command="python experiments/learn_office.py " + " ".join(os.sys.argv[1:]),
+    out.update(command="python experiments/learn_office.py " + " ".join(sys.argv[1:]),
                machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__),
                protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)", seeds=seeds,
                              trials=args.trials, trial_keys=f"{TRIAL_KEY_BASE} + i", policy="deterministic (mean)",
