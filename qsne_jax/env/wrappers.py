@@ -54,8 +54,8 @@ def start_fresh(reset_batch, state: State, done: jax.Array) -> State:
     """``state`` (B envs) with the envs where ``done`` (B,) bool holds replaced by new episodes
     from ``reset_batch`` (``jax.vmap(NavEnv.reset)``), each reset keyed off its env's rng (which
     is split every call, reset or not) under the env's own curriculum cap ``goal_max_m``. Only
-    ``pipeline_state``, ``obs`` and the observation-describing info change; reward, done, metrics and the transition info still
-    describe the step just taken."""
+    ``pipeline_state``, ``obs`` and the observation-describing info change; reward, done,
+    metrics and the transition info still describe the step just taken."""
     keys = jax.vmap(jax.random.split)(state.pipeline_state.rng)  # (B, 2, 2)
     state = state.replace(pipeline_state=state.pipeline_state.replace(rng=keys[:, 0]))
 
