@@ -91,6 +91,13 @@ class EnvConfig:
     progress_distance: Literal["euclidean", "geodesic"] = "euclidean"
     # "body": d_t = [dx_body, dy_body, dphi, v, w] (paper contribution 4); "world": [x, y, yaw, v, w].
     odom_frame: Literal["body", "world"] = "body"
+    # What the goal offset and bearing of a body-frame d_t point at. "goal": the episode's goal
+    # (the POMDP of paper 2.1, map-less). "waypoint": a point ~2 m ahead on the shortest
+    # collision-free path to the goal on the static map (geodesic.descend, 8 cells of 0.25 m),
+    # the goal itself once it is that close: the paper's deployment (2.2), where QSNE is the
+    # local planner following move_base's global path. Privileged like that planner with a
+    # perfect localiser: the static map and the true pose.
+    goal_input: Literal["goal", "waypoint"] = "goal"
 
 
 @dataclass(frozen=True)
@@ -118,6 +125,10 @@ class AgentConfig:
     # (near-field range, validity mask) per ray (agent/scan_conv.py); "off" keeps the paper net.
     scan_features: Literal["off", "conv"] = "off"
     scan_features_dim: int = 64
+    # Not in the paper: the 6 normalised odometry numbers (goal offset, goal bearing as cos/sin,
+    # speeds; ``encoders.odometry_features``) fed to the LSTM directly beside f_t. In the paper
+    # the goal reaches the LSTM only through the encoder (PQC angles, or 6 of 726 dense inputs).
+    odometry_input: bool = False
 
 
 @dataclass(frozen=True)

@@ -83,13 +83,21 @@ def fourier_features(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
 
 
 def normalised_observation(scan_m: jnp.ndarray, d: jnp.ndarray, cfg: Config) -> jnp.ndarray:
-    """(..., 720), (..., 5) -> (..., 726) O(1) input of the ``none`` encoder.
+    """(..., 720), (..., 5) -> (..., 726) O(1) input of the ``none`` encoder: the ranges, then
+    ``odometry_features(d)``.
 
     Ranges: valid rays r / r_max in [0, 1]; null rays -1 (any negative range; distinct from
     "obstacle at 0 m", and kept as a sentinel rather than a 720-wide mask so the dense layer
     stays 726 wide).
-    Odometry, 6 numbers, all O(1) so the goal is not drowned by 720 ranges (the old d / 50 m put
-    a 5 m goal at 0.1 beside ranges of order 0.5):
+    """
+    r_max = cfg.lidar.range_max_m
+    scan = jnp.where(scan_m >= 0.0, scan_m / r_max, -1.0)
+    return jnp.concatenate([scan, odometry_features(d, cfg)], axis=-1)
+
+
+def odometry_features(d: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+    """(..., 5) odometry d_t -> (..., 6), all O(1) so the goal is not drowned by 720 ranges
+    (the old d / 50 m put a 5 m goal at 0.1 beside ranges of order 0.5):
       body  d = [dx, dy, bearing, v, w] -> [clip(dx / 10 m), clip(dy / 10 m), cos(bearing),
             sin(bearing), v / max_v, w / max_w]: a unit vector to the goal at every distance
             (even past the clip), the offsets for how far.
@@ -97,13 +105,11 @@ def normalised_observation(scan_m: jnp.ndarray, d: jnp.ndarray, cfg: Config) -> 
             v / max_v, w / max_w]: no wrap-around jump of the yaw at +-pi.
     clip is to [-3, 3].
     """
-    r_max = cfg.lidar.range_max_m
-    scan = jnp.where(scan_m >= 0.0, scan_m / r_max, -1.0)
     length_m = GOAL_SCALE_M if cfg.env.odom_frame == "body" else WORLD_SCALE_M
     xy = jnp.clip(d[..., :2] / length_m, -ODOM_CLIP, ODOM_CLIP)
     angle = d[..., 2:3]  # goal bearing (body) or yaw (world), rad
     vel = d[..., 3:5] / jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps], jnp.float32)
-    return jnp.concatenate([scan, xy, jnp.cos(angle), jnp.sin(angle), vel], axis=-1)
+    return jnp.concatenate([xy, jnp.cos(angle), jnp.sin(angle), vel], axis=-1)
 
 
 def apply(params: dict, cfg: Config, scan_m: jnp.ndarray, d: jnp.ndarray) -> jnp.ndarray:

@@ -55,6 +55,7 @@ from qsne_jax.config import Config, replace
 
 ACTION_DIM = 2
 OBS_DIM = agg.NUM_RAYS + 5
+ODOMETRY_FEATURES = 6  # encoders.odometry_features, with agent.odometry_input
 DEFAULT_EMBED_IN_DIM = 384  # a MiniLM-class sentence embedding
 
 
@@ -114,7 +115,8 @@ def uses_semantic(cfg: Config) -> bool:
 
 def lstm_input_dim(cfg: Config) -> int:
     sem = cfg.semantic.embed_dim if uses_semantic(cfg) else 0
-    return encoders.feature_dim(cfg) + scan_conv.feature_dim(cfg) + sem
+    odom = ODOMETRY_FEATURES if cfg.agent.odometry_input else 0
+    return encoders.feature_dim(cfg) + scan_conv.feature_dim(cfg) + odom + sem
 
 
 # --------------------------------------------------------------------------------------------
@@ -204,7 +206,8 @@ def semantic_embedding(params: dict, tables: SemanticTables, sem_out: SemanticOu
 
 def lstm_input(params: dict, tables: SemanticTables, scan_m: jnp.ndarray, d: jnp.ndarray,
                sem_out: SemanticOut, cfg: Config, table: jnp.ndarray | None = None) -> jnp.ndarray:
-    """i_t (lstm_input_dim,) for one sample: [f_t, scan features, e_t]. scan_m (720,), d (5,)."""
+    """i_t (lstm_input_dim,) for one sample: [f_t, scan features, odometry features, e_t] (the
+    middle two where configured). scan_m (720,), d (5,)."""
     one = jax.tree_util.tree_map(lambda x: x[None], sem_out)
     return lstm_input_batch(params, tables, scan_m[None], d[None], one, cfg, table)[0]
 
@@ -218,6 +221,8 @@ def lstm_input_batch(params: dict, tables: SemanticTables, scan_m: jnp.ndarray, 
     parts = [encoders.apply_batch(params["encoder"], cfg, scan_m, d, u)]
     if cfg.agent.scan_features != "off":
         parts.append(jax.vmap(scan_conv.apply, (None, 0))(params["scan"], scan_m))
+    if cfg.agent.odometry_input:
+        parts.append(encoders.odometry_features(d, cfg))
     if uses_semantic(cfg):
         parts.append(jax.vmap(lambda s: semantic_embedding(params, tables, s, table))(sem_out))
     return jnp.concatenate(parts, axis=-1)

@@ -15,6 +15,8 @@ Observation (725,) float32:
            [dx_body, dy_body, dphi, v, w] with (dx_body, dy_body) the goal displacement in the
            robot frame (m), dphi = atan2(dy_body, dx_body) the goal bearing (rad), (v, w) the
            achieved body velocities of the last step. ``"world"``: [x, y, yaw, v, w].
+           With ``env.goal_input = "waypoint"`` the displacement and bearing are those of a
+           waypoint ~2 m ahead on the shortest path to the goal (``target_xy``), not the goal's.
 
 Reward (``step_reward``): +10 within 0.5 m of the goal; else -10 on collision; else -0.01 - 0.5 * 1[d_t >= d_{t-1}]
 (the paper) + env.reward_progress_per_m * (d_{t-1} - d_t) (0 in the paper, see below).
@@ -55,6 +57,8 @@ OBS_SIZE = 725
 ACTION_SIZE = 2
 GOAL_CELLS = 256  # goal cells per layout (the geodesic fields: L x 256 x Hc x Wc floats)
 GOAL_SNAP_M = geodesic.COARSE_CELL_M  # reset_to: a goal this close to a goal cell uses its field
+WAYPOINT_CELLS = 8  # env.goal_input "waypoint": 8 descent moves of 0.25-0.35 m, ~2-2.8 m ahead
+WAYPOINT_GOAL_M = 0.5  # ... and the goal itself once the waypoint is this close to it by path
 
 
 @jax.tree_util.register_dataclass
@@ -165,12 +169,14 @@ class NavEnv:
         mocap_bodies = np.nonzero(np.asarray(self.mx.body_mocapid) >= 0)[0]
         self._mover_z = float(np.asarray(self.mx.body_pos)[mocap_bodies[0], 2]) if self.n_movers else 0.0
         # (L, G, Hc, Wc) geodesic distance from each coarse cell to each goal cell, built only
-        # when the reward uses it (~0.7 s of one core per office layout; memoised per world
+        # when the reward or the waypoint uses it (~0.7 s of one core per office layout; memoised per world
         # content in geodesic.goal_fields_cached). uint16 codes x geo_step_m (office: ~1.5 mm):
         # a jitted step closes over this array and XLA embeds it in the compiled program, so
         # bytes cost compile time and cache size (office, 4 layouts: 39 MB, float32 would be 79).
         self.geo_fields, self.geo_step_m = None, 1.0
-        if cfg.env.progress_distance == "geodesic":
+        if cfg.env.goal_input == "waypoint" and cfg.env.odom_frame != "body":
+            raise ValueError('env.goal_input = "waypoint" needs env.odom_frame = "body" (a world-frame d_t has no goal)')
+        if cfg.env.progress_distance == "geodesic" or cfg.env.goal_input == "waypoint":
             fields = np.stack([
                 geodesic.goal_fields_cached(wd.occupancy, wd.cell_m, g)
                 for wd, g in zip(self.worlds, self.arrays.goal_cells_np)
@@ -239,11 +245,23 @@ class NavEnv:
         ``goal_index`` of ``layout`` read by bilinear interpolation (the straight line where
         ``goal_index`` is -1)."""
         euclid = jnp.linalg.norm(goal_xy - xy)
-        if self.geo_fields is None:
+        if self.cfg.env.progress_distance == "euclidean":
             return euclid
         field = self.geo_fields[layout, jnp.maximum(goal_index, 0)]
         geo = geodesic.bilinear(field, xy, geodesic.COARSE_CELL_M, self.geo_step_m)
         return jnp.where(goal_index >= 0, geo, euclid)
+
+    def target_xy(self, layout: jax.Array, goal_index: jax.Array, goal_xy: jax.Array, xy: jax.Array) -> jax.Array:
+        """(2,) the point d_t's goal offset and bearing refer to (``env.goal_input``): the goal,
+        or the waypoint ``WAYPOINT_CELLS`` cells down the goal's geodesic field from ``xy``; the
+        goal itself once the waypoint is within ``WAYPOINT_GOAL_M`` of it by path, or without
+        a field (``goal_index`` -1)."""
+        if self.cfg.env.goal_input == "goal":
+            return goal_xy
+        field = self.geo_fields[layout, jnp.maximum(goal_index, 0)]
+        way, code = geodesic.descend(field, xy, geodesic.COARSE_CELL_M, WAYPOINT_CELLS)
+        near = code.astype(jnp.float32) * self.geo_step_m <= WAYPOINT_GOAL_M
+        return jnp.where((goal_index >= 0) & ~near, way, goal_xy)
 
     def goal_index_of(self, layout: jax.Array, goal_xy: jax.Array) -> jax.Array:
         """() int32 the goal cell of ``layout`` nearest to ``goal_xy`` (2,) if it is within
@@ -259,7 +277,8 @@ class NavEnv:
         clean = self.scan(pose, sim.layout, time_s)
         ranges, valid = degrade(key, clean, cfg.degrade, cfg.lidar.range_max_m)
         if cfg.env.odom_frame == "body":
-            odom = jnp.concatenate([goal_in_body(pose, sim.goal_xy), vel_body])
+            target = self.target_xy(sim.layout, sim.goal_index, sim.goal_xy, pose[:2])
+            odom = jnp.concatenate([goal_in_body(pose, target), vel_body])
         else:
             odom = jnp.concatenate([pose[:2], wrap_angle(pose[2:3]), vel_body])
         return jnp.concatenate([ranges, odom]), clean, valid, pose

@@ -1,8 +1,10 @@
 """Geodesic (shortest collision-free path) distance fields to a fixed set of goals (host side).
 
-Used only by the reward (``env.progress_distance = "geodesic"``): privileged simulator state,
-never part of the observation. A straight-line potential pays for driving into the wall between
-the robot and a goal in the next room; the geodesic one pays for driving to the door.
+Used by the reward (``env.progress_distance = "geodesic"``): a straight-line potential pays for
+driving into the wall between the robot and a goal in the next room; the geodesic one pays for
+driving to the door. And, with ``env.goal_input = "waypoint"``, by the observation: ``descend``
+walks the field downhill from the robot to a waypoint on the shortest path (the global plan a
+local planner follows). Both are privileged: the static map and the true pose.
 
 Grids. The world's static occupancy is the fine grid (``cell_m``, 0.1 m; cell (i, j) centred at
 ((j+.5)c, (i+.5)c)). The fields live on a coarse grid of ``coarse_cell_m`` (0.25 m) with the
@@ -38,6 +40,7 @@ from __future__ import annotations
 import hashlib
 from collections import OrderedDict
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 from scipy import ndimage, sparse
@@ -226,3 +229,31 @@ def bilinear(field: jnp.ndarray, xy: jnp.ndarray, coarse_cell_m: float, step_m: 
     f00, f01 = field[i0, j0].astype(jnp.float32), field[i0, j0 + 1].astype(jnp.float32)
     f10, f11 = field[i0 + 1, j0].astype(jnp.float32), field[i0 + 1, j0 + 1].astype(jnp.float32)
     return step_m * ((1 - fv) * ((1 - fu) * f00 + fu * f01) + fv * ((1 - fu) * f10 + fu * f11))
+
+
+# The 8 king moves of ``descend`` (row, col): a cell off the goal always has a strictly lower
+# king neighbour (a knight-move predecessor's two intermediate cells are traversable and lower).
+_KING = np.array([(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)], np.int32)
+
+
+def descend(field: jnp.ndarray, xy: jnp.ndarray, coarse_cell_m: float, steps: int) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """Greedy descent of ``field`` (Hc, Wc) from the coarse cell holding ``xy`` (2,) (m):
+    ``steps`` moves, each to the lowest of the 8 neighbours when it is lower than the current
+    cell (else stay: the goal's cell, or a local minimum). Returns (xy (2,) of the reached
+    cell's centre, its field value in codes ()). Jittable (a fixed-length loop). Never climbs, so
+    it cannot cross a wall: every cell of the wall band is higher than the free cells it
+    borders on the same side."""
+    hc, wc = field.shape
+    cell = jnp.stack([jnp.floor(xy[1] / coarse_cell_m), jnp.floor(xy[0] / coarse_cell_m)]).astype(jnp.int32)
+    cell = jnp.clip(cell, 0, jnp.array([hc - 1, wc - 1]))
+    king = jnp.asarray(_KING)
+
+    def move(_, c):
+        nb = jnp.clip(c + king, 0, jnp.array([hc - 1, wc - 1]))
+        vals = field[nb[:, 0], nb[:, 1]]
+        k = jnp.argmin(vals)
+        return jnp.where(vals[k] < field[c[0], c[1]], nb[k], c)
+
+    cell = jax.lax.fori_loop(0, steps, move, cell)
+    centre = (cell[::-1].astype(jnp.float32) + 0.5) * coarse_cell_m
+    return centre, field[cell[0], cell[1]]

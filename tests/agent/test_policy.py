@@ -39,6 +39,13 @@ def test_param_counts_per_variant(variant, want):
     assert policy.param_count(cfg, 384)["total"] == want
 
 
+def test_odometry_input_widens_the_lstm_input_by_six():
+    cfg = policy.variant_config(Config(), "pqc")
+    wide = replace(cfg, agent={"odometry_input": True})
+    assert policy.lstm_input_dim(wide) == policy.lstm_input_dim(cfg) + 6
+    assert policy.param_count(wide, 384)["total"] == policy.param_count(cfg, 384)["total"] + 4 * 128 * 6
+
+
 def test_variant_configs():
     c = policy.variant_config(Config(), "qsne")
     assert (c.agent.encoder, c.semantic.mode) == ("pqc", "async")
@@ -143,7 +150,8 @@ init_j = jax.jit(policy.init, static_argnums=(1, 2))
         ({"encoder": "pqc", "policy_scan": "corrected", **SMALL}, "async"),
         (SYNC_AGENT, "sync"),  # blocking LLM: held steps
         # the batched replay path (raw scan): precomputed inputs, tanh actions, conv scan features
-        ({"encoder": "pqc", "action_dist": "tanh", "scan_features": "conv", "scan_features_dim": 8, **SMALL}, "async"),
+        ({"encoder": "pqc", "action_dist": "tanh", "scan_features": "conv", "scan_features_dim": 8,
+          "odometry_input": True, **SMALL}, "async"),
     ],
 )
 def test_replay_reproduces_rollout(agent, sem_mode):

@@ -1,6 +1,8 @@
 """The POMDP: odometry, reward and termination on scripted trajectories, truncation, sampling,
 auto-reset, Brax wrapper compatibility."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -311,3 +313,33 @@ def test_bad_config_value_is_a_clear_error():
         NavEnv(load_config(None, ["world.name=moon"]))
     with pytest.raises(ValueError, match="whole multiple"):
         NavEnv(load_config(None, ["sim.sim_dt_s=0.03"]))
+
+
+def test_waypoint_goal_input_leads_along_the_path(geo_env):
+    """``env.goal_input = "waypoint"``: d_t's offset points at a cell a few metres down the
+    goal's field (lower than the robot's by about that much), the goal itself near the goal;
+    hopping from waypoint to waypoint reaches every goal of a few evaluation-like episodes."""
+    cfg = dataclasses.replace(geo_env.cfg, env=dataclasses.replace(geo_env.cfg.env, goal_input="waypoint"))
+    env = NavEnv(cfg)
+    target = jax.jit(env.target_xy)
+    for trial in range(6):
+        s = env.reset(jax.random.PRNGKey(10_000 + trial))
+        ps = s.pipeline_state
+        goal = np.asarray(ps.goal_xy)
+        pose = np.asarray(s.info["pose"])
+        way = np.asarray(target(ps.layout, ps.goal_index, ps.goal_xy, jnp.asarray(pose[:2])))
+        # the observation is the waypoint in the body frame
+        np.testing.assert_allclose(np.asarray(s.obs[720:723]), np.asarray(goal_in_body(jnp.asarray(pose), jnp.asarray(way))),
+                                   atol=1e-5)
+        xy = pose[:2]
+        for hop in range(40):
+            way = np.asarray(target(ps.layout, ps.goal_index, ps.goal_xy, jnp.asarray(xy, jnp.float32)))
+            if np.array_equal(way, goal):
+                break
+            gain = float(env.progress_distance(ps.layout, ps.goal_index, ps.goal_xy, jnp.asarray(xy, jnp.float32))
+                         - env.progress_distance(ps.layout, ps.goal_index, ps.goal_xy, jnp.asarray(way)))
+            assert 1.5 < gain < 3.0  # 8 moves of 0.25-0.35 m down the field
+            xy = way
+        assert np.array_equal(way, goal), trial
+    with pytest.raises(ValueError, match="odom_frame"):
+        NavEnv(dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, odom_frame="world")))

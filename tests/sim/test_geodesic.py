@@ -217,3 +217,34 @@ def test_office_goal_cells_reach_each_other_and_cache():
     assert np.all(at >= straight - 0.2)
     # symmetric up to the grid: the path from a to b is the path from b to a
     assert np.abs(at - at.T).max() < 0.3
+
+
+def test_descend_goes_round_the_wall_through_the_door():
+    """Toy door world, goal on the left, start on the right below the door: greedy descent
+    never climbs, steps one king move at a time, ends at a cell next to the goal, and on its way passes
+    the door's traversable strip instead of the wall."""
+    occ = _toy((8.0, 6.0), DOOR_WALL)
+    goal = np.array([2.0, 2.0])
+    field = jnp.asarray(geo.goal_fields(occ, CELL_M, goal[None])[0])
+    trav = geo.traversable(occ, CELL_M)
+    start = np.array([6.0, 1.5])
+    descend = jax.jit(geo.descend, static_argnums=(2, 3))
+    xy, prev_v, path = start, float(geo.bilinear(field, jnp.asarray(start), C)) + 1.0, []
+    for _ in range(80):
+        nxt, code = descend(field, jnp.asarray(xy, jnp.float32), C, 1)
+        nxt = np.asarray(nxt)
+        v = float(code)
+        assert v <= prev_v  # never climbs
+        assert np.max(np.abs(np.array(_cell(nxt)) - np.array(_cell(xy)))) <= 1  # one king move
+        path.append(nxt)
+        xy, prev_v = nxt, v
+    assert np.linalg.norm(xy - goal) < C  # a cell of the goal's stencil, where it stays
+    # the fill of the margin (nearest kept cell + distance) may let it cut a jamb's margin,
+    # never an obstacle: no cell centre on the way is occupied, and most cells are traversable
+    assert not any(occ[int(p[1] / CELL_M), int(p[0] / CELL_M)] for p in path)
+    assert np.mean([trav[_cell(p)] for p in path]) > 0.8
+    crossing = [p for p in path if abs(p[0] - 4.0) < C]
+    assert crossing and all(4.4 <= p[1] <= 5.6 for p in crossing)  # through the door
+    # k moves at once is k single moves
+    far, _ = descend(field, jnp.asarray(start, jnp.float32), C, 8)
+    np.testing.assert_allclose(np.asarray(far), path[7], atol=1e-6)
