@@ -8,6 +8,8 @@ import os
 import sys
 from pathlib import Path
 
+from qsne_jax.errors import QsneError
+
 
 def enable_compilation_cache() -> None:
     """JAX's persistent compilation cache: a second run of the same config skips XLA compile."""
@@ -279,7 +281,7 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_build_cache)
 
     p = sub.add_parser("cache-info", help="a semantic cache: manifest, counts, failures, examples")
-    p.add_argument("path")
+    p.add_argument("path", nargs="?", default=None, help="cache file (default: the packaged cache)")
     p.add_argument("--examples", type=int, default=5)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=_cmd_cache_info)
@@ -297,17 +299,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    from qsne_jax.config import ConfigError
-
-    from qsne_jax.train.checkpoint import CheckpointError
-
     try:
         return int(args.func(args) or 0)
-    except ConfigError as e:
-        print(f"qsne: config error: {e}", file=sys.stderr)
-        return 2
-    except (CheckpointError, FileNotFoundError, FileExistsError) as e:
-        print(f"qsne: {e}", file=sys.stderr)
+    except (QsneError, FileNotFoundError, FileExistsError) as e:
+        print(f"qsne: {args.command}: {e}", file=sys.stderr)
         return 2
 
 

@@ -20,8 +20,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
+from qsne_jax.errors import QsneError
 
-class ConfigError(ValueError):
+
+class ConfigError(QsneError):
     """A config file or override names an unknown key or gives a bad value."""
 
 
@@ -369,6 +371,10 @@ def from_dict(data: dict[str, Any]) -> Config:
     if w.start_goal_min_m > w.start_goal_max_m:
         raise ConfigError(f"world.start_goal_min_m ({w.start_goal_min_m}) must not exceed "
                           f"world.start_goal_max_m ({w.start_goal_max_m})")
+    p = cfg.ppo
+    if p.num_envs % p.num_minibatches:
+        raise ConfigError(f"ppo.num_envs ({p.num_envs}) must be divisible by ppo.num_minibatches "
+                          f"({p.num_minibatches}): minibatches are whole env sequences")
     return cfg
 
 

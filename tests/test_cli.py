@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 
 from qsne_jax.cli import main
 
@@ -37,6 +38,29 @@ def test_worlds_lists_every_world(capsys):
 def test_bad_config_key_exits_2(capsys):
     assert main(["train", "--set", "ppo.lrate=1"]) == 2
     assert "unknown config key 'ppo.lrate'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,why", [
+    (["train", "--set", "world.name=mars"], "world.name = 'mars': unknown world; valid worlds: office"),
+    (["train", "--set", "ppo.total_steps=-5"], "ppo.total_steps = -5 is out of range"),
+    (["train", "--set", "degrade.p_drop=1.5"], "degrade.p_drop = 1.5 is out of range"),
+    (["train", "--set", "ppo.num_envs=30"], "ppo.num_envs (30) must be divisible by ppo.num_minibatches (8)"),
+    (["inspect", "TEXT"], "not an MCAP file"),
+    (["cache-info", "CORRUPT"], "cannot be read as an .npz"),
+])
+def test_bad_input_is_one_line_and_exit_2(argv, why, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "TEXT").write_text("hello\n")
+    (tmp_path / "CORRUPT").write_bytes(bytes(range(256)))
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"qsne: {argv[0]}: ") and why in err and "\n" not in err, err
+    assert not (tmp_path / "runs").exists()  # nothing written for a refused run
+
+
+def test_cache_info_without_a_path_describes_the_packaged_cache(capsys):
+    assert main(["cache-info"]) == 0
+    assert "qsne_jax/data/semantic_cache.npz" in capsys.readouterr().out
 
 
 def test_ctrl_c_checkpoints_then_resume_eval_inspect(tmp_path, tiny_train):

@@ -59,10 +59,11 @@ from qsne_jax.config import (
     parse_override,
     to_dict,
 )
+from qsne_jax.errors import QsneError
 from qsne_jax.sim.worlds import WORLD_NAMES
 
 
-class SpecError(ValueError):
+class SpecError(QsneError):
     """A study spec names an unknown key or gives a bad value."""
 
 

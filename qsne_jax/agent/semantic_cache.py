@@ -31,6 +31,7 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 
 from qsne_jax.agent.semantic import KEY_DIM
+from qsne_jax.errors import QsneError
 
 FORMAT_VERSION = 1
 FIELD_NAMES = ("sector", "distance", "action")
@@ -43,7 +44,7 @@ MANIFEST_KEYS = (
 )
 
 
-class CacheError(ValueError):
+class CacheError(QsneError):
     """A semantic cache file is missing or malformed; the message names the file and the problem."""
 
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-from mujoco import mjx
+from qsne_jax.sim.mjx_quiet import mjx
 
 from qsne_jax.config import Config, replace
 from qsne_jax.env.nav import NavEnv, robot_pose

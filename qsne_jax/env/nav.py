@@ -47,7 +47,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
+from qsne_jax.sim.mjx_quiet import mjx
 
 from qsne_jax.config import Config, EnvConfig
 from qsne_jax.sim import geodesic, lidar, model, worlds

@@ -23,7 +23,14 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
+from qsne_jax.errors import QsneError
 from qsne_jax.logs.mcap_log import NS_PER_S, NULL_RANGE_M
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class LogError(QsneError):
+    """A file given as an MCAP log is not one."""
 
 _MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 _FOOTER_BYTES = 1 + 8 + 8 + 8 + 4  # opcode, length, summary_start, summary_offset_start, crc
@@ -108,6 +115,9 @@ class McapLogReader:
         self.path = Path(path)
         if not self.path.exists():
             raise FileNotFoundError(self.path)
+        with open(self.path, "rb") as f:
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise LogError(f"{self.path}: not an MCAP file (it does not start with the MCAP magic bytes)")
         self.complete = _has_footer(self.path)
         self.note = ""
         if self.complete:

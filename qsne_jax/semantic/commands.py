@@ -79,12 +79,13 @@ def build_cache_cmd(args: argparse.Namespace) -> int:
 
 
 def cache_info_cmd(args: argparse.Namespace) -> int:
-    from qsne_jax.agent.semantic_cache import load_cache
+    from qsne_jax.agent.semantic_cache import default_cache_path, load_cache
 
-    c = load_cache(args.path)
+    path = args.path or default_cache_path()
+    c = load_cache(path)
     m = dict(c.manifest)
     template = m.pop("prompt_template", "")
-    print(f"file: {args.path} ({Path(args.path).stat().st_size / 1e6:.2f} MB)")
+    print(f"file: {path} ({Path(path).stat().st_size / 1e6:.2f} MB)")
     print("manifest:")
     for key in sorted(m):
         v = m[key]

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+from qsne_jax.sim.mjx_quiet import mjx
 
 from qsne_jax.config import SimConfig
 from qsne_jax.sim.worlds import World

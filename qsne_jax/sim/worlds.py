@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from qsne_jax.config import ConfigError
+
 WALL_T_M = 0.2  # outer and interior wall thickness
 ROBOT_RADIUS_M = 0.6  # circumscribed radius of the 0.99 x 0.67 m Husky footprint
 MAX_FREE_CELLS = 4096  # candidate start/goal cells kept per layout
@@ -405,7 +407,7 @@ def build_world(
 ) -> World:
     """Build world ``name`` (one of ``WORLD_NAMES``) deterministically from ``seed``."""
     if name not in _GENERATORS:
-        raise ValueError(f"unknown world {name!r}; valid worlds: {', '.join(WORLD_NAMES)}")
+        raise ConfigError(f"world.name = {name!r}: unknown world; valid worlds: {', '.join(WORLD_NAMES)}")
     b = _Builder(name, seed)
     _GENERATORS[name](b)
     movers = _movers(name, b)

@@ -23,11 +23,13 @@ from typing import Any
 import jax
 import numpy as np
 
+from qsne_jax.errors import QsneError
+
 FORMAT = 1
 
 
-class CheckpointError(ValueError):
-    pass
+class CheckpointError(QsneError):
+    """A run folder or checkpoint that is missing, incomplete or from another config."""
 
 
 def _leaves(tree: Any) -> tuple[list[str], list[Any], Any]:

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax.agent.semantic import load_tables
-from qsne_jax.config import Config, from_dict, to_dict
+from qsne_jax.config import Config, ConfigError, from_dict, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.train import checkpoint, ppo
@@ -37,7 +37,6 @@ class Trainer:
     """Compiled training program for one config and a list of seeds."""
 
     def __init__(self, cfg: Config, seeds: list[int]):
-        ppo.check(cfg)
         self.cfg = cfg
         self.seeds = list(seeds)
         self.env = NavEnv(cfg)
@@ -73,7 +72,7 @@ class Trainer:
         n = len(jax.devices())
         p = self.cfg.ppo
         if n > 1 and (p.num_envs % n or (p.num_envs // n) % p.num_minibatches):
-            raise ValueError(
+            raise ConfigError(
                 f"{n} devices: ppo.num_envs ({p.num_envs}) must split into {n} equal slices that "
                 f"ppo.num_minibatches ({p.num_minibatches}) divides"
             )

@@ -93,15 +93,6 @@ def num_updates(cfg: Config) -> int:
     return max(1, -(-cfg.ppo.total_steps // samples_per_update(cfg)))
 
 
-def check(cfg: Config) -> None:
-    p = cfg.ppo
-    if p.num_envs % p.num_minibatches:
-        raise ValueError(
-            f"ppo.num_envs ({p.num_envs}) must be divisible by ppo.num_minibatches ({p.num_minibatches}): "
-            "minibatches are whole env sequences"
-        )
-
-
 def init_params(key: jax.Array, cfg: Config, tables: SemanticTables) -> dict:
     return policy.init(jax.random.fold_in(key, 0), cfg, tables.embeddings.shape[1])
 

@@ -45,7 +45,7 @@ def test_occupancy_matches_a_known_box():
 
 
 def test_bad_name_is_a_clear_error():
-    with pytest.raises(ValueError, match="unknown world 'ofice'.*office"):
+    with pytest.raises(ValueError, match="world.name = 'ofice': unknown world; valid worlds: office"):
         worlds.build_world("ofice")
 
 

@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.config import load_config
+from qsne_jax.config import ConfigError, load_config
 from qsne_jax.train import ppo
 from qsne_jax.train.loop import Trainer
 
@@ -68,8 +68,8 @@ def test_two_updates_finite_and_ratio_one_first(trainer):
 
 
 def test_minibatches_must_divide_envs():
-    with pytest.raises(ValueError, match="divisible"):
-        ppo.check(load_config(None, ["ppo.num_envs=6", "ppo.num_minibatches=4"]))
+    with pytest.raises(ConfigError, match="divisible"):
+        load_config(None, ["ppo.num_envs=6", "ppo.num_minibatches=4"])
 
 
 def test_curriculum_advances_on_success_and_stops_at_the_world_max(tiny_train):
