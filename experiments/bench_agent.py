@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax.agent import aggregate as agg
-from qsne_jax.agent import nn, policy, pqc, semantic
+from qsne_jax.agent import nn, policy, pqc, semantic, semantic_cache
 from qsne_jax.config import Config, replace
 
 OUT = Path(__file__).resolve().parent / "results" / "bench_agent.json"
@@ -155,10 +155,8 @@ def main() -> None:
     cache_info = {"source": "synthetic", "prototypes": args.prototypes, "embed_in_dim": args.embed_in}
     tables = semantic.synthetic_tables(0, args.prototypes, args.embed_in)
     if not args.synthetic:
-        from qsne_jax.agent import semantic_cache
-
         try:
-            tables = semantic.load_tables(cfg)
+            tables = semantic_cache.load_tables(cfg)
             cache_info = {"source": str(semantic_cache.default_cache_path().name), "prototypes": int(tables.prototypes.shape[0]),
                           "embed_in_dim": int(tables.embeddings.shape[1])}
         except semantic_cache.CacheError as e:

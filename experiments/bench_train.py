@@ -31,7 +31,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from qsne_jax.cli import enable_compilation_cache
+from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.train import ppo

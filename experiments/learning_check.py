@@ -22,7 +22,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from qsne_jax.cli import enable_compilation_cache
+from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.run import evaluate_run
@@ -44,7 +44,7 @@ def random_policy_success(cfg, trials: int) -> dict:
 def wide_eval(run_dir: Path, trials: int) -> dict:
     """Success / collision / timeout rates on ``trials`` trials, deterministic and sampled:
     per seed and pooled over seeds."""
-    from qsne_jax.agent.semantic import load_tables
+    from qsne_jax.agent.semantic_cache import load_tables
     from qsne_jax.evaluate.trials import run_trials
     cfg, seeds, params, _ = load_params(run_dir)
     env, tables = NavEnv(cfg), load_tables(cfg)
@@ -73,7 +73,7 @@ def main():
     ap.add_argument("--tag", default="", help="suffix of the result files, e.g. _3e5")
     args = ap.parse_args()
     enable_compilation_cache()
-    from qsne_jax.train.loop import parse_seeds
+    from qsne_jax.config import parse_seeds
 
     seeds = parse_seeds(args.seeds)
     out = {"machine": dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__),

@@ -33,7 +33,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from qsne_jax.cli import enable_compilation_cache
+from qsne_jax.compile_cache import enable_compilation_cache
 
 VARIANTS_T7 = ("ppo_lstm", "pqc", "llm", "qsne")
 

@@ -293,7 +293,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--run-dir", default=str(ROOT / "runs" / "peer_brax_ppo"))
     ap.add_argument("--out", default=str(RESULTS / "peer_brax_ppo"), help="result path without suffix")
     args = ap.parse_args(argv)
-    from qsne_jax.cli import enable_compilation_cache
+    from qsne_jax.compile_cache import enable_compilation_cache
 
     enable_compilation_cache()
     import brax

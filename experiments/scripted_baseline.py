@@ -22,7 +22,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 
-from qsne_jax.cli import enable_compilation_cache
+from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import run_commands

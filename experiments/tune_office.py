@@ -21,13 +21,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from qsne_jax.agent.semantic import load_tables
-from qsne_jax.cli import enable_compilation_cache
-from qsne_jax.config import load_config, to_dict
+from qsne_jax.agent.semantic_cache import load_tables
+from qsne_jax.compile_cache import enable_compilation_cache
+from qsne_jax.config import load_config, parse_seeds, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE, run_trials
 from qsne_jax.logs.mcap_read import McapLogReader
-from qsne_jax.train.loop import load_params, parse_seeds, train
+from qsne_jax.train.loop import load_params, train
 from qsne_jax.train.ppo import num_updates
 
 ROOT = Path(__file__).resolve().parent.parent

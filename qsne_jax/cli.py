@@ -4,20 +4,11 @@
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
+from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.errors import QsneError
-
-
-def enable_compilation_cache() -> None:
-    """JAX's persistent compilation cache: a second run of the same config skips XLA compile."""
-    import jax
-
-    cache_dir = os.environ.get("QSNE_JAX_CACHE", str(Path.home() / ".cache" / "qsne_jax" / "xla"))
-    jax.config.update("jax_compilation_cache_dir", cache_dir)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 def _load_cfg(args: argparse.Namespace):
@@ -50,7 +41,7 @@ def _cmd_worlds(args: argparse.Namespace) -> int:
 
 
 def _cmd_render_world(args: argparse.Namespace) -> int:
-    from qsne_jax.sim.render import render_world
+    from qsne_jax.env.render import render_world
 
     cfg = _load_cfg(args)
     out = render_world(args.name, cfg, args.out, seed=args.seed)
@@ -137,7 +128,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     enable_compilation_cache()
     import time
 
-    from qsne_jax.train.loop import load_run, parse_seeds, train
+    from qsne_jax.config import parse_seeds
+    from qsne_jax.train.loop import load_run, train
 
     if args.resume:
         cfg, seeds = load_run(args.resume)

@@ -85,6 +85,11 @@ class EnvConfig:
     reward_no_progress: float = -0.5
     # Not in the paper (0 there): reward per metre of approach, (d_{t-1} - d_t) * this.
     reward_progress_per_m: float = 0.0
+    # Not in the paper (0 there): a per-step charge for driving close to obstacles, this times
+    # max(0, 1 - c / CLEARANCE_SAFE_M) with c the chassis capsule's clearance (m) to the nearest
+    # return of the clean scan (env/nav.py ``chassis_clearance_m``); a dense warning before the
+    # terminal collision. Privileged (clean scan), reward only.
+    reward_clearance: float = 0.0
     # Not in the paper: which distance d_t the progress terms (reward_no_progress and
     # reward_progress_per_m) measure. "euclidean": the straight line to the goal; "geodesic":
     # the shortest collision-free path on the world's static grid (sim/geodesic.py), so the
@@ -376,6 +381,24 @@ def from_dict(data: dict[str, Any]) -> Config:
         raise ConfigError(f"ppo.num_envs ({p.num_envs}) must be divisible by ppo.num_minibatches "
                           f"({p.num_minibatches}): minibatches are whole env sequences")
     return cfg
+
+
+def parse_seeds(text: str) -> list[int]:
+    """"0-4" -> [0, 1, 2, 3, 4]; "0,3,7" -> [0, 3, 7] (``--seeds``, a study's seeds)."""
+    out: list[int] = []
+    try:
+        for part in str(text).split(","):
+            part = part.strip()
+            if "-" in part:
+                a, b = part.split("-", 1)
+                out.extend(range(int(a), int(b) + 1))
+            elif part:
+                out.append(int(part))
+    except ValueError:
+        out = []
+    if not out or len(set(out)) != len(out):
+        raise ConfigError(f"bad seeds {text!r}: give e.g. 0-4 or 0,3,7 (no repeats)")
+    return out
 
 
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:

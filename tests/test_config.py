@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from qsne_jax.config import Config, ConfigError, load_config, replace, to_dict
+from qsne_jax.config import Config, ConfigError, load_config, parse_seeds, replace, to_dict
 
 
 def test_defaults_are_paper_values():
@@ -71,3 +71,11 @@ def test_round_trip_and_replace():
     data = to_dict(cfg)
     assert load_config(None, [f"ppo.lr={data['ppo']['lr']}"]).ppo == cfg.ppo
     assert dataclasses.is_dataclass(cfg)
+
+
+def test_parse_seeds():
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
+    assert parse_seeds("0,3,7") == [0, 3, 7]
+    for bad in ("1,1", "x-2", ""):
+        with pytest.raises(ConfigError, match="bad seeds"):
+            parse_seeds(bad)

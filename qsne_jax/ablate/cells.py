@@ -138,13 +138,13 @@ def run_cell(cell_json: dict, study_dir: str, quiet: bool = True) -> dict:
 
 
 def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
-    from qsne_jax.cli import enable_compilation_cache
+    from qsne_jax.compile_cache import enable_compilation_cache
 
     enable_compilation_cache()
     import jax
 
     from qsne_jax.agent import policy
-    from qsne_jax.agent.semantic import load_tables
+    from qsne_jax.agent.semantic_cache import load_tables
     from qsne_jax.env.nav import NavEnv
     from qsne_jax.evaluate.trials import run_trials, trial_metrics
     from qsne_jax.train import checkpoint, ppo

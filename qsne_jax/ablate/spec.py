@@ -57,6 +57,7 @@ from qsne_jax.config import (
     from_dict,
     load_config,
     parse_override,
+    parse_seeds,
     to_dict,
 )
 from qsne_jax.errors import QsneError
@@ -200,8 +201,6 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
 
 
 def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
-    from qsne_jax.train.loop import parse_seeds
-
     if isinstance(value, list):
         if not value or not all(isinstance(s, int) and not isinstance(s, bool) for s in value) \
                 or len(set(value)) != len(value):
@@ -209,7 +208,7 @@ def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
         return tuple(value)
     try:
         return tuple(parse_seeds(str(value)))
-    except ValueError as e:
+    except ConfigError as e:
         raise SpecError(f"{where}: {e}") from None
 
 

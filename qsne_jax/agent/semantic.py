@@ -138,23 +138,6 @@ class SemanticTables(NamedTuple):
     failed: jnp.ndarray
 
 
-def tables_from_cache(cache) -> SemanticTables:
-    """``semantic_cache.SemanticCache`` -> SemanticTables (failed prototypes get zero embedding)."""
-    emb = np.where(cache.failed[:, None], 0.0, cache.embeddings).astype(np.float32)
-    return SemanticTables(jnp.asarray(cache.prototypes), jnp.asarray(emb), jnp.asarray(cache.failed))
-
-
-def load_tables(cfg: Config) -> SemanticTables:
-    """Tables for ``cfg``: the cache file (``cfg.semantic.cache_path``, or the packaged default)
-    when the semantic mode is on, else a 1-prototype zero placeholder (never looked at)."""
-    if cfg.semantic.mode == "off":
-        return dummy_tables()
-    from qsne_jax.agent import semantic_cache
-
-    path = cfg.semantic.cache_path or semantic_cache.default_cache_path()
-    return tables_from_cache(semantic_cache.load_cache(path))
-
-
 def dummy_tables(embed_in_dim: int = 1) -> SemanticTables:
     """One all-zero prototype, marked failed: for mode "off" and for shape-only use."""
     return SemanticTables(

@@ -28,9 +28,11 @@ import tempfile
 from pathlib import Path
 from typing import Any, Mapping, NamedTuple, Sequence
 
+import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.agent.semantic import KEY_DIM
+from qsne_jax.agent.semantic import KEY_DIM, SemanticTables, dummy_tables
+from qsne_jax.config import Config
 from qsne_jax.errors import QsneError
 
 FORMAT_VERSION = 1
@@ -216,3 +218,17 @@ def load_cache(path: str | os.PathLike | None = None) -> SemanticCache:
     return SemanticCache(
         protos, emb, fail, data["texts"], fields["sector"], fields["distance"], fields["action"], manifest
     )
+
+
+def tables_from_cache(cache) -> SemanticTables:
+    """``SemanticCache`` -> SemanticTables (failed prototypes get zero embedding)."""
+    emb = np.where(cache.failed[:, None], 0.0, cache.embeddings).astype(np.float32)
+    return SemanticTables(jnp.asarray(cache.prototypes), jnp.asarray(emb), jnp.asarray(cache.failed))
+
+
+def load_tables(cfg: Config) -> SemanticTables:
+    """Tables for ``cfg``: the cache file (``cfg.semantic.cache_path``, or the packaged default)
+    when the semantic mode is on, else a 1-prototype zero placeholder (never looked at)."""
+    if cfg.semantic.mode == "off":
+        return dummy_tables()
+    return tables_from_cache(load_cache(cfg.semantic.cache_path or default_cache_path()))

@@ -57,6 +57,7 @@ OBS_SIZE = 725
 ACTION_SIZE = 2
 GOAL_CELLS = 256  # goal cells per layout (the geodesic fields: L x 256 x Hc x Wc floats)
 GOAL_SNAP_M = geodesic.COARSE_CELL_M  # reset_to: a goal this close to a goal cell uses its field
+CLEARANCE_SAFE_M = 0.5  # env.reward_clearance: charged below this chassis clearance
 WAYPOINT_CELLS = 8  # env.goal_input "waypoint": 8 descent moves of 0.25-0.35 m, ~2-2.8 m ahead
 WAYPOINT_GOAL_M = 0.5  # ... and the goal itself once the waypoint is this close to it by path
 
@@ -403,6 +404,9 @@ class NavEnv:
             t=sim.t + 1,
         )
         obs, clean, valid, pose = self._observe(new_sim, vel_body, k_obs)
+        if e.reward_clearance:
+            near = jnp.maximum(0.0, 1.0 - chassis_clearance_m(clean) / CLEARANCE_SAFE_M)
+            reward = reward + jnp.where(success | collision, 0.0, e.reward_clearance * near)
         terminated = success | collision
         truncated = (new_sim.t >= e.horizon) & ~terminated
         info = dict(
@@ -434,6 +438,16 @@ def step_reward(e: EnvConfig, dist_m: jax.Array, prev_dist_m: jax.Array, success
     progress terms. Scalars or any common shape."""
     shaping = e.reward_step + e.reward_no_progress * (dist_m >= prev_dist_m) + e.reward_progress_per_m * (prev_dist_m - dist_m)
     return jnp.where(success, e.reward_goal, jnp.where(collision, e.reward_collision, shaping))
+
+
+def chassis_clearance_m(clean_m: jax.Array) -> jax.Array:
+    """() distance (m) from the chassis capsule (segment +-CHASSIS_HALF_LEN_M on the body x
+    axis, radius CHASSIS_RADIUS_M; sim/model.py) to the nearest return of a clean scan (720,)
+    (ray i at 2 pi i / 720 from the LiDAR at the body origin); negative inside the capsule."""
+    theta = 2.0 * jnp.pi * jnp.arange(clean_m.shape[-1]) / clean_m.shape[-1]
+    x, y = clean_m * jnp.cos(theta), clean_m * jnp.sin(theta)
+    d = jnp.hypot(jnp.maximum(jnp.abs(x) - model.CHASSIS_HALF_LEN_M, 0.0), y)
+    return jnp.min(d) - model.CHASSIS_RADIUS_M
 
 
 def robot_pose(data: mjx.Data) -> jax.Array:

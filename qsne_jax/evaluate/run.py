@@ -8,7 +8,7 @@ from pathlib import Path
 
 import jax
 
-from qsne_jax.agent.semantic import load_tables
+from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import replace
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import run_trials, summarize, trial_metrics

@@ -69,7 +69,7 @@ class MappingSettings:
 
 def agent_from_run(run_dir: str | Path, name: str | None = None) -> tuple[record.Agent, dict]:
     """An agent from a run folder's latest checkpoint (seed 0) and a description of it."""
-    from qsne_jax.agent.semantic import load_tables
+    from qsne_jax.agent.semantic_cache import load_tables
     from qsne_jax.train import checkpoint
     from qsne_jax.train.loop import load_params
 

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.agent.semantic import load_tables
+from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, ConfigError, from_dict, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
@@ -121,21 +121,6 @@ class Trainer:
 
 
 # --- run folders -----------------------------------------------------------------------------
-
-
-def parse_seeds(text: str) -> list[int]:
-    """"0-4" -> [0, 1, 2, 3, 4]; "0,3,7" -> [0, 3, 7]."""
-    out: list[int] = []
-    for part in str(text).split(","):
-        part = part.strip()
-        if "-" in part:
-            a, b = part.split("-", 1)
-            out.extend(range(int(a), int(b) + 1))
-        elif part:
-            out.append(int(part))
-    if not out or len(set(out)) != len(out):
-        raise ValueError(f"bad --seeds {text!r}: give e.g. 0-4 or 0,3,7 (no repeats)")
-    return out
 
 
 def load_run(run_dir: str | Path) -> tuple[Config, list[int]]:

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from qsne_jax.agent import semantic_cache as sc
-from qsne_jax.agent.semantic import KEY_DIM, tables_from_cache
+from qsne_jax.agent.semantic import KEY_DIM
+from qsne_jax.agent.semantic_cache import tables_from_cache
 
 MANIFEST = {
     "backend": "offline-test",

@@ -343,3 +343,41 @@ def test_waypoint_goal_input_leads_along_the_path(geo_env):
         assert np.array_equal(way, goal), trial
     with pytest.raises(ValueError, match="odom_frame"):
         NavEnv(dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, odom_frame="world")))
+
+
+def test_chassis_clearance_hand_values():
+    """A straight wall seen by the clean scan: in front at x = 1 m the capsule's tip (0.16 m
+    segment + 0.335 m radius) is 0.505 m away; at the side, y = 0.6 m, its flank is 0.265 m away."""
+    from qsne_jax.env.nav import chassis_clearance_m
+
+    theta = 2 * np.pi * np.arange(720) / 720
+    with np.errstate(divide="ignore"):
+        front = np.where(np.cos(theta) > 1e-6, 1.0 / np.cos(theta), np.inf)
+        left = np.where(np.sin(theta) > 1e-6, 0.6 / np.sin(theta), np.inf)
+    front, left = np.minimum(front, 30.0), np.minimum(left, 30.0)
+    assert float(chassis_clearance_m(jnp.asarray(front, jnp.float32))) == pytest.approx(1.0 - 0.16 - 0.335, abs=1e-3)
+    assert float(chassis_clearance_m(jnp.asarray(left, jnp.float32))) == pytest.approx(0.6 - 0.335, abs=1e-3)
+    both = np.minimum(front, left)
+    assert float(chassis_clearance_m(jnp.asarray(both, jnp.float32))) == pytest.approx(0.265, abs=1e-3)
+
+
+def test_clearance_charge_near_a_wall(env, fns):
+    """reward_clearance charges a step that ends near a wall and nothing far from walls."""
+    cfg = dataclasses.replace(env.cfg, env=dataclasses.replace(env.cfg.env, reward_clearance=-0.1))
+    near_env = NavEnv(cfg)
+    reset_to, step = jax.jit(near_env.reset_to), jax.jit(near_env.step)
+    from qsne_jax.env.nav import CLEARANCE_SAFE_M, chassis_clearance_m
+
+    cells = near_env.worlds[0].free_cells_m
+    charged = 0
+    for xy in cells[:: max(1, len(cells) // 40)]:
+        s0 = reset_to(jax.random.PRNGKey(0), jnp.asarray([*xy, 0.0], jnp.float32), jnp.asarray(xy + 5.0))
+        s1 = step(s0, jnp.zeros(2))
+        if bool(s1.info["collision"]):
+            continue
+        c = float(chassis_clearance_m(s1.info["clean_scan"]))
+        charged += c < CLEARANCE_SAFE_M
+        # standing still: no approach, so the step and no-progress terms, plus the charge
+        want = env.cfg.env.reward_step + env.cfg.env.reward_no_progress - 0.1 * max(0.0, 1.0 - c / CLEARANCE_SAFE_M)
+        assert float(s1.reward) == pytest.approx(want, abs=1e-5), (xy, c)
+    assert charged >= 2

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 
 from qsne_jax.agent import policy
-from qsne_jax.agent.semantic import load_tables
+from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import run_trials, summarize, trial_metrics

@@ -9,14 +9,7 @@ import pytest
 from qsne_jax.config import load_config
 from qsne_jax.logs.mcap_read import McapLogReader
 from qsne_jax.train import checkpoint
-from qsne_jax.train.loop import Trainer, load_run, parse_seeds, train
-
-
-def test_parse_seeds():
-    assert parse_seeds("0-4") == [0, 1, 2, 3, 4]
-    assert parse_seeds("0,3,7") == [0, 3, 7]
-    with pytest.raises(ValueError):
-        parse_seeds("1,1")
+from qsne_jax.train.loop import Trainer, load_run, train
 
 
 def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):

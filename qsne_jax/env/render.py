@@ -8,6 +8,7 @@ import jax
 import numpy as np
 
 from qsne_jax.config import Config, replace
+from qsne_jax.env.nav import NavEnv, mover_poses
 from qsne_jax.sim.lidar import ray_angles_rad
 from qsne_jax.sim.model import HUSKY_LENGTH_M, HUSKY_WIDTH_M
 
@@ -24,8 +25,6 @@ def render_world(name: str, cfg: Config, out: str | Path, seed: int = 0) -> Path
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Polygon
-
-    from qsne_jax.env.nav import NavEnv, mover_poses
 
     cfg = replace(cfg, world={"name": name, "num_layouts": 1})
     env = NavEnv(cfg)

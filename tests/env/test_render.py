@@ -1,0 +1,10 @@
+"""qsne render-world: a PNG of the map, start/goal, robot and scan."""
+
+from qsne_jax.config import Config
+from qsne_jax.env.render import render_world
+
+
+def test_render_world_writes_a_png(tmp_path):
+    out = render_world("lab", Config(), tmp_path / "lab.png")
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
