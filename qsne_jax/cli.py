@@ -18,7 +18,7 @@ def _load_cfg(args: argparse.Namespace):
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="TOML config file (default: the paper's values)")
+    p.add_argument("--config", help="TOML config file (default: the dataclass defaults, see config.load_config)")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. ppo.lr=1e-4"
     )
@@ -205,7 +205,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("eval", help="evaluate a run: success, path length, time to goal, collisions")
     p.add_argument("run_dir")
     p.add_argument("--world", default=None, help="default: the training world")
-    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--trials", type=int, default=None, help="default: the run's log.eval_trials")
     p.add_argument("--out", default=None, help="folder for eval_<world>.json/.mcap (default: the run)")
     p.set_defaults(func=_cmd_eval)
 

@@ -61,6 +61,8 @@ class SimConfig:
 
 @dataclass(frozen=True)
 class LidarConfig:
+    # Fixed: the observation layout, the agent and the logs are built for 720 rays; the key stays
+    # so saved run configs load, and any other value is refused.
     num_rays: int = 720
     range_max_m: float = 30.0
 
@@ -272,7 +274,7 @@ _BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
     "sim.ctrl_dt_s": _POS, "sim.sim_dt_s": _POS, "sim.max_v_mps": _POS, "sim.max_w_radps": _POS,
     "sim.slip_std": _NONNEG, "sim.solver_iterations": _COUNT, "sim.solver_ls_iterations": _COUNT,
     "sim.solver_tolerance": _POS,
-    "lidar.range_max_m": _POS,
+    "lidar.range_max_m": _POS, "lidar.num_rays": (720, 720, False),
     "degrade.p_drop": _PROB, "degrade.p_noise": _PROB, "degrade.noise_std_m": _NONNEG,
     "env.horizon": _COUNT, "env.goal_radius_m": _POS,
     "agent.n_layers": _COUNT, "agent.lstm_size": _COUNT, "agent.head_hidden": _COUNT,
@@ -404,8 +406,9 @@ def parse_seeds(text: str) -> list[int]:
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
     """Load ``path`` (with its ``extends`` chain) and apply dotted ``overrides``.
 
-    ``path=None`` gives the dataclass defaults (mostly the paper's values; ``configs/paper.toml``
-    states them all)."""
+    ``path=None`` gives the dataclass defaults: the paper's values where the paper gives one,
+    except ``ppo.epochs`` (4; 10 in the paper) and the fields whose comment says "not in the
+    paper" (all off or 0 by default); ``configs/paper.toml`` states the paper's values."""
     data = _read_toml(Path(path)) if path is not None else {}
     for text in overrides:
         keys, value = parse_override(text)

@@ -12,7 +12,7 @@ variants), the worlds, the seeds and the evaluation trials of one ablation study
     trials = 10                       # evaluation trials per world per seed (paired scripts)
     worlds = ["office", "indoor"]     # a cell per (variant, training world)
     baseline = "ppo_lstm"             # paired tests compare every variant with this one
-    measure = ["latency"]             # optional: "latency" (batch-1 act time), "params"
+    measure = ["latency"]             # optional: "latency" (batch-1 act time; parameter counts are always recorded)
     early_steps = 30000               # window of the early-training action entropy
     success_threshold = 0.8           # "steps to 80 %" on the training curve
 
@@ -79,14 +79,14 @@ STUDY_KEYS = {
     "worlds": "training worlds",
     "eval_worlds": "table: training world -> extra evaluation worlds",
     "baseline": "variant the paired tests compare against",
-    "measure": "extra measurements: 'latency', 'params'",
+    "measure": "extra measurements: 'latency'",
     "early_steps": "env steps of the early-training entropy window",
     "success_threshold": "training success rate for 'steps to threshold'",
     "description": "free text",
 }
 TOP_KEYS = ("study", "axes", "variants", "budgets")
 BUDGET_KEYS = ("set", "seeds", "trials", "worlds", "description")
-MEASURES = ("latency", "params")
+MEASURES = ("latency",)
 
 
 @dataclass(frozen=True)

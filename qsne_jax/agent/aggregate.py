@@ -64,8 +64,6 @@ SECTOR_RAYS = (
 DIRECTION_NAMES = ("front", "right", "rear", "left")
 DIRECTION_SECTORS = np.array([[11, 0, 1], [8, 9, 10], [5, 6, 7], [2, 3, 4]], dtype=np.int32)
 
-# Names of the six aggregate channels, in order.
-U_NAMES = ("front", "right", "rear", "left", "rho", "beta")
 
 
 def sector_rays(ranges_m: jnp.ndarray) -> jnp.ndarray:

@@ -236,8 +236,3 @@ def parameter_shift_grad(theta: jnp.ndarray, weights: jnp.ndarray) -> tuple[jnp.
     dw = (f(weights[None] + shift * basis) - f(weights[None] - shift * basis)) / 2  # (m, n_out)
     d_weights = dw.T.reshape((n,) + weights.shape)
     return d_theta, d_weights
-
-
-def init_weights(key: jax.Array, n_layers: int, n_qubits: int) -> jnp.ndarray:
-    """(L, n, 2) float32 weights ~ 0.1 * N(0, 1) (the authors' initialisation)."""
-    return 0.1 * jax.random.normal(key, (n_layers, n_qubits, 2), jnp.float32)

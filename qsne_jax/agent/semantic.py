@@ -63,7 +63,6 @@ import numpy as np
 from qsne_jax.agent import aggregate as agg
 from qsne_jax.config import Config, SemanticConfig
 
-SUMMARY_DIM = 3 * agg.NUM_SECTORS  # 36
 KEY_DIM = 3 * agg.NUM_SECTORS + 2  # 38
 Z_95 = 1.6448536269514722  # standard-normal 95th percentile
 

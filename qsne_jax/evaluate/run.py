@@ -15,9 +15,10 @@ from qsne_jax.evaluate.trials import run_trials, summarize, trial_metrics
 from qsne_jax.train.loop import load_params
 
 
-def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int = 10, out: str | Path | None = None,
-                 record_seeds: int = 1) -> dict:
-    """Evaluate every seed of a run on ``trials`` fixed trials; writes ``eval_<world>.json``
+def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | None = None,
+                 out: str | Path | None = None, record_seeds: int = 1) -> dict:
+    """Evaluate every seed of a run on ``trials`` fixed trials (default: the run's
+    ``log.eval_trials``); writes ``eval_<world>.json``
     (every trial and the summary) and ``eval_<world>.mcap`` (episodes of the first
     ``record_seeds`` seeds) into ``out`` (default: the run folder)."""
     from qsne_jax.logs.mcap_log import McapLogWriter
@@ -26,6 +27,7 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int = 10
     cfg, seeds, params, update = load_params(run_dir)
     if world:
         cfg = replace(cfg, world={"name": world})
+    trials = cfg.log.eval_trials if trials is None else trials
     env = NavEnv(cfg)
     tables = load_tables(cfg)
     out = Path(out or run_dir)

@@ -2,7 +2,7 @@
 
 A world is host-side numpy data: static boxes and vertical posts inside outer walls, scripted
 moving obstacles, the static occupancy grid (ground truth for mapping) and the reachable free
-cells that start/goal pairs are drawn from. ``sim/mjcf.py`` turns it into an MJX model and
+cells that start/goal pairs are drawn from. ``sim/model.py`` turns it into an MJX model and
 ``sim/lidar.py`` casts rays against the same arrays.
 
 Frames: world x right, y up, origin at the bottom-left corner; the world spans
