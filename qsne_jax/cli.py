@@ -120,8 +120,7 @@ def _add_backend_args(p: argparse.ArgumentParser) -> None:
 
 # --- training and evaluation ----------------------------------------------------------------
 
-CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
-DEFAULT_TRAIN_CONFIG = CONFIG_DIR / "cpu_default.toml"
+DEFAULT_TRAIN_CONFIG = "cpu_default.toml"  # a shipped config (config.CONFIG_DIR)
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
@@ -136,10 +135,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         train(cfg, seeds, args.resume, resume=True)
         return 0
     if args.config is None:
-        if not DEFAULT_TRAIN_CONFIG.is_file():
-            print(f"qsne: default config {DEFAULT_TRAIN_CONFIG} not found; pass --config", file=sys.stderr)
-            return 2
-        args.config = str(DEFAULT_TRAIN_CONFIG)
+        args.config = DEFAULT_TRAIN_CONFIG
     cfg = _load_cfg(args)
     seeds = parse_seeds(args.seeds)
     out = args.out or str(Path(cfg.log.out_dir) / f"{Path(args.config).stem}-{time.strftime('%Y%m%d-%H%M%S')}")

@@ -403,13 +403,31 @@ def parse_seeds(text: str) -> list[int]:
     return out
 
 
+# The shipped configs (the repository's top-level configs/ links here), found from any folder.
+CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+
+
+def config_path(path: str | Path) -> Path:
+    """``path`` if it names a file; else a shipped config of that name (``qsne.toml`` or
+    ``qsne``), so ``--config qsne.toml`` works from any working directory."""
+    p = Path(path)
+    if p.is_file():
+        return p
+    for name in (p.name, p.name + ".toml"):
+        if p.parent == Path(".") and (CONFIG_DIR / name).is_file():
+            return CONFIG_DIR / name
+    raise ConfigError(f"config file not found: {p.resolve()} (shipped configs: "
+                      f"{', '.join(sorted(q.stem for q in CONFIG_DIR.glob('*.toml')))})")
+
+
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:
-    """Load ``path`` (with its ``extends`` chain) and apply dotted ``overrides``.
+    """Load ``path`` (``config_path``: a file, or a shipped config by name; with its
+    ``extends`` chain) and apply dotted ``overrides``.
 
     ``path=None`` gives the dataclass defaults: the paper's values where the paper gives one,
     except ``ppo.epochs`` (4; 10 in the paper) and the fields whose comment says "not in the
     paper" (all off or 0 by default); ``configs/paper.toml`` states the paper's values."""
-    data = _read_toml(Path(path)) if path is not None else {}
+    data = _read_toml(config_path(path)) if path is not None else {}
     for text in overrides:
         keys, value = parse_override(text)
         node = data

@@ -79,3 +79,20 @@ def test_parse_seeds():
     for bad in ("1,1", "x-2", ""):
         with pytest.raises(ConfigError, match="bad seeds"):
             parse_seeds(bad)
+
+
+def test_ray_count_is_fixed_at_720():
+    with pytest.raises(ConfigError, match="lidar.num_rays = 360 is out of range"):
+        load_config(None, ["lidar.num_rays=360"])
+
+
+def test_shipped_configs_by_name_from_any_folder(tmp_path, monkeypatch):
+    from qsne_jax.config import CONFIG_DIR, config_path
+
+    monkeypatch.chdir(tmp_path)
+    assert config_path("qsne.toml") == CONFIG_DIR / "qsne.toml" == config_path("qsne")
+    assert load_config("ppo_lstm").agent.encoder == "none"
+    (tmp_path / "qsne.toml").write_text('extends = "' + str(CONFIG_DIR / "base.toml") + '"\n[agent]\nencoder = "mlp"\n')
+    assert load_config("qsne.toml").agent.encoder == "mlp"  # a file in the folder wins
+    with pytest.raises(ConfigError, match="config file not found.*shipped configs: base, cpu_default, llm, paper"):
+        load_config("nope.toml")

@@ -32,12 +32,13 @@ from pathlib import Path
 from qsne_jax.ablate.cells import is_finished, run_cell, write_atomic
 from qsne_jax.ablate.spec import Spec
 
-ROOT = Path(__file__).resolve().parent.parent.parent
 CELL_FILES = ("trials.csv", "curves.json", "result.json")
 
 
 def default_out(spec: Spec) -> Path:
-    return ROOT / "experiments" / "results" / f"ablate_{spec.name}"
+    """experiments/results/ablate_<name> under the current directory (the repository's own
+    results when run from its root, as the README does)."""
+    return Path("experiments") / "results" / f"ablate_{spec.name}"
 
 
 def machine() -> dict:
