@@ -103,6 +103,40 @@ def load(path: str | Path, template: Any) -> tuple[Any, dict]:
     return jax.tree_util.tree_unflatten(treedef, out), manifest["meta"]
 
 
+def load_subtree(path: str | Path, prefix: str, template: Any) -> tuple[Any, dict]:
+    """Load only the leaves under ``prefix`` (a key path such as ".params") into the structure
+    of ``template``, the subtree alone; same checks as ``load``."""
+    path = Path(path)
+    npz, manifest = _open(path)
+    index = {leaf["path"]: (i, leaf) for i, leaf in enumerate(manifest["leaves"])}
+    names, leaves, treedef = _leaves(template)
+    held = sorted(n for n in index if n.startswith(prefix) and n[len(prefix):len(prefix) + 1] in ("[", "."))
+    if sorted(prefix + n for n in names) != held:
+        raise CheckpointError(f"{path}: its {prefix} holds {len(held)} arrays unlike this config's {len(names)} "
+                              "(written by a different config or code version)")
+    out = []
+    for name, want in zip(names, leaves):
+        i, got = index[prefix + name]
+        shape, dtype = tuple(np.shape(want)), np.dtype(want.dtype)
+        if tuple(got["shape"]) != shape or np.dtype(got["dtype"]) != dtype:
+            raise CheckpointError(
+                f"{path}: {prefix + name} has shape {tuple(got['shape'])} {got['dtype']}, this config needs {shape} {dtype}"
+            )
+        try:
+            out.append(npz[f"leaf_{i:05d}"])
+        except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as e:
+            raise CheckpointError(f"{path}: {prefix + name} unreadable (truncated?): {e}") from e
+    return jax.tree_util.tree_unflatten(treedef, out), manifest["meta"]
+
+
+def stored_shape(path: str | Path, leaf: str) -> tuple[int, ...] | None:
+    """Shape of the stored leaf named ``leaf`` (a key path), or None if it holds none."""
+    for got in _open(Path(path))[1]["leaves"]:
+        if got["path"] == leaf:
+            return tuple(got["shape"])
+    return None
+
+
 def latest(run_dir: str | Path) -> Path | None:
     """The newest ``ckpt_*.npz`` of a run folder (by update number), or None."""
     ckpts = sorted(Path(run_dir, "checkpoints").glob("ckpt_*.npz"), key=lambda p: int(p.stem.split("_")[1]))

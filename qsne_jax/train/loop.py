@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, ConfigError, from_dict, to_dict
 from qsne_jax.env.nav import NavEnv
@@ -233,10 +234,15 @@ def train(
 def load_params(run_dir: str | Path) -> tuple[Config, list[int], dict, int]:
     """(config, seeds, params stacked over seeds, update) from a run's latest checkpoint."""
     cfg, seeds = load_run(run_dir)
-    trainer = Trainer(cfg, seeds)
     last = checkpoint.latest(run_dir)
     if last is None:
         raise FileNotFoundError(f"{run_dir}: no checkpoint")
-    ts, meta = checkpoint.load(last, trainer.state_template())
-    return cfg, seeds, jax.tree.map(jnp.asarray, ts.params), int(meta["update"])
+    # the params' shapes from the config alone (no env, no cache): the embedding width the
+    # semantic projection was built for is read off the stored array
+    sem = checkpoint.stored_shape(last, ".params['sem_proj']['w']")
+    embed_in = sem[1] if sem else 1
+    one = jax.eval_shape(lambda k: policy.init(k, cfg, embed_in), jax.random.key(0))
+    template = jax.tree.map(lambda x: jax.ShapeDtypeStruct((len(seeds),) + x.shape, x.dtype), one)
+    params, meta = checkpoint.load_subtree(last, ".params", template)
+    return cfg, seeds, jax.tree.map(jnp.asarray, params), int(meta["update"])
 
