@@ -6,7 +6,7 @@ drive them through NavEnv with the agents' networks running along on the degrade
 clean streams with true poses (gt), with drifting odometry alone (odom) and with
 Karto-scan-matched drifting odometry (scanmatch), and score every map (``mapping/metrics.py``,
 paper 3.2). Mapping time is given by the paper's literal rule and with a stated tolerance
-(``mapping/run.py``).
+(``mapping/pipeline.py``).
 
 Table 5: raw vs corrected (``--qsne`` checkpoint) vs clean, every world. Table 7: lab, one
 corrected stream per ablation checkpoint given (``--variant name=run_dir``); variants without a

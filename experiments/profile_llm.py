@@ -35,9 +35,9 @@ def main(argv=None) -> int:
     ap.add_argument("--write-config", default=None, help="TOML to receive [semantic] latency_median_s / latency_p95_s")
     args = ap.parse_args(argv)
 
-    from qsne_jax.semantic import profile, situations as sit
-    from qsne_jax.semantic.backends import make_backend
-    from qsne_jax.semantic.encoders import make_encoder
+    from qsne_jax.llm_cache import profile, situations as sit
+    from qsne_jax.llm_cache.backends import make_backend
+    from qsne_jax.llm_cache.sentence_encoders import make_encoder
 
     backend = make_backend(args.backend, base_url=args.base_url, model=args.model) if args.backend == "openai" else make_backend("rules")
     encoder = make_encoder(args.encoder)

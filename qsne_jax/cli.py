@@ -86,20 +86,20 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 def _cmd_build_cache(args: argparse.Namespace) -> int:
     enable_compilation_cache()
-    from qsne_jax.semantic.commands import build_cache_cmd
+    from qsne_jax.llm_cache.commands import build_cache_cmd
 
     return build_cache_cmd(args)
 
 
 def _cmd_cache_info(args: argparse.Namespace) -> int:
-    from qsne_jax.semantic.commands import cache_info_cmd
+    from qsne_jax.llm_cache.commands import cache_info_cmd
 
     return cache_info_cmd(args)
 
 
 def _cmd_profile_llm(args: argparse.Namespace) -> int:
     enable_compilation_cache()
-    from qsne_jax.semantic.commands import profile_llm_cmd
+    from qsne_jax.llm_cache.commands import profile_llm_cmd
 
     return profile_llm_cmd(args)
 
@@ -156,7 +156,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 def _cmd_map(args: argparse.Namespace) -> int:
     enable_compilation_cache()
-    from qsne_jax.mapping.run import format_map_summary, map_command
+    from qsne_jax.mapping.pipeline import format_map_summary, map_command
 
     doc = map_command(args.run_dir, args.world, args.trials, args.out, tuple(args.pose_modes))
     print(format_map_summary(doc))

@@ -183,9 +183,9 @@ class PPOConfig:
 class CurriculumConfig:
     """Not in the paper: a curriculum on the start-goal distance of training episodes.
 
-    Each seed starts with goals up to ``start_max_m``; once the training episodes finished since
-    the cap last rose number at least ``min_episodes`` and succeeded at ``advance_success`` or
-    more, the cap grows by ``step_m``, up to world.start_goal_max_m. Below the max, goals are
+    Each seed starts with goals up to ``start_max_m``; once its latest ``min_episodes`` training
+    episodes at the current cap (a sliding window, ``ppo.advance_curriculum``) succeeded at
+    ``advance_success`` or more, the cap grows by ``step_m``, up to world.start_goal_max_m. Below the max, goals are
     drawn in [min(start_goal_min_m, cap / 2), cap] (``NavEnv.goal_range_m``). Evaluation always
     uses the world's range."""
 

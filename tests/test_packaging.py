@@ -2,6 +2,8 @@
 installed into a fresh folder and run from another directory, finds ``qsne.toml`` by name, the
 default training config and the semantic cache."""
 
+import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -12,7 +14,7 @@ ROOT = Path(__file__).resolve().parent.parent
 CHECK = """
 import qsne_jax, qsne_jax.config as c
 from qsne_jax.agent.semantic_cache import default_cache_path
-assert ROOT not in qsne_jax.__file__, qsne_jax.__file__
+assert not qsne_jax.__file__.startswith(ROOT), qsne_jax.__file__
 cfg = c.load_config("qsne.toml")
 assert cfg.agent.encoder == "pqc" and c.load_config("cpu_default").ppo.total_steps == 102_400
 assert default_cache_path().is_file()
@@ -27,10 +29,25 @@ def _run_outside(site: Path, cwd: Path) -> None:
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
 
 
+def _source_copy(dst: Path) -> Path:
+    """The tracked files of the checkout (setuptools writes build/ and egg-info into the tree it
+    builds, so it builds a copy)."""
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.split()
+    for f in files:
+        src, out = ROOT / f, dst / f
+        out.parent.mkdir(parents=True, exist_ok=True)
+        if src.is_symlink():
+            out.symlink_to(os.readlink(src))
+        elif src.is_file():
+            shutil.copy2(src, out)
+    return dst
+
+
 def test_wheel_and_install_from_a_folder_outside_the_checkout(tmp_path):
+    src = _source_copy(tmp_path / "src")
     wheels = tmp_path / "wheels"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheels),
-                    str(ROOT)], check=True, capture_output=True, text=True)
+                    str(src)], check=True, capture_output=True, text=True)
     (wheel,) = wheels.glob("qsne_jax-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     assert "qsne_jax/configs/qsne.toml" in names and "qsne_jax/configs/base.toml" in names
@@ -45,5 +62,5 @@ def test_wheel_and_install_from_a_folder_outside_the_checkout(tmp_path):
     # pip install . (from the source folder, not via a prebuilt wheel)
     site2 = tmp_path / "site2"
     subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "--no-build-isolation", "-q", "--target",
-                    str(site2), str(ROOT)], check=True, capture_output=True, text=True)
+                    str(site2), str(src)], check=True, capture_output=True, text=True)
     _run_outside(site2, elsewhere)

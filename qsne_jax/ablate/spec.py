@@ -200,7 +200,7 @@ def _flatten(d: dict, prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _parse_seeds(value: Any, where: str) -> tuple[int, ...]:
+def _spec_seeds(value: Any, where: str) -> tuple[int, ...]:
     if isinstance(value, list):
         if not value or not all(isinstance(s, int) and not isinstance(s, bool) for s in value) \
                 or len(set(value)) != len(value):
@@ -272,7 +272,7 @@ def spec_from_dict(raw: dict, path: Path, budget: str | None = None, extra_set: 
         base = str(bp)
     sets = list(_check_set(study.get("set", []), "study.set"))
     eval_set = _check_set(study.get("eval_set", []), "study.eval_set")
-    seeds = _parse_seeds(study.get("seeds", "0"), "study.seeds")
+    seeds = _spec_seeds(study.get("seeds", "0"), "study.seeds")
     trials = study.get("trials", 10)
     worlds = _check_worlds(study.get("worlds", ["office"]), "study.worlds")
     eval_raw = study.get("eval_worlds", {})
@@ -296,7 +296,7 @@ def spec_from_dict(raw: dict, path: Path, budget: str | None = None, extra_set: 
                 raise SpecError(f"unknown key 'budgets.{budget}.{k}'; valid: {', '.join(BUDGET_KEYS)}")
         sets += list(_check_set(b.get("set", []), f"budgets.{budget}.set"))
         if "seeds" in b:
-            seeds = _parse_seeds(b["seeds"], f"budgets.{budget}.seeds")
+            seeds = _spec_seeds(b["seeds"], f"budgets.{budget}.seeds")
         trials = b.get("trials", trials)
         if "worlds" in b:
             worlds = _check_worlds(b["worlds"], f"budgets.{budget}.worlds")

@@ -1,6 +1,6 @@
 """Semantic module (paper 2.5), simulated inside the jitted agent step.
 
-The LLM is not called at run time. Offline, a cache builder (``qsne_jax/semantic/``) asks the
+The LLM is not called at run time. Offline, a cache builder (``qsne_jax/llm_cache/``) asks the
 LLM about a codebook of prototype situations and stores each answer's sentence embedding
 (``agent/semantic_cache.py`` is the file format). At run time a query is a nearest-prototype
 lookup of the current situation key, delivered after a simulated LLM latency.

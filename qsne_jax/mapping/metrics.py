@@ -34,7 +34,7 @@ centres falling outside the grid count as false positives):
     The time is that of the last change before the quiet window. An episode that never has
     such a window is reported as not converged with the episode's duration (censored).
     A noisy stream flips a few cells at almost every scan, so the strict criterion rarely holds;
-    ``max_window_changes`` gives the tolerant variant reported beside it (``mapping/run.py``:
+    ``max_window_changes`` gives the tolerant variant reported beside it (``mapping/pipeline.py``:
     fewer than 50 cells changing within the 15 s window).
 """
 

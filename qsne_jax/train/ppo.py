@@ -122,15 +122,22 @@ def curriculum_start_m(cfg: Config) -> float | None:
 
 def advance_curriculum(runner: RunnerState, success_rate: jax.Array, episodes: jax.Array, cfg: Config) -> RunnerState:
     """Count the rollout's finished episodes (``episodes`` (S,), ``success_rate`` (S,), NaN when
-    none) into each seed's tally since its cap last rose; where the tally holds at least
-    ``min_episodes`` episodes at ``advance_success`` or better, raise the cap (S,) by
-    ``step_m`` and start a new tally. (Counted over updates: when episodes grow long a single
-    rollout may finish only a few.)"""
+    none) into each seed's tally of its latest ``min_episodes`` episodes at the current cap; where
+    that window is full and at ``advance_success`` or better, raise the cap (S,) by ``step_m``
+    and start a new tally. (Counted over updates: when episodes grow long a single rollout may
+    finish only a few.) The window slides: the older part of the tally is scaled down, keeping
+    its rate, to make room for the new episodes. A tally of every episode since the last rise
+    never forgot the hundreds of early crashes and so never reached 50 % (the cap stayed at its
+    first level for 2e6 steps)."""
     c = cfg.curriculum
     sim = runner.env.pipeline_state
     level = sim.goal_max_m  # (S, B), one value per seed
-    counts = runner.curriculum_counts + jnp.stack([episodes, episodes * jnp.nan_to_num(success_rate)], -1)
-    ok = (counts[:, 0] >= jnp.maximum(c.min_episodes, 1)) & (counts[:, 1] >= c.advance_success * counts[:, 0])
+    window = float(max(c.min_episodes, 1))
+    old = runner.curriculum_counts
+    room = jnp.maximum(window - episodes, 0.0)
+    keep = jnp.where(old[:, 0] + episodes > window, room / jnp.maximum(old[:, 0], 1e-9), 1.0)
+    counts = old * keep[:, None] + jnp.stack([episodes, episodes * jnp.nan_to_num(success_rate)], -1)
+    ok = (counts[:, 0] >= window - 1e-4) & (counts[:, 1] >= c.advance_success * counts[:, 0] - 1e-4)
     ok = ok & (level[:, 0] < cfg.world.start_goal_max_m)
     new = jnp.where(ok[:, None], jnp.minimum(level + c.step_m, cfg.world.start_goal_max_m), level)
     counts = jnp.where(ok[:, None], 0.0, counts)

@@ -73,8 +73,8 @@ def test_minibatches_must_divide_envs():
 
 
 def test_curriculum_advances_on_success_and_stops_at_the_world_max(tiny_train):
-    """The cap grows by step_m for the seeds whose rollout met advance_success over at least
-    min_episodes finished episodes, never past world.start_goal_max_m, and new episodes are
+    """The cap grows by step_m for the seeds whose latest min_episodes finished episodes met
+    advance_success, never past world.start_goal_max_m, and new episodes are
     drawn under each env's own cap."""
     cfg = load_config(None, tiny_train + ["curriculum.enabled=true", "curriculum.start_max_m=4.0",
                                                         "curriculum.step_m=2.5", "curriculum.advance_success=0.5",
@@ -96,6 +96,11 @@ def test_curriculum_advances_on_success_and_stops_at_the_world_max(tiny_train):
     # at the world max the cap stays, whatever the tally
     r = ppo.advance_curriculum(r, succ, eps, cfg)
     np.testing.assert_array_equal(level(r), [8.0, 6.5, 4.0, 4.0])
+    # the window holds the latest 3 episodes: seed 2's 10 at 40 % shrink to 2 (0.8 goals) beside
+    # one new goal, 1.8 of 3 >= 50 %: it rises (a tally of all 11 episodes, 5 goals, would not)
+    r = ppo.advance_curriculum(r, jnp.array([jnp.nan, jnp.nan, 1.0, jnp.nan]), jnp.array([0.0, 0.0, 1.0, 0.0]), cfg)
+    np.testing.assert_array_equal(level(r), [8.0, 6.5, 6.5, 4.0])
+    np.testing.assert_allclose(np.asarray(r.curriculum_counts)[2], [0.0, 0.0], atol=1e-6)
     # resets under the cap: distances in [min(3, cap / 2), cap] (the world's range once at the max)
     env = tr.env
     keys = jax.random.split(jax.random.PRNGKey(3), 256)

@@ -28,13 +28,13 @@ from typing import Any
 import jax
 import numpy as np
 
-from qsne_jax.semantic import kmeans as km
-from qsne_jax.semantic.backends import Answer, Backend
-from qsne_jax.semantic.encoders import Encoder
-from qsne_jax.semantic.parse import FIELD_NAMES, UNKNOWN, parse_response
-from qsne_jax.semantic.progress import Progress
-from qsne_jax.semantic.prompt import PROMPT_TEMPLATE, make_query, prompt_hash
-from qsne_jax.semantic.situations import Situations
+from qsne_jax.llm_cache import kmeans as km
+from qsne_jax.llm_cache.backends import Answer, Backend
+from qsne_jax.llm_cache.sentence_encoders import Encoder
+from qsne_jax.llm_cache.parse import FIELD_NAMES, UNKNOWN, parse_response
+from qsne_jax.llm_cache.progress import Progress
+from qsne_jax.llm_cache.prompt import PROMPT_TEMPLATE, make_query, prompt_hash
+from qsne_jax.llm_cache.situations import Situations
 
 RULES_NOTE = (
     "backend 'rules' is a deterministic rule-based describer that stands in for an LLM: "

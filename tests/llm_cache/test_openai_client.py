@@ -11,7 +11,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 import numpy as np
 import pytest
 
-from qsne_jax.semantic.backends import OpenAIBackend, RateLimiter
+from qsne_jax.llm_cache.backends import OpenAIBackend, RateLimiter
 
 ANSWER = "Obstacle cluster on right-front at 2-3 m; recommend slight left turn."
 
@@ -193,9 +193,9 @@ def test_bad_base_url():
 
 def test_build_with_openai_backend_records_failures(server, tmp_path):
     from qsne_jax.agent.semantic_cache import load_cache
-    from qsne_jax.semantic.build import build_cache
-    from qsne_jax.semantic.encoders import HashingEncoder
-    from qsne_jax.semantic.situations import synthetic_situations
+    from qsne_jax.llm_cache.build import build_cache
+    from qsne_jax.llm_cache.sentence_encoders import HashingEncoder
+    from qsne_jax.llm_cache.situations import synthetic_situations
 
     s = synthetic_situations(seed=1, n_per_condition=80)
     client = _client(server, "build", max_retries=1)

@@ -6,8 +6,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.semantic import collect
-from qsne_jax.semantic.situations import synthetic_clean_scans
+from qsne_jax.llm_cache import collect
+from qsne_jax.llm_cache.situations import synthetic_clean_scans
 
 
 def test_policies_respect_limits_and_avoid():

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.semantic.prompt import Situation
+from qsne_jax.llm_cache.prompt import Situation
 
 NUM_RAYS = 720
 OBS_DIM = NUM_RAYS + 5

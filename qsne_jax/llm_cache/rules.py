@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from qsne_jax.semantic.parse import NONE, UNKNOWN, distance_band
-from qsne_jax.semantic.prompt import (
+from qsne_jax.llm_cache.parse import NONE, UNKNOWN, distance_band
+from qsne_jax.llm_cache.prompt import (
     NUM_SECTORS,
     SECTOR_NAMES,
     Situation,

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from qsne_jax.semantic.parse import ACTIONS, DISTANCE_BANDS, distance_band, parse_response
-from qsne_jax.semantic.prompt import (
+from qsne_jax.llm_cache.parse import ACTIONS, DISTANCE_BANDS, distance_band, parse_response
+from qsne_jax.llm_cache.prompt import (
     PROMPT_TEMPLATE,
     SECTOR_NAMES,
     Situation,
@@ -12,7 +12,7 @@ from qsne_jax.semantic.prompt import (
     prompt_hash,
     sector_of_bearing,
 )
-from qsne_jax.semantic.rules import describe_fields
+from qsne_jax.llm_cache.rules import describe_fields
 
 GOAL_AHEAD = np.array([6.0, 0.0, 0.0, 1.0, 0.0])  # dx, dy, bearing, v, w
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import re
 
-from qsne_jax.semantic.prompt import SECTOR_NAMES
+from qsne_jax.llm_cache.prompt import SECTOR_NAMES
 
 UNKNOWN = "unknown"
 NONE = "none"

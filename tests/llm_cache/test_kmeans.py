@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from qsne_jax.semantic.kmeans import kmeans, nearest, nearest_points
+from qsne_jax.llm_cache.kmeans import kmeans, nearest, nearest_points
 
 
 def _blobs(seed=0, k=6, per=50, d=4):

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.semantic.situations import NUM_RAYS, Situations, concat, from_observations
+from qsne_jax.llm_cache.situations import NUM_RAYS, Situations, concat, from_observations
 
 CONDITIONS = ("noise", "flicker", "both")
 FRONT_HALF_RAYS = 40  # +-20 deg

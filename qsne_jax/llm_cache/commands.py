@@ -15,7 +15,7 @@ CONDITIONS = ("noise", "flicker", "both")
 
 
 def _backend(args: argparse.Namespace):
-    from qsne_jax.semantic.backends import make_backend
+    from qsne_jax.llm_cache.backends import make_backend
 
     if args.backend == "openai":
         return make_backend(
@@ -33,7 +33,7 @@ def _backend(args: argparse.Namespace):
 def _situations(args: argparse.Namespace, n_total: int):
     """Situations over the three degradation conditions, from env rollouts or synthetic scans;
     returns (Situations, description for the manifest)."""
-    from qsne_jax.semantic import situations as sit
+    from qsne_jax.llm_cache import situations as sit
 
     per_cond = -(-n_total // len(CONDITIONS))
     if args.situations == "synthetic":
@@ -44,7 +44,7 @@ def _situations(args: argparse.Namespace, n_total: int):
             f"10 % of scans with 1-3 blacked-out sectors; {len(s)} situations"
         )
         return s, desc, {"source": "synthetic"}
-    from qsne_jax.semantic import collect
+    from qsne_jax.llm_cache import collect
 
     return collect.collect_env_situations(
         n_total=n_total, seed=args.seed, worlds=args.worlds, policy=args.policy, log=print
@@ -52,8 +52,8 @@ def _situations(args: argparse.Namespace, n_total: int):
 
 
 def build_cache_cmd(args: argparse.Namespace) -> int:
-    from qsne_jax.semantic.build import build_cache
-    from qsne_jax.semantic.encoders import make_encoder
+    from qsne_jax.llm_cache.build import build_cache
+    from qsne_jax.llm_cache.sentence_encoders import make_encoder
 
     n_total = args.situations_n or 30 * args.k
     t0 = time.perf_counter()
@@ -113,8 +113,8 @@ def cache_info_cmd(args: argparse.Namespace) -> int:
 
 
 def profile_llm_cmd(args: argparse.Namespace) -> int:
-    from qsne_jax.semantic import profile, situations as sit
-    from qsne_jax.semantic.encoders import make_encoder
+    from qsne_jax.llm_cache import profile, situations as sit
+    from qsne_jax.llm_cache.sentence_encoders import make_encoder
 
     backend = _backend(args)
     encoder = make_encoder(args.encoder)

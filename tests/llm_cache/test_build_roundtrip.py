@@ -9,13 +9,13 @@ import pytest
 
 from qsne_jax.agent import semantic as agent_sem
 from qsne_jax.agent.semantic_cache import load_cache
-from qsne_jax.semantic.backends import Answer, RulesBackend
-from qsne_jax.semantic.build import build_cache, default_answers_path
-from qsne_jax.semantic.encoders import HashingEncoder, make_encoder
-from qsne_jax.semantic.parse import parse_response
-from qsne_jax.semantic.prompt import make_query
-from qsne_jax.semantic.rules import describe
-from qsne_jax.semantic.situations import synthetic_situations
+from qsne_jax.llm_cache.backends import Answer, RulesBackend
+from qsne_jax.llm_cache.build import build_cache, default_answers_path
+from qsne_jax.llm_cache.sentence_encoders import HashingEncoder, make_encoder
+from qsne_jax.llm_cache.parse import parse_response
+from qsne_jax.llm_cache.prompt import make_query
+from qsne_jax.llm_cache.rules import describe
+from qsne_jax.llm_cache.situations import synthetic_situations
 
 K = 24
 

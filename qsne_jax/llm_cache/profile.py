@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 
-from qsne_jax.semantic.backends import Backend
-from qsne_jax.semantic.encoders import Encoder
-from qsne_jax.semantic.parse import parse_response
-from qsne_jax.semantic.prompt import make_query
-from qsne_jax.semantic.situations import Situations
+from qsne_jax.llm_cache.backends import Backend
+from qsne_jax.llm_cache.sentence_encoders import Encoder
+from qsne_jax.llm_cache.parse import parse_response
+from qsne_jax.llm_cache.prompt import make_query
+from qsne_jax.llm_cache.situations import Situations
 
 STAGES = ("prompt assembly", "round trip", "response parsing", "encoding")
 

@@ -4,8 +4,8 @@ import numpy as np
 
 from qsne_jax.agent import semantic as agent_sem
 from qsne_jax.agent.semantic_cache import default_cache_path, load_cache
-from qsne_jax.semantic.parse import parse_response
-from qsne_jax.semantic.prompt import prompt_hash
+from qsne_jax.llm_cache.parse import parse_response
+from qsne_jax.llm_cache.prompt import prompt_hash
 
 
 def test_shipped_cache_is_rules_plus_minilm_and_consistent():

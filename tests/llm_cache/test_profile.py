@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from qsne_jax.config import load_config
-from qsne_jax.semantic.backends import RulesBackend
-from qsne_jax.semantic.encoders import HashingEncoder
-from qsne_jax.semantic.profile import STAGES, format_table, profile_calls, summarise, write_latency_config
-from qsne_jax.semantic.situations import synthetic_situations
+from qsne_jax.llm_cache.backends import RulesBackend
+from qsne_jax.llm_cache.sentence_encoders import HashingEncoder
+from qsne_jax.llm_cache.profile import STAGES, format_table, profile_calls, summarise, write_latency_config
+from qsne_jax.llm_cache.situations import synthetic_situations
 
 
 def test_profile_rules_backend():

@@ -23,8 +23,8 @@ import urllib.parse
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from qsne_jax.semantic.prompt import Query
-from qsne_jax.semantic.rules import RULES_VERSION, describe
+from qsne_jax.llm_cache.prompt import Query
+from qsne_jax.llm_cache.rules import RULES_VERSION, describe
 
 
 @dataclass(frozen=True)
