@@ -92,6 +92,11 @@ class EnvConfig:
     # return of the clean scan (env/nav.py ``chassis_clearance_m``); a dense warning before the
     # terminal collision. Privileged (clean scan), reward only.
     reward_clearance: float = 0.0
+    # Not in the paper: a shorter time limit for training episodes (those the trainer resets under
+    # its curriculum cap): 100 steps + this many per metre of start-goal progress distance, at most
+    # horizon; 0 = horizon. Truncation is bootstrapped, so it changes which states are sampled,
+    # not the objective; evaluation always runs to horizon.
+    train_horizon_per_m: float = 0.0
     # Not in the paper: which distance d_t the progress terms (reward_no_progress and
     # reward_progress_per_m) measure. "euclidean": the straight line to the goal; "geodesic":
     # the shortest collision-free path on the world's static grid (sim/geodesic.py), so the
@@ -274,7 +279,7 @@ _BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
     "sim.ctrl_dt_s": _POS, "sim.sim_dt_s": _POS, "sim.max_v_mps": _POS, "sim.max_w_radps": _POS,
     "sim.slip_std": _NONNEG, "sim.solver_iterations": _COUNT, "sim.solver_ls_iterations": _COUNT,
     "sim.solver_tolerance": _POS,
-    "lidar.range_max_m": _POS, "lidar.num_rays": (720, 720, False),
+    "env.train_horizon_per_m": _NONNEG, "lidar.range_max_m": _POS, "lidar.num_rays": (720, 720, False),
     "degrade.p_drop": _PROB, "degrade.p_noise": _PROB, "degrade.noise_std_m": _NONNEG,
     "env.horizon": _COUNT, "env.goal_radius_m": _POS,
     "agent.n_layers": _COUNT, "agent.lstm_size": _COUNT, "agent.head_hidden": _COUNT,

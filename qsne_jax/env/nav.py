@@ -57,6 +57,7 @@ OBS_SIZE = 725
 ACTION_SIZE = 2
 GOAL_CELLS = 256  # goal cells per layout (the geodesic fields: L x 256 x Hc x Wc floats)
 GOAL_SNAP_M = geodesic.COARSE_CELL_M  # reset_to: a goal this close to a goal cell uses its field
+TRAIN_HORIZON_BASE_STEPS = 100  # env.train_horizon_per_m: steps every training episode gets
 CLEARANCE_SAFE_M = 0.5  # env.reward_clearance: charged below this chassis clearance
 WAYPOINT_CELLS = 8  # env.goal_input "waypoint": 8 descent moves of 0.25-0.35 m, ~2-2.8 m ahead
 WAYPOINT_GOAL_M = 0.5  # ... and the goal itself once the waypoint is this close to it by path
@@ -78,6 +79,9 @@ class SimState:
     # () cap on the start-goal distance of the episodes this env starts next: the training
     # curriculum's level (train/ppo.py), world.start_goal_max_m without one
     goal_max_m: jax.Array
+    # () int32 step at which this episode truncates: env.horizon, or in training episodes (those
+    # reset under a cap) with env.train_horizon_per_m > 0 the shorter ``train_horizon`` limit
+    t_limit: jax.Array
 
     def replace(self, **kw: Any) -> "SimState":
         return dataclasses.replace(self, **kw)
@@ -286,6 +290,16 @@ class NavEnv:
 
     # --- reset / step ------------------------------------------------------------------------
 
+    def train_horizon(self, progress0_m: jax.Array) -> jax.Array:
+        """() int32 time limit of a training episode whose start is ``progress0_m`` from its goal
+        (progress distance): TRAIN_HORIZON_BASE_STEPS + env.train_horizon_per_m steps per metre,
+        at most env.horizon; env.horizon when train_horizon_per_m is 0."""
+        e = self.cfg.env
+        if e.train_horizon_per_m <= 0:
+            return jnp.int32(e.horizon)
+        steps = jnp.ceil(TRAIN_HORIZON_BASE_STEPS + e.train_horizon_per_m * progress0_m)
+        return jnp.minimum(steps, e.horizon).astype(jnp.int32)
+
     def goal_range_m(self, goal_max_m: jax.Array | None = None) -> tuple[jax.Array, jax.Array]:
         """(lo, hi) start-goal distance: the world's [start_goal_min_m, start_goal_max_m], or
         under a curriculum cap c below the max: hi = c, lo = min(start_goal_min_m, c / 2)."""
@@ -338,16 +352,18 @@ class NavEnv:
         data = self.data0.replace(qpos=start, qvel=jnp.zeros(3))
         data = self._mocap(data, layout, jnp.float32(0.0))
         zero = jnp.float32(0.0)
+        progress0_m = self.progress_distance(layout, goal_index, goal, start[:2])
         sim = SimState(
             data=data,
             rng=k_next,
             layout=layout,
             goal_xy=goal,
             goal_index=goal_index,
-            prev_progress_m=self.progress_distance(layout, goal_index, goal, start[:2]),
+            prev_progress_m=progress0_m,
             path_length_m=zero,
             t=jnp.int32(0),
             goal_max_m=jnp.asarray(self.cfg.world.start_goal_max_m if goal_max_m is None else goal_max_m, jnp.float32),
+            t_limit=self.cfg.env.horizon if goal_max_m is None else self.train_horizon(progress0_m),
         )
         obs, clean, valid, pose = self._observe(sim, jnp.zeros(2), k_obs)
         false = jnp.bool_(False)
@@ -408,7 +424,7 @@ class NavEnv:
             near = jnp.maximum(0.0, 1.0 - chassis_clearance_m(clean) / CLEARANCE_SAFE_M)
             reward = reward + jnp.where(success | collision, 0.0, e.reward_clearance * near)
         terminated = success | collision
-        truncated = (new_sim.t >= e.horizon) & ~terminated
+        truncated = (new_sim.t >= sim.t_limit) & ~terminated
         info = dict(
             state.info,
             clean_scan=clean,

@@ -381,3 +381,24 @@ def test_clearance_charge_near_a_wall(env, fns):
         want = env.cfg.env.reward_step + env.cfg.env.reward_no_progress - 0.1 * max(0.0, 1.0 - c / CLEARANCE_SAFE_M)
         assert float(s1.reward) == pytest.approx(want, abs=1e-5), (xy, c)
     assert charged >= 2
+
+
+def test_training_time_limit_scales_with_the_start_distance(env):
+    """env.train_horizon_per_m: an episode reset under a curriculum cap truncates after
+    100 + k * d0 steps (d0 the start's progress distance), one reset without a cap (evaluation)
+    after env.horizon; truncation happens on the step that reaches the limit."""
+    cfg = dataclasses.replace(env.cfg, env=dataclasses.replace(env.cfg.env, horizon=2000, train_horizon_per_m=10.0))
+    tenv = NavEnv(cfg)
+    reset, step = jax.jit(tenv.reset), jax.jit(tenv.step)
+    key = jax.random.PRNGKey(7)
+    train = reset(key, jnp.float32(4.0))
+    ps = train.pipeline_state
+    d0 = float(tenv.progress_distance(ps.layout, ps.goal_index, ps.goal_xy, train.info["pose"][:2]))
+    assert int(ps.t_limit) == int(np.ceil(100 + 10.0 * d0)) < 2000
+    assert int(reset(key).pipeline_state.t_limit) == 2000
+    for t, want in ((int(ps.t_limit) - 2, False), (int(ps.t_limit) - 1, True)):
+        s = train.replace(pipeline_state=ps.replace(t=jnp.int32(t)))
+        nxt = step(s, jnp.zeros(2))
+        assert bool(nxt.info["truncated"]) is want and bool(nxt.done) is want
+    # off (0): the horizon for every episode
+    assert int(jax.jit(env.reset)(key, jnp.float32(4.0)).pipeline_state.t_limit) == env.cfg.env.horizon
