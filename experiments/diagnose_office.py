@@ -44,6 +44,7 @@ SETTINGS = {
     "g998": ["ppo.gamma=0.998"],  # a crash 300 steps away is not discounted to nothing
     "clr": ["env.reward_clearance=-0.1"],  # dense charge near obstacles
     "thz": ["env.train_horizon_per_m=50"],  # training episodes end after 100 + 50 steps/m
+    "recon1": ["ppo.recon_coef=1.0"],  # 10x the weight of the clean-scan reconstruction
 }
 
 
