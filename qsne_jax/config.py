@@ -383,6 +383,8 @@ def from_dict(data: dict[str, Any]) -> Config:
     if w.start_goal_min_m > w.start_goal_max_m:
         raise ConfigError(f"world.start_goal_min_m ({w.start_goal_min_m}) must not exceed "
                           f"world.start_goal_max_m ({w.start_goal_max_m})")
+    if cfg.env.goal_input == "waypoint" and cfg.env.odom_frame != "body":
+        raise ConfigError('env.goal_input = "waypoint" needs env.odom_frame = "body" (a world-frame d_t has no goal)')
     p = cfg.ppo
     if p.num_envs % p.num_minibatches:
         raise ConfigError(f"ppo.num_envs ({p.num_envs}) must be divisible by ppo.num_minibatches "

@@ -15,13 +15,13 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-from qsne_jax.sim.mjx_quiet import mjx
 
 from qsne_jax.config import Config, replace
 from qsne_jax.env.nav import NavEnv, robot_pose
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.sim import model
 from qsne_jax.sim.degrade import degrade
+from qsne_jax.sim.mjx_quiet import mjx
 from qsne_jax.sim.worlds import WORLD_NAMES
 
 

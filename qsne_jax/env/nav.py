@@ -47,10 +47,10 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from qsne_jax.sim.mjx_quiet import mjx
 
 from qsne_jax.config import Config, EnvConfig
 from qsne_jax.sim import geodesic, lidar, model, worlds
+from qsne_jax.sim.mjx_quiet import mjx
 from qsne_jax.sim.degrade import degrade
 
 OBS_SIZE = 725
@@ -179,8 +179,6 @@ class NavEnv:
         # a jitted step closes over this array and XLA embeds it in the compiled program, so
         # bytes cost compile time and cache size (office, 4 layouts: 39 MB, float32 would be 79).
         self.geo_fields, self.geo_step_m = None, 1.0
-        if cfg.env.goal_input == "waypoint" and cfg.env.odom_frame != "body":
-            raise ValueError('env.goal_input = "waypoint" needs env.odom_frame = "body" (a world-frame d_t has no goal)')
         if cfg.env.progress_distance == "geodesic" or cfg.env.goal_input == "waypoint":
             fields = np.stack([
                 geodesic.goal_fields_cached(wd.occupancy, wd.cell_m, g)

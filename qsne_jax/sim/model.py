@@ -22,9 +22,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from qsne_jax.sim.mjx_quiet import mjx
 
 from qsne_jax.config import SimConfig
+from qsne_jax.sim.mjx_quiet import mjx
 from qsne_jax.sim.worlds import World
 
 HUSKY_LENGTH_M = 0.99

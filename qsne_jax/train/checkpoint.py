@@ -75,6 +75,19 @@ def _open(path: Path):
     return npz, manifest
 
 
+def _leaf(path: Path, npz, i: int, got: dict, want: Any) -> np.ndarray:
+    """Stored leaf ``i`` (manifest entry ``got``), checked against ``want``'s shape and dtype."""
+    shape, dtype = tuple(np.shape(want)), np.dtype(want.dtype)
+    if tuple(got["shape"]) != shape or np.dtype(got["dtype"]) != dtype:
+        raise CheckpointError(
+            f"{path}: {got['path']} has shape {tuple(got['shape'])} {got['dtype']}, this config needs {shape} {dtype}"
+        )
+    try:
+        return npz[f"leaf_{i:05d}"]
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as e:
+        raise CheckpointError(f"{path}: {got['path']} unreadable (truncated?): {e}") from e
+
+
 def load(path: str | Path, template: Any) -> tuple[Any, dict]:
     """Load into the structure of ``template`` (arrays or ``ShapeDtypeStruct``s)."""
     path = Path(path)
@@ -90,16 +103,7 @@ def load(path: str | Path, template: Any) -> tuple[Any, dict]:
     for i, (name, want, got) in enumerate(zip(names, leaves, stored)):
         if got["path"] != name:
             raise CheckpointError(f"{path}: leaf {i} is {got['path']}, expected {name} (different state layout)")
-        shape, dtype = tuple(np.shape(want)), np.dtype(want.dtype)
-        if tuple(got["shape"]) != shape or np.dtype(got["dtype"]) != dtype:
-            raise CheckpointError(
-                f"{path}: {name} has shape {tuple(got['shape'])} {got['dtype']}, this config needs {shape} {dtype}"
-            )
-        try:
-            arr = npz[f"leaf_{i:05d}"]
-        except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as e:
-            raise CheckpointError(f"{path}: {name} unreadable (truncated?): {e}") from e
-        out.append(arr)
+        out.append(_leaf(path, npz, i, got, want))
     return jax.tree_util.tree_unflatten(treedef, out), manifest["meta"]
 
 
@@ -114,18 +118,7 @@ def load_subtree(path: str | Path, prefix: str, template: Any) -> tuple[Any, dic
     if sorted(prefix + n for n in names) != held:
         raise CheckpointError(f"{path}: its {prefix} holds {len(held)} arrays unlike this config's {len(names)} "
                               "(written by a different config or code version)")
-    out = []
-    for name, want in zip(names, leaves):
-        i, got = index[prefix + name]
-        shape, dtype = tuple(np.shape(want)), np.dtype(want.dtype)
-        if tuple(got["shape"]) != shape or np.dtype(got["dtype"]) != dtype:
-            raise CheckpointError(
-                f"{path}: {prefix + name} has shape {tuple(got['shape'])} {got['dtype']}, this config needs {shape} {dtype}"
-            )
-        try:
-            out.append(npz[f"leaf_{i:05d}"])
-        except (zipfile.BadZipFile, OSError, EOFError, ValueError, KeyError) as e:
-            raise CheckpointError(f"{path}: {prefix + name} unreadable (truncated?): {e}") from e
+    out = [_leaf(path, npz, *index[prefix + name], want) for name, want in zip(names, leaves)]
     return jax.tree_util.tree_unflatten(treedef, out), manifest["meta"]
 
 

@@ -341,8 +341,8 @@ def test_waypoint_goal_input_leads_along_the_path(geo_env):
             assert 1.5 < gain < 3.0  # 8 moves of 0.25-0.35 m down the field
             xy = way
         assert np.array_equal(way, goal), trial
-    with pytest.raises(ValueError, match="odom_frame"):
-        NavEnv(dataclasses.replace(cfg, env=dataclasses.replace(cfg.env, odom_frame="world")))
+    with pytest.raises(ConfigError, match='goal_input = "waypoint" needs env.odom_frame = "body"'):
+        load_config(None, ["env.goal_input=waypoint", "env.odom_frame=world"])
 
 
 def test_chassis_clearance_hand_values():
