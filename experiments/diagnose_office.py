@@ -45,6 +45,8 @@ SETTINGS = {
     "clr": ["env.reward_clearance=-0.1"],  # dense charge near obstacles
     "thz": ["env.train_horizon_per_m=50"],  # training episodes end after 100 + 50 steps/m
     "recon1": ["ppo.recon_coef=1.0"],  # 10x the weight of the clean-scan reconstruction
+    "fuse3": ["agent.scan_fusion_scans=3"],  # the network reads the median of the last 3 scans
+    "fuse3way": ["agent.scan_fusion_scans=3", "env.goal_input=waypoint"],  # ... and steers at the waypoint
 }
 
 

@@ -143,6 +143,10 @@ class AgentConfig:
     # speeds; ``encoders.odometry_features``) fed to the LSTM directly beside f_t. In the paper
     # the goal reaches the LSTM only through the encoder (PQC angles, or 6 of 726 dense inputs).
     odometry_input: bool = False
+    # Not in the paper: every scan input of the network reads the robust median of this many
+    # consecutive degraded scans, moved into the current frame by wheel odometry
+    # (agent/scan_fusion.py); 0 feeds the raw degraded scan (the paper).
+    scan_fusion_scans: int = 0
 
 
 @dataclass(frozen=True)
@@ -284,7 +288,7 @@ _BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
     "env.horizon": _COUNT, "env.goal_radius_m": _POS,
     "agent.n_layers": _COUNT, "agent.lstm_size": _COUNT, "agent.head_hidden": _COUNT,
     "agent.decoder_hidden": _COUNT, "agent.none_features": _COUNT, "agent.scan_features_dim": _COUNT,
-    "agent.init_std[0]": _POS, "agent.init_std[1]": _POS,
+    "agent.scan_fusion_scans": (0, 8, False), "agent.init_std[0]": _POS, "agent.init_std[1]": _POS,
     "semantic.trigger_every_steps": _COUNT, "semantic.variance_tau_m2": _NONNEG, "semantic.throttle_s": _NONNEG,
     "semantic.timeout_s": _POS, "semantic.latency_median_s": _POS, "semantic.latency_p95_s": _POS,
     "semantic.embed_dim": _COUNT,

@@ -49,7 +49,7 @@ import jax
 import jax.numpy as jnp
 
 from qsne_jax.agent import aggregate as agg
-from qsne_jax.agent import encoders, nn, scan_conv
+from qsne_jax.agent import encoders, nn, scan_conv, scan_fusion
 from qsne_jax.agent.semantic import SemanticOut, SemanticTables, SemState, init_state, semantic_step
 from qsne_jax.config import Config, replace
 
@@ -80,6 +80,7 @@ class AgentCarry(NamedTuple):
     net: NetCarry
     sem: SemState
     last_action: jnp.ndarray  # (2,) last executed action (held in sync mode)
+    fusion: scan_fusion.FusionState  # past scans (agent.scan_fusion_scans; empty when 0 or 1)
 
 
 class ActOut(NamedTuple):
@@ -89,6 +90,7 @@ class ActOut(NamedTuple):
     value: jnp.ndarray  # ()
     decoded_m: jnp.ndarray  # (720,)
     sem: SemanticOut  # store this too (the network replays on it)
+    obs_net: jnp.ndarray  # (725,) the observation the network read (scan fused): store this
 
 
 # --------------------------------------------------------------------------------------------
@@ -172,7 +174,20 @@ def init_carry(cfg: Config, batch_shape: tuple[int, ...] = ()) -> AgentCarry:
     """Cold-start carry; (B,) for a batch of envs."""
     sem = init_state()
     sem = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, batch_shape + x.shape), sem)
-    return AgentCarry(init_net_carry(cfg, batch_shape), sem, jnp.zeros(batch_shape + (ACTION_DIM,), jnp.float32))
+    fusion = scan_fusion.init_state(cfg.agent.scan_fusion_scans, batch_shape)
+    return AgentCarry(init_net_carry(cfg, batch_shape), sem, jnp.zeros(batch_shape + (ACTION_DIM,), jnp.float32), fusion)
+
+
+def fuse_batch(fusion: scan_fusion.FusionState, obs: jnp.ndarray, reset: jnp.ndarray, cfg: Config
+               ) -> tuple[scan_fusion.FusionState, jnp.ndarray]:
+    """The observation the network reads: obs (B, 725) with its scan fused over the last
+    ``agent.scan_fusion_scans`` scans (``scan_fusion``), obs itself when that is 0."""
+    if cfg.agent.scan_fusion_scans == 0:
+        return fusion, obs
+    n = agg.NUM_RAYS
+    step = lambda f, o, r: scan_fusion.step(f, o[:n], o[-2:], r, cfg.sim.ctrl_dt_s)
+    fusion, scan = jax.vmap(step)(fusion, obs, reset)
+    return fusion, jnp.concatenate([scan, obs[:, n:]], axis=-1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -440,7 +455,7 @@ def act_batch(
       carry: AgentCarry of (B, ...); obs: (B, 725); reset: (B,) pre-step flags; key: PRNG key.
       deterministic: act with the mean (evaluation); log_prob is then that of the mean.
     Returns:
-      new carry and ActOut of (B, ...). The rollout stores obs, reset, out.sem, out.action,
+      new carry and ActOut of (B, ...). The rollout stores out.obs_net, reset, out.sem, out.action,
       out.log_prob, out.value; the env executes out.action_exec (and clips it).
     """
     batch = obs.shape[0]
@@ -449,7 +464,8 @@ def act_batch(
     sem, sem_out = jax.vmap(semantic_step, (0, 0, 0, 0, None, None))(
         carry.sem, obs, reset, keys[1:], tables, cfg
     )
-    net_out, net = network_step_batch(params, tables, obs, sem_out, reset, carry.net, cfg)
+    fusion, obs_net = fuse_batch(carry.fusion, obs, reset, cfg)
+    net_out, net = network_step_batch(params, tables, obs_net, sem_out, reset, carry.net, cfg)
     if deterministic:
         action = net_out.mean
     else:
@@ -457,8 +473,8 @@ def act_batch(
     lp = action_log_prob(net_out.mean, net_out.log_std, action, cfg)
     last = jnp.where(reset[:, None], 0.0, carry.last_action)
     action_exec = jnp.where(sem_out.held[:, None], last, command(action, cfg))
-    out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out)
-    return AgentCarry(net, sem, action_exec), out
+    out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out, obs_net)
+    return AgentCarry(net, sem, action_exec, fusion), out
 
 
 def act(params, tables, carry: AgentCarry, obs, reset, key, cfg: Config, deterministic: bool = False):

@@ -44,7 +44,7 @@ from qsne_jax.train import optim
 class Transition(NamedTuple):
     """One rollout step of B envs (stacked to (T, B, ...) by the scan)."""
 
-    obs: jax.Array  # (B, 725)
+    obs: jax.Array  # (B, 725) as the network read it (policy.ActOut.obs_net: scan fused or raw)
     reset: jax.Array  # (B,) bool, obs is the first of an episode
     sem: SemanticOut  # (B,) each
     action: jax.Array  # (B, 2) raw sample (the env clips)
@@ -191,7 +191,9 @@ def rollout(
 
         def final_values(_):
             # V of the final observation of truncated episodes, from the carry after this step
-            net_out, _ = net_step(params, tables, env.info["final_obs"], out.sem, jnp.zeros_like(reset), agent.net, cfg)
+            no_reset = jnp.zeros_like(reset)
+            _, final_obs = jax.vmap(policy.fuse_batch, (0, 0, 0, None))(agent.fusion, env.info["final_obs"], no_reset, cfg)
+            net_out, _ = net_step(params, tables, final_obs, out.sem, no_reset, agent.net, cfg)
             return jnp.where(trunc, net_out.value, 0.0)
 
         v_final = jax.lax.cond(jnp.any(trunc), final_values, lambda _: jnp.zeros_like(out.value), None)
@@ -210,7 +212,7 @@ def rollout(
         )
         stats = EpisodeStats(jnp.where(done, 0.0, ret), jnp.where(done, 0.0, length))
         tr = Transition(
-            obs=obs,
+            obs=out.obs_net,
             reset=reset,
             sem=out.sem,
             action=out.action,
@@ -251,7 +253,8 @@ def _bootstrap_value(params: dict, tables: SemanticTables, runner: RunnerState, 
     _, sem_out = jax.vmap(semantic_step, (0, 0, 0, 0, None, None))(
         runner.agent.sem, runner.env.obs, runner.reset, jax.random.split(k_sem, b), tables, cfg
     )
-    out, _ = policy.network_step_batch(params, tables, runner.env.obs, sem_out, runner.reset, runner.agent.net, cfg)
+    _, obs = policy.fuse_batch(runner.agent.fusion, runner.env.obs, runner.reset, cfg)
+    out, _ = policy.network_step_batch(params, tables, obs, sem_out, runner.reset, runner.agent.net, cfg)
     return out.value
 
 

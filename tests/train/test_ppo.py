@@ -113,3 +113,18 @@ def test_curriculum_advances_on_success_and_stops_at_the_world_max(tiny_train):
     _, m = tr.run_updates(ts, 1)
     np.testing.assert_array_equal(np.asarray(m["curriculum_goal_max_m"])[:, 0], 4.0)
 
+
+
+def test_fused_scan_is_stored_and_replayed(tiny_train):
+    """With scan fusion the rollout stores the fused observation (the fusion state is not part
+    of the replay), so the learner's replay still reproduces the rollout exactly (ratio 1), and
+    the stored scans are the fused ones: fewer nulls than the ~50 % of the degraded scan."""
+    cfg = load_config(None, tiny_train + ["agent.scan_fusion_scans=3", "ppo.epochs=1", "ppo.num_minibatches=1"])
+    tr = Trainer(cfg, [0])
+    ts = tr.init()
+    _, m = tr.run_updates(ts, 2)
+    assert np.all(np.asarray(m["first_minibatch_ratio_max_dev"]) < 1e-5), m["first_minibatch_ratio_max_dev"]
+    assert np.isfinite(np.asarray(m["loss_total"])).all()
+    _, traj, _, _ = jax.jit(lambda p, r: ppo.rollout(p, r, cfg, tr.auto, tr.tables))(ts.params, ts.runner)
+    null_frac = float(np.mean(np.asarray(traj.obs)[..., :720] < 0))
+    assert null_frac < 0.05, null_frac
