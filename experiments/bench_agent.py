@@ -30,12 +30,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qsne_jax import obs_layout
 from qsne_jax.agent import aggregate as agg
 from qsne_jax.agent import nn, policy, pqc, semantic, semantic_cache
-from qsne_jax.config import Config, replace
+from qsne_jax.config import Config, load_config, replace
 
 OUT = Path(__file__).resolve().parent / "results" / "bench_agent.json"
 
+
+PAPER_VARIANTS = ("ppo_lstm", "pqc", "llm", "qsne")
 
 def timeit(fn, repeats: int, warmup: int = 20) -> tuple[float, float, float]:
     """(median, p10, p90) wall time of fn() in ms. On a shared 2-core machine the median moves
@@ -67,7 +70,7 @@ def bench_components(cfg: Config, tables, repeats: int) -> list[dict]:
     e_in = tables.embeddings.shape[1]
     params = jax.jit(policy.init, static_argnums=(1, 2))(jax.random.key(0), cfg, e_in)
     obs = example_obs(cfg, jax.random.key(1))
-    scan, d = obs[: agg.NUM_RAYS], obs[agg.NUM_RAYS :]
+    scan, d = obs_layout.scan(obs), obs_layout.odometry(obs)
     carry = policy.init_carry(cfg, (1,))
     key = jax.random.key(2)
     sem_state = semantic.init_state()
@@ -109,14 +112,16 @@ def bench_components(cfg: Config, tables, repeats: int) -> list[dict]:
 def bench_variants(cfg: Config, tables, repeats: int, batches=(1, 16)) -> list[dict]:
     rows = []
     e_in = tables.embeddings.shape[1]
-    for name in policy.VARIANTS:
-        c = policy.variant_config(cfg, name)
+    for name in PAPER_VARIANTS:
+        # a variant is its config file's encoder and semantic mode, here on the bench's config
+        v = load_config(name)
+        c = replace(cfg, agent={"encoder": v.agent.encoder}, semantic={"mode": v.semantic.mode})
         params = jax.jit(policy.init, static_argnums=(1, 2))(jax.random.key(0), c, e_in)
         counts = policy.param_count(c, e_in)
         row = {"variant": name, "encoder": c.agent.encoder, "semantic": c.semantic.mode,
                "params_total": counts["total"], "params": counts}
         for b in batches:
-            obs = jnp.broadcast_to(example_obs(c, jax.random.key(1)), (b, policy.OBS_DIM))
+            obs = jnp.broadcast_to(example_obs(c, jax.random.key(1)), (b, obs_layout.OBS_SIZE))
             carry = policy.init_carry(c, (b,))
             act = policy.jit_act_batch(c)
             args = (params, tables, carry, obs, jnp.zeros((b,), bool), jax.random.key(2))

@@ -21,8 +21,9 @@ import time
 import jax
 import jax.numpy as jnp
 
+from qsne_jax import obs_layout
 from qsne_jax.agent import scan_fusion
-from qsne_jax.config import load_config, replace
+from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 
 NEAR_M = 8.0
@@ -33,7 +34,6 @@ OUT = pathlib.Path(__file__).parent / "results" / "fusion_quality.json"
 def run(num_scans: int) -> dict:
     cfg = load_config("base")
     env = NavEnv(cfg)
-    n = scan_fusion.NUM_RAYS
     k_cmd = jax.random.key(3)
     u = jax.random.uniform(k_cmd, (STEPS // HOLD, ENVS, 2))
     cmds = jnp.repeat(jnp.stack([1.5 * u[..., 0], 2.0 * u[..., 1] - 1.0], -1), HOLD, axis=0)
@@ -46,9 +46,9 @@ def run(num_scans: int) -> dict:
             st, fs, first = c
             obs = st.obs
             if num_scans:
-                fs, fused = scan_fusion.step(fs, obs[:n], obs[-2:], first, cfg.sim.ctrl_dt_s)
+                fs, fused = scan_fusion.step(fs, obs_layout.scan(obs), obs_layout.velocity(obs), first, cfg.sim.ctrl_dt_s)
             else:
-                fused = obs[:n]
+                fused = obs_layout.scan(obs)
             clean = st.info["clean_scan"]
             alive = ~st.info["terminated"]
             st = env.step(st, a)

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
 from qsne_jax.errors import QsneError
+from qsne_jax.obs_layout import NUM_RAYS
 
 
 class ConfigError(QsneError):
@@ -63,7 +64,7 @@ class SimConfig:
 class LidarConfig:
     # Fixed: the observation layout, the agent and the logs are built for 720 rays; the key stays
     # so saved run configs load, and any other value is refused.
-    num_rays: int = 720
+    num_rays: int = NUM_RAYS
     range_max_m: float = 30.0
 
 
@@ -184,7 +185,7 @@ class PPOConfig:
     # Not in the paper (all 720 there): the reconstruction loss of each minibatch on this many
     # rays drawn at random, an unbiased estimate of the all-ray mean at a fraction of the
     # decoder's cost (its 256 x 720 output layer is the learner's largest matmul).
-    recon_rays: int = 720
+    recon_rays: int = NUM_RAYS
     max_grad_norm: float = 0.5
 
 
@@ -283,7 +284,7 @@ _BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
     "sim.ctrl_dt_s": _POS, "sim.sim_dt_s": _POS, "sim.max_v_mps": _POS, "sim.max_w_radps": _POS,
     "sim.slip_std": _NONNEG, "sim.solver_iterations": _COUNT, "sim.solver_ls_iterations": _COUNT,
     "sim.solver_tolerance": _POS,
-    "env.train_horizon_per_m": _NONNEG, "lidar.range_max_m": _POS, "lidar.num_rays": (720, 720, False),
+    "env.train_horizon_per_m": _NONNEG, "lidar.range_max_m": _POS, "lidar.num_rays": (NUM_RAYS, NUM_RAYS, False),
     "degrade.p_drop": _PROB, "degrade.p_noise": _PROB, "degrade.noise_std_m": _NONNEG,
     "env.horizon": _COUNT, "env.goal_radius_m": _POS,
     "agent.n_layers": _COUNT, "agent.lstm_size": _COUNT, "agent.head_hidden": _COUNT,
@@ -295,7 +296,7 @@ _BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
     "ppo.total_steps": _COUNT, "ppo.num_envs": _COUNT, "ppo.rollout_steps": _COUNT, "ppo.epochs": _COUNT,
     "ppo.num_minibatches": _COUNT, "ppo.lr": _POS, "ppo.gamma": _PROB, "ppo.gae_lambda": _PROB,
     "ppo.clip_eps": _POS, "ppo.vf_coef": _NONNEG, "ppo.ent_coef": _NONNEG, "ppo.recon_coef": _NONNEG,
-    "ppo.recon_rays": (1, 720, False), "ppo.max_grad_norm": _POS,
+    "ppo.recon_rays": (1, NUM_RAYS, False), "ppo.max_grad_norm": _POS,
     "curriculum.start_max_m": _POS, "curriculum.step_m": _POS, "curriculum.advance_success": _PROB,
     "curriculum.min_episodes": (0, None, False),
     "log.updates_per_chunk": _COUNT, "log.checkpoint_every_updates": _COUNT, "log.eval_trials": _COUNT,

@@ -64,7 +64,7 @@ def test_no_import_cycles():
 
 # sim <- env <- agent <- train <- evaluate / ablate / mapping <- cli, with the leaf utilities
 # below everything and the offline LLM-cache builder beside train
-LAYERS = {"errors": 0, "config": 1, "compile_cache": 1, "logs": 1, "sim": 2, "env": 3, "agent": 4,
+LAYERS = {"errors": 0, "obs_layout": 0, "config": 1, "compile_cache": 1, "logs": 1, "sim": 2, "env": 3, "agent": 4,
           "llm_cache": 5, "train": 5, "evaluate": 6, "mapping": 7, "ablate": 7, "baselines": 7, "cli": 8}
 
 

@@ -21,11 +21,11 @@ import math
 import os
 import time
 import traceback
-import warnings
 from pathlib import Path
 
 import numpy as np
 
+from qsne_jax import obs_layout
 from qsne_jax.ablate.spec import Cell
 
 TRIAL_FIELDS = ("variant", "train_world", "world", "seed", "trial", "success", "path_length_m", "time_to_goal_s",
@@ -66,30 +66,15 @@ def early_mean(step: np.ndarray, values: np.ndarray, early_steps: int) -> float:
 
 
 def _curves(run_dir: Path, seeds: tuple[int, ...]) -> dict:
-    """{seed: {metric: list}} from every train*.mcap of the run (a resumed run has several)."""
-    from qsne_jax.logs.mcap_read import McapLogReader
+    """{seed: {metric: list}} of the whole run (every part of a resumed one, ``run_train_metrics``)."""
+    from qsne_jax.logs.mcap_read import run_train_metrics
 
     out: dict[str, dict[str, list]] = {}
-    files = sorted(run_dir.glob("train*.mcap"), key=lambda p: (p.name != "train.mcap", p.stat().st_mtime))
-    for f in files:
-        try:
-            tm = McapLogReader(f).train_metrics()
-        except Exception as e:  # noqa: BLE001 - an unfinished log of a killed run; its updates are redone
-            warnings.warn(f"{f}: unreadable ({e}); its updates are taken from the resumed log", stacklevel=2)
-            continue
-        for topic, m in tm.items():
-            seed = topic.rstrip("/").split("seed")[-1].split("/")[0]
-            d = out.setdefault(seed, {k: [] for k in CURVE_KEYS})
-            n = len(m.get("step", []))
-            for k in CURVE_KEYS:
-                d[k].extend(np.asarray(m.get(k, np.full(n, np.nan)), float).tolist())
-    # a resumed run may repeat updates after the last checkpoint: keep the last of each step
-    for d in out.values():
-        step = np.asarray(d["step"])
-        keep = {int(s): i for i, s in enumerate(step)}
-        idx = sorted(keep.values(), key=lambda i: step[i])
-        for k in CURVE_KEYS:
-            d[k] = [None if not math.isfinite(d[k][i]) else d[k][i] for i in idx]
+    for topic, m in run_train_metrics(run_dir).items():
+        seed = topic.rstrip("/").split("seed")[-1].split("/")[0]
+        n = len(m.get("step", []))
+        out[seed] = {k: [None if not math.isfinite(x) else float(x) for x in m.get(k, np.full(n, np.nan))]
+                     for k in CURVE_KEYS}
     return {str(s): out.get(str(s), {k: [] for k in CURVE_KEYS}) for s in seeds}
 
 
@@ -103,7 +88,7 @@ def _latency_ms(cfg, params, tables, calls: int = 200) -> dict:
     p = jax.tree.map(lambda x: x[0], params)
     act = policy.jit_act_batch(cfg, deterministic=True)
     carry = policy.init_carry(cfg, (1,))
-    obs = jnp.full((1, policy.OBS_DIM), 5.0, jnp.float32)
+    obs = jnp.full((1, obs_layout.OBS_SIZE), 5.0, jnp.float32)
     reset = jnp.zeros((1,), bool)
     key = jax.random.PRNGKey(0)
     jax.block_until_ready(act(p, tables, carry, obs, reset, key))

@@ -47,7 +47,8 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-NUM_RAYS = 720
+from qsne_jax.obs_layout import NUM_RAYS
+
 NUM_SECTORS = 12
 RAYS_PER_SECTOR = NUM_RAYS // NUM_SECTORS  # 60
 RHO_MAX_M = 50.0

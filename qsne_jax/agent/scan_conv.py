@@ -55,8 +55,8 @@ import jax.numpy as jnp
 
 from qsne_jax.agent import nn
 from qsne_jax.config import Config
+from qsne_jax.obs_layout import NUM_RAYS
 
-NUM_RAYS = 720
 NEAR_FIELD_M = 8.0
 NUM_CHANNELS_IN = 2  # near, valid
 # (kernel, stride, out channels) of the two conv layers

@@ -39,10 +39,10 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from qsne_jax.obs_layout import NUM_RAYS
 from qsne_jax.sim.degrade import NULL_RANGE_M
 from qsne_jax.sim.lidar import ray_angles_rad
 
-NUM_RAYS = 720
 WINDOW_RAYS = 7  # 3.5 deg: 6 cm at 1 m
 INLIER_TOL_M = 0.5
 

@@ -60,6 +60,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qsne_jax import obs_layout
 from qsne_jax.agent import aggregate as agg
 from qsne_jax.config import Config, SemanticConfig
 
@@ -242,7 +243,7 @@ def semantic_step(
         return state._replace(t_step=state.t_step + 1), out
 
     dt = cfg.sim.ctrl_dt_s
-    summary = sector_summary(obs[: agg.NUM_RAYS], cfg.lidar.range_max_m)
+    summary = sector_summary(obs_layout.scan(obs), cfg.lidar.range_max_m)
 
     # 1. The in-flight query ages by one step; it returns (or times out) when its count runs out.
     steps_left = jnp.where(state.inflight, state.steps_left - 1, state.steps_left)
@@ -265,7 +266,7 @@ def semantic_step(
     timeout = latency_s > sc.timeout_s
     # Small epsilon: a latency of exactly k * dt returns at step +k despite float rounding.
     n_steps = jnp.maximum(jnp.ceil(jnp.minimum(latency_s, sc.timeout_s) / dt - 1e-4), 1).astype(jnp.int32)
-    bearing = obs[agg.NUM_RAYS + 2]
+    bearing = obs[obs_layout.GOAL][2]
     proto_new = nearest_prototype(situation_key(summary, bearing, cfg.lidar.range_max_m), tables.prototypes)
 
     new = SemState(
@@ -320,7 +321,7 @@ def measure_trigger_rate(
         sem, out = jax.vmap(semantic_step, (0, 0, 0, 0, None, None))(
             sem, obs, reset, jax.random.split(k_sem, batch), tables, cfg
         )
-        var_fired = jax.vmap(lambda o: gate(sector_summary(o[: agg.NUM_RAYS], cfg.lidar.range_max_m), 1, cfg.semantic)[1])(obs)
+        var_fired = jax.vmap(lambda o: gate(sector_summary(obs_layout.scan(o), cfg.lidar.range_max_m), 1, cfg.semantic)[1])(obs)
         return (sem, k), (out, var_fired)
 
     sem0 = jax.vmap(lambda _: init_state())(jnp.arange(batch))

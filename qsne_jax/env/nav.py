@@ -49,11 +49,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax.config import Config, EnvConfig
+from qsne_jax.obs_layout import OBS_SIZE
 from qsne_jax.sim import geodesic, lidar, model, worlds
 from qsne_jax.sim.mjx_quiet import mjx
 from qsne_jax.sim.degrade import degrade
 
-OBS_SIZE = 725
 ACTION_SIZE = 2
 GOAL_CELLS = 256  # goal cells per layout (the geodesic fields: L x 256 x Hc x Wc floats)
 GOAL_SNAP_M = geodesic.COARSE_CELL_M  # reset_to: a goal this close to a goal cell uses its field

@@ -7,6 +7,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from qsne_jax import obs_layout
 from qsne_jax.config import Config, replace
 from qsne_jax.env.nav import NavEnv, mover_poses
 from qsne_jax.sim.lidar import ray_angles_rad
@@ -34,7 +35,7 @@ def render_world(name: str, cfg: Config, out: str | Path, seed: int = 0) -> Path
     goal = np.asarray(state.info["goal"])
     clean = np.asarray(state.info["clean_scan"])
     valid = np.asarray(state.info["valid"])
-    noisy = np.asarray(state.obs[:720])
+    noisy = np.asarray(obs_layout.scan(state.obs))
     r_max = cfg.lidar.range_max_m
 
     fig, axes = plt.subplots(1, 2, figsize=(15, 7), gridspec_kw={"width_ratios": [1.25, 1]})

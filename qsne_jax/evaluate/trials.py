@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qsne_jax import obs_layout
 from qsne_jax.agent import policy
 from qsne_jax.agent.semantic import SemanticTables
 from qsne_jax.config import Config
@@ -90,7 +91,7 @@ def run_trials(
             age_n = age_n + use
             rec = (
                 active,
-                state.obs[:, :720] if record else jnp.zeros((trials, 0)),
+                obs_layout.scan(state.obs) if record else jnp.zeros((trials, 0)),
                 state.info["valid"] if record else jnp.zeros((trials, 0), bool),
                 out.decoded_m if record else jnp.zeros((trials, 0)),
                 state.info["clean_scan"] if record else jnp.zeros((trials, 0)),

@@ -21,9 +21,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax.llm_cache.prompt import Situation
+from qsne_jax.obs_layout import NUM_RAYS, OBS_SIZE
 
-NUM_RAYS = 720
-OBS_DIM = NUM_RAYS + 5
 
 
 class Situations(NamedTuple):
@@ -69,8 +68,8 @@ def _summarise_fn(range_max_m: float):
 def from_observations(obs: np.ndarray, condition: str, range_max_m: float = 30.0) -> Situations:
     """(N, 725) observations -> Situations (the agent's summary and key of each)."""
     obs = np.asarray(obs, np.float32)
-    if obs.ndim != 2 or obs.shape[1] != OBS_DIM:
-        raise ValueError(f"observations must be (N, {OBS_DIM}), got {obs.shape}")
+    if obs.ndim != 2 or obs.shape[1] != OBS_SIZE:
+        raise ValueError(f"observations must be (N, {OBS_SIZE}), got {obs.shape}")
     summary, keys = _summarise_fn(float(range_max_m))(jnp.asarray(obs))
     return Situations(
         np.asarray(summary, np.float32),

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qsne_jax import obs_layout
 from qsne_jax.agent import policy
 from qsne_jax.config import Config
 from qsne_jax.env.nav import NavEnv
@@ -112,7 +113,7 @@ def record_routes(
                 pose, paths_j, n_valid, fol)
             done = jnp.all(cmd == 0.0, axis=1)
             nxt = jax.vmap(env.step)(state, cmd)
-            rec = (state.obs[:, :720], state.info["valid"], state.info["clean_scan"], decoded, pose, cmd,
+            rec = (obs_layout.scan(state.obs), state.info["valid"], state.info["clean_scan"], decoded, pose, cmd,
                    nxt.info["collision"], done)
             return (nxt, new_carries, fol_new, jnp.zeros_like(first)), rec
 

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from qsne_jax.mapping.odometry import compose, relative, wrap
+from qsne_jax.obs_layout import NUM_RAYS
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,7 @@ def _require():
 class KartoMatcher:
     """One scan matcher (Karto ``Wrapper``) for 360-degree scans of ``num_rays`` rays."""
 
-    def __init__(self, settings: MatcherSettings = MatcherSettings(), num_rays: int = 720, range_max_m: float = 30.0):
+    def __init__(self, settings: MatcherSettings = MatcherSettings(), num_rays: int = NUM_RAYS, range_max_m: float = 30.0):
         k = _require()
         self.k = k
         self.s = settings

@@ -16,8 +16,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from qsne_jax.obs_layout import NUM_RAYS
 
-def ray_angles_rad(num_rays: int = 720) -> jax.Array:
+
+def ray_angles_rad(num_rays: int = NUM_RAYS) -> jax.Array:
     """(R,) body-frame ray angles, ray 0 forward, counter-clockwise."""
     return jnp.arange(num_rays, dtype=jnp.float32) * (2 * jnp.pi / num_rays)
 
@@ -79,7 +81,7 @@ def cast(
     boxes: jax.Array,
     circles: jax.Array,
     range_max_m: float,
-    num_rays: int = 720,
+    num_rays: int = NUM_RAYS,
 ) -> jax.Array:
     """Clean ranges from one sensor pose.
 
