@@ -13,8 +13,13 @@
         value   2 x 64 tanh -> V
         decoder 128 -> 256 ReLU -> 720, sigmoid * r_max: the corrected scan in [0, r_max] m
 
-Variants (``variant_config``, and the files ``configs/{ppo_lstm,pqc,llm,qsne}.toml``): ppo_lstm
-(encoder none, semantic off), pqc (pqc, off), llm (none, async), qsne (pqc, async).
+The paper's variants are defined by their config files only, ``configs/{ppo_lstm,pqc,llm,qsne}.toml``:
+ppo_lstm (encoder none, semantic off), pqc (pqc, off), llm (none, async), qsne (pqc, async).
+
+Scan fusion ``cfg.agent.scan_fusion_scans`` (not in the paper): K > 0 replaces the scan of obs,
+for everything the network reads, by the robust median of the last K scans (``scan_fusion``,
+param-free, its history in ``AgentCarry.fusion``); ``ActOut.obs_net`` is that observation and is
+what the rollout stores, so the replay needs no fusion state.
 
 Scan switch ``cfg.agent.policy_scan``: "raw" feeds the degraded scan of obs to the encoder;
 "corrected" feeds the previous step's decoder output (stop-gradient, kept in the carry) instead,
@@ -51,10 +56,10 @@ import jax.numpy as jnp
 from qsne_jax.agent import aggregate as agg
 from qsne_jax.agent import encoders, nn, scan_conv, scan_fusion
 from qsne_jax.agent.semantic import SemanticOut, SemanticTables, SemState, init_state, semantic_step
-from qsne_jax.config import Config, replace
+from qsne_jax import obs_layout
+from qsne_jax.config import Config
 
 ACTION_DIM = 2
-OBS_DIM = agg.NUM_RAYS + 5
 ODOMETRY_FEATURES = 6  # encoders.odometry_features, with agent.odometry_input
 DEFAULT_EMBED_IN_DIM = 384  # a MiniLM-class sentence embedding
 
@@ -95,20 +100,6 @@ class ActOut(NamedTuple):
 
 # --------------------------------------------------------------------------------------------
 # Config helpers
-
-
-VARIANTS = {
-    "ppo_lstm": ("none", "off"),
-    "pqc": ("pqc", "off"),
-    "llm": ("none", "async"),
-    "qsne": ("pqc", "async"),
-}
-
-
-def variant_config(cfg: Config, name: str) -> Config:
-    """The paper's ablation variant ``name`` (``VARIANTS``) on top of ``cfg``."""
-    encoder, mode = VARIANTS[name]
-    return replace(cfg, agent={"encoder": encoder}, semantic={"mode": mode})
 
 
 def uses_semantic(cfg: Config) -> bool:
@@ -184,10 +175,9 @@ def fuse_batch(fusion: scan_fusion.FusionState, obs: jnp.ndarray, reset: jnp.nda
     ``agent.scan_fusion_scans`` scans (``scan_fusion``), obs itself when that is 0."""
     if cfg.agent.scan_fusion_scans == 0:
         return fusion, obs
-    n = agg.NUM_RAYS
-    step = lambda f, o, r: scan_fusion.step(f, o[:n], o[-2:], r, cfg.sim.ctrl_dt_s)
+    step = lambda f, o, r: scan_fusion.step(f, obs_layout.scan(o), obs_layout.velocity(o), r, cfg.sim.ctrl_dt_s)
     fusion, scan = jax.vmap(step)(fusion, obs, reset)
-    return fusion, jnp.concatenate([scan, obs[:, n:]], axis=-1)
+    return fusion, jnp.concatenate([scan, obs_layout.odometry(obs)], axis=-1)
 
 
 # --------------------------------------------------------------------------------------------
@@ -196,7 +186,7 @@ def fuse_batch(fusion: scan_fusion.FusionState, obs: jnp.ndarray, reset: jnp.nda
 
 def policy_scan_input(carry: NetCarry, obs: jnp.ndarray, cfg: Config) -> jnp.ndarray:
     """(720,) the scan the encoder sees: degraded, or last decoder output when corrected."""
-    raw = obs[: agg.NUM_RAYS]
+    raw = obs_layout.scan(obs)
     if cfg.agent.policy_scan == "corrected":
         return jnp.where(carry.has_prev > 0, carry.prev_scan_m, raw)
     return raw
@@ -278,7 +268,7 @@ def network_step(
 ) -> tuple[NetOut, NetCarry]:
     """One env, one step. obs (725,), reset () bool (pre-step: obs starts an episode)."""
     carry = _reset_carry(carry, reset, cfg)
-    x = lstm_input(params, tables, policy_scan_input(carry, obs, cfg), obs[agg.NUM_RAYS :], sem_out, cfg)
+    x = lstm_input(params, tables, policy_scan_input(carry, obs, cfg), obs_layout.odometry(obs), sem_out, cfg)
     lstm = nn.lstm_apply(params["lstm"], carry.lstm, x)
     mean, log_std, value = heads(params, lstm.h)
     decoded = decoder(params, lstm.h, cfg.lidar.range_max_m)
@@ -303,7 +293,7 @@ def replay_aggregate(obs: jnp.ndarray, cfg: Config) -> jnp.ndarray | None:
     the corrected scan, which depends on the carry)."""
     if not encoders.uses_aggregate(cfg) or cfg.agent.policy_scan == "corrected":
         return None
-    return agg.aggregate(obs[..., : agg.NUM_RAYS], obs[..., agg.NUM_RAYS :], cfg.lidar.range_max_m, cfg.env.odom_frame)
+    return agg.aggregate(obs_layout.scan(obs), obs_layout.odometry(obs), cfg.lidar.range_max_m, cfg.env.odom_frame)
 
 
 def network_unroll(
@@ -350,7 +340,7 @@ def network_unroll(
     flat = lambda x: x.reshape((t * b,) + x.shape[2:])
     u = None if agg_u is None else flat(agg_u)
     o = flat(obs)
-    x = lstm_input_batch(params, tables, o[:, : agg.NUM_RAYS], o[:, agg.NUM_RAYS :], jax.tree_util.tree_map(flat, sem_out),
+    x = lstm_input_batch(params, tables, obs_layout.scan(o), obs_layout.odometry(o), jax.tree_util.tree_map(flat, sem_out),
                          cfg, table, u)
     x = x.reshape(t, b, -1)
     xw = nn.lstm_input_projection(params["lstm"], x)  # (T, B, 4H)

@@ -10,10 +10,17 @@ import pytest
 from scipy import stats
 
 from qsne_jax.agent import policy, semantic
-from qsne_jax.config import Config, replace
+from qsne_jax.config import Config, load_config, replace
 from qsne_jax.sim.degrade import NULL_RANGE_M
 
 E_IN = 12  # small synthetic embedding width keeps the test fast
+
+
+def variant_on_defaults(name: str) -> Config:
+    """The dataclass defaults with the variant's defining keys (encoder, semantic mode) read
+    from its config file: the counts below are for the paper's network without base.toml's extras."""
+    v = load_config(name)
+    return replace(Config(), agent={"encoder": v.agent.encoder}, semantic={"mode": v.semantic.mode})
 
 
 def lstm_block(n_in, h=128):
@@ -35,22 +42,22 @@ NONE_ENC = 726 * 64 + 64  # encoders.normalised_observation: 720 ranges + 6 odom
     ],
 )
 def test_param_counts_per_variant(variant, want):
-    cfg = policy.variant_config(Config(), variant)
+    cfg = variant_on_defaults(variant)
     assert policy.param_count(cfg, 384)["total"] == want
 
 
 def test_odometry_input_widens_the_lstm_input_by_six():
-    cfg = policy.variant_config(Config(), "pqc")
+    cfg = variant_on_defaults("pqc")
     wide = replace(cfg, agent={"odometry_input": True})
     assert policy.lstm_input_dim(wide) == policy.lstm_input_dim(cfg) + 6
     assert policy.param_count(wide, 384)["total"] == policy.param_count(cfg, 384)["total"] + 4 * 128 * 6
 
 
-def test_variant_configs():
-    c = policy.variant_config(Config(), "qsne")
-    assert (c.agent.encoder, c.semantic.mode) == ("pqc", "async")
-    c = policy.variant_config(Config(), "ppo_lstm")
-    assert (c.agent.encoder, c.semantic.mode) == ("none", "off")
+@pytest.mark.parametrize("variant,want", [("ppo_lstm", ("none", "off")), ("pqc", ("pqc", "off")),
+                                          ("llm", ("none", "async")), ("qsne", ("pqc", "async"))])
+def test_variant_configs_are_the_papers(variant, want):
+    c = load_config(variant)
+    assert (c.agent.encoder, c.semantic.mode) == want
 
 
 def test_gaussian_log_prob_and_entropy():
