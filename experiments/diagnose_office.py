@@ -1,5 +1,6 @@
 """Why does the learner stall? Short single-seed runs of PPO-LSTM on office, each changing one
-setting of configs/ppo_lstm.toml, and how their policies behave: success / collision / time-out,
+setting of configs/ppo_lstm.toml (without scan fusion and the waypoint, which this diagnosis
+led to: ``REFERENCE``), and how their policies behave: success / collision / time-out,
 mean commanded speed, steps of the successful trials, path length of the timed-out ones, at
 start-goal distances of 3-4 m (inside the curriculum's first level, <= 4 m, where every run
 trained) and at the paper's 3-15 m, for
@@ -27,7 +28,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, replace
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE, run_trials
-from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.logs.mcap_read import run_train_metrics
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import load_params, train
 from qsne_jax.train.ppo import num_updates
@@ -35,6 +36,9 @@ from qsne_jax.train.ppo import num_updates
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
 
+# The reference every setting changes: configs/ppo_lstm.toml as it was when the diagnosis was
+# made, i.e. without the two settings it led to (base.toml now turns both on).
+REFERENCE = ["agent.scan_fusion_scans=0", "env.goal_input=goal"]
 SETTINGS = {
     "base": [],
     "clean": ["degrade.condition=clean"],  # perfect LiDAR: what perception costs
@@ -67,12 +71,10 @@ def behaviour(cfg, params, trials: int, goal_max_m: float, deterministic: bool) 
 
 
 def training_summary(run_dir: Path) -> dict:
-    rows = [m.data for p in sorted(run_dir.glob("train*.mcap")) for m in McapLogReader(p).iter_messages("/train/seed0/metrics")]
-    last = rows[-20:]
-    return dict(final_curriculum_cap_m=float(rows[-1]["curriculum_goal_max_m"]),
-                episodes_per_update_last20=float(np.mean([r["episodes"] for r in last])),
-                success_rate_last20=float(np.nanmean([np.nan if r.get("success_rate") is None else r["success_rate"]
-                                                      for r in last])))
+    m = run_train_metrics(run_dir)["/train/seed0/metrics"]
+    return dict(final_curriculum_cap_m=float(m["curriculum_goal_max_m"][-1]),
+                episodes_per_update_last20=float(np.mean(m["episodes"][-20:])),
+                success_rate_last20=float(np.nanmean(m["success_rate"][-20:])))
 
 
 def main():
@@ -90,7 +92,7 @@ def main():
                              trials=args.trials, trial_keys=f"{VALIDATION_KEY_BASE} + i"))
     out.setdefault("settings", {})
     for name in args.settings:
-        cfg = load_config(ROOT / "configs" / "ppo_lstm.toml", SETTINGS[name] + [f"ppo.total_steps={args.steps}"])
+        cfg = load_config(ROOT / "configs" / "ppo_lstm.toml", REFERENCE + SETTINGS[name] + [f"ppo.total_steps={args.steps}"])
         run_dir = ROOT / "runs" / "diagnose_office" / name
         last = checkpoint.latest(run_dir)
         if last is None or checkpoint.read_meta(last)["update"] < num_updates(cfg):

@@ -34,7 +34,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, random_commands, run_commands, run_trials
-from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.logs.mcap_read import McapLogReader, train_log_parts
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import load_params, train
 from qsne_jax.train.ppo import num_updates
@@ -75,7 +75,7 @@ def curves(run_dir: Path, seeds: list[int], t0_s: float | None) -> dict:
     """Training-episode rates per update and seed against env steps and wall seconds since the
     training started (``t0_s``, Unix time; None when the training ran in an earlier call)."""
     out = {}
-    for path in sorted(run_dir.glob("train*.mcap")):
+    for path in train_log_parts(run_dir):
         log = McapLogReader(path)
         for seed in seeds:
             topic = f"/train/seed{seed}/metrics"

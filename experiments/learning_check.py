@@ -27,7 +27,7 @@ from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.run import evaluate_run
 from qsne_jax.evaluate.trials import random_commands, run_commands
-from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.logs.mcap_read import run_train_metrics
 from qsne_jax.train.loop import load_params, train
 from qsne_jax.train.ppo import num_updates
 
@@ -92,7 +92,7 @@ def main():
         if load_params(run_dir)[3] < num_updates(cfg):  # Ctrl-C / SIGTERM: train() checkpointed and returned
             raise SystemExit(f"{variant}: training was interrupted; nothing written to {RESULTS}")
         ev = evaluate_run(run_dir, trials=args.trials)
-        curves = McapLogReader(run_dir / "train.mcap").train_metrics()
+        curves = run_train_metrics(run_dir)
         out["variants"][variant] = dict(
             train_wall_s=train_s,
             config=dataclasses.asdict(cfg),

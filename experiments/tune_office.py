@@ -26,7 +26,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE, run_trials
-from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.logs.mcap_read import run_train_metrics
 from qsne_jax.train.loop import load_params, train
 from qsne_jax.train.ppo import num_updates
 
@@ -63,7 +63,7 @@ def main():
         succ, coll = np.asarray(ep.success), np.asarray(ep.collision)
         per_seed.append(dict(seed=seed, success_rate=float(succ.mean()), collision_rate=float(coll.mean()),
                              timeout_rate=float((~succ & ~coll).mean())))
-    curves = McapLogReader(run_dir / "train.mcap").train_metrics()
+    curves = run_train_metrics(run_dir)
     curve = {topic: {k: [None if not np.isfinite(x) else round(float(x), 4) for x in v[::4]]
                      for k, v in m.items() if k in ("step", "success_rate", "collision_rate", "episode_length")}
              for topic, m in curves.items()}

@@ -70,32 +70,9 @@ from qsne_jax.logs import foxglove_schemas as fs
 # Mirrors qsne_jax.sim.degrade.NULL_RANGE_M (a test checks they agree). Not imported from there so
 # that `qsne inspect` does not import jax.
 NULL_RANGE_M = -1.0
-NUM_RAYS = 720
 MAP_FRAME = "map"
 BASE_FRAME = "base_link"
 NS_PER_S = 1_000_000_000
-
-# Canonical /train/metrics keys (any flat dict of numbers is accepted; these are the ones that
-# `qsne inspect` ranks and `qsne plot` draws). "step" is env steps so far, summed over envs.
-TRAIN_METRIC_KEYS = (
-    "step",
-    "update",
-    "episodic_return",
-    "success_rate",
-    "collision_rate",
-    "episode_length",
-    "curriculum_goal_max_m",
-    "steps_to_goal",
-    "loss_total",
-    "loss_policy",
-    "loss_value",
-    "loss_recon",
-    "entropy",
-    "approx_kl",
-    "clip_frac",
-    "steps_per_s",
-    "semantic_trigger_rate",
-)
 
 _OPEN_WRITERS: "weakref.WeakSet[McapLogWriter]" = weakref.WeakSet()
 
@@ -338,8 +315,8 @@ class McapLogWriter:
         Args:
           metrics: flat ``{name: value}``; every value a number (python, numpy or a concrete
             jax scalar) for one update, or every value a (K,) array for the K updates of one
-            jitted chunk. Ints stay ints; a non-finite float is written as ``null``. See
-            ``TRAIN_METRIC_KEYS`` for the names ``inspect``/``plot`` know.
+            jitted chunk. Ints stay ints; a non-finite float is written as ``null``. The names
+            training writes are declared in ``logs/metrics.py``.
           topic: e.g. ``/train/seed3/metrics`` to keep seeds of a vmapped run apart.
           log_time_ns: stamp of the (last) update; default wall-clock now. The K updates of a
             chunk are spread evenly back to the previous call's stamp.
@@ -426,10 +403,10 @@ class McapLogWriter:
         info: Mapping[str, Any] | None = None,
         dt_s: float = 0.1,
         start_time_ns: int | None = None,
-        goal_radius_m: float = 0.5,
-        robot_size_m: tuple[float, float, float] = (0.99, 0.67, 0.39),
-        lidar_height_m: float = 0.3,
-        obstacle_height_m: float = 1.0,
+        goal_radius_m: float,
+        robot_size_m: tuple[float, float, float],
+        lidar_height_m: float,
+        obstacle_height_m: float,
     ) -> EpisodeSpan:
         """Write one evaluation episode of T control steps.
 
@@ -451,6 +428,9 @@ class McapLogWriter:
           info: flat dict of the episode's outcome (success, return, collisions, world, seed...)
             written into the /eval/episode header (numbers, bools and strings).
           dt_s: simulated seconds per step (config ``sim.ctrl_dt_s``).
+          goal_radius_m, robot_size_m (length, width, height), lidar_height_m,
+            obstacle_height_m: the scene's geometry; no defaults, the caller passes the
+            simulator's (``sim/model.py``, which this layer does not import).
           start_time_ns: log time of step 0; default 0 for the first message of the file, else
             1 s after the latest message so far.
         Returns:

@@ -24,6 +24,7 @@ from mcap.records import Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
 from qsne_jax.errors import QsneError
+from qsne_jax.logs import metrics
 from qsne_jax.logs.mcap_log import NS_PER_S, NULL_RANGE_M
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -342,22 +343,49 @@ class McapLogReader:
         return out
 
 
+# --- a training run's metrics, over all its parts --------------------------------------------
+
+
+def train_log_parts(path: str | os.PathLike) -> list[Path]:
+    """The MCAP files of one training run in order: ``train.mcap``, then each
+    ``train_resumed_<update>.mcap`` by update. ``path`` is the run folder or any of its parts;
+    another file stands alone."""
+    p = Path(path)
+    run = p if p.is_dir() else p.parent
+    if p.is_dir() or p.name == "train.mcap" or p.name.startswith("train_resumed_"):
+        resumed = sorted(run.glob("train_resumed_*.mcap"), key=lambda f: int(f.stem.rsplit("_", 1)[1]))
+        parts = ([run / "train.mcap"] if (run / "train.mcap").exists() else []) + resumed
+        if parts:
+            return parts
+        if p.is_dir():
+            raise LogError(f"{p}: no train.mcap or train_resumed_*.mcap in this folder")
+    return [p]
+
+
+def run_train_metrics(path: str | os.PathLike) -> dict[str, dict[str, np.ndarray]]:
+    """``train_metrics`` of a whole run (``train_log_parts``) as one log: per topic the parts'
+    columns joined in order, then ordered by ``step`` keeping the last row of each step (a
+    resumed run redoes the updates after its last checkpoint; the redone rows win)."""
+    joined: dict[str, list[dict[str, np.ndarray]]] = {}
+    for part in train_log_parts(path):
+        for topic, cols in McapLogReader(part).train_metrics().items():
+            joined.setdefault(topic, []).append(cols)
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for topic, parts in joined.items():
+        keys = list(dict.fromkeys(k for c in parts for k in c))
+        n = [len(next(iter(c.values()))) for c in parts]
+        cols = {k: np.concatenate([c.get(k, np.full(m, np.nan)) for c, m in zip(parts, n)]) for k in keys}
+        if "step" in cols:
+            last = {}
+            for i, s_ in enumerate(cols["step"]):
+                last[s_] = i
+            idx = np.array(sorted(last.values(), key=lambda i: cols["step"][i]), int)
+            cols = {k: v[idx] for k, v in cols.items()}
+        out[topic] = cols
+    return out
+
+
 # --- inspect -------------------------------------------------------------------------------
-
-# Which direction is "best" for the metrics `inspect` ranks; others show min/max only.
-_HIGHER_BETTER = ("return", "reward", "success")
-_LOWER_BETTER = ("loss", "steps_to_goal", "episode_length", "collision", "time_to_goal", "path_length")
-
-
-def best_direction(metric: str) -> int:
-    """+1 if higher is better, -1 if lower is better, 0 if neither (e.g. entropy, KL)."""
-    m = metric.lower()
-    if any(s in m for s in _HIGHER_BETTER):
-        return 1
-    if any(s in m for s in _LOWER_BETTER):
-        return -1
-    return 0
-
 
 def _fmt_time(ns: int | None) -> str:
     if ns is None:
@@ -405,10 +433,12 @@ def format_inspect(path: str | os.PathLike) -> str:
     lines.append("schemas   " + ", ".join(f"{n} ({e})" for n, e in schemas))
     if s.metadata:
         lines.append("metadata  " + ", ".join(f"{k} ({len(v)} keys)" for k, v in s.metadata.items()))
-    for topic, cols in rd.train_metrics().items():
+    parts = train_log_parts(path)
+    merged = f" (merged from {len(parts)} parts: {', '.join(p.name for p in parts)})" if len(parts) > 1 else ""
+    for topic, cols in (run_train_metrics(path) if merged else rd.train_metrics()).items():
         n = len(next(iter(cols.values())))
         lines.append("")
-        lines.append(f"training metrics on {topic}: {n} updates")
+        lines.append(f"training metrics on {topic}: {n} updates{merged}")
         wm = max(len(k) for k in cols)
         lines.append(f"  {'metric':<{wm}}  {'first':>11}  {'last':>11}  {'min':>11}  {'max':>11}  best")
         upd = cols.get("update")
@@ -418,7 +448,7 @@ def format_inspect(path: str | os.PathLike) -> str:
                 lines.append(f"  {k:<{wm}}  {'all null':>11}")
                 continue
             vf = v[fin]
-            d = best_direction(k)
+            d = metrics.better(k)
             best = "-"
             if d:
                 i = int(np.flatnonzero(fin)[np.argmax(vf) if d > 0 else np.argmin(vf)])

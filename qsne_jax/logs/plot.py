@@ -8,15 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.logs.mcap_read import run_train_metrics
 
 # (panel title, candidate metric keys in order of preference, y scale factor, y label)
 PANELS = (
-    ("Average episodic return", ("episodic_return", "return_mean", "mean_return"), 1.0, "return"),
+    ("Average episodic return", ("episodic_return",), 1.0, "return"),
     ("Success rate", ("success_rate",), 100.0, "success (%)"),
     ("Steps to goal", ("steps_to_goal", "episode_length"), 1.0, "steps"),
 )
-X_KEYS = ("step", "env_steps", "update")
+X_KEYS = ("step", "update")  # names of logs/metrics.py
 
 
 def ema(y: np.ndarray, weight: float) -> np.ndarray:
@@ -43,7 +43,7 @@ def plot_training_curves(
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = McapLogReader(mcap_path).train_metrics()
+    runs = run_train_metrics(mcap_path)
     if not runs:
         raise ValueError(f"{mcap_path}: no qsne.TrainMetrics topics (nothing to plot)")
     fig, axes = plt.subplots(3, 1, figsize=(7.5, 8.0), sharex=True)
@@ -55,7 +55,7 @@ def plot_training_curves(
             xk = next((k for k in X_KEYS if k in cols), None)
             n = len(next(iter(cols.values())))
             x = cols[xk] if xk else np.arange(n, dtype=np.float64)
-            x_label = {"step": "environment steps", "env_steps": "environment steps"}.get(xk, "update")
+            x_label = "environment steps" if xk == "step" else "update"
             yk = next((k for k in keys if k in cols), None)
             if yk is None:
                 continue

@@ -165,6 +165,7 @@ def _episode_arrays(T: int = 6, seed: int = 0) -> dict:
         mover_radius_m=np.array([0.3, 0.4]),
         semantic_trigger=np.arange(T) % 3 == 0,
         semantic_text=[f"reading {t}" for t in range(T)],
+        goal_radius_m=0.5, robot_size_m=(0.99, 0.67, 0.5), lidar_height_m=0.5, obstacle_height_m=1.5,
     )
 
 
@@ -460,3 +461,30 @@ def test_plot_writes_png(tmp_path):
     assert main(["plot", str(path), "--out", str(out)]) == 0
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_run_parts_merge_in_update_order_and_redone_steps_win(tmp_path):
+    from qsne_jax.logs.mcap_read import LogError, run_train_metrics, train_log_parts
+
+    run = tmp_path / "run"
+    run.mkdir()
+    # train.mcap: updates 1-4; the run died after checkpointing update 2 and resumed twice
+    for name, updates, tag in (("train.mcap", [1, 2, 3, 4], 0.0), ("train_resumed_2.mcap", [3, 4, 5], 1.0),
+                               ("train_resumed_10.mcap", [11, 12], 2.0)):
+        with McapLogWriter(run / name) as w:
+            for u in updates:
+                w.log_train_metrics_per_seed({"update": np.array([u]), "step": np.array([100 * u]),
+                                              "loss_total": np.array([u + tag])}, [0])
+    # numeric order of the resume points, not the names' (10 after 2)
+    assert [p.name for p in train_log_parts(run)] == ["train.mcap", "train_resumed_2.mcap", "train_resumed_10.mcap"]
+    m = run_train_metrics(run / "train_resumed_2.mcap")["/train/seed0/metrics"]
+    np.testing.assert_array_equal(m["update"], [1, 2, 3, 4, 5, 11, 12])
+    # updates 3 and 4 were redone after the resume: the resumed rows win
+    np.testing.assert_array_equal(m["loss_total"], [1, 2, 4, 5, 6, 13, 14])
+    # a lone file is itself; an empty folder is a clear error
+    other = tmp_path / "eval.mcap"
+    other.write_bytes((run / "train.mcap").read_bytes())
+    assert train_log_parts(other) == [other]
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(LogError, match="no train.mcap"):
+        train_log_parts(tmp_path / "empty")

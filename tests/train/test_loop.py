@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from qsne_jax.config import load_config
-from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.logs import metrics as train_metrics
+from qsne_jax.logs.mcap_read import McapLogReader, run_train_metrics, train_log_parts
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import Trainer, load_run, train
 
@@ -35,6 +36,16 @@ def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
     assert set(metrics) == {"/train/seed0/metrics", "/train/seed1/metrics"}
     assert list(metrics["/train/seed0/metrics"]["update"]) == [1, 2, 3]
     assert np.isfinite(metrics["/train/seed1/metrics"]["loss_total"]).all()
+    # the metrics contract: training logs exactly the declared keys
+    assert set(metrics["/train/seed0/metrics"]) == set(train_metrics.NAMES)
+    # the resumed run reads as one log: its two parts merged, every update once, equal to the
+    # uninterrupted run's (the resumed chunk redoes nothing here: it resumed at a chunk end)
+    assert [p.name for p in train_log_parts(part)] == ["train.mcap", "train_resumed_1.mcap"]
+    merged = run_train_metrics(part / "train.mcap")["/train/seed1/metrics"]
+    whole = metrics["/train/seed1/metrics"]
+    np.testing.assert_array_equal(merged["update"], [1, 2, 3])
+    for k in ("step", "loss_total", "success_rate", "curriculum_goal_max_m"):
+        np.testing.assert_array_equal(merged[k], whole[k])
 
 
 def test_bad_checkpoints_fail_clearly(tmp_path, tiny_train):

@@ -1,0 +1,60 @@
+"""The training-metrics contract: every number a training update logs, declared once.
+
+The PPO update (``train/ppo.py``) and the training loop (``train/loop.py``, ``steps_per_s``;
+the writer adds ``seed``) emit exactly these keys per seed and update, on
+``/train/seed<k>/metrics``; ``qsne inspect`` ranks them by ``better``, ``qsne plot`` and the
+study curves (``ablate/cells.py``, ``experiments/learn_office.py``) read them by name. A test
+checks that a real update emits these keys and no others. No jax here: ``qsne inspect`` must
+start fast.
+
+Rates over "episodes that ended in this update's rollout" are NaN (logged as null) when none
+ended.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+
+class Metric(NamedTuple):
+    name: str
+    unit: str
+    better: int  # +1 higher is better, -1 lower is better, 0 neither (diagnostics, counters)
+    doc: str
+
+
+TRAIN_METRICS: tuple[Metric, ...] = (
+    Metric("step", "env steps", 0, "env steps so far per seed, summed over its envs (the x axis)"),
+    Metric("update", "updates", 0, "PPO updates done"),
+    Metric("seed", "", 0, "the seed of this row (written by the logger)"),
+    Metric("episodes", "episodes", 0, "training episodes that ended in this rollout"),
+    Metric("episodic_return", "reward", +1, "mean undiscounted return of those episodes"),
+    Metric("success_rate", "fraction", +1, "of those episodes, the share that reached the goal"),
+    Metric("collision_rate", "fraction", -1, "of those episodes, the share that ended in a collision"),
+    Metric("episode_length", "steps", 0, "mean length of those episodes (short is good only when they succeed)"),
+    Metric("steps_to_goal", "steps", -1, "mean length of the successful ones"),
+    Metric("curriculum_goal_max_m", "m", 0, "the start-goal distance cap this rollout trained under"),
+    Metric("reward_mean", "reward", +1, "mean per-step reward of the rollout"),
+    Metric("semantic_trigger_rate", "fraction", 0, "share of steps whose semantic gate fired"),
+    Metric("semantic_query_rate", "fraction", 0, "share of steps that issued a (modelled) LLM query"),
+    Metric("loss_total", "", -1, "the composite loss, mean over epochs and minibatches"),
+    Metric("loss_policy", "", 0, "clipped surrogate (its sign carries no quality)"),
+    Metric("loss_value", "reward^2", -1, "0.5 * squared value error"),
+    Metric("loss_recon", "(m / r_max)^2", -1, "scan reconstruction mean squared error"),
+    Metric("entropy", "nats", 0, "policy entropy of the raw Gaussian"),
+    Metric("approx_kl", "nats", 0, "E[(r - 1) - log r], old to new policy"),
+    Metric("clip_frac", "fraction", 0, "share of samples whose ratio left [1 - eps, 1 + eps]"),
+    Metric("ratio_mean", "", 0, "mean probability ratio"),
+    Metric("first_minibatch_ratio_max_dev", "", 0, "max |ratio - 1| before the first gradient step (must be ~0)"),
+    Metric("grad_norm", "", 0, "global gradient norm before clipping"),
+    Metric("steps_per_s", "env steps / s", +1, "per seed, including the learner and host work of the chunk"),
+)
+
+BY_NAME = {m.name: m for m in TRAIN_METRICS}
+NAMES = tuple(BY_NAME)
+
+
+def better(name: str) -> int:
+    """+1 / -1 / 0 for a declared metric; 0 for any other key."""
+    m = BY_NAME.get(name)
+    return m.better if m else 0
