@@ -7,10 +7,12 @@ import json
 from pathlib import Path
 
 import jax
+import numpy as np
 
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import replace
-from qsne_jax.env.nav import NavEnv
+from qsne_jax.env.nav import NavEnv, mover_poses
+from qsne_jax.sim import model
 from qsne_jax.evaluate.trials import run_trials, summarize, trial_metrics
 from qsne_jax.train.loop import load_params
 
@@ -44,6 +46,7 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
                 for j in range(trials):
                     n = int(ep.steps[j])
                     world = env.worlds[int(ep.layout[j])]
+                    movers = episode_movers(env, int(ep.layout[j]), n)
                     log.write_episode(
                         noisy_m=ep.noisy_m[:n, j], valid=ep.valid[:n, j], pose=ep.pose[:n, j],
                         cmd_vel=ep.cmd_vel[:n, j], goal_xy=ep.goal[j], corrected_m=ep.corrected_m[:n, j],
@@ -51,12 +54,29 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
                         posts=world.posts, semantic_trigger=ep.triggered[:n, j],
                         info=dict(seed=seed, trial=j, world=name, success=bool(ep.success[j]),
                                   collision=bool(ep.collision[j]), steps=n),
-                        dt_s=cfg.sim.ctrl_dt_s,
+                        dt_s=cfg.sim.ctrl_dt_s, goal_radius_m=cfg.env.goal_radius_m,
+                        robot_size_m=(model.HUSKY_LENGTH_M, model.HUSKY_WIDTH_M, 2 * model.CHASSIS_Z_M),
+                        lidar_height_m=model.LIDAR_HEIGHT_M, obstacle_height_m=model.OBSTACLE_HEIGHT_M,
+                        **movers,
                     )
     summary = summarize(rows)
     result = dict(run=str(run_dir), update=update, world=name, trials=trials, seeds=seeds, summary=summary, rows=rows)
     (out / f"eval_{name}.json").write_text(json.dumps(result, indent=2))
     return result
+
+
+def episode_movers(env: NavEnv, layout: int, steps: int) -> dict:
+    """``write_episode``'s mover arguments for ``steps`` control steps of ``layout``: centres
+    (T, K, 2) at each scan's time and a bounding radius per mover (pedestrians are circles; a
+    car, a box of half extents (a, b), is drawn as its circumscribed circle hypot(a, b)). Empty
+    when the world has no movers."""
+    m = env.worlds[layout].movers
+    if len(m) == 0:
+        return {}
+    t_s = np.arange(steps) * env.cfg.sim.ctrl_dt_s
+    xy = np.asarray(jax.vmap(lambda t: mover_poses(env.arrays, layout, t))(t_s))[..., :2]
+    radius = np.where(m.kind == 0, m.size_m[:, 0], np.hypot(m.size_m[:, 0], m.size_m[:, 1]))
+    return dict(movers_xy=xy, mover_radius_m=radius)
 
 
 def format_summary(result: dict) -> str:

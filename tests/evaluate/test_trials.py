@@ -44,3 +44,21 @@ def test_trials_are_paired_deterministic_and_scored():
     np.testing.assert_array_equal(d1.cmd_vel, d2.cmd_vel)
     np.testing.assert_array_equal(d1.pose[0], a.pose[0])
     assert np.abs(d1.cmd_vel[0] - a.cmd_vel[0]).max() > 1e-3
+
+
+def test_episode_movers_follow_the_simulators_lanes():
+    from qsne_jax.config import load_config
+    from qsne_jax.env.nav import NavEnv, mover_poses
+    from qsne_jax.evaluate.run import episode_movers
+
+    env = NavEnv(load_config(None, ["world.name=parking", "world.num_layouts=1"]))
+    m = episode_movers(env, 0, 12)
+    world = env.worlds[0].movers
+    assert m["movers_xy"].shape == (12, len(world), 2)
+    # step t is at t * ctrl_dt_s on the same lanes the env moves them on
+    want = np.asarray(mover_poses(env.arrays, 0, 11 * env.cfg.sim.ctrl_dt_s))[:, :2]
+    np.testing.assert_allclose(m["movers_xy"][11], want, rtol=1e-6)
+    assert np.ptp(m["movers_xy"][:, world.kind == 1, 0], axis=0).max() > 1.0  # cars drive 5-10 m/s
+    car = world.kind == 1
+    np.testing.assert_allclose(m["mover_radius_m"][car], np.hypot(world.size_m[car, 0], world.size_m[car, 1]))
+    assert episode_movers(NavEnv(load_config(None, ["world.name=lab"])), 0, 5) == {}
