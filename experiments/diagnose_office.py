@@ -97,6 +97,8 @@ def main():
         last = checkpoint.latest(run_dir)
         if last is None or checkpoint.read_meta(last)["update"] < num_updates(cfg):
             train(cfg, [0], run_dir, resume=last is not None)
+            if load_params(run_dir)[3] < num_updates(cfg):  # SIGTERM / Ctrl-C: train() checkpointed and returned
+                raise SystemExit(f"{name}: training was interrupted; rerun to resume (nothing written)")
         cfg_run, _, params, update = load_params(run_dir)
         p = jax.tree.map(lambda x: x[0], params)
         res = dict(overrides=SETTINGS[name], update=update, training=training_summary(run_dir))
