@@ -23,9 +23,10 @@ Per step, for one env (``step``):
      newest past scan; the oldest leaves.
 An episode start (``reset``) clears the history, so the first step fuses one scan spatially.
 
-Measured offline on 128 office reset poses (standing robot, 3 independent degradations): mean
-|error| of min(r, 8 m) 0.62 m for the valid raw readings, 0.21 m fused from 1 scan x 15 rays,
-0.09 m from 3 scans x 7 rays (``experiments/fusion_quality.py``).
+Measured on 64 office robots driven by random commands (``experiments/fusion_quality.py``):
+mean |error| of min(r, 8 m), a null read as 8 m, 2.19 m raw, 0.38 m from 1 scan (spatial only),
+0.11 m from 3 scans (0.08 m on rays with an obstacle within 2 m; missed obstacles 60 % -> 4 %
+of those rays), 0.09 m from 4. K = 3 in base.toml; it costs ~9 ms per control step of 32 envs.
 
 Param-free and deterministic: the rollout stores the fused observation (``policy.ActOut.obs_net``)
 and the learner replays on it, so nothing in the replay depends on the fusion state.
