@@ -42,7 +42,7 @@ import jax.numpy as jnp
 
 from qsne_jax.obs_layout import NUM_RAYS
 from qsne_jax.sim.degrade import NULL_RANGE_M
-from qsne_jax.sim.lidar import ray_angles_rad
+from qsne_jax.sim import lidar
 
 WINDOW_RAYS = 7  # 3.5 deg: 6 cm at 1 m
 INLIER_TOL_M = 0.5
@@ -77,13 +77,6 @@ def to_current_frame(points_xy: jnp.ndarray, d: jnp.ndarray, dtheta: jnp.ndarray
     c, s = jnp.cos(dtheta), jnp.sin(dtheta)
     q = points_xy - d
     return jnp.stack([c * q[..., 0] + s * q[..., 1], -s * q[..., 0] + c * q[..., 1]], axis=-1)
-
-
-def scan_points(scan_m: jnp.ndarray) -> jnp.ndarray:
-    """(720,) ranges -> (720, 2) body-frame points (a null ray gives a point; mask it)."""
-    theta = ray_angles_rad(NUM_RAYS)
-    r = jnp.maximum(scan_m, 0.0)
-    return jnp.stack([r * jnp.cos(theta), r * jnp.sin(theta)], axis=-1)
 
 
 def bin_to_rays(points_xy: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
@@ -170,6 +163,7 @@ def step(state: FusionState, scan_m: jnp.ndarray, vel_body: jnp.ndarray, reset: 
     past_valid = state.valid & ~reset
     past_scans = jax.vmap(bin_to_rays)(past_xy, past_valid)  # (K - 1, 720)
     fused = robust_median(jnp.concatenate([scan_m[None], past_scans], axis=0))
-    new_xy = jnp.concatenate([scan_points(scan_m)[None], past_xy], axis=0)[: state.points_xy.shape[0]]
+    # a null ray gives the origin as its point; its mask keeps it out
+    new_xy = jnp.concatenate([lidar.scan_points(jnp.maximum(scan_m, 0.0))[None], past_xy], axis=0)[: state.points_xy.shape[0]]
     new_valid = jnp.concatenate([(scan_m >= 0.0)[None], past_valid], axis=0)[: state.valid.shape[0]]
     return FusionState(new_xy, new_valid), fused

@@ -24,6 +24,12 @@ def ray_angles_rad(num_rays: int = NUM_RAYS) -> jax.Array:
     return jnp.arange(num_rays, dtype=jnp.float32) * (2 * jnp.pi / num_rays)
 
 
+def scan_points(ranges_m: jax.Array) -> jax.Array:
+    """(..., R) ranges (>= 0) -> (..., R, 2) the returns as body-frame points (x, y) in m."""
+    theta = ray_angles_rad(ranges_m.shape[-1])
+    return jnp.stack([ranges_m * jnp.cos(theta), ranges_m * jnp.sin(theta)], axis=-1)
+
+
 def _safe_inv(x):
     return 1.0 / jnp.where(jnp.abs(x) < 1e-12, 1e-12, x)
 
