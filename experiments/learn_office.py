@@ -28,12 +28,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from qsne_jax.ablate.stats import describe
-from qsne_jax.agent.semantic_cache import load_tables
+from qsne_jax.evaluate.run import evaluate_seeds
+from qsne_jax.evaluate.stats import describe, seed_rates
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.nav import NavEnv
-from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, random_commands, run_commands, run_trials
+from qsne_jax.env.episodes import random_commands
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, run_commands
 from qsne_jax.logs.mcap_read import McapLogReader, train_log_parts
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import load_params, train
@@ -59,14 +60,7 @@ def rates(succ: np.ndarray, coll: np.ndarray) -> dict:
 
 def evaluate(cfg, seeds, params, trials: int) -> dict:
     """Per-seed rates on the evaluation trials of ``cfg``'s layouts; pooled with t CIs over seeds."""
-    env, tables = NavEnv(cfg), load_tables(cfg)
-    per_seed = []
-    for i, seed in enumerate(seeds):
-        p = jax.tree.map(lambda x: x[i], params)
-        ep = run_trials(cfg, env, p, tables, trials, record=False)
-        succ, coll = np.asarray(ep.success), np.asarray(ep.collision)
-        per_seed.append(dict(seed=seed, **rates(succ, coll),
-                             steps_success_mean=float(ep.steps[succ].mean()) if succ.any() else None))
+    per_seed = seed_rates(evaluate_seeds(cfg, seeds, params, trials))
     pooled = {k: describe([r[k] for r in per_seed]) for k in ("success", "collision", "timeout")}
     return dict(per_seed=per_seed, over_seeds=pooled, world_seed=cfg.world.seed, layouts=cfg.world.num_layouts)
 
@@ -139,7 +133,7 @@ def main():
         out_path.write_text(json.dumps(out, indent=1))
     floors = {}
     env = NavEnv(base_cfg)
-    r = run_commands(base_cfg, env, random_commands(base_cfg), args.trials)
+    r = run_commands(base_cfg, env, random_commands(env), args.trials)
     floors["random"] = rates(r.success, r.collision)
     cmd = scripted_command()
     r = run_commands(base_cfg, env, lambda s, _: jax.vmap(cmd)(s.obs, s.obs[:, :720]), args.trials)

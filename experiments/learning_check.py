@@ -23,11 +23,14 @@ import jax
 import numpy as np
 
 from qsne_jax.compile_cache import enable_compilation_cache
-from qsne_jax.config import load_config
+from qsne_jax.config import load_config, parse_seeds
 from qsne_jax.env.nav import NavEnv
-from qsne_jax.evaluate.run import evaluate_run
-from qsne_jax.evaluate.trials import random_commands, run_commands
+from qsne_jax.evaluate.run import evaluate_run, evaluate_seeds
+from qsne_jax.evaluate.stats import seed_rates
+from qsne_jax.env.episodes import random_commands
+from qsne_jax.evaluate.trials import run_commands
 from qsne_jax.logs.mcap_read import run_train_metrics
+from qsne_jax.logs.plot import plot_training_curves
 from qsne_jax.train.loop import load_params, train
 from qsne_jax.train.ppo import num_updates
 
@@ -37,29 +40,22 @@ RESULTS = ROOT / "experiments" / "results"
 
 def random_policy_success(cfg, trials: int) -> dict:
     """The same fixed trials as ``evaluate`` with uniform random commands."""
-    succ, coll, _ = run_commands(cfg, NavEnv(cfg), random_commands(cfg), trials)
+    env = NavEnv(cfg)
+    succ, coll, _ = run_commands(cfg, env, random_commands(env), trials)
     return dict(success_rate=float(succ.mean()), collision_rate=float(coll.mean()), trials=trials)
 
 
 def wide_eval(run_dir: Path, trials: int) -> dict:
     """Success / collision / timeout rates on ``trials`` trials, deterministic and sampled:
     per seed and pooled over seeds."""
-    from qsne_jax.agent.semantic_cache import load_tables
-    from qsne_jax.evaluate.trials import run_trials
     cfg, seeds, params, _ = load_params(run_dir)
-    env, tables = NavEnv(cfg), load_tables(cfg)
     out = {}
     for mode in ("deterministic", "sampled"):
-        succ, coll = [], []
-        for i in range(len(seeds)):
-            p = jax.tree.map(lambda x: x[i], params)
-            ep = run_trials(cfg, env, p, tables, trials, record=False, deterministic=mode == "deterministic")
-            succ.append(np.asarray(ep.success))
-            coll.append(np.asarray(ep.collision))
-        succ, coll = np.stack(succ), np.stack(coll)
-        out[mode] = dict(success_rate=float(succ.mean()), collision_rate=float(coll.mean()),
-                         timeout_rate=float((~succ & ~coll).mean()), trials=trials, seeds=list(seeds),
-                         success_rate_per_seed=succ.mean(1).tolist())
+        per_seed = seed_rates(evaluate_seeds(cfg, seeds, params, trials, deterministic=mode == "deterministic"))
+        out[mode] = dict(success_rate=float(np.mean([r["success"] for r in per_seed])),
+                         collision_rate=float(np.mean([r["collision"] for r in per_seed])),
+                         timeout_rate=float(np.mean([r["timeout"] for r in per_seed])), trials=trials, seeds=list(seeds),
+                         success_rate_per_seed=[r["success"] for r in per_seed])
     return out
 
 
@@ -73,7 +69,6 @@ def main():
     ap.add_argument("--tag", default="", help="suffix of the result files, e.g. _3e5")
     args = ap.parse_args()
     enable_compilation_cache()
-    from qsne_jax.config import parse_seeds
 
     seeds = parse_seeds(args.seeds)
     out = {"machine": dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__),
@@ -102,14 +97,12 @@ def main():
                             for k, v in m.items() if k in ("step", "episodic_return", "success_rate", "steps_to_goal")}
                     for topic, m in curves.items()},
         )
-        print(variant, json.dumps(ev["summary"]["success_rate"]), flush=True)
+        print(variant, json.dumps(ev["summary"]["success"]), flush=True)
     out["random_policy"] = random_policy_success(load_config(ROOT / "configs" / "qsne.toml"), args.trials)
     out["random_policy_wide"] = random_policy_success(load_config(ROOT / "configs" / "qsne.toml"), args.wide_trials)
     print("random", out["random_policy"], flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"learning_check{args.tag}.json").write_text(json.dumps(out, indent=2))
-    from qsne_jax.logs.plot import plot_training_curves
-
     for variant in args.variants:
         plot_training_curves(ROOT / "runs" / f"learning_check{args.tag}" / variant / "train.mcap",
                              RESULTS / f"learning_check{args.tag}_{variant}.png")

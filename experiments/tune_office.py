@@ -18,14 +18,13 @@ import shutil
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
-from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, to_dict
-from qsne_jax.env.nav import NavEnv
-from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE, run_trials
+from qsne_jax.evaluate.run import evaluate_seeds
+from qsne_jax.evaluate.stats import seed_rates
+from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE
 from qsne_jax.logs.mcap_read import run_train_metrics
 from qsne_jax.train.loop import load_params, train
 from qsne_jax.train.ppo import num_updates
@@ -55,14 +54,8 @@ def main():
     cfg, seeds, params, update = load_params(run_dir)
     if update < num_updates(cfg):
         raise SystemExit(f"{args.name}: training was interrupted; nothing written")
-    env, tables = NavEnv(cfg), load_tables(cfg)
-    per_seed = []
-    for i, seed in enumerate(seeds):
-        p = jax.tree.map(lambda x: x[i], params)
-        ep = run_trials(cfg, env, p, tables, args.trials, record=False, key_base=VALIDATION_KEY_BASE)
-        succ, coll = np.asarray(ep.success), np.asarray(ep.collision)
-        per_seed.append(dict(seed=seed, success_rate=float(succ.mean()), collision_rate=float(coll.mean()),
-                             timeout_rate=float((~succ & ~coll).mean())))
+    per_seed = [dict(seed=r["seed"], success_rate=r["success"], collision_rate=r["collision"], timeout_rate=r["timeout"])
+                for r in seed_rates(evaluate_seeds(cfg, seeds, params, args.trials, key_base=VALIDATION_KEY_BASE))]
     curves = run_train_metrics(run_dir)
     curve = {topic: {k: [None if not np.isfinite(x) else round(float(x), 4) for x in v[::4]]
                      for k, v in m.items() if k in ("step", "success_rate", "collision_rate", "episode_length")}

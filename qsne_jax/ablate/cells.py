@@ -23,10 +23,19 @@ import time
 import traceback
 from pathlib import Path
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax import obs_layout
 from qsne_jax.ablate.spec import Cell
+from qsne_jax.agent import policy
+from qsne_jax.agent.semantic_cache import load_tables
+from qsne_jax.compile_cache import enable_compilation_cache
+from qsne_jax.config import parse_override, replace
+from qsne_jax.evaluate.run import evaluate_seeds
+from qsne_jax.logs.mcap_read import run_train_metrics
+from qsne_jax.train import checkpoint, loop, ppo
 
 TRIAL_FIELDS = ("variant", "train_world", "world", "seed", "trial", "success", "path_length_m", "time_to_goal_s",
                 "collisions", "steps", "trigger_rate", "staleness_s", "layout", "start_x_m", "start_y_m",
@@ -67,8 +76,6 @@ def early_mean(step: np.ndarray, values: np.ndarray, early_steps: int) -> float:
 
 def _curves(run_dir: Path, seeds: tuple[int, ...]) -> dict:
     """{seed: {metric: list}} of the whole run (every part of a resumed one, ``run_train_metrics``)."""
-    from qsne_jax.logs.mcap_read import run_train_metrics
-
     out: dict[str, dict[str, list]] = {}
     for topic, m in run_train_metrics(run_dir).items():
         seed = topic.rstrip("/").split("seed")[-1].split("/")[0]
@@ -80,11 +87,6 @@ def _curves(run_dir: Path, seeds: tuple[int, ...]) -> dict:
 
 def _latency_ms(cfg, params, tables, calls: int = 200) -> dict:
     """Batch-1 deterministic act (semantic step + network + head), jitted: median and p95 ms."""
-    import jax
-    import jax.numpy as jnp
-
-    from qsne_jax.agent import policy
-
     p = jax.tree.map(lambda x: x[0], params)
     act = policy.jit_act_batch(cfg, deterministic=True)
     carry = policy.init_carry(cfg, (1,))
@@ -123,25 +125,14 @@ def run_cell(cell_json: dict, study_dir: str, quiet: bool = True) -> dict:
 
 
 def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
-    from qsne_jax.compile_cache import enable_compilation_cache
-
     enable_compilation_cache()
-    import jax
-
-    from qsne_jax.agent import policy
-    from qsne_jax.agent.semantic_cache import load_tables
-    from qsne_jax.env.nav import NavEnv
-    from qsne_jax.evaluate.trials import run_trials, trial_metrics
-    from qsne_jax.train import checkpoint, ppo
-    from qsne_jax.train.loop import load_params, train
-
     cfg = cell.config()
     seeds = list(cell.seeds)
     run_dir = cdir / "run"
     # resume a half-trained run (interrupted study); a run folder without checkpoint restarts
     resume = (run_dir / "config.json").is_file() and checkpoint.latest(run_dir) is not None
     t0 = time.perf_counter()
-    train(cfg, seeds, run_dir, resume=resume, quiet=quiet)
+    loop.train(cfg, seeds, run_dir, resume=resume, quiet=quiet)
     train_wall_s = time.perf_counter() - t0
     prev = _previous_train_s(cdir)
     if resume:
@@ -149,26 +140,16 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
     write_atomic(cdir / "train_time.json", json.dumps({"train_wall_s": train_wall_s}))
 
     t1 = time.perf_counter()
-    cfg, seeds_run, params, update = load_params(run_dir)
+    cfg, seeds_run, params, update = loop.load_params(run_dir)
     assert list(seeds_run) == seeds
     if update < ppo.num_updates(cfg):
         # train() returns normally after Ctrl-C / SIGTERM (it checkpoints first): the cell is
         # not finished, and the study stops here; a rerun resumes from the checkpoint
         raise KeyboardInterrupt(f"training stopped at update {update} of {ppo.num_updates(cfg)}")
-    tables = load_tables(cfg)
     rows = []
     for world in cell.eval_worlds:
-        ecfg = eval_config(cfg, cell.eval_set, world)
-        env = NavEnv(ecfg)
-        for i, seed in enumerate(seeds):
-            p = jax.tree.map(lambda x, i=i: x[i], params)
-            ep = run_trials(ecfg, env, p, tables, cell.trials, record=False)
-            for j, r in enumerate(trial_metrics(ep, ecfg.sim.ctrl_dt_s)):
-                # the trial's script, so anyone can check the pairing across variants and seeds
-                script = {"layout": int(ep.layout[j]), "start_x_m": float(ep.pose[0, j, 0]),
-                              "start_y_m": float(ep.pose[0, j, 1]), "goal_x_m": float(ep.goal[j, 0]),
-                              "goal_y_m": float(ep.goal[j, 1])}
-                rows.append(dict(variant=cell.variant, train_world=cell.world, world=world, seed=seed, **r, **script))
+        rows += [dict(variant=cell.variant, train_world=cell.world, **r)
+                 for r in evaluate_seeds(eval_config(cfg, cell.eval_set, world), seeds, params, cell.trials)]
     eval_wall_s = time.perf_counter() - t1
     with open(cdir / ".trials.csv.tmp", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
@@ -190,6 +171,7 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
                            "early_entropy_nats": early_mean(step, ent, cell.early_steps),
                            "final_step": float(step[-1])}
     extra: dict = {}
+    tables = load_tables(cfg)
     if "latency" in cell.measure:
         extra["latency"] = _latency_ms(cfg, params, tables)
     # parameter counts are cheap (shapes only): always recorded
@@ -206,8 +188,6 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
 def eval_config(cfg, eval_set: tuple[str, ...], world: str):
     """The evaluation config: the trained ``cfg`` with the ``eval_set`` overrides and ``world``
     (validated like any config)."""
-    from qsne_jax.config import parse_override, replace
-
     sections: dict = {}
     for text in eval_set:
         keys, value = parse_override(text)

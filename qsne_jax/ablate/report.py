@@ -12,11 +12,12 @@ from __future__ import annotations
 import csv
 import json
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from qsne_jax.ablate import stats
+from qsne_jax.evaluate import stats
 from qsne_jax.ablate.cells import TRIAL_FIELDS, is_finished, write_atomic
 from qsne_jax.ablate.spec import Spec
 
@@ -75,10 +76,6 @@ def _groups(rows: list[dict], variants: list[str]) -> tuple[list[str], dict]:
     return envs, g
 
 
-def _metric_values(rs: list[dict], metric: str) -> list[float]:
-    return [stats.value(r, metric) for r in rs]
-
-
 def summarize(spec: Spec, rows: list[dict]) -> dict:
     variants = list(spec.variants)
     envs, g = _groups(rows, variants)
@@ -90,7 +87,7 @@ def summarize(spec: Spec, rows: list[dict]) -> dict:
                 continue
             desc[f"{env}|{v}"] = dict(env=env, variant=v, seeds=len({r["seed"] for r in rs}),
                                       trials=len({r["trial"] for r in rs}),
-                                      **{m: stats.describe(_metric_values(rs, m)) for m in stats.METRICS})
+                                      **stats.summarize(rs))
         base = g.get((env, spec.baseline))
         for v in variants:
             if v == spec.baseline or not base or (env, v) not in g:
@@ -305,8 +302,6 @@ def plot_curves(spec: Spec, results: dict, curves: dict, out: Path) -> list[Path
 
 class _quiet:
     def __enter__(self):
-        import warnings
-
         self._w = warnings.catch_warnings()
         self._w.__enter__()
         warnings.simplefilter("ignore", RuntimeWarning)

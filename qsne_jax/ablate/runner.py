@@ -22,6 +22,7 @@ fills the same layout here; resuming a half-trained cell needs the run folder, i
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import os
 import platform
 import time
@@ -29,8 +30,11 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+import jax
+
 from qsne_jax.ablate.cells import is_finished, run_cell, write_atomic
-from qsne_jax.ablate.spec import Spec
+from qsne_jax.ablate.report import write_report
+from qsne_jax.ablate.spec import Cell, Spec
 
 CELL_FILES = ("trials.csv", "curves.json", "result.json")
 
@@ -42,8 +46,6 @@ def default_out(spec: Spec) -> Path:
 
 
 def machine() -> dict:
-    import jax
-
     try:
         load = os.getloadavg()
     except OSError:
@@ -119,8 +121,6 @@ def run_study(
         interrupted = True
         log("interrupted: the report covers the finished cells; rerun to continue")
     if report:
-        from qsne_jax.ablate.report import write_report
-
         write_report(spec, out, failed=done["failed"])
         log(f"report: {out / 'table.md'}")
     if interrupted:
@@ -138,8 +138,6 @@ def _dispatch(args, backend, jobs, cell_fn, address, record, t0, log) -> None:
             log(f"run    {_cell_id(a)}")
             record(_safe(cell_fn, *a), t0)
     else:
-        import multiprocessing as mp
-
         # spawn: a forked child would inherit JAX's threads mid-flight
         with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
             futs = {ex.submit(_with_files, cell_fn, *a): a for a in args}
@@ -152,8 +150,6 @@ def _dispatch(args, backend, jobs, cell_fn, address, record, t0, log) -> None:
 
 
 def _cell_id(args: tuple) -> str:
-    from qsne_jax.ablate.spec import Cell
-
     return Cell.from_json(args[0]).cell_id
 
 

@@ -63,6 +63,7 @@ import numpy as np
 from qsne_jax import obs_layout
 from qsne_jax.agent import aggregate as agg
 from qsne_jax.config import Config, SemanticConfig
+from qsne_jax.sim.degrade import degrade
 
 KEY_DIM = 3 * agg.NUM_SECTORS + 2  # 38
 Z_95 = 1.6448536269514722  # standard-normal 95th percentile
@@ -303,8 +304,6 @@ def measure_trigger_rate(
       alone), issued_per_s (queries sent per second of control time), valid_fraction (steps with
       a non-zero embedding) and held_fraction (sync: steps with the loop blocked).
     """
-    from qsne_jax.sim.degrade import degrade
-
     t_len, batch, _ = clean_scans_m.shape
     if goal_d is None:
         goal_d = jnp.array([5.0, 0.0, 0.0, 0.0, 0.0], jnp.float32)

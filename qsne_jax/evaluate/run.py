@@ -10,63 +10,81 @@ import jax
 import numpy as np
 
 from qsne_jax.agent.semantic_cache import load_tables
-from qsne_jax.config import replace
+from qsne_jax.config import Config, replace
 from qsne_jax.env.nav import NavEnv, mover_poses
+from qsne_jax.evaluate.stats import summarize
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, run_trials, trial_metrics
+from qsne_jax.logs.mcap_log import EpisodeScans, EpisodeScene, EpisodeSemantic, McapLogWriter, SceneGeometry
 from qsne_jax.sim import model
-from qsne_jax.evaluate.trials import run_trials, summarize, trial_metrics
 from qsne_jax.train.loop import load_params
+
+
+def evaluate_seeds(cfg: Config, seeds: list[int], params: dict, trials: int, key_base: int = TRIAL_KEY_BASE,
+                   deterministic: bool = True, on_episodes=None) -> list[dict]:
+    """The one evaluation path: every seed of ``params`` (stacked over ``seeds``) on ``trials``
+    fixed trials of ``cfg``'s world (``run_trials``), one row per (seed, trial): seed, world,
+    the paper's metrics (``trial_metrics``) and the trial's script. ``on_episodes(i, seed, ep)``,
+    when given, also receives seed i's recorded ``Episodes`` (scans kept only then)."""
+    env, tables = NavEnv(cfg), load_tables(cfg)
+    rows = []
+    for i, seed in enumerate(seeds):
+        p = jax.tree.map(lambda x: x[i], params)
+        ep = run_trials(cfg, env, p, tables, trials, record=on_episodes is not None, deterministic=deterministic,
+                        key_base=key_base)
+        rows += [dict(seed=seed, world=cfg.world.name, **r) for r in trial_metrics(ep, cfg.sim.ctrl_dt_s)]
+        if on_episodes is not None:
+            on_episodes(i, seed, ep)
+    return rows
 
 
 def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | None = None,
                  out: str | Path | None = None, record_seeds: int = 1) -> dict:
-    """Evaluate every seed of a run on ``trials`` fixed trials (default: the run's
-    ``log.eval_trials``); writes ``eval_<world>.json``
-    (every trial and the summary) and ``eval_<world>.mcap`` (episodes of the first
-    ``record_seeds`` seeds) into ``out`` (default: the run folder)."""
-    from qsne_jax.logs.mcap_log import McapLogWriter
-
+    """``qsne eval``: ``evaluate_seeds`` of a run's latest checkpoint on ``trials`` fixed trials
+    (default: the run's ``log.eval_trials``); writes ``eval_<world>.json`` (every trial and the
+    summary) and ``eval_<world>.mcap`` (episodes of the first ``record_seeds`` seeds) into
+    ``out`` (default: the run folder)."""
     run_dir = Path(run_dir)
     cfg, seeds, params, update = load_params(run_dir)
     if world:
         cfg = replace(cfg, world={"name": world})
     trials = cfg.log.eval_trials if trials is None else trials
-    env = NavEnv(cfg)
-    tables = load_tables(cfg)
     out = Path(out or run_dir)
     out.mkdir(parents=True, exist_ok=True)
     name = cfg.world.name
-    rows = []
+    env = NavEnv(cfg)
     with McapLogWriter(out / f"eval_{name}.mcap") as log:
-        for i, seed in enumerate(seeds):
-            p = jax.tree.map(lambda x: x[i], params)
-            ep = run_trials(cfg, env, p, tables, trials, record=i < record_seeds)
-            for r in trial_metrics(ep, cfg.sim.ctrl_dt_s):
-                rows.append(dict(seed=seed, world=name, **r))
+        def write(i, seed, ep):
             if i < record_seeds:
                 for j in range(trials):
-                    n = int(ep.steps[j])
-                    world = env.worlds[int(ep.layout[j])]
-                    movers = episode_movers(env, int(ep.layout[j]), n)
-                    log.write_episode(
-                        noisy_m=ep.noisy_m[:n, j], valid=ep.valid[:n, j], pose=ep.pose[:n, j],
-                        cmd_vel=ep.cmd_vel[:n, j], goal_xy=ep.goal[j], corrected_m=ep.corrected_m[:n, j],
-                        clean_m=ep.clean_m[:n, j], boxes=world.boxes,
-                        posts=world.posts, semantic_trigger=ep.triggered[:n, j],
-                        info=dict(seed=seed, trial=j, world=name, success=bool(ep.success[j]),
-                                  collision=bool(ep.collision[j]), steps=n),
-                        dt_s=cfg.sim.ctrl_dt_s, goal_radius_m=cfg.env.goal_radius_m,
-                        robot_size_m=(model.HUSKY_LENGTH_M, model.HUSKY_WIDTH_M, 2 * model.CHASSIS_Z_M),
-                        lidar_height_m=model.LIDAR_HEIGHT_M, obstacle_height_m=model.OBSTACLE_HEIGHT_M,
-                        **movers,
-                    )
-    summary = summarize(rows)
-    result = dict(run=str(run_dir), update=update, world=name, trials=trials, seeds=seeds, summary=summary, rows=rows)
+                    write_trial(log, cfg, env, ep, j, dict(seed=seed, trial=j, world=name))
+
+        rows = evaluate_seeds(cfg, seeds, params, trials, on_episodes=write if record_seeds > 0 else None)
+    result = dict(run=str(run_dir), update=update, world=name, trials=trials, seeds=seeds, summary=summarize(rows),
+                  rows=rows)
     (out / f"eval_{name}.json").write_text(json.dumps(result, indent=2))
     return result
 
 
+def write_trial(log: McapLogWriter, cfg: Config, env: NavEnv, ep: Episodes, j: int, info: dict) -> None:
+    """Trial ``j`` of recorded ``ep`` as one MCAP episode, with the simulator's geometry."""
+    n = int(ep.steps[j])
+    world = env.worlds[int(ep.layout[j])]
+    log.write_episode(
+        scans=EpisodeScans(ep.noisy_m[:n, j], ep.valid[:n, j], ep.corrected_m[:n, j], ep.clean_m[:n, j]),
+        pose=ep.pose[:n, j], cmd_vel=ep.cmd_vel[:n, j], goal_xy=ep.goal[j],
+        geometry=SceneGeometry(goal_radius_m=cfg.env.goal_radius_m,
+                               robot_size_m=(model.HUSKY_LENGTH_M, model.HUSKY_WIDTH_M, 2 * model.CHASSIS_Z_M),
+                               lidar_height_m=model.LIDAR_HEIGHT_M, obstacle_height_m=model.OBSTACLE_HEIGHT_M),
+        scene=EpisodeScene(boxes=world.boxes, posts=world.posts, occupancy=world.occupancy, cell_m=world.cell_m,
+                           **episode_movers(env, int(ep.layout[j]), n)),
+        semantic=EpisodeSemantic(trigger=ep.triggered[:n, j]),
+        info=dict(info, success=bool(ep.success[j]), collision=bool(ep.collision[j]), steps=n),
+        dt_s=cfg.sim.ctrl_dt_s,
+    )
+
+
 def episode_movers(env: NavEnv, layout: int, steps: int) -> dict:
-    """``write_episode``'s mover arguments for ``steps`` control steps of ``layout``: centres
+    """``EpisodeScene``'s mover fields for ``steps`` control steps of ``layout``: centres
     (T, K, 2) at each scan's time and a bounding radius per mover (pedestrians are circles; a
     car, a box of half extents (a, b), is drawn as its circumscribed circle hypot(a, b)). Empty
     when the world has no movers."""
@@ -88,7 +106,7 @@ def format_summary(result: dict) -> str:
 
     return "\n".join([
         f"{result['world']}: {result['trials']} trials x {len(result['seeds'])} seeds, update {result['update']}",
-        f"  success rate     {pm('success_rate', 100, '.0f')} %",
+        f"  success rate     {pm('success', 100, '.0f')} %",
         f"  path length      {pm('path_length_m')} m (successful trials)",
         f"  time to goal     {pm('time_to_goal_s')} s (successful trials)",
         f"  collisions/trial {pm('collisions')} (episodes end at the first contact)",

@@ -28,6 +28,7 @@ from typing import Any
 import jax
 import numpy as np
 
+from qsne_jax.agent.semantic_cache import save_cache
 from qsne_jax.llm_cache import kmeans as km
 from qsne_jax.llm_cache.backends import Answer, Backend
 from qsne_jax.llm_cache.sentence_encoders import Encoder
@@ -176,8 +177,6 @@ def build_cache(
       answers_path: the resume sidecar (default ``<out>.answers.jsonl``).
       workers: concurrent queries (threads; the backend's rate limit still applies).
     """
-    from qsne_jax.agent.semantic_cache import save_cache
-
     t_start = time.perf_counter()
     out = Path(out)
     answers_path = Path(answers_path) if answers_path is not None else default_answers_path(out)

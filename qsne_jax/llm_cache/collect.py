@@ -11,7 +11,7 @@ Collection policies (they see the clean scan: they exist to visit situations, no
             with Gaussian steering noise and 20 % uniformly random actions; it still hits things
             now and then, which is wanted (near-obstacle situations).
   random    uniform v in [0, v_max], w in [-w_max, w_max] each step.
-Episodes that end (goal, collision, horizon) are reset in place.
+Episodes that end (goal, collision, horizon) are reset in place (``env.episodes``, "reset").
 """
 
 from __future__ import annotations
@@ -22,7 +22,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.llm_cache.situations import NUM_RAYS, Situations, concat, from_observations
+from qsne_jax import obs_layout
+from qsne_jax.config import DegradeConfig, load_config
+from qsne_jax.env import episodes
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.llm_cache.situations import Situations, concat, from_observations
+from qsne_jax.obs_layout import NUM_RAYS, ODOM_SIZE
+from qsne_jax.sim import worlds as world_mod
+from qsne_jax.sim.degrade import degrade
 
 CONDITIONS = ("noise", "flicker", "both")
 FRONT_HALF_RAYS = 40  # +-20 deg
@@ -55,47 +62,26 @@ def rollout_world(
     """Drive ``batch`` envs in ``world`` and record every ``stride`` steps.
 
     Returns clean scans (n, 720), odometry (n, 5) and counters (episodes ended, collisions)."""
-    from qsne_jax.config import load_config
-    from qsne_jax.env.nav import NavEnv
-
     cfg = load_config(None, [f"world.name={world}", f"world.seed={seed}", f"world.num_layouts={num_layouts}"])
     env = NavEnv(cfg)
     act = {"scripted": scripted_action, "random": random_action}[policy]
     max_v, max_w = cfg.sim.max_v_mps, cfg.sim.max_w_radps
     n_rec = -(-n_samples // batch)
 
-    def one_env_step(state, key):
-        k_act, k_reset = jax.random.split(key)
-        a = act(k_act, state.info["clean_scan"], state.obs[NUM_RAYS:], max_v, max_w)
-        nxt = env.step(state, a)
-        fresh = env.reset(k_reset)
-        done = nxt.done > 0
-        out = jax.tree_util.tree_map(lambda f, n: jnp.where(done, f, n), fresh, nxt)
-        return out, (done, nxt.info["collision"])
+    def commands(state, key):
+        keys = jax.random.split(key, state.obs.shape[0])
+        return jax.vmap(lambda k, c, o: act(k, c, o, max_v, max_w))(keys, state.info["clean_scan"],
+                                                                     obs_layout.odometry(state.obs))
 
-    batched = jax.vmap(one_env_step)
-
-    @jax.jit
-    def run(key):
-        k0, k1 = jax.random.split(key)
-        state = jax.vmap(env.reset)(jax.random.split(k0, batch))
-
-        def record(state, k):
-            def inner(carry, kk):
-                s, = carry
-                s, flags = batched(s, jax.random.split(kk, batch))
-                return (s,), flags
-
-            (state,), (done, coll) = jax.lax.scan(inner, (state,), jax.random.split(k, stride))
-            return state, (state.info["clean_scan"], state.obs[:, NUM_RAYS:], done.sum(), coll.sum())
-
-        _, (clean, odom, done, coll) = jax.lax.scan(record, state, jax.random.split(k1, n_rec))
-        return clean, odom, done.sum(), coll.sum()
-
-    clean, odom, done, coll = run(jax.random.key(seed))
-    clean = np.asarray(clean).reshape(-1, NUM_RAYS)[:n_samples]
-    odom = np.asarray(odom).reshape(-1, 5)[:n_samples]
-    return clean, odom, {"episodes_ended": int(done), "collisions": int(coll), "steps": int(n_rec * stride * batch)}
+    k0, k1 = jax.random.split(jax.random.key(seed))
+    start = jax.jit(jax.vmap(env.reset))(jax.random.split(k0, batch))
+    r = episodes.run(env, episodes.command_controller(commands), start, n_rec * stride, k1, "reset",
+                     lambda s, cmd, aux, nxt: (nxt.info["clean_scan"], obs_layout.odometry(nxt.obs)), record_every=stride)
+    clean, odom = r.records
+    clean = clean.reshape(-1, NUM_RAYS)[:n_samples]
+    odom = odom.reshape(-1, ODOM_SIZE)[:n_samples]
+    return clean, odom, {"episodes_ended": int(r.episodes.sum()), "collisions": int(r.collisions.sum()),
+                         "steps": int(n_rec * stride * batch)}
 
 
 def collect_env_situations(
@@ -104,10 +90,6 @@ def collect_env_situations(
 ) -> tuple[Situations, str, dict]:
     """About ``n_total`` situations: an equal share of clean scans per world, each degraded under
     noise, flicker and both. Returns (Situations, degradation text for the manifest, details)."""
-    from qsne_jax.config import DegradeConfig
-    from qsne_jax.sim import worlds as world_mod
-    from qsne_jax.sim.degrade import degrade
-
     names = list(worlds) if worlds else list(world_mod.WORLD_NAMES)
     per_world = -(-n_total // (len(CONDITIONS) * len(names)))
     parts, details = [], {}

@@ -11,12 +11,17 @@ from pathlib import Path
 
 import numpy as np
 
+from qsne_jax.agent.semantic_cache import default_cache_path, load_cache
+from qsne_jax.llm_cache import collect, profile
+from qsne_jax.llm_cache import situations as sit
+from qsne_jax.llm_cache.backends import make_backend
+from qsne_jax.llm_cache.build import build_cache
+from qsne_jax.llm_cache.sentence_encoders import make_encoder
+
 CONDITIONS = ("noise", "flicker", "both")
 
 
 def _backend(args: argparse.Namespace):
-    from qsne_jax.llm_cache.backends import make_backend
-
     if args.backend == "openai":
         return make_backend(
             "openai",
@@ -33,8 +38,6 @@ def _backend(args: argparse.Namespace):
 def _situations(args: argparse.Namespace, n_total: int):
     """Situations over the three degradation conditions, from env rollouts or synthetic scans;
     returns (Situations, description for the manifest)."""
-    from qsne_jax.llm_cache import situations as sit
-
     per_cond = -(-n_total // len(CONDITIONS))
     if args.situations == "synthetic":
         s = sit.synthetic_situations(args.seed, per_cond, CONDITIONS)
@@ -44,17 +47,12 @@ def _situations(args: argparse.Namespace, n_total: int):
             f"10 % of scans with 1-3 blacked-out sectors; {len(s)} situations"
         )
         return s, desc, {"source": "synthetic"}
-    from qsne_jax.llm_cache import collect
-
     return collect.collect_env_situations(
         n_total=n_total, seed=args.seed, worlds=args.worlds, policy=args.policy, log=print
     )
 
 
 def build_cache_cmd(args: argparse.Namespace) -> int:
-    from qsne_jax.llm_cache.build import build_cache
-    from qsne_jax.llm_cache.sentence_encoders import make_encoder
-
     n_total = args.situations_n or 30 * args.k
     t0 = time.perf_counter()
     situations, degradation, extra = _situations(args, n_total)
@@ -79,8 +77,6 @@ def build_cache_cmd(args: argparse.Namespace) -> int:
 
 
 def cache_info_cmd(args: argparse.Namespace) -> int:
-    from qsne_jax.agent.semantic_cache import default_cache_path, load_cache
-
     path = args.path or default_cache_path()
     c = load_cache(path)
     m = dict(c.manifest)
@@ -113,9 +109,6 @@ def cache_info_cmd(args: argparse.Namespace) -> int:
 
 
 def profile_llm_cmd(args: argparse.Namespace) -> int:
-    from qsne_jax.llm_cache import profile, situations as sit
-    from qsne_jax.llm_cache.sentence_encoders import make_encoder
-
     backend = _backend(args)
     encoder = make_encoder(args.encoder)
     s = sit.synthetic_situations(args.seed, -(-args.n // len(CONDITIONS)), CONDITIONS)

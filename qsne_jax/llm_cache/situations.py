@@ -20,8 +20,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qsne_jax.agent import semantic as sem
+from qsne_jax.config import DegradeConfig
 from qsne_jax.llm_cache.prompt import Situation
 from qsne_jax.obs_layout import NUM_RAYS, OBS_SIZE
+from qsne_jax.sim.degrade import NULL_RANGE_M, degrade
 
 
 
@@ -54,8 +57,6 @@ def concat(parts: list[Situations]) -> Situations:
 
 @functools.lru_cache(maxsize=4)
 def _summarise_fn(range_max_m: float):
-    from qsne_jax.agent import semantic as sem
-
     @jax.jit
     def f(obs):
         summary = sem.sector_summary(obs[:, :NUM_RAYS], range_max_m)
@@ -119,9 +120,6 @@ def synthetic_observations(
     """(n, 725) degraded observations from synthetic scans, with a random body-frame goal and
     velocities. With probability ``blackout_prob`` a scan also loses 1-3 whole sectors (a
     blacked-out sector, as a real occlusion or a failed LiDAR segment would give)."""
-    from qsne_jax.config import DegradeConfig
-    from qsne_jax.sim.degrade import NULL_RANGE_M, degrade
-
     rng = np.random.default_rng(seed)
     clean = synthetic_clean_scans(rng, n, range_max_m)
     ranges, _ = degrade(jax.random.key(seed), jnp.asarray(clean), DegradeConfig(condition=condition), range_max_m)

@@ -203,6 +203,30 @@ LOG = _obj(
     },
 )
 
+VECTOR2 = _obj("foxglove.Vector2", {"x": _num(), "y": _num()})
+_PACKED_FIELD = _obj(
+    "foxglove.PackedElementField",
+    {
+        "name": {"type": "string"},
+        "offset": {"type": "integer", "minimum": 0},
+        "type": _enum("UNKNOWN", "UINT8", "INT8", "UINT16", "INT16", "UINT32", "INT32", "FLOAT32", "FLOAT64"),
+    },
+)
+GRID = _obj(
+    "foxglove.Grid",
+    {
+        "timestamp": TIME,
+        "frame_id": {"type": "string"},
+        "pose": _obj("foxglove.Pose", POSE["properties"], description="Origin of the grid's corner (cell 0, row 0)"),
+        "column_count": {"type": "integer", "minimum": 0},
+        "cell_size": VECTOR2,
+        "row_stride": {"type": "integer", "minimum": 0, "description": "bytes between rows"},
+        "cell_stride": {"type": "integer", "minimum": 0, "description": "bytes between cells of a row"},
+        "fields": _arr(_PACKED_FIELD),
+        "data": {"type": "string", "contentEncoding": "base64", "description": "row-major cells, rows along +y"},
+    },
+)
+
 # --- our own schemas -----------------------------------------------------------------------
 
 CMD_VEL = _obj(

@@ -19,6 +19,7 @@ topic                  schema                  when
 /goal                  foxglove.PoseInFrame    episode start, frame map
 /scene                 foxglove.SceneUpdate    episode start: goal sphere, boxes (cubes), posts
                                                (cylinders), the robot body (base_link, locked)
+/map                   foxglove.Grid           episode start (if the static map is given)
 /tf                    foxglove.FrameTransform every step, map -> base_link
 /pose                  foxglove.PoseInFrame    every step, frame map
 /noisy_scan            foxglove.LaserScan      every step, frame base_link
@@ -52,6 +53,7 @@ it runs on ``with`` exit (Ctrl-C included) and at interpreter exit for writers l
 from __future__ import annotations
 
 import atexit
+import base64
 import json
 import math
 import os
@@ -387,94 +389,41 @@ class McapLogWriter:
     def write_episode(
         self,
         *,
-        noisy_m: Any,
-        valid: Any,
+        scans: EpisodeScans,
         pose: Any,
         cmd_vel: Any,
         goal_xy: Any,
-        corrected_m: Any | None = None,
-        clean_m: Any | None = None,
-        boxes: Any | None = None,
-        posts: Any | None = None,
-        movers_xy: Any | None = None,
-        mover_radius_m: float | Any = 0.3,
-        semantic_trigger: Any | None = None,
-        semantic_text: Sequence[str] | None = None,
+        geometry: SceneGeometry,
+        scene: EpisodeScene | None = None,
+        semantic: EpisodeSemantic | None = None,
         info: Mapping[str, Any] | None = None,
-        dt_s: float = 0.1,
+        dt_s: float,
         start_time_ns: int | None = None,
-        goal_radius_m: float,
-        robot_size_m: tuple[float, float, float],
-        lidar_height_m: float,
-        obstacle_height_m: float,
     ) -> EpisodeSpan:
-        """Write one evaluation episode of T control steps.
+        """Write one evaluation episode of T control steps: its header, then the parts (scans,
+        motion, scene, semantic), step by step in time order.
 
-        Args (per step t, arrays of numbers; numpy or concrete jax):
-          noisy_m: (T, R) degraded ranges in m (``NULL_RANGE_M`` where null), R = 720; ray i at
-            bearing 2*pi*i/R counterclockwise from the robot's forward (+x) axis.
-          valid: (T, R) bool, False where the ray was dropped.
+        Args (arrays of numbers; numpy or concrete jax):
+          scans: the LiDAR streams (``EpisodeScans``), T steps of R rays.
           pose: (T, 3) robot pose [x_m, y_m, yaw_rad] in the map frame when scan t was taken.
           cmd_vel: (T, 2) [v_m_s, w_rad_s] chosen at step t.
           goal_xy: (2,) goal position in m (map frame).
-          corrected_m: (T, R) decoder output in m, or None.
-          clean_m: (T, R) noise-free ranges in m, or None.
-          boxes: (N, 5) static boxes [cx_m, cy_m, half_x_m, half_y_m, yaw_rad], or None.
-          posts: (M, 3) static round posts [cx_m, cy_m, radius_m], or None.
-          movers_xy: (T, K, 2) moving obstacle centres per step, or None;
-            mover_radius_m: scalar or (K,).
-          semantic_trigger: (T,) bool, the semantic gate per step, or None.
-          semantic_text: T strings, the LLM reading in force per step ('' for none), or None.
+          geometry: the simulator's sizes the scene is drawn with (``SceneGeometry``).
+          scene: the world (``EpisodeScene``: obstacles, movers, the static map), or None.
+          semantic: the semantic module's gate and readings (``EpisodeSemantic``), or None.
           info: flat dict of the episode's outcome (success, return, collisions, world, seed...)
             written into the /eval/episode header (numbers, bools and strings).
           dt_s: simulated seconds per step (config ``sim.ctrl_dt_s``).
-          goal_radius_m, robot_size_m (length, width, height), lidar_height_m,
-            obstacle_height_m: the scene's geometry; no defaults, the caller passes the
-            simulator's (``sim/model.py``, which this layer does not import).
           start_time_ns: log time of step 0; default 0 for the first message of the file, else
             1 s after the latest message so far.
         Returns:
           the episode's index and time span.
         """
-        noisy = _host(noisy_m, "noisy_m").astype(np.float32)
-        if noisy.ndim != 2:
-            raise ValueError(f"noisy_m: expected (T, R), got {noisy.shape}")
-        T, R = noisy.shape
-        valid_a = _host(valid, "valid").astype(bool)
-        pose_a = _host(pose, "pose").astype(np.float64)
-        cmd_a = _host(cmd_vel, "cmd_vel").astype(np.float64)
-        goal_a = _host(goal_xy, "goal_xy").astype(np.float64).reshape(-1)
-        want = {"valid": ((T, R), valid_a), "pose": ((T, 3), pose_a), "cmd_vel": ((T, 2), cmd_a)}
-        for name, (shape, arr) in want.items():
-            if arr.shape != shape:
-                raise ValueError(f"{name}: expected {shape}, got {arr.shape}")
-        if goal_a.shape != (2,):
-            raise ValueError(f"goal_xy: expected (2,), got {goal_a.shape}")
-        scans: list[tuple[str, np.ndarray, np.ndarray]] = [("/noisy_scan", noisy, valid_a)]
-        for topic, arr, name in (
-            ("/scan_corrected", corrected_m, "corrected_m"),
-            ("/scan_clean", clean_m, "clean_m"),
-        ):
-            if arr is not None:
-                a = _host(arr, name).astype(np.float32)
-                if a.shape != (T, R):
-                    raise ValueError(f"{name}: expected {(T, R)}, got {a.shape}")
-                scans.append((topic, a, np.ones((T, R), bool)))
-        movers = None
-        if movers_xy is not None:
-            movers = _host(movers_xy, "movers_xy").astype(np.float64)
-            if movers.ndim != 3 or movers.shape[0] != T or movers.shape[2] != 2:
-                raise ValueError(f"movers_xy: expected (T={T}, K, 2), got {movers.shape}")
-            mover_r = np.broadcast_to(
-                _host(mover_radius_m, "mover_radius_m").astype(np.float64), movers.shape[1:2]
-            )
-        trig = None
-        if semantic_trigger is not None:
-            trig = _host(semantic_trigger, "semantic_trigger").astype(bool).reshape(-1)
-            if trig.shape != (T,):
-                raise ValueError(f"semantic_trigger: expected ({T},), got {trig.shape}")
-        if semantic_text is not None and len(semantic_text) != T:
-            raise ValueError(f"semantic_text: expected {T} strings, got {len(semantic_text)}")
+        scan_part = _ScanPart(scans, geometry)
+        T = scan_part.steps
+        parts = [scan_part, _MotionPart(pose, cmd_vel, T), _ScenePart(scene or EpisodeScene(), goal_xy, geometry, T)]
+        if semantic is not None:
+            parts.append(_SemanticPart(semantic, T))
 
         if start_time_ns is None:
             start_time_ns = 0 if self._max_log_time_ns < 0 else self._max_log_time_ns + NS_PER_S
@@ -482,185 +431,230 @@ class McapLogWriter:
         dt_ns = int(round(dt_s * NS_PER_S))
         episode = self._num_episodes
         self._num_episodes += 1
-
-        # Episode start: header, goal, static scene.
         header = {"episode": episode, "start_time_ns": t0, "num_steps": T, "dt_s": float(dt_s)}
         for k, v in (info or {}).items():
             if k in header:
                 raise ValueError(f"info key {k!r} clashes with the episode header")
             header[k] = v if isinstance(v, str) else self._number(k, _host(v, k).item())
         self.write_json("/eval/episode", fs.EPISODE, header, t0)
-        goal_pose = pose_dict(goal_a[0], goal_a[1])
-        self.write_json(
-            "/goal",
-            fs.POSE_IN_FRAME,
-            {"timestamp": stamp(t0), "frame_id": MAP_FRAME, "pose": goal_pose},
-            t0,
-        )
-        self.write_json(
-            "/scene",
-            fs.SCENE_UPDATE,
-            self._static_scene(
-                t0, goal_a, boxes, posts, goal_radius_m, robot_size_m, obstacle_height_m
-            ),
-            t0,
-        )
-
-        if self._wrote_movers:
-            # SceneUpdate deletions act per topic: clear the previous episode's movers.
-            clear = {"deletions": [{"timestamp": stamp(t0), "type": 1, "id": ""}], "entities": []}
-            self.write_json("/scene/movers", fs.SCENE_UPDATE, clear, t0)
-        self._wrote_movers = movers is not None
-
-        scan_text = [(topic, *_scan_rows_json(a, v)) for topic, a, v in scans]
-        end_angle = 2.0 * math.pi * (R - 1) / R
+        for part in parts:
+            part.start(self, t0)
         for t in range(T):
             ts = t0 + t * dt_ns
-            st = stamp(ts)
-            x, y, yaw = pose_a[t]
-            q = yaw_quaternion(yaw)
-            self.write_json(
-                "/tf",
-                fs.FRAME_TRANSFORM,
-                {
-                    "timestamp": st,
-                    "parent_frame_id": MAP_FRAME,
-                    "child_frame_id": BASE_FRAME,
-                    "translation": {"x": float(x), "y": float(y), "z": 0.0},
-                    "rotation": q,
-                },
-                ts,
-            )
-            self.write_json(
-                "/pose",
-                fs.POSE_IN_FRAME,
-                {
-                    "timestamp": st,
-                    "frame_id": MAP_FRAME,
-                    "pose": {"position": {"x": float(x), "y": float(y), "z": 0.0}, "orientation": q},
-                },
-                ts,
-            )
-            head = json.dumps(
-                {
-                    "timestamp": st,
-                    "frame_id": BASE_FRAME,
-                    "pose": pose_dict(0.0, 0.0, lidar_height_m),
-                    "start_angle": 0.0,
-                    "end_angle": end_angle,
-                },
-                separators=(",", ":"),
-            )[:-1]
-            for topic, ranges_txt, intens_txt in scan_text:
-                text = f'{head},"ranges":{ranges_txt[t]},"intensities":{intens_txt[t]}}}'
-                self._write_text(topic, fs.LASER_SCAN, text, ts)
-            self.write_json(
-                "/cmd_vel",
-                fs.CMD_VEL,
-                {"timestamp": st, "v_m_s": float(cmd_a[t, 0]), "w_rad_s": float(cmd_a[t, 1])},
-                ts,
-            )
-            if movers is not None:
-                cyl = [
-                    {
-                        "pose": pose_dict(mx, my, 0.5 * obstacle_height_m),
-                        "size": {"x": 2 * r, "y": 2 * r, "z": obstacle_height_m},
-                        "bottom_scale": 1.0,
-                        "top_scale": 1.0,
-                        "color": _color(0.9, 0.4, 0.1, 0.8),
-                    }
-                    for (mx, my), r in zip(movers[t].tolist(), mover_r.tolist())
-                ]
-                self.write_json(
-                    "/scene/movers",
-                    fs.SCENE_UPDATE,
-                    {"deletions": [], "entities": [_entity(ts, MAP_FRAME, "movers", cylinders=cyl)]},
-                    ts,
-                )
-            if trig is not None or semantic_text is not None:
-                fired = bool(trig[t]) if trig is not None else False
-                text = semantic_text[t] if semantic_text is not None else ""
-                self.write_json(
-                    "/semantic",
-                    fs.SEMANTIC_EVENT,
-                    {"timestamp": st, "step": t, "triggered": fired, "text": str(text)},
-                    ts,
-                )
-                if fired:
-                    self.write_json(
-                        "/semantic/log",
-                        fs.LOG,
-                        {
-                            "timestamp": st,
-                            "level": 2,
-                            "message": str(text),
-                            "name": "semantic",
-                            "file": "",
-                            "line": 0,
-                        },
-                        ts,
-                    )
+            for part in parts:
+                part.step(self, t, ts)
         self.flush()
         return EpisodeSpan(episode, t0, t0 + (T - 1) * dt_ns if T else t0, T)
 
-    def _static_scene(
-        self, t0, goal_xy, boxes, posts, goal_radius_m, robot_size_m, obstacle_height_m
-    ) -> dict:
-        h = float(obstacle_height_m)
-        ents = [
-            _entity(
-                t0,
-                MAP_FRAME,
-                "goal",
-                spheres=[
-                    {
-                        "pose": pose_dict(goal_xy[0], goal_xy[1], goal_radius_m),
-                        "size": {"x": 2 * goal_radius_m, "y": 2 * goal_radius_m,
-                                 "z": 2 * goal_radius_m},
-                        "color": _color(0.1, 0.8, 0.2, 0.6),
-                    }
-                ],
-            )
-        ]
+
+@dataclass(frozen=True)
+class SceneGeometry:
+    """The sizes an episode's scene is drawn with: the simulator's (``sim/model.py`` and the env
+    config), passed by the caller because this layer does not import the simulator."""
+
+    goal_radius_m: float
+    robot_size_m: tuple[float, float, float]  # length, width, height
+    lidar_height_m: float
+    obstacle_height_m: float
+
+
+@dataclass(frozen=True)
+class EpisodeScans:
+    """T steps of R rays, ray i at bearing 2*pi*i/R counterclockwise from the robot's +x axis.
+
+    noisy_m: (T, R) degraded ranges in m (``NULL_RANGE_M`` where null); valid: (T, R) bool, False
+    where the ray was dropped; corrected_m: (T, R) decoder output, or None; clean_m: (T, R)
+    noise-free ranges, or None."""
+
+    noisy_m: Any
+    valid: Any
+    corrected_m: Any | None = None
+    clean_m: Any | None = None
+
+
+@dataclass(frozen=True)
+class EpisodeScene:
+    """The world of an episode (every field optional).
+
+    boxes: (N, 5) static boxes [cx_m, cy_m, half_x_m, half_y_m, yaw_rad]; posts: (M, 3) static
+    posts [cx_m, cy_m, radius_m]; movers_xy: (T, K, 2) moving obstacle centres per step with
+    mover_radius_m, a scalar or (K,); occupancy: (H, W) bool static map, cell (i, j) centred at
+    ((j + .5) cell_m, (i + .5) cell_m) in the map frame (``sim/worlds.py``), written once per
+    episode as a ``foxglove.Grid`` on /map."""
+
+    boxes: Any | None = None
+    posts: Any | None = None
+    movers_xy: Any | None = None
+    mover_radius_m: Any = 0.3
+    occupancy: Any | None = None
+    cell_m: float | None = None
+
+
+@dataclass(frozen=True)
+class EpisodeSemantic:
+    """trigger: (T,) bool, the semantic gate per step, or None; text: T strings, the LLM reading
+    in force per step ('' for none), or None."""
+
+    trigger: Any | None = None
+    text: Sequence[str] | None = None
+
+
+def _steps_shape(name: str, arr: np.ndarray, shape: tuple) -> np.ndarray:
+    if arr.shape != shape:
+        raise ValueError(f"{name}: expected {shape}, got {arr.shape}")
+    return arr
+
+
+class _ScanPart:
+    """/noisy_scan, /scan_corrected, /scan_clean: a ``foxglove.LaserScan`` per step each."""
+
+    def __init__(self, scans: EpisodeScans, geometry: SceneGeometry):
+        noisy = _host(scans.noisy_m, "noisy_m").astype(np.float32)
+        if noisy.ndim != 2:
+            raise ValueError(f"noisy_m: expected (T, R), got {noisy.shape}")
+        self.steps, rays = noisy.shape
+        valid = _steps_shape("valid", _host(scans.valid, "valid").astype(bool), noisy.shape)
+        streams = [("/noisy_scan", noisy, valid)]
+        for topic, arr, name in (("/scan_corrected", scans.corrected_m, "corrected_m"), ("/scan_clean", scans.clean_m, "clean_m")):
+            if arr is not None:
+                a = _steps_shape(name, _host(arr, name).astype(np.float32), noisy.shape)
+                streams.append((topic, a, np.ones(noisy.shape, bool)))
+        self._text = [(topic, *_scan_rows_json(a, v)) for topic, a, v in streams]
+        self._lidar_height_m = geometry.lidar_height_m
+        self._end_angle = 2.0 * math.pi * (rays - 1) / rays
+
+    def start(self, w: "McapLogWriter", t0: int) -> None:
+        pass
+
+    def step(self, w: "McapLogWriter", t: int, ts: int) -> None:
+        head = json.dumps({"timestamp": stamp(ts), "frame_id": BASE_FRAME, "pose": pose_dict(0.0, 0.0, self._lidar_height_m),
+                           "start_angle": 0.0, "end_angle": self._end_angle}, separators=(",", ":"))[:-1]
+        for topic, ranges_txt, intens_txt in self._text:
+            w._write_text(topic, fs.LASER_SCAN, f'{head},"ranges":{ranges_txt[t]},"intensities":{intens_txt[t]}}}', ts)
+
+
+class _MotionPart:
+    """/tf (map -> base_link), /pose and /cmd_vel per step."""
+
+    def __init__(self, pose: Any, cmd_vel: Any, steps: int):
+        self._pose = _steps_shape("pose", _host(pose, "pose").astype(np.float64), (steps, 3))
+        self._cmd = _steps_shape("cmd_vel", _host(cmd_vel, "cmd_vel").astype(np.float64), (steps, 2))
+
+    def start(self, w: "McapLogWriter", t0: int) -> None:
+        pass
+
+    def step(self, w: "McapLogWriter", t: int, ts: int) -> None:
+        st = stamp(ts)
+        x, y, yaw = self._pose[t]
+        q = yaw_quaternion(yaw)
+        w.write_json("/tf", fs.FRAME_TRANSFORM, {"timestamp": st, "parent_frame_id": MAP_FRAME, "child_frame_id": BASE_FRAME,
+                                                 "translation": {"x": float(x), "y": float(y), "z": 0.0}, "rotation": q}, ts)
+        w.write_json("/pose", fs.POSE_IN_FRAME, {"timestamp": st, "frame_id": MAP_FRAME, "pose": {
+            "position": {"x": float(x), "y": float(y), "z": 0.0}, "orientation": q}}, ts)
+        w.write_json("/cmd_vel", fs.CMD_VEL, {"timestamp": st, "v_m_s": float(self._cmd[t, 0]),
+                                              "w_rad_s": float(self._cmd[t, 1])}, ts)
+
+
+class _ScenePart:
+    """Episode start: /goal, /scene (goal sphere, robot body, boxes, posts) and /map (the static
+    occupancy as a ``foxglove.Grid``); every step: /scene/movers."""
+
+    def __init__(self, scene: EpisodeScene, goal_xy: Any, geometry: SceneGeometry, steps: int):
+        self._goal = _steps_shape("goal_xy", _host(goal_xy, "goal_xy").astype(np.float64).reshape(-1), (2,))
+        self._scene, self._geometry = scene, geometry
+        self._movers = None
+        if scene.movers_xy is not None:
+            m = _host(scene.movers_xy, "movers_xy").astype(np.float64)
+            if m.ndim != 3 or m.shape[0] != steps or m.shape[2] != 2:
+                raise ValueError(f"movers_xy: expected (T={steps}, K, 2), got {m.shape}")
+            self._movers = m
+            self._mover_r = np.broadcast_to(_host(scene.mover_radius_m, "mover_radius_m").astype(np.float64), m.shape[1:2])
+        self._grid = None
+        if scene.occupancy is not None:
+            occ = _host(scene.occupancy, "occupancy").astype(bool)
+            if occ.ndim != 2 or not scene.cell_m or scene.cell_m <= 0:
+                raise ValueError(f"occupancy: expected (H, W) with a cell_m > 0, got {occ.shape}, cell_m {scene.cell_m}")
+            self._grid = occ
+
+    def start(self, w: "McapLogWriter", t0: int) -> None:
+        w.write_json("/goal", fs.POSE_IN_FRAME, {"timestamp": stamp(t0), "frame_id": MAP_FRAME,
+                                                 "pose": pose_dict(self._goal[0], self._goal[1])}, t0)
+        w.write_json("/scene", fs.SCENE_UPDATE, self._static(t0), t0)
+        if self._grid is not None:
+            w.write_json("/map", fs.GRID, occupancy_grid(self._grid, self._scene.cell_m, t0), t0)
+        if w._wrote_movers:
+            # SceneUpdate deletions act per topic: clear the previous episode's movers.
+            w.write_json("/scene/movers", fs.SCENE_UPDATE,
+                         {"deletions": [{"timestamp": stamp(t0), "type": 1, "id": ""}], "entities": []}, t0)
+        w._wrote_movers = self._movers is not None
+
+    def step(self, w: "McapLogWriter", t: int, ts: int) -> None:
+        if self._movers is None:
+            return
+        h = self._geometry.obstacle_height_m
+        cyl = [{"pose": pose_dict(mx, my, 0.5 * h), "size": {"x": 2 * r, "y": 2 * r, "z": h}, "bottom_scale": 1.0,
+                "top_scale": 1.0, "color": _color(0.9, 0.4, 0.1, 0.8)}
+               for (mx, my), r in zip(self._movers[t].tolist(), self._mover_r.tolist())]
+        w.write_json("/scene/movers", fs.SCENE_UPDATE,
+                     {"deletions": [], "entities": [_entity(ts, MAP_FRAME, "movers", cylinders=cyl)]}, ts)
+
+    def _static(self, t0: int) -> dict:
+        g, sc = self._geometry, self._scene
+        h, r_goal = float(g.obstacle_height_m), g.goal_radius_m
+        ents = [_entity(t0, MAP_FRAME, "goal", spheres=[{
+            "pose": pose_dict(self._goal[0], self._goal[1], r_goal),
+            "size": {"x": 2 * r_goal, "y": 2 * r_goal, "z": 2 * r_goal}, "color": _color(0.1, 0.8, 0.2, 0.6)}])]
         # The robot body, locked to base_link: it also hides the null rays drawn at the origin.
-        rx, ry, rz = (float(v) for v in robot_size_m)
-        robot = _entity(
-            t0,
-            BASE_FRAME,
-            "robot",
-            cubes=[
-                {
-                    "pose": pose_dict(0.0, 0.0, 0.5 * rz),
-                    "size": {"x": rx, "y": ry, "z": rz},
-                    "color": _color(0.95, 0.75, 0.1, 1.0),
-                }
-            ],
-        )
+        rx, ry, rz = (float(v) for v in g.robot_size_m)
+        robot = _entity(t0, BASE_FRAME, "robot", cubes=[{"pose": pose_dict(0.0, 0.0, 0.5 * rz), "size": {"x": rx, "y": ry, "z": rz},
+                                                         "color": _color(0.95, 0.75, 0.1, 1.0)}])
         robot["frame_locked"] = True
         ents.append(robot)
-        if boxes is not None:
-            b = _host(boxes, "boxes").astype(np.float64).reshape(-1, 5)
-            cubes = [
-                {
-                    "pose": pose_dict(cx, cy, 0.5 * h, yaw),
-                    "size": {"x": 2 * hx, "y": 2 * hy, "z": h},
-                    "color": _color(0.5, 0.5, 0.55, 0.6),
-                }
-                for cx, cy, hx, hy, yaw in b.tolist()
-            ]
-            ents.append(_entity(t0, MAP_FRAME, "boxes", cubes=cubes))
-        if posts is not None:
-            p = _host(posts, "posts").astype(np.float64).reshape(-1, 3)
-            cyl = [
-                {
-                    "pose": pose_dict(cx, cy, 0.5 * h),
-                    "size": {"x": 2 * r, "y": 2 * r, "z": h},
-                    "bottom_scale": 1.0,
-                    "top_scale": 1.0,
-                    "color": _color(0.4, 0.45, 0.6, 0.6),
-                }
-                for cx, cy, r in p.tolist()
-            ]
-            ents.append(_entity(t0, MAP_FRAME, "posts", cylinders=cyl))
+        if sc.boxes is not None:
+            b = _host(sc.boxes, "boxes").astype(np.float64).reshape(-1, 5)
+            ents.append(_entity(t0, MAP_FRAME, "boxes", cubes=[
+                {"pose": pose_dict(cx, cy, 0.5 * h, yaw), "size": {"x": 2 * hx, "y": 2 * hy, "z": h},
+                 "color": _color(0.5, 0.5, 0.55, 0.6)} for cx, cy, hx, hy, yaw in b.tolist()]))
+        if sc.posts is not None:
+            p = _host(sc.posts, "posts").astype(np.float64).reshape(-1, 3)
+            ents.append(_entity(t0, MAP_FRAME, "posts", cylinders=[
+                {"pose": pose_dict(cx, cy, 0.5 * h), "size": {"x": 2 * r, "y": 2 * r, "z": h}, "bottom_scale": 1.0,
+                 "top_scale": 1.0, "color": _color(0.4, 0.45, 0.6, 0.6)} for cx, cy, r in p.tolist()]))
         # Deleting everything first: the previous episode's world may have other obstacles.
         return {"deletions": [{"timestamp": stamp(t0), "type": 1, "id": ""}], "entities": ents}
+
+
+class _SemanticPart:
+    """/semantic every step; /semantic/log (Foxglove's Log panel) where the gate fired."""
+
+    def __init__(self, semantic: EpisodeSemantic, steps: int):
+        self._trig = None
+        if semantic.trigger is not None:
+            self._trig = _steps_shape("semantic trigger", _host(semantic.trigger, "trigger").astype(bool).reshape(-1), (steps,))
+        if semantic.text is not None and len(semantic.text) != steps:
+            raise ValueError(f"semantic text: expected {steps} strings, got {len(semantic.text)}")
+        self._text = semantic.text
+
+    def start(self, w: "McapLogWriter", t0: int) -> None:
+        pass
+
+    def step(self, w: "McapLogWriter", t: int, ts: int) -> None:
+        st = stamp(ts)
+        fired = bool(self._trig[t]) if self._trig is not None else False
+        text = str(self._text[t]) if self._text is not None else ""
+        w.write_json("/semantic", fs.SEMANTIC_EVENT, {"timestamp": st, "step": t, "triggered": fired, "text": text}, ts)
+        if fired:
+            w.write_json("/semantic/log", fs.LOG, {"timestamp": st, "level": 2, "message": text, "name": "semantic",
+                                                   "file": "", "line": 0}, ts)
+
+
+def occupancy_grid(occupancy: np.ndarray, cell_m: float, time_ns: int) -> dict:
+    """A ``foxglove.Grid`` message of an (H, W) bool map whose cell (i, j) is centred at
+    ((j + .5) c, (i + .5) c): origin at the map frame's origin, rows along +y, one uint8 field
+    ``occupied`` (100 occupied, 0 free, as a ROS occupancy grid), data base64 (JSON bytes)."""
+    h, w = occupancy.shape
+    data = np.ascontiguousarray(np.where(occupancy, 100, 0).astype(np.uint8))
+    return {"timestamp": stamp(time_ns), "frame_id": MAP_FRAME, "pose": pose_dict(0.0, 0.0), "column_count": int(w),
+            "cell_size": {"x": float(cell_m), "y": float(cell_m)}, "row_stride": int(w), "cell_stride": 1,
+            "fields": [{"name": "occupied", "offset": 0, "type": 1}],  # type 1: UINT8
+            "data": base64.b64encode(data.tobytes()).decode("ascii")}

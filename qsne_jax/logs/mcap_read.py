@@ -11,6 +11,8 @@ Nothing here imports jax, so ``qsne inspect`` starts fast.
 
 from __future__ import annotations
 
+import base64
+import datetime
 import json
 import os
 from collections import Counter
@@ -268,13 +270,14 @@ class McapLogReader:
         Each: ``header`` (the /eval/episode dict), ``noisy_m`` (T, R) float32 with
         ``NULL_RANGE_M`` at null rays, ``valid`` (T, R) bool, ``corrected_m``/``clean_m`` (T, R)
         or None, ``pose`` (T, 3) [x, y, yaw], ``cmd_vel`` (T, 2), ``goal_xy`` (2,),
-        ``semantic_trigger`` (T,) bool or None, ``semantic_text`` list or None. Steps that an
-        unfinished file lost are NaN (poses, commands) / invalid (scans).
+        ``semantic_trigger`` (T,) bool or None, ``semantic_text`` list or None, ``occupancy``
+        (H, W) bool and ``cell_m`` from /map, or None. Steps that an unfinished file lost are NaN
+        (poses, commands) / invalid (scans).
         """
         headers = [m.data for m in self.iter_messages("/eval/episode")]
         eps = []
         for h in headers:
-            eps.append({"header": h, "_steps": {}, "goal_xy": None})
+            eps.append({"header": h, "_steps": {}, "goal_xy": None, "map": (None, None)})
         if not eps:
             return []
         starts = np.array([h["start_time_ns"] for h in headers], np.int64)
@@ -292,12 +295,14 @@ class McapLogReader:
             ("/scan_corrected", "corrected_m"),
             ("/scan_clean", "clean_m"),
         )
-        topics = ["/goal", "/pose", "/cmd_vel", "/semantic"] + [t for t, _ in scan_keys]
+        topics = ["/goal", "/map", "/pose", "/cmd_vel", "/semantic"] + [t for t, _ in scan_keys]
         for m in self.iter_messages(topics):
             e, step = which(m.log_time_ns)
             if m.topic == "/goal":
                 p = m.data["pose"]["position"]
                 eps[e]["goal_xy"] = np.array([p["x"], p["y"]])
+            elif m.topic == "/map":
+                eps[e]["map"] = grid_occupancy(m.data)
             else:
                 eps[e]["_steps"].setdefault(m.topic, {})[step] = m.data
 
@@ -305,7 +310,7 @@ class McapLogReader:
         for ep in eps:
             h, steps = ep["header"], ep["_steps"]
             T = int(h["num_steps"])
-            r = dict(header=h, goal_xy=ep["goal_xy"])
+            r = dict(header=h, goal_xy=ep["goal_xy"], occupancy=ep["map"][0], cell_m=ep["map"][1])
             for topic, key in scan_keys:
                 per = steps.get(topic)
                 if per is None:
@@ -341,6 +346,13 @@ class McapLogReader:
                 r["semantic_text"] = [sem.get(t, {}).get("text", "") for t in range(T)]
             out.append(r)
         return out
+
+
+def grid_occupancy(grid: dict) -> tuple[np.ndarray, float]:
+    """A /map ``foxglove.Grid`` message (``mcap_log.occupancy_grid``) -> ((H, W) bool, cell_m)."""
+    cells = np.frombuffer(base64.b64decode(grid["data"]), np.uint8)
+    w = int(grid["column_count"])
+    return cells.reshape(-1, w) > 0, float(grid["cell_size"]["x"])
 
 
 # --- a training run's metrics, over all its parts --------------------------------------------
@@ -391,9 +403,7 @@ def _fmt_time(ns: int | None) -> str:
     if ns is None:
         return "-"
     if ns > 10**17:  # wall-clock (unix epoch) stamps, as training messages use
-        import datetime as _dt
-
-        return _dt.datetime.fromtimestamp(ns / NS_PER_S, _dt.timezone.utc).strftime(
+        return datetime.datetime.fromtimestamp(ns / NS_PER_S, datetime.timezone.utc).strftime(
             "%Y-%m-%d %H:%M:%S.%f UTC"
         )[:-7] + " UTC"
     return f"{ns / NS_PER_S:.3f} s"

@@ -44,6 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 from scipy import ndimage
+from scipy.spatial import cKDTree
 
 from qsne_jax.mapping.grid import OCC_THRESHOLD
 
@@ -213,8 +214,6 @@ def _count_inside(xy: np.ndarray, shape: tuple[int, int], cell_m: float) -> int:
 def nearest_distance_m(xy: np.ndarray, gt_occ: np.ndarray, cell_m: float) -> np.ndarray:
     """(P,) distance (m) from points (P, 2) to the nearest cell centre of ``gt_occ`` (exact,
     via a k-d tree over the ground-truth centres, so points outside the grid are measured too)."""
-    from scipy.spatial import cKDTree
-
     gt_pts = _centres(gt_occ, cell_m)
     if len(gt_pts) == 0:
         return np.full(len(xy), np.inf)

@@ -19,6 +19,7 @@ moving cars, so its routes start and look around outside it and cross it only at
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,8 +28,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.config import Config, replace
-from qsne_jax.mapping import grid, metrics, odometry, record, scanmatch
+from qsne_jax.agent.semantic_cache import load_tables
+from qsne_jax.config import Config, load_config, replace
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.evaluate import stats
+from qsne_jax.mapping import grid, metrics, odometry, record, route, scanmatch
+from qsne_jax.train import checkpoint
+from qsne_jax.train.loop import load_params
 from qsne_jax.sim.worlds import build_world
 
 ODOM_SEED_BASE = 20_000
@@ -69,10 +75,6 @@ class MappingSettings:
 
 def agent_from_run(run_dir: str | Path, name: str | None = None) -> tuple[record.Agent, dict]:
     """An agent from a run folder's latest checkpoint (seed 0) and a description of it."""
-    from qsne_jax.agent.semantic_cache import load_tables
-    from qsne_jax.train import checkpoint
-    from qsne_jax.train.loop import load_params
-
     cfg, seeds, params, update = load_params(run_dir)
     p0 = jax.tree.map(lambda x: x[0], params)
     name = name or Path(run_dir).name
@@ -92,9 +94,6 @@ def world_config(base: Config, world: str, steps: int) -> Config:
 
 def record_world(base_cfg: Config, world: str, agents: list[record.Agent], s: MappingSettings):
     """(Recording, World, planning info) of ``s.trials`` routes in ``world``."""
-    from qsne_jax.env.nav import NavEnv
-    from qsne_jax.mapping import route
-
     w = build_world(world, 0)
     rs = ROUTES.get(world, RouteSettings(5.0))
     cov = route.mover_coverage(w.movers, w.occupancy.shape, w.cell_m)  # zeros without movers
@@ -202,17 +201,13 @@ def decoder_error(rec: record.Recording) -> dict:
     return out
 
 
+MAPPING_METRICS = ("accuracy", "completeness", "error_m", "mapping_time_s", "mapping_time_tol_s", "changes_last_window")
+
+
 def summarize(trials: list[dict]) -> dict:
-    """mean, std (ddof 1), n of each metric over trials; mapping time over all trials (censored
-    ones at the episode length) plus the converged fraction."""
-    out = {}
-    for k in ("accuracy", "completeness", "error_m", "mapping_time_s", "mapping_time_tol_s", "changes_last_window"):
-        if k not in trials[0]:
-            continue
-        v = np.array([t[k] for t in trials], float)
-        v = v[np.isfinite(v)]
-        out[k] = {"mean": float(v.mean()) if len(v) else float("nan"),
-                  "std": float(v.std(ddof=1)) if len(v) > 1 else 0.0, "n": len(v)}
+    """``stats.summarize`` of the mapping metrics (mapping time over all trials, censored ones
+    at the episode length) plus the converged fractions."""
+    out = stats.summarize(trials, MAPPING_METRICS)
     out["converged"] = float(np.mean([t["converged"] for t in trials]))
     if "converged_tol" in trials[0]:
         out["converged_tol"] = float(np.mean([t["converged_tol"] for t in trials]))
@@ -224,10 +219,6 @@ def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | 
     """``qsne map``: scripted routes in ``world`` with the run's network (if any) running along;
     maps and scores of every stream x pose mode; writes ``<out>/map_<world>.json`` and
     ``<out>/map_<world>.npz`` (final probability maps of trial 0, ground truth, path)."""
-    import json
-
-    from qsne_jax.config import load_config
-
     s = MappingSettings(trials=trials, pose_modes=tuple(pose_modes))
     agents, info = [], None
     if run_dir:

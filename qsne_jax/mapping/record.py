@@ -25,6 +25,7 @@ import numpy as np
 from qsne_jax import obs_layout
 from qsne_jax.agent import policy
 from qsne_jax.config import Config
+from qsne_jax.env import episodes
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
 from qsne_jax.mapping import route
@@ -88,41 +89,33 @@ def record_routes(
     """
     n = len(paths)
     p_max = max(len(p) for p in paths)
-    padded = np.stack([np.concatenate([p, np.repeat(p[-1:], p_max - len(p), 0)]) for p in paths]).astype(np.float32)
+    padded = jnp.asarray(np.stack([np.concatenate([p, np.repeat(p[-1:], p_max - len(p), 0)]) for p in paths]), jnp.float32)
     n_valid = jnp.asarray([len(p) for p in paths], jnp.int32)
     keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(n)])
-    goals = jnp.asarray(padded[:, -1])
     cfg = env.cfg
+    state = jax.jit(jax.vmap(env.reset_to, (0, 0, 0, None)))(keys, jnp.asarray(starts, jnp.float32), padded[:, -1], 0)
 
-    @jax.jit
-    def run(params_list, paths_j, starts_j):
-        state = jax.vmap(env.reset_to, (0, 0, 0, None))(keys, starts_j, goals, 0)
-        carries = [policy.init_carry(a.cfg, (n,)) for a in agents]
-        fol = route.Follower(jnp.zeros(n, jnp.int32))
+    def init(n):
+        return [policy.init_carry(a.cfg, (n,)) for a in agents], route.Follower(jnp.zeros(n, jnp.int32))
 
-        def step(c, k):
-            state, carries, fol, first = c
-            new_carries, decoded = [], []
-            for a, p, carry in zip(agents, params_list, carries):
-                carry, out = policy.act_batch(p, a.tables, carry, state.obs, first, k, a.cfg, deterministic=True)
-                new_carries.append(carry)
-                decoded.append(out.decoded_m)
-            pose = state.info["pose"]
-            cmd, fol_new = jax.vmap(lambda q, pa, nv, f: route.pure_pursuit(q, pa, nv, f, v_cruise_mps,
-                                                                             cfg.sim.max_w_radps))(
-                pose, paths_j, n_valid, fol)
-            done = jnp.all(cmd == 0.0, axis=1)
-            nxt = jax.vmap(env.step)(state, cmd)
-            rec = (obs_layout.scan(state.obs), state.info["valid"], state.info["clean_scan"], decoded, pose, cmd,
-                   nxt.info["collision"], done)
-            return (nxt, new_carries, fol_new, jnp.zeros_like(first)), rec
+    def act(params_list, carry, state, first, k):
+        carries, fol = carry
+        new_carries, decoded = [], []
+        for a, p, c in zip(agents, params_list, carries):
+            c, out = policy.act_batch(p, a.tables, c, state.obs, first, k, a.cfg, deterministic=True)
+            new_carries.append(c)
+            decoded.append(out.decoded_m)
+        cmd, fol = jax.vmap(lambda q, pa, nv, f: route.pure_pursuit(q, pa, nv, f, v_cruise_mps, cfg.sim.max_w_radps))(
+            state.info["pose"], padded, n_valid, fol)
+        return (new_carries, fol), cmd, dict(decoded=decoded, done=jnp.all(cmd == 0.0, axis=1))
 
-        init = (state, carries, fol, jnp.ones(n, bool))
-        _, rec = jax.lax.scan(step, init, jax.random.split(jax.random.PRNGKey(0), steps))
-        return rec
+    def rec(state, cmd, aux, nxt):
+        return (obs_layout.scan(state.obs), state.info["valid"], state.info["clean_scan"], aux["decoded"],
+                state.info["pose"], cmd, nxt.info["collision"], aux["done"])
 
-    rec = run([a.params for a in agents], jnp.asarray(padded), jnp.asarray(starts, jnp.float32))
-    noisy, valid, clean, decoded, pose, cmd, coll, done = jax.tree.map(lambda x: np.swapaxes(np.asarray(x), 0, 1), rec)
+    ctrl = episodes.Controller(init, act, [a.params for a in agents])
+    r = episodes.run(env, ctrl, state, steps, jax.random.PRNGKey(0), "ignore", rec)
+    noisy, valid, clean, decoded, pose, cmd, coll, done = jax.tree.map(lambda x: np.swapaxes(x, 0, 1), r.records)
     return Recording(
         noisy_m=noisy, valid=valid, clean_m=clean,
         corrected_m={a.name: d for a, d in zip(agents, decoded)},

@@ -24,6 +24,7 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+from jax.sharding import Mesh, PartitionSpec as P
 import numpy as np
 
 from qsne_jax.agent import policy
@@ -31,6 +32,7 @@ from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, ConfigError, from_dict, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
+from qsne_jax.logs.mcap_log import McapLogWriter
 from qsne_jax.train import checkpoint, ppo
 
 
@@ -94,8 +96,6 @@ class Trainer:
                 return ts, jax.tree.map(lambda m: m.T, metrics)  # (n, S) -> (S, n)
 
             if axis is not None:
-                from jax.sharding import Mesh, PartitionSpec as P
-
                 mesh = Mesh(np.array(jax.devices()), (axis,))
                 template = self.state_template()
                 envs = P(None, axis)
@@ -161,8 +161,6 @@ def train(
 
     ``max_updates`` stops early (tests, interruption drills); a later ``resume`` continues.
     """
-    from qsne_jax.logs.mcap_log import McapLogWriter
-
     out_dir = Path(out_dir)
     trainer = Trainer(cfg, seeds)
     ckpt_dir = out_dir / "checkpoints"

@@ -7,7 +7,8 @@ from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
-from qsne_jax.evaluate.trials import run_trials, summarize, trial_metrics
+from qsne_jax.evaluate.stats import summarize
+from qsne_jax.evaluate.trials import run_trials, trial_metrics
 
 
 def test_trials_are_paired_deterministic_and_scored():
@@ -37,7 +38,11 @@ def test_trials_are_paired_deterministic_and_scored():
     moved = np.linalg.norm(np.diff(np.concatenate([a.pose[:n, i, :2], a.pose[n - 1 : n, i, :2]]), axis=0), axis=1).sum()
     assert abs(rows[i]["path_length_m"] - moved) < 0.5
     s = summarize(rows)
-    assert 0.0 <= s["success_rate"]["mean"] <= 1.0 and s["success_rate"]["n"] == 3
+    assert s["success"]["mean"] == np.mean([r["success"] for r in rows]) and s["success"]["n"] == 3
+    assert s["path_length_m"]["n"] == sum(r["success"] for r in rows)  # over the successful trials only
+    for r, start in zip(rows, a.pose[0]):
+        assert r["timeout"] == (not r["success"] and not r["collisions"])
+        assert (r["start_x_m"], r["start_y_m"]) == (float(start[0]), float(start[1]))
     # the sampled policy: repeatable (fixed noise stream), and it executes mean + std * noise
     d1 = run_trials(cfg, env, p1, tables, trials=3, deterministic=False)
     d2 = run_trials(cfg, env, p1, tables, trials=3, deterministic=False)

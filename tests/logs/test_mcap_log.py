@@ -3,6 +3,7 @@ recovery of unfinished files, and the inspect / plot commands."""
 
 from __future__ import annotations
 
+import base64
 import json
 import math
 import os
@@ -16,7 +17,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from qsne_jax.logs.mcap_log import NULL_RANGE_M, McapLogWriter
+from qsne_jax.logs.mcap_log import (NULL_RANGE_M, EpisodeScans, EpisodeScene, EpisodeSemantic, McapLogWriter,
+                                    SceneGeometry)
 from qsne_jax.logs.mcap_read import McapLogReader
 
 R = 720
@@ -83,6 +85,18 @@ FOXGLOVE_REQUIRED = {
         "name": str,
         "file": str,
         "line": int,
+    },
+    # Foxglove's Grid (schemas/proto/foxglove/Grid.proto): every field required
+    "foxglove.Grid": {
+        "timestamp": TIME,
+        "frame_id": str,
+        "pose": POSE,
+        "column_count": int,
+        "cell_size": {"x": float, "y": float},
+        "row_stride": int,
+        "cell_stride": int,
+        "fields": [{"name": str, "offset": int, "type": int}],
+        "data": str,
     },
 }
 
@@ -165,8 +179,20 @@ def _episode_arrays(T: int = 6, seed: int = 0) -> dict:
         mover_radius_m=np.array([0.3, 0.4]),
         semantic_trigger=np.arange(T) % 3 == 0,
         semantic_text=[f"reading {t}" for t in range(T)],
-        goal_radius_m=0.5, robot_size_m=(0.99, 0.67, 0.5), lidar_height_m=0.5, obstacle_height_m=1.5,
+        occupancy=rng.uniform(size=(7, 9)) < 0.3,
+        cell_m=0.05,
     )
+
+
+def _write(w: McapLogWriter, ep: dict, **kw):
+    """``write_episode`` of ``_episode_arrays``' flat dict, in its parts."""
+    return w.write_episode(
+        scans=EpisodeScans(ep["noisy_m"], ep["valid"], ep["corrected_m"], ep["clean_m"]),
+        pose=ep["pose"], cmd_vel=ep["cmd_vel"], goal_xy=ep["goal_xy"],
+        geometry=SceneGeometry(goal_radius_m=0.5, robot_size_m=(0.99, 0.67, 0.5), lidar_height_m=0.5, obstacle_height_m=1.5),
+        scene=EpisodeScene(boxes=ep["boxes"], posts=ep["posts"], movers_xy=ep["movers_xy"],
+                           mover_radius_m=ep["mover_radius_m"], occupancy=ep["occupancy"], cell_m=ep["cell_m"]),
+        semantic=EpisodeSemantic(ep["semantic_trigger"], ep["semantic_text"]), dt_s=0.1, **kw)
 
 
 def test_null_range_matches_sim():
@@ -258,8 +284,8 @@ def test_episode_round_trip_and_foxglove_fields(tmp_path):
     path = tmp_path / "eval.mcap"
     ep = _episode_arrays(T=6)
     with McapLogWriter(path) as w:
-        s0 = w.write_episode(**ep, info={"success": True, "return": 4.5, "world": "office"})
-        s1 = w.write_episode(**_episode_arrays(T=3, seed=1))
+        s0 = _write(w, ep, info={"success": True, "return": 4.5, "world": "office"})
+        s1 = _write(w, _episode_arrays(T=3, seed=1))
     assert s0.start_time_ns == 0 and s0.end_time_ns == 5 * 100_000_000
     assert s1.start_time_ns == s0.end_time_ns + 1_000_000_000
 
@@ -275,7 +301,7 @@ def test_episode_round_trip_and_foxglove_fields(tmp_path):
     per_step = ("/noisy_scan", "/scan_corrected", "/scan_clean", "/tf", "/pose", "/cmd_vel")
     for topic in per_step + ("/semantic",):
         assert counts[topic] == 6 + 3, topic
-    assert counts["/eval/episode"] == counts["/goal"] == counts["/scene"] == 2
+    assert counts["/eval/episode"] == counts["/goal"] == counts["/scene"] == counts["/map"] == 2
     assert counts["/scene/movers"] == 6 + 3 + 1  # + the clear of episode 0's movers
     assert counts["/semantic/log"] == 2 + 1
 
@@ -337,6 +363,14 @@ def test_episode_round_trip_and_foxglove_fields(tmp_path):
     np.testing.assert_array_equal(b["semantic_trigger"], ep["semantic_trigger"])
     assert b["semantic_text"] == ep["semantic_text"]
     assert back[1]["noisy_m"].shape == (3, R)
+    # the map: a foxglove.Grid whose row i is the world's row i (y up), read back exactly
+    np.testing.assert_array_equal(b["occupancy"], ep["occupancy"])
+    assert b["cell_m"] == 0.05
+    grid = by_topic["/map"][0][2]
+    assert by_topic["/map"][0][0] == "foxglove.Grid" and grid["column_count"] == 9 and grid["row_stride"] == 9
+    cells = np.frombuffer(base64.b64decode(grid["data"]), np.uint8).reshape(7, 9)
+    i, j = np.argwhere(ep["occupancy"])[0]
+    assert cells[i, j] == 100 and cells[~ep["occupancy"]].max() == 0
 
 
 def test_ctrl_c_inside_with_leaves_a_complete_file(tmp_path):
@@ -355,7 +389,7 @@ def test_unfinished_file_copied_mid_run_reads_back(tmp_path):
     w = McapLogWriter(path)
     for u in range(7):
         w.log_train_metrics({"update": u, "step": 100 * u})
-    w.write_episode(**ep)
+    _write(w, ep)
     shutil.copy(path, copy)  # what a crash right now would leave: no summary, no footer
     w.finish()
 
@@ -437,7 +471,7 @@ def test_inspect_prints_counts_and_metrics(tmp_path, capsys):
 
     path = _training_file(tmp_path / "train.mcap")
     with McapLogWriter(tmp_path / "eval.mcap") as w:
-        w.write_episode(**_episode_arrays(T=5))
+        _write(w, _episode_arrays(T=5))
     assert main(["inspect", str(path)]) == 0
     out = capsys.readouterr().out
     assert "/train/metrics" in out and "qsne.TrainMetrics" in out and "40 updates" in out

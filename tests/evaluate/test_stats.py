@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy import stats as st
 
-from qsne_jax.ablate import stats
+from qsne_jax.evaluate import stats
 
 A = [1.0, 2.0, 3.0, 4.0, 5.0]
 B = [1.5, 1.8, 3.9, 4.1, 6.0]
@@ -93,3 +93,19 @@ def test_path_length_is_paired_only_where_both_succeeded():
 
 def test_fmt_p():
     assert stats.fmt_p(0.0004) == "<0.001" and stats.fmt_p(0.0312) == "0.031" and stats.fmt_p(float("nan")) == "n/a"
+
+
+def test_summarize_and_seed_rates_by_hand():
+    rows = [dict(seed=3, trial=0, success=True, collisions=0, timeout=False, steps=40, path_length_m=5.0),
+            dict(seed=3, trial=1, success=False, collisions=1, timeout=False, steps=9, path_length_m=1.0),
+            dict(seed=1, trial=0, success=False, collisions=0, timeout=True, steps=99, path_length_m=2.0),
+            dict(seed=1, trial=1, success=True, collisions=0, timeout=False, steps=60, path_length_m=7.0)]
+    s = stats.summarize(rows)
+    assert set(s) == {"success", "collisions", "timeout", "path_length_m"}  # only the metrics the rows have
+    assert s["success"]["mean"] == 0.5 and s["success"]["n"] == 4
+    assert s["path_length_m"]["mean"] == 6.0 and s["path_length_m"]["n"] == 2  # successful trials only
+    assert abs(s["path_length_m"]["std"] - np.sqrt(2.0)) < 1e-12
+    assert stats.summarize(rows, ["steps"])["steps"]["mean"] == 52.0  # any metric by name
+    assert stats.seed_rates(rows) == [
+        dict(seed=3, success=0.5, collision=0.5, timeout=0.0, steps_success_mean=40.0),
+        dict(seed=1, success=0.5, collision=0.0, timeout=0.5, steps_success_mean=60.0)]

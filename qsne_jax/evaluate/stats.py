@@ -1,4 +1,4 @@
-"""Statistics of a study: mean +- std, Student-t 95 % confidence intervals, and paired tests
+"""Statistics of trial rows (evaluation, studies): the one summary (``summarize``), mean +- std, Student-t 95 % confidence intervals, and paired tests
 between variants on the shared trials. Every p-value carries the name of its test.
 
 Pairing: trial ``i`` of a world is the same start/goal/noise script for every variant and seed
@@ -33,6 +33,7 @@ METRICS = {
     "path_length_m": (False, False, True),
     "time_to_goal_s": (False, False, True),
     "collisions": (False, True, False),
+    "timeout": (False, True, False),
     "trigger_rate": (None, False, False),
     "staleness_s": (None, False, False),
 }
@@ -50,6 +51,26 @@ def describe(values: Iterable[float], confidence: float = 0.95) -> dict:
     std = float(x.std(ddof=1)) if n > 1 else 0.0
     half = float(st.t.ppf((1 + confidence) / 2, n - 1) * std / math.sqrt(n)) if n > 1 else math.nan
     return {"mean": mean, "std": std, "n": n, "ci_low": mean - half, "ci_high": mean + half, "ci_half": half}
+
+
+def summarize(rows: list[dict], metrics: Iterable[str] = METRICS) -> dict:
+    """The one summary of trial rows (evaluation, studies, mapping): ``describe`` of each metric a
+    row has, over all rows, or over the successful ones for a success-only metric (``value``)."""
+    return {m: describe(value(r, m) for r in rows) for m in metrics if rows and m in rows[0]}
+
+
+def seed_rates(rows: list[dict]) -> list[dict]:
+    """Per seed (in the order seeds first appear): success, collision and time-out rates over its
+    trials and the mean steps of its successful ones (None without any)."""
+    out = []
+    for seed in dict.fromkeys(r["seed"] for r in rows):
+        rs = [r for r in rows if r["seed"] == seed]
+        succ = [r["steps"] for r in rs if r["success"]]
+        out.append(dict(seed=seed, success=float(np.mean([r["success"] for r in rs])),
+                        collision=float(np.mean([r["collisions"] > 0 for r in rs])),
+                        timeout=float(np.mean([r["timeout"] for r in rs])),
+                        steps_success_mean=float(np.mean(succ)) if succ else None))
+    return out
 
 
 def paired_t(a: Sequence[float], b: Sequence[float]) -> dict:
