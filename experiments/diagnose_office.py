@@ -52,6 +52,18 @@ SETTINGS = {
     "fuse3": ["agent.scan_fusion_scans=3"],  # the network reads the median of the last 3 scans
     "fuse3way": ["agent.scan_fusion_scans=3", "env.goal_input=waypoint"],  # ... and steers at the waypoint
 }
+# Second round: what still fails on the committed base (fusion + waypoint, i.e. fuse3way); each
+# setting changes one thing of it. "q_*" train the full QSNE (PQC + semantic) on that base.
+FW = SETTINGS["fuse3way"]
+QSNE = ["agent.encoder=pqc", "semantic.mode=async"]
+SETTINGS.update({
+    "fw_clr": FW + ["env.reward_clearance=-0.1"],  # dense charge near obstacles (clean scan)
+    "fw_col30": FW + ["env.reward_collision=-30.0"],  # a crash costs 3x the goal
+    "fw_k4": FW[1:] + ["agent.scan_fusion_scans=4"],  # median of the last 4 scans
+    "q_fw": QSNE + FW,
+    "q_fw_odom": QSNE + FW + ["agent.odometry_input=true"],  # goal and speeds straight into the LSTM
+    "fw_shield": FW + ["agent.shield=true"],  # trained and evaluated with the safety shield
+})
 
 
 def behaviour(cfg, params, trials: int, goal_max_m: float, deterministic: bool) -> dict:

@@ -148,6 +148,10 @@ class AgentConfig:
     # consecutive degraded scans, moved into the current frame by wheel odometry
     # (agent/scan_fusion.py); 0 feeds the raw degraded scan (the paper).
     scan_fusion_scans: int = 0
+    # Not in the paper: the executed command is the policy's, or where its arc would bring the
+    # chassis within 5 cm of the fused scan in the next 0.6 s, the nearest admissible one
+    # (agent/shield.py). Needs scan fusion (the raw scan's noise would read as obstacles).
+    shield: bool = False
 
 
 @dataclass(frozen=True)
@@ -390,6 +394,8 @@ def from_dict(data: dict[str, Any]) -> Config:
                           f"world.start_goal_max_m ({w.start_goal_max_m})")
     if cfg.env.goal_input == "waypoint" and cfg.env.odom_frame != "body":
         raise ConfigError('env.goal_input = "waypoint" needs env.odom_frame = "body" (a world-frame d_t has no goal)')
+    if cfg.agent.shield and cfg.agent.scan_fusion_scans == 0:
+        raise ConfigError("agent.shield needs agent.scan_fusion_scans > 0 (on the raw scan its noise reads as obstacles)")
     p = cfg.ppo
     if p.num_envs % p.num_minibatches:
         raise ConfigError(f"ppo.num_envs ({p.num_envs}) must be divisible by ppo.num_minibatches "
@@ -440,6 +446,15 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
     except ``ppo.epochs`` (4; 10 in the paper) and the fields whose comment says "not in the
     paper" (all off or 0 by default); ``configs/paper.toml`` states the paper's values."""
     data = _read_toml(config_path(path)) if path is not None else {}
+    return from_dict(_apply_overrides(data, overrides))
+
+
+def with_overrides(cfg: Config, overrides: typing.Sequence[str]) -> Config:
+    """``cfg`` with dotted ``overrides`` ("section.key=value") applied, validated."""
+    return from_dict(_apply_overrides(to_dict(cfg), overrides))
+
+
+def _apply_overrides(data: dict[str, Any], overrides: typing.Sequence[str]) -> dict[str, Any]:
     for text in overrides:
         keys, value = parse_override(text)
         node = data
@@ -448,7 +463,7 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
             if not isinstance(node, dict):
                 raise ConfigError(f"override {text!r}: {k!r} is not a section")
         node[keys[-1]] = value
-    return from_dict(data)
+    return data
 
 
 def to_dict(cfg: Any) -> dict[str, Any]:

@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from qsne_jax.config import Config, ConfigError, load_config, parse_seeds, replace, to_dict
+from qsne_jax.config import Config, ConfigError, load_config, parse_seeds, replace, to_dict, with_overrides
 
 
 def test_defaults_are_paper_values():
@@ -71,6 +71,16 @@ def test_round_trip_and_replace():
     data = to_dict(cfg)
     assert load_config(None, [f"ppo.lr={data['ppo']['lr']}"]).ppo == cfg.ppo
     assert dataclasses.is_dataclass(cfg)
+
+
+def test_with_overrides_applies_and_validates():
+    base = load_config("ppo_lstm.toml")
+    cfg = with_overrides(base, ["agent.shield=true", "world.name=lab"])
+    assert cfg.agent.shield and cfg.world.name == "lab" and cfg.ppo == base.ppo
+    with pytest.raises(ConfigError, match="scan_fusion"):
+        with_overrides(base, ["agent.shield=true", "agent.scan_fusion_scans=0"])
+    with pytest.raises(ConfigError):
+        with_overrides(base, ["agent.no_such_key=1"])
 
 
 def test_parse_seeds():

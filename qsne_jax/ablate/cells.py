@@ -32,7 +32,7 @@ from qsne_jax.ablate.spec import Cell
 from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.compile_cache import enable_compilation_cache
-from qsne_jax.config import parse_override, replace
+from qsne_jax.config import with_overrides
 from qsne_jax.evaluate.run import evaluate_seeds
 from qsne_jax.logs.mcap_read import run_train_metrics
 from qsne_jax.train import checkpoint, loop, ppo
@@ -188,15 +188,7 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
 def eval_config(cfg, eval_set: tuple[str, ...], world: str):
     """The evaluation config: the trained ``cfg`` with the ``eval_set`` overrides and ``world``
     (validated like any config)."""
-    sections: dict = {}
-    for text in eval_set:
-        keys, value = parse_override(text)
-        node = sections
-        for k in keys[:-1]:
-            node = node.setdefault(k, {})
-        node[keys[-1]] = value
-    sections.setdefault("world", {})["name"] = world
-    return replace(cfg, **sections)
+    return with_overrides(cfg, [*eval_set, f"world.name={world}"])
 
 
 def _previous_train_s(cdir: Path) -> float:

@@ -54,7 +54,7 @@ import jax
 import jax.numpy as jnp
 
 from qsne_jax.agent import aggregate as agg
-from qsne_jax.agent import encoders, nn, scan_conv, scan_fusion
+from qsne_jax.agent import encoders, nn, scan_conv, scan_fusion, shield
 from qsne_jax.agent.semantic import SemanticOut, SemanticTables, SemState, init_state, semantic_step
 from qsne_jax import obs_layout
 from qsne_jax.config import Config
@@ -463,6 +463,8 @@ def act_batch(
     lp = action_log_prob(net_out.mean, net_out.log_std, action, cfg)
     last = jnp.where(reset[:, None], 0.0, carry.last_action)
     action_exec = jnp.where(sem_out.held[:, None], last, command(action, cfg))
+    if cfg.agent.shield:
+        action_exec = shield.filter_batch(obs_layout.scan(obs_net), action_exec, cfg.sim.max_v_mps, cfg.sim.max_w_radps)
     out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out, obs_net)
     return AgentCarry(net, sem, action_exec, fusion), out
 

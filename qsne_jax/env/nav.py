@@ -455,13 +455,9 @@ def step_reward(e: EnvConfig, dist_m: jax.Array, prev_dist_m: jax.Array, success
 
 
 def chassis_clearance_m(clean_m: jax.Array) -> jax.Array:
-    """() distance (m) from the chassis capsule (segment +-CHASSIS_HALF_LEN_M on the body x
-    axis, radius CHASSIS_RADIUS_M; sim/model.py) to the nearest return of a clean scan (720,)
-    (ray i at 2 pi i / 720 from the LiDAR at the body origin); negative inside the capsule."""
-    p = lidar.scan_points(clean_m)
-    x, y = p[..., 0], p[..., 1]
-    d = jnp.hypot(jnp.maximum(jnp.abs(x) - model.CHASSIS_HALF_LEN_M, 0.0), y)
-    return jnp.min(d) - model.CHASSIS_RADIUS_M
+    """() distance (m) from the chassis capsule (``model.chassis_clearance_m``) to the nearest
+    return of a clean scan (720,) (ray i at 2 pi i / 720 from the LiDAR at the body origin)."""
+    return model.chassis_clearance_m(lidar.scan_points(clean_m))
 
 
 def robot_pose(data: mjx.Data) -> jax.Array:

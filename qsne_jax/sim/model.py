@@ -96,6 +96,14 @@ def world_mjcf(world: World, cfg: SimConfig) -> str:
 </mujoco>"""
 
 
+def chassis_clearance_m(points_xy: jax.Array) -> jax.Array:
+    """(...) distance (m) from the chassis capsule (segment +-CHASSIS_HALF_LEN_M on the body x
+    axis, radius CHASSIS_RADIUS_M, the robot's one collision geom) to the nearest of the
+    body-frame points (..., P, 2); negative inside the capsule."""
+    x, y = points_xy[..., 0], points_xy[..., 1]
+    return jnp.min(jnp.hypot(jnp.maximum(jnp.abs(x) - CHASSIS_HALF_LEN_M, 0.0), y), axis=-1) - CHASSIS_RADIUS_M
+
+
 def build_mj_model(world: World, cfg: SimConfig) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_string(world_mjcf(world, cfg))
 

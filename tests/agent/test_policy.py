@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from qsne_jax.agent import policy, semantic
+from qsne_jax import obs_layout
+from qsne_jax.agent import policy, semantic, shield
 from qsne_jax.config import Config, load_config, replace
 from qsne_jax.sim.degrade import NULL_RANGE_M
 
@@ -252,3 +253,22 @@ def test_deterministic_act_uses_the_mean():
     # the log-density peaks at the mean: -sum(log std) - log(2 pi) only there
     want = -np.sum(np.asarray(params["log_std"])) - math.log(2 * math.pi)
     np.testing.assert_allclose(np.asarray(out.log_prob), want, rtol=1e-6)
+
+
+def test_shield_filters_the_executed_command_only():
+    cfg = replace(SYNC_CFG, agent={"scan_fusion_scans": 2, "action_dist": "tanh", "init_action_mean": [1.5, 0.0]},
+                  semantic={"mode": "off"})  # sync would hold the last (zero) command on a first step
+    on = replace(cfg, agent={"shield": True})
+    params = init_j(jax.random.key(0), cfg, E_IN)
+    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=E_IN)
+    obs = random_obs(np.random.default_rng(1), 1, 4)[0]
+    obs = obs.at[:, :720].set(0.8)  # obstacles all round at 0.8 m: 1.5 m/s ahead is not admissible
+    carry = policy.init_carry(cfg, (4,))
+    _, off_out = policy.jit_act_batch(cfg, True)(params, tables, carry, obs, jnp.ones(4, bool), jax.random.key(0))
+    _, on_out = policy.jit_act_batch(on, True)(params, tables, carry, obs, jnp.ones(4, bool), jax.random.key(0))
+    want = shield.filter_batch(obs_layout.scan(off_out.obs_net), off_out.action_exec, on.sim.max_v_mps, on.sim.max_w_radps)
+    np.testing.assert_allclose(np.asarray(on_out.action_exec), np.asarray(want), atol=1e-6)
+    # what PPO stores is the policy's own sample and its density
+    np.testing.assert_array_equal(np.asarray(on_out.action), np.asarray(off_out.action))
+    np.testing.assert_array_equal(np.asarray(on_out.log_prob), np.asarray(off_out.log_prob))
+    assert np.abs(np.asarray(on_out.action_exec) - np.asarray(off_out.action_exec)).max() > 1e-3
