@@ -1,5 +1,5 @@
 """Why does the learner stall? Short single-seed runs of PPO-LSTM on office, each changing one
-setting of configs/ppo_lstm.toml (without scan fusion and the waypoint, which this diagnosis
+setting of configs/ppo_lstm.toml (without scan fusion, the waypoint and the shield, which this diagnosis
 led to: ``REFERENCE``), and how their policies behave: success / collision / time-out,
 mean commanded speed, steps of the successful trials, path length of the timed-out ones, at
 start-goal distances of 3-4 m (inside the curriculum's first level, <= 4 m, where every run
@@ -10,7 +10,8 @@ the reported ones. One seed per setting: differences of 10-15 points are within 
     python experiments/diagnose_office.py [--settings base clean ...] [--steps 400000] [--trials 64]
 
 Runs go to runs/diagnose_office/<setting> (a folder that already holds a finished run is
-evaluated, not retrained); writes experiments/results/diagnose_office.json.
+evaluated, not retrained); ``EVAL_ONLY`` settings evaluate another setting's run under extra
+evaluation overrides. Writes experiments/results/diagnose_office.json.
 """
 
 import argparse
@@ -25,7 +26,7 @@ import numpy as np
 
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.compile_cache import enable_compilation_cache
-from qsne_jax.config import load_config, replace
+from qsne_jax.config import load_config, replace, with_overrides
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE, run_trials
 from qsne_jax.logs.mcap_read import run_train_metrics
@@ -37,8 +38,8 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
 
 # The reference every setting changes: configs/ppo_lstm.toml as it was when the diagnosis was
-# made, i.e. without the two settings it led to (base.toml now turns both on).
-REFERENCE = ["agent.scan_fusion_scans=0", "env.goal_input=goal"]
+# made, i.e. without the three settings it led to (base.toml now turns them on).
+REFERENCE = ["agent.scan_fusion_scans=0", "env.goal_input=goal", "agent.shield=false"]
 SETTINGS = {
     "base": [],
     "clean": ["degrade.condition=clean"],  # perfect LiDAR: what perception costs
@@ -64,6 +65,11 @@ SETTINGS.update({
     "q_fw_odom": QSNE + FW + ["agent.odometry_input=true"],  # goal and speeds straight into the LSTM
     "fw_shield": FW + ["agent.shield=true"],  # trained and evaluated with the safety shield
 })
+# Evaluation only: a trained setting's policy under other evaluation overrides (no training).
+EVAL_ONLY = {
+    "fuse3way+shield": ("fuse3way", ["agent.shield=true"]),  # the shield added at evaluation only
+    "q_fw_odom+shield": ("q_fw_odom", ["agent.shield=true"]),
+}
 
 
 def behaviour(cfg, params, trials: int, goal_max_m: float, deterministic: bool) -> dict:
@@ -91,7 +97,7 @@ def training_summary(run_dir: Path) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--settings", nargs="+", default=list(SETTINGS))
+    ap.add_argument("--settings", nargs="+", default=list(SETTINGS) + list(EVAL_ONLY))
     ap.add_argument("--steps", type=int, default=400_000)
     ap.add_argument("--trials", type=int, default=64)
     args = ap.parse_args()
@@ -104,16 +110,18 @@ def main():
                              trials=args.trials, trial_keys=f"{VALIDATION_KEY_BASE} + i"))
     out.setdefault("settings", {})
     for name in args.settings:
-        cfg = load_config(ROOT / "configs" / "ppo_lstm.toml", REFERENCE + SETTINGS[name] + [f"ppo.total_steps={args.steps}"])
-        run_dir = ROOT / "runs" / "diagnose_office" / name
+        source, eval_set = EVAL_ONLY.get(name, (name, []))
+        cfg = load_config(ROOT / "configs" / "ppo_lstm.toml", REFERENCE + SETTINGS[source] + [f"ppo.total_steps={args.steps}"])
+        run_dir = ROOT / "runs" / "diagnose_office" / source
         last = checkpoint.latest(run_dir)
         if last is None or checkpoint.read_meta(last)["update"] < num_updates(cfg):
             train(cfg, [0], run_dir, resume=last is not None)
             if load_params(run_dir)[3] < num_updates(cfg):  # SIGTERM / Ctrl-C: train() checkpointed and returned
                 raise SystemExit(f"{name}: training was interrupted; rerun to resume (nothing written)")
         cfg_run, _, params, update = load_params(run_dir)
+        cfg_run = with_overrides(cfg_run, eval_set)
         p = jax.tree.map(lambda x: x[0], params)
-        res = dict(overrides=SETTINGS[name], update=update, training=training_summary(run_dir))
+        res = dict(overrides=SETTINGS[source], eval_overrides=eval_set, update=update, training=training_summary(run_dir))
         for gmax in (4.0, 15.0):
             for det in (True, False):
                 res[f"goals_3_{gmax:.0f}m_{'deterministic' if det else 'sampled'}"] = behaviour(cfg_run, p, args.trials, gmax, det)

@@ -106,3 +106,12 @@ def test_shipped_configs_by_name_from_any_folder(tmp_path, monkeypatch):
     assert load_config("qsne.toml").agent.encoder == "mlp"  # a file in the folder wins
     with pytest.raises(ConfigError, match="config file not found.*shipped configs: base, cpu_default, llm, paper"):
         load_config("nope.toml")
+
+
+def test_paper_config_differs_from_the_defaults_only_in_budget_and_epochs():
+    """configs/paper.toml undoes every "not in the paper" deviation of base.toml and its variant
+    files (the defaults are off / 0); what is left is the batch of layouts, the step budget and
+    the paper's 10 epochs (the default is 4)."""
+    a, b = to_dict(load_config("paper.toml")), to_dict(Config())
+    diff = {(s, k) for s in a if isinstance(a[s], dict) for k in a[s] if a[s][k] != b[s][k]}
+    assert diff == {("world", "num_layouts"), ("ppo", "total_steps"), ("ppo", "epochs")}
