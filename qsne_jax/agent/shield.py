@@ -18,7 +18,10 @@ Per env and control step (``filter_command``):
      (``model.chassis_clearance_m``) to the points over those poses.
   4. The policy's command if it is admissible (clearance >= MARGIN_M, or no less than standing
      still's when the robot is already within the margin), else the admissible candidate nearest
-     to it in the normalised (v / max_v, w / max_w) plane (standing still always is one).
+     to it in the normalised (v / max_v, w / max_w) plane; standing still (always admissible)
+     only when no other candidate is. With standing still as an ordinary candidate, 9 of the 11
+     time-outs of a shielded deterministic policy (64 validation trials) were the robot standing
+     for good in front of an obstacle, its policy asking for the same blocked command each step.
 The shield uses only what the network observes (no pose, no map); the env executes its output
 and PPO treats it as part of the env (the stored action and its log-prob are the policy's).
 """
@@ -89,6 +92,9 @@ def filter_command(scan_m: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: f
     # within the margin at least as clear as standing
     ok = clear >= jnp.minimum(MARGIN_M, clear[1])
     dist = jnp.sum(((cands - cmd) / jnp.array([max_v, max_w])) ** 2, axis=-1)
+    # standing still is the last resort: a deterministic policy that keeps asking for the same
+    # blocked command would otherwise stand there for good
+    dist = jnp.where(jnp.all(cands == 0.0, axis=-1), dist + 1e3, dist)
     return cands[jnp.where(ok[0], 0, jnp.argmin(jnp.where(ok, dist, jnp.inf)))]
 
 

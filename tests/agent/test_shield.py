@@ -81,6 +81,11 @@ def test_command_choice():
     close = _wall_ahead(model.HUSKY_LENGTH_M / 2 + 0.02)
     out = np.asarray(shield.filter_command(close, jnp.array([1.0, 0.0]), 2.0, 1.0))
     assert out[0] == 0.0
+    # blocked ahead, free to turn: it turns on the spot rather than stand (a deterministic policy
+    # asking for the same blocked command would otherwise stand there for good)
+    assert out[1] != 0.0
+    pts = shield.obstacle_points(close)
+    assert float(shield.arc_clearance_m(pts, jnp.asarray(out)[None])[0]) >= float(shield.arc_clearance_m(pts, jnp.zeros((1, 2)))[0])
 
 
 def test_shield_needs_fusion():
