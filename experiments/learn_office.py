@@ -31,7 +31,7 @@ import numpy as np
 from qsne_jax.evaluate.run import evaluate_seeds
 from qsne_jax.evaluate.stats import describe, seed_rates
 from qsne_jax.compile_cache import enable_compilation_cache
-from qsne_jax.config import load_config, parse_seeds, replace, to_dict, with_overrides
+from qsne_jax.config import load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.episodes import random_commands
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, run_commands
@@ -90,10 +90,6 @@ def main():
     ap.add_argument("--unseen-seed", type=int, default=100, help="first world seed of the unseen layouts")
     ap.add_argument("--set", nargs="*", default=[], dest="overrides", help="config overrides for every variant")
     ap.add_argument("--tag", default="")
-    ap.add_argument("--eval-set", nargs="*", default=[],
-                    help="overrides of the evaluation config only (e.g. agent.shield=true): evaluated beside the "
-                         "run's own config, under eval_*_layouts_<--eval-name>")
-    ap.add_argument("--eval-name", default="alt")
     args = ap.parse_args()
     enable_compilation_cache()
     seeds = parse_seeds(args.seeds)
@@ -127,16 +123,6 @@ def main():
         v["config"] = to_dict(cfg)
         v["eval_training_layouts"] = evaluate(cfg, seeds_run, params, args.trials)
         v["eval_unseen_layouts"] = evaluate(replace(cfg, world={"seed": args.unseen_seed}), seeds_run, params, args.trials)
-        if args.eval_set:
-            alt = with_overrides(cfg, args.eval_set)
-            v[f"eval_training_layouts_{args.eval_name}"] = dict(evaluate(alt, seeds_run, params, args.trials),
-                                                                 eval_overrides=args.eval_set)
-            v[f"eval_unseen_layouts_{args.eval_name}"] = dict(
-                evaluate(replace(alt, world={"seed": args.unseen_seed}), seeds_run, params, args.trials),
-                eval_overrides=args.eval_set)
-            a = v[f"eval_training_layouts_{args.eval_name}"]["over_seeds"]
-            print(f"{variant} with {' '.join(args.eval_set)}: success {a['success']['mean']:.0%}, "
-                  f"collided {a['collision']['mean']:.0%}", flush=True)
         if t0 is not None or "curves" not in v:
             v["curves"] = curves(run_dir, seeds_run, t0)
         tr, un = v["eval_training_layouts"]["over_seeds"]["success"], v["eval_unseen_layouts"]["over_seeds"]["success"]

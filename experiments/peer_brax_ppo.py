@@ -49,6 +49,7 @@ from brax.envs.wrappers import training as brax_wrappers
 from brax.training.agents.ppo import train as brax_ppo
 
 from qsne_jax.config import Config, SimConfig, load_config, replace, to_dict
+from qsne_jax.env.episodes import trial_keys
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BraxAutoReset
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
@@ -163,7 +164,7 @@ def brax_trials(cfg: Config, make_policy, trials: int):
     the first ``trials`` evaluation trials (the masked rollout of evaluate/trials.py: counting
     stops at each trial's first done)."""
     env = NavEnv(cfg)
-    keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(trials)])
+    keys = trial_keys(trials, TRIAL_KEY_BASE)
 
     @jax.jit
     def run(params):

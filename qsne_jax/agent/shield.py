@@ -13,7 +13,7 @@ Per env and control step (``filter_command``):
      point, so the check stays conservative).
   2. Candidates: the policy's command and a grid of NV x NW commands over [0, max_v] x
      [-max_w, max_w].
-  3. Each candidate's arc is held for HORIZON_S (exact unicycle motion, sampled at
+  3. Each candidate's arc is held for 0.6 s (exact unicycle motion, sampled at
      ``CHECK_TIMES_S``); its clearance is the smallest chassis-capsule distance
      (``model.chassis_clearance_m``) to the points over those poses.
   4. The policy's command if it is admissible (clearance >= MARGIN_M, or no less than standing
@@ -36,8 +36,7 @@ from qsne_jax.sim import lidar, model
 
 BIN_RAYS = 4  # 2 deg: at 1 m, 3.5 cm between kept points
 MARGIN_M = 0.05
-HORIZON_S = 0.6
-CHECK_TIMES_S = (0.1, 0.2, 0.4, 0.6)
+CHECK_TIMES_S = (0.1, 0.2, 0.4, 0.6)  # s along the arc; the last is the horizon
 NV, NW = 7, 9
 FAR_M = 1e3  # where a null ray's point is put: never the nearest
 
@@ -47,10 +46,10 @@ def obstacle_points(scan_m: jnp.ndarray) -> jnp.ndarray:
     return of each bin (FAR_M away where the bin has none). A return inside the chassis capsule
     cannot be real (the robot would be in contact) and is dropped: the noise N(0, 2 m) clipped at
     0 puts a point mass of readings at 0 m near obstacles, and a median can land on it."""
-    pts = lidar.scan_points(jnp.maximum(scan_m, 0.0))
-    inside = model.chassis_clearance_m(pts[:, None, :]) < 0.0
+    unit = lidar.scan_points(jnp.ones_like(scan_m))  # (720, 2) ray directions
+    inside = model.chassis_clearance_m(jnp.maximum(scan_m, 0.0)[:, None, None] * unit[:, None, :]) < 0.0
     r = jnp.where((scan_m >= 0.0) & ~inside, scan_m, FAR_M)
-    pts = lidar.scan_points(r).reshape(-1, BIN_RAYS, 2)
+    pts = (r[:, None] * unit).reshape(-1, BIN_RAYS, 2)
     return pts[jnp.arange(NUM_RAYS // BIN_RAYS), jnp.argmin(r.reshape(-1, BIN_RAYS), axis=1)]
 
 

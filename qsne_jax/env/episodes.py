@@ -145,8 +145,12 @@ def run(
                    collisions=coll, steps=taken, final=final)
 
 
+def trial_keys(trials: int, key_base: int) -> jax.Array:
+    """(N, 2) the env keys of fixed trials: trial i's is ``PRNGKey(key_base + i)``."""
+    return jnp.stack([jax.random.PRNGKey(key_base + i) for i in range(trials)])
+
+
 def trial_states(env: NavEnv, trials: int, key_base: int) -> State:
     """The N = ``trials`` start states of fixed trials: trial i is ``env.reset(PRNGKey(key_base
     + i))``, so its layout, start, goal and degradation stream depend only on (world, i)."""
-    keys = jnp.stack([jax.random.PRNGKey(key_base + i) for i in range(trials)])
-    return jax.jit(jax.vmap(env.reset))(keys)
+    return jax.jit(jax.vmap(env.reset))(trial_keys(trials, key_base))

@@ -91,7 +91,7 @@ def record_routes(
     p_max = max(len(p) for p in paths)
     padded = jnp.asarray(np.stack([np.concatenate([p, np.repeat(p[-1:], p_max - len(p), 0)]) for p in paths]), jnp.float32)
     n_valid = jnp.asarray([len(p) for p in paths], jnp.int32)
-    keys = jnp.stack([jax.random.PRNGKey(TRIAL_KEY_BASE + i) for i in range(n)])
+    keys = episodes.trial_keys(n, TRIAL_KEY_BASE)
     cfg = env.cfg
     state = jax.jit(jax.vmap(env.reset_to, (0, 0, 0, None)))(keys, jnp.asarray(starts, jnp.float32), padded[:, -1], 0)
 
