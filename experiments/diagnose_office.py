@@ -64,6 +64,10 @@ SETTINGS.update({
     "q_fw": QSNE + FW,
     "q_fw_odom": QSNE + FW + ["agent.odometry_input=true"],  # goal and speeds straight into the LSTM
     "fw_shield": FW + ["agent.shield=true"],  # trained and evaluated with the safety shield
+    # Third round: the variants on the committed base (fusion + waypoint + shield + odometry input)
+    "q_fws": QSNE + FW + ["agent.odometry_input=true", "agent.shield=true"],  # full QSNE
+    "p_fws": ["agent.encoder=pqc"] + FW + ["agent.odometry_input=true", "agent.shield=true"],  # PQC, no semantic
+    "l_fws": ["semantic.mode=async"] + FW + ["agent.shield=true"],  # LLM embeddings, no PQC
 })
 # Evaluation only: a trained setting's policy under other evaluation overrides (no training).
 EVAL_ONLY = {
