@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qsne_jax.mapping.odometry import compose, relative, wrap
+from qsne_jax.sim.odometry import compose, relative, wrap
 from qsne_jax.obs_layout import NUM_RAYS
 
 

@@ -55,19 +55,44 @@ def compose(p: np.ndarray, d: np.ndarray) -> np.ndarray:
                      wrap(p[..., 2] + d[..., 2])], -1)
 
 
-def drift_odometry(true_poses: np.ndarray, drift: OdomDrift, seed: int) -> np.ndarray:
-    """(T, 3) odometry poses from (T, 3) true poses, starting at the true first pose."""
-    true_poses = np.asarray(true_poses, np.float64)
-    rng = np.random.default_rng(seed)
-    d = relative(true_poses[:-1], true_poses[1:])  # (T-1, 3)
+def odometry_motion(d: np.ndarray, drift: OdomDrift, rng: np.random.Generator) -> np.ndarray:
+    """(n, 3) true body-frame motions -> (n, 3) what the odometry measures (the model of the
+    module docstring; draws 4 normals per motion from ``rng``)."""
     dist = np.hypot(d[:, 0], d[:, 1])
     n = len(d)
     k_t = 1.0 + drift.scale_error + drift.trans_std_frac * rng.standard_normal((n, 2))
     yaw = (d[:, 2] * (1.0 + drift.rot_std_frac * rng.standard_normal(n))
            + drift.yaw_bias_rad_per_m * dist + drift.rot_per_m_std_rad * dist * rng.standard_normal(n))
-    d_odom = np.stack([d[:, 0] * k_t[:, 0], d[:, 1] * k_t[:, 1], yaw], 1)
+    return np.stack([d[:, 0] * k_t[:, 0], d[:, 1] * k_t[:, 1], yaw], 1)
+
+
+def drift_odometry(true_poses: np.ndarray, drift: OdomDrift, seed: int) -> np.ndarray:
+    """(T, 3) odometry poses from (T, 3) true poses, starting at the true first pose."""
+    true_poses = np.asarray(true_poses, np.float64)
+    d_odom = odometry_motion(relative(true_poses[:-1], true_poses[1:]), drift, np.random.default_rng(seed))
     out = np.empty_like(true_poses)
     out[0] = true_poses[0]
-    for t in range(n):
+    for t in range(len(d_odom)):
         out[t + 1] = compose(out[t], d_odom[t])
     return out
+
+
+class OdometryStream:
+    """``drift_odometry`` one pose at a time, for a controller in the loop: ``step(true_pose)``
+    returns the odometry pose after the motion from the previous true pose (the first call
+    returns the true pose itself)."""
+
+    def __init__(self, drift: OdomDrift, seed: int):
+        self.drift, self.rng = drift, np.random.default_rng(seed)
+        self.true_prev: np.ndarray | None = None
+        self.odom: np.ndarray | None = None
+
+    def step(self, true_pose: np.ndarray) -> np.ndarray:
+        true_pose = np.asarray(true_pose, np.float64)
+        if self.true_prev is None:
+            self.odom = true_pose.copy()
+        else:
+            d = odometry_motion(relative(self.true_prev, true_pose)[None], self.drift, self.rng)[0]
+            self.odom = compose(self.odom, d)
+        self.true_prev = true_pose
+        return self.odom

@@ -5,7 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.mapping import odometry, scanmatch
+from qsne_jax.mapping import scanmatch
+from qsne_jax.sim import odometry
 from qsne_jax.sim import lidar
 
 pytest.importorskip("karto_scanmatcher")

@@ -1,6 +1,6 @@
 import numpy as np
 
-from qsne_jax.mapping import odometry
+from qsne_jax.sim import odometry
 
 
 def _circle(n=200):
@@ -27,3 +27,14 @@ def test_drift_grows_and_is_seeded():
     a = odometry.drift_odometry(true, odometry.DEFAULT_DRIFT, seed=3)
     b = odometry.drift_odometry(true, odometry.DEFAULT_DRIFT, seed=3)
     np.testing.assert_array_equal(a, b)
+
+
+def test_stream_has_the_batch_model():
+    # zero drift: the stream reproduces the true poses; pure yaw bias: the same deterministic
+    # drift as the batch form (noise-free, so both must agree to rounding)
+    true = _circle()
+    s = odometry.OdometryStream(odometry.OdomDrift(), seed=0)
+    np.testing.assert_allclose(np.stack([s.step(p) for p in true]), true, atol=1e-9)
+    d = odometry.OdomDrift(scale_error=0.02, yaw_bias_rad_per_m=0.01)
+    s = odometry.OdometryStream(d, seed=0)
+    np.testing.assert_allclose(np.stack([s.step(p) for p in true]), odometry.drift_odometry(true, d, 0), atol=1e-9)
