@@ -154,6 +154,21 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_baseline(args: argparse.Namespace) -> int:
+    enable_compilation_cache()
+    from qsne_jax.baselines.run import baseline_command, format_baseline
+    from qsne_jax.config import load_config
+
+    sets = list(args.set) + [f"baseline.localisation={args.source}"]
+    if args.world:
+        sets.append(f"world.name={args.world}")
+    if args.condition:
+        sets.append(f"degrade.condition={args.condition}")
+    result = baseline_command(load_config(args.config, sets), args.trials, args.out, args.record)
+    print(format_baseline(result))
+    return 0
+
+
 def _cmd_map(args: argparse.Namespace) -> int:
     enable_compilation_cache()
     from qsne_jax.mapping.pipeline import format_map_summary, map_command
@@ -204,6 +219,18 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--trials", type=int, default=None, help="default: the run's log.eval_trials")
     p.add_argument("--out", default=None, help="folder for eval_<world>.json/.mcap (default: the run)")
     p.set_defaults(func=_cmd_eval)
+
+    p = sub.add_parser("baseline", help="the classical stack (localisation + global plan + DWA) on the eval trials")
+    p.add_argument("source", choices=["amcl", "slam", "oracle"], help="localisation: AMCL on the saved map, SLAM, true pose")
+    p.add_argument("--config", default="base.toml", help="the world, degradation and trial settings (default: base.toml)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. baseline.amcl=nav2")
+    p.add_argument("--world", default=None, help="default: the config's world")
+    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--condition", default=None, choices=["both", "noise", "flicker", "clean"],
+                   help="LiDAR degradation (default: the config's, both)")
+    p.add_argument("--record", type=int, default=3, help="trials written to the MCAP log (0: none)")
+    p.add_argument("--out", default="runs/baselines", help="folder for baseline_<source>_<world>_<condition>.json/.mcap")
+    p.set_defaults(func=_cmd_baseline)
 
     p = sub.add_parser("map", help="map a world from raw / corrected / clean scans on a scripted route; map metrics")
     p.add_argument("--run", dest="run_dir", default=None, help="run folder whose decoder gives the corrected stream")

@@ -219,6 +219,25 @@ class LogConfig:
 
 
 @dataclass(frozen=True)
+class BaselineConfig:
+    """The classical navigation stack (``qsne_jax/baselines``, ``qsne baseline``)."""
+
+    # where the stack's pose comes from: Nav2's AMCL on the saved map, online pose-graph SLAM
+    # (not built yet), or the true pose (an upper bound)
+    localisation: Literal["amcl", "slam", "oracle"] = "amcl"
+    # AMCL's settings: the paper's reduced robustness (max particles 100, laser z_hit 0.05)
+    # or Nav2's defaults (baselines/localise.py)
+    amcl: Literal["paper", "nav2"] = "paper"
+    # resolution of the saved map (the world's static obstacles rasterised) and the local costmap
+    map_cell_m: float = 0.05
+    # the global plan keeps this far from the map's obstacles (the Husky's half-width 0.335 m
+    # plus a margin), falling back to 0.35 m where a passage is narrower
+    plan_inflation_m: float = 0.5
+    # recoveries before the stack gives up (Nav2's number_of_retries)
+    max_failures: int = 6
+
+
+@dataclass(frozen=True)
 class Config:
     seed: int = 0
     world: WorldConfig = field(default_factory=WorldConfig)
@@ -231,6 +250,7 @@ class Config:
     ppo: PPOConfig = field(default_factory=PPOConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     log: LogConfig = field(default_factory=LogConfig)
+    baseline: BaselineConfig = field(default_factory=BaselineConfig)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -303,6 +323,7 @@ _BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
     "ppo.recon_rays": (1, NUM_RAYS, False), "ppo.max_grad_norm": _POS,
     "curriculum.start_max_m": _POS, "curriculum.step_m": _POS, "curriculum.advance_success": _PROB,
     "curriculum.min_episodes": (0, None, False),
+    "baseline.map_cell_m": _POS, "baseline.plan_inflation_m": _POS, "baseline.max_failures": (0, None, False),
     "log.updates_per_chunk": _COUNT, "log.checkpoint_every_updates": _COUNT, "log.eval_trials": _COUNT,
 }
 

@@ -14,7 +14,7 @@ from qsne_jax.config import Config, replace
 from qsne_jax.env.nav import NavEnv, mover_poses
 from qsne_jax.evaluate.stats import summarize
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, run_trials, trial_metrics
-from qsne_jax.logs.mcap_log import EpisodeScans, EpisodeScene, EpisodeSemantic, McapLogWriter, SceneGeometry
+from qsne_jax.logs.mcap_log import EpisodeScans, EpisodeScene, EpisodeSemantic, EpisodeStack, McapLogWriter, SceneGeometry
 from qsne_jax.sim import model
 from qsne_jax.train.loop import load_params
 
@@ -65,12 +65,16 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
     return result
 
 
-def write_trial(log: McapLogWriter, cfg: Config, env: NavEnv, ep: Episodes, j: int, info: dict) -> None:
-    """Trial ``j`` of recorded ``ep`` as one MCAP episode, with the simulator's geometry."""
+def write_trial(log: McapLogWriter, cfg: Config, env: NavEnv, ep: Episodes, j: int, info: dict,
+                stack: EpisodeStack | None = None) -> None:
+    """Trial ``j`` of recorded ``ep`` as one MCAP episode, with the simulator's geometry (and a
+    classical stack's view, ``stack``). Episodes without a decoder (``corrected_m`` 0 rays wide)
+    get no corrected scan."""
     n = int(ep.steps[j])
+    corrected = ep.corrected_m[:n, j] if ep.corrected_m.shape[-1] else None
     world = env.worlds[int(ep.layout[j])]
     log.write_episode(
-        scans=EpisodeScans(ep.noisy_m[:n, j], ep.valid[:n, j], ep.corrected_m[:n, j], ep.clean_m[:n, j]),
+        scans=EpisodeScans(ep.noisy_m[:n, j], ep.valid[:n, j], corrected, ep.clean_m[:n, j]),
         pose=ep.pose[:n, j], cmd_vel=ep.cmd_vel[:n, j], goal_xy=ep.goal[j],
         geometry=SceneGeometry(goal_radius_m=cfg.env.goal_radius_m,
                                robot_size_m=(model.HUSKY_LENGTH_M, model.HUSKY_WIDTH_M, 2 * model.CHASSIS_Z_M),
@@ -78,6 +82,7 @@ def write_trial(log: McapLogWriter, cfg: Config, env: NavEnv, ep: Episodes, j: i
         scene=EpisodeScene(boxes=world.boxes, posts=world.posts, occupancy=world.occupancy, cell_m=world.cell_m,
                            **episode_movers(env, int(ep.layout[j]), n)),
         semantic=EpisodeSemantic(trigger=ep.triggered[:n, j]),
+        stack=stack,
         info=dict(info, success=bool(ep.success[j]), collision=bool(ep.collision[j]), steps=n),
         dt_s=cfg.sim.ctrl_dt_s,
     )

@@ -60,7 +60,7 @@ import os
 import time
 import warnings
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -396,6 +396,7 @@ class McapLogWriter:
         geometry: SceneGeometry,
         scene: EpisodeScene | None = None,
         semantic: EpisodeSemantic | None = None,
+        stack: EpisodeStack | None = None,
         info: Mapping[str, Any] | None = None,
         dt_s: float,
         start_time_ns: int | None = None,
@@ -411,6 +412,7 @@ class McapLogWriter:
           geometry: the simulator's sizes the scene is drawn with (``SceneGeometry``).
           scene: the world (``EpisodeScene``: obstacles, movers, the static map), or None.
           semantic: the semantic module's gate and readings (``EpisodeSemantic``), or None.
+          stack: a classical stack's estimate, plans and local costmaps (``EpisodeStack``), or None.
           info: flat dict of the episode's outcome (success, return, collisions, world, seed...)
             written into the /eval/episode header (numbers, bools and strings).
           dt_s: simulated seconds per step (config ``sim.ctrl_dt_s``).
@@ -424,6 +426,8 @@ class McapLogWriter:
         parts = [scan_part, _MotionPart(pose, cmd_vel, T), _ScenePart(scene or EpisodeScene(), goal_xy, geometry, T)]
         if semantic is not None:
             parts.append(_SemanticPart(semantic, T))
+        if stack is not None:
+            parts.append(_StackPart(stack, T))
 
         if start_time_ns is None:
             start_time_ns = 0 if self._max_log_time_ns < 0 else self._max_log_time_ns + NS_PER_S
@@ -497,6 +501,18 @@ class EpisodeSemantic:
 
     trigger: Any | None = None
     text: Sequence[str] | None = None
+
+
+@dataclass(frozen=True)
+class EpisodeStack:
+    """A classical navigation stack's view (``qsne baseline``): estimate (T, 3) its pose estimate
+    [x_m, y_m, yaw_rad] per step (AMCL: the particle cloud's mean); plans {step: (P, 2) global
+    path}; costmaps {step: (marks (h, w) bool, lower-left corner (2,) m, cell_m)} of its local
+    costmap window."""
+
+    estimate: Any
+    plans: Mapping[int, Any] = field(default_factory=dict)
+    costmaps: Mapping[int, tuple] = field(default_factory=dict)
 
 
 def _steps_shape(name: str, arr: np.ndarray, shape: tuple) -> np.ndarray:
@@ -648,13 +664,41 @@ class _SemanticPart:
                                                    "file": "", "line": 0}, ts)
 
 
-def occupancy_grid(occupancy: np.ndarray, cell_m: float, time_ns: int) -> dict:
+class _StackPart:
+    """/stack/estimate every step; /stack/plan (a line in the scene) and /stack/costmap (a grid)
+    at the steps they were made."""
+
+    def __init__(self, stack: EpisodeStack, steps: int):
+        self._est = _steps_shape("stack estimate", _host(stack.estimate, "estimate").astype(np.float64), (steps, 3))
+        self._plans, self._costmaps = dict(stack.plans), dict(stack.costmaps)
+
+    def start(self, w: "McapLogWriter", t0: int) -> None:
+        pass
+
+    def step(self, w: "McapLogWriter", t: int, ts: int) -> None:
+        x, y, yaw = self._est[t]
+        w.write_json("/stack/estimate", fs.POSE_IN_FRAME, {"timestamp": stamp(ts), "frame_id": MAP_FRAME,
+                                                             "pose": pose_dict(x, y, 0.0, yaw)}, ts)
+        if t in self._plans:
+            pts = [{"x": float(px), "y": float(py), "z": 0.05} for px, py in np.asarray(self._plans[t]).tolist()]
+            line = {"type": 0, "pose": pose_dict(0.0, 0.0), "thickness": 0.05, "scale_invariant": False, "points": pts,
+                    "color": _color(0.2, 0.4, 1.0, 0.9), "colors": [], "indices": []}
+            w.write_json("/stack/plan", fs.SCENE_UPDATE, {"deletions": [], "entities": [
+                _entity(ts, MAP_FRAME, "plan", lines=[line])]}, ts)
+        if t in self._costmaps:
+            marks, corner, cell_m = self._costmaps[t]
+            w.write_json("/stack/costmap", fs.GRID, occupancy_grid(np.asarray(marks, bool), cell_m, ts, corner), ts)
+
+
+def occupancy_grid(occupancy: np.ndarray, cell_m: float, time_ns: int, corner_xy=(0.0, 0.0)) -> dict:
     """A ``foxglove.Grid`` message of an (H, W) bool map whose cell (i, j) is centred at
     ((j + .5) c, (i + .5) c): origin at the map frame's origin, rows along +y, one uint8 field
-    ``occupied`` (100 occupied, 0 free, as a ROS occupancy grid), data base64 (JSON bytes)."""
+    ``occupied`` (100 occupied, 0 free, as a ROS occupancy grid), data base64 (JSON bytes). A
+    window of a larger map puts its cell (0, 0)'s lower-left corner at ``corner_xy`` (m)."""
     h, w = occupancy.shape
     data = np.ascontiguousarray(np.where(occupancy, 100, 0).astype(np.uint8))
-    return {"timestamp": stamp(time_ns), "frame_id": MAP_FRAME, "pose": pose_dict(0.0, 0.0), "column_count": int(w),
+    return {"timestamp": stamp(time_ns), "frame_id": MAP_FRAME, "pose": pose_dict(float(corner_xy[0]), float(corner_xy[1])),
+            "column_count": int(w),
             "cell_size": {"x": float(cell_m), "y": float(cell_m)}, "row_stride": int(w), "cell_stride": 1,
             "fields": [{"name": "occupied", "offset": 0, "type": 1}],  # type 1: UINT8
             "data": base64.b64encode(data.tobytes()).decode("ascii")}

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from qsne_jax.logs.mcap_log import (NULL_RANGE_M, EpisodeScans, EpisodeScene, EpisodeSemantic, McapLogWriter,
+from qsne_jax.logs.mcap_log import (NULL_RANGE_M, EpisodeScans, EpisodeScene, EpisodeSemantic, EpisodeStack, McapLogWriter,
                                     SceneGeometry)
 from qsne_jax.logs.mcap_read import McapLogReader
 
@@ -522,3 +522,26 @@ def test_run_parts_merge_in_update_order_and_redone_steps_win(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(LogError, match="no train.mcap"):
         train_log_parts(tmp_path / "empty")
+
+
+def test_stack_part_estimate_plan_and_costmap_window(tmp_path):
+    path = tmp_path / "stack.mcap"
+    ep = _episode_arrays(T=4)
+    est = ep["pose"] + 0.1
+    marks = np.zeros((3, 5), bool)
+    marks[1, 4] = True
+    plan = np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 1.0]])
+    with McapLogWriter(path) as w:
+        _write(w, ep, stack=EpisodeStack(estimate=est, plans={0: plan, 2: plan[1:]},
+                                         costmaps={1: (marks, np.array([2.0, -1.5]), 0.05)}))
+    msgs = _raw_messages(path)
+    got = [d for topic, *_, d in msgs if topic == "/stack/estimate"]
+    assert len(got) == 4 and np.isclose(got[3]["pose"]["position"]["x"], est[3, 0])
+    plans = [(t, d) for topic, _, _, t, d in msgs if topic == "/stack/plan"]
+    assert [t for t, _ in plans] == [0, 2 * 100_000_000]
+    pts = plans[1][1]["entities"][0]["lines"][0]["points"]
+    assert [(p["x"], p["y"]) for p in pts] == [(1.0, 0.5), (2.0, 1.0)]
+    (grid,) = [d for topic, *_, d in msgs if topic == "/stack/costmap"]
+    assert grid["pose"]["position"]["x"] == 2.0 and grid["pose"]["position"]["y"] == -1.5
+    cells = np.frombuffer(base64.b64decode(grid["data"]), np.uint8).reshape(3, 5)
+    assert cells[1, 4] == 100 and cells.sum() == 100
