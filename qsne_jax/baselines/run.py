@@ -4,7 +4,8 @@ the one episode runner. The stacks are host objects (AMCL is C++); the jitted ru
 them through an ordered ``io_callback`` once per control step with the whole batch.
 
 Rows: ``evaluate.trials.trial_metrics``'s (the paper's metrics, the trial's script) plus the
-localisation error (mean and max, m and rad, over the trial's steps), the stack's host time per
+localisation error (mean and max, m and rad, over the trial's steps; at its last step, m), the
+largest jump of the estimate (m: how much farther it moved in one step than the robot), the stack's host time per
 control step (median and p95, ms), how the stack ended (``final_mode``: arrived, aborted,
 unreachable, or still navigating when the episode ended), its recoveries and AMCL updates.
 """
@@ -116,12 +117,18 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
     for row in trial_metrics(ep, cfg.sim.ctrl_dt_s):
         i, n = row["trial"], max(row["steps"], 1)
         err = np.array([pose_error(x["estimate"][t, i], x["pose"][t, i]) for t in range(n)])
+        # a jump: the estimate's step moved this much more than the robot did (AMCL resampling
+        # onto another hypothesis)
+        d_est = np.diff(x["estimate"][:n, i, :2], axis=0)
+        d_true = np.diff(x["pose"][:n, i, :2], axis=0)
+        jump = float(np.hypot(*(d_est - d_true).T).max()) if n > 1 else 0.0
         stack = host.stacks[i]
         loop_ms = 1e3 * x["loop_s"][:n, i]
         rows.append(dict(row, world=cfg.world.name, condition=cfg.degrade.condition,
                          localisation=cfg.baseline.localisation,
                          loc_error_mean_m=float(err[:, 0].mean()), loc_error_max_m=float(err[:, 0].max()),
                          loc_error_mean_rad=float(err[:, 1].mean()), loc_error_max_rad=float(err[:, 1].max()),
+                         loc_error_final_m=float(err[-1, 0]), loc_jump_max_m=jump,
                          loop_ms_median=float(np.median(loop_ms)), loop_ms_p95=float(np.percentile(loop_ms, 95)),
                          final_mode=MODES[int(x["mode"][n - 1, i])], unreachable=stack.mode == "unreachable",
                          recoveries=stack.failures, amcl_updates=getattr(stack.localiser, "updates", 0)))
