@@ -55,3 +55,10 @@ def test_lookahead_walks_along_the_path():
     point, near = planner.lookahead(path, np.array([3.02, 0.4]), 2.0)
     assert near == 30 and np.allclose(point, [5.0, 0.0])
     assert np.allclose(planner.lookahead(path, np.array([9.5, 0.0]), 2.0)[0], [10.0, 0.0])
+
+
+def test_goal_inside_an_obstacle_is_unreachable():
+    occ = _two_rooms((50, 80))
+    occ[10:50, 150:190] = True  # a 2 x 2 m block; the goal at its centre is > 0.6 m from free space
+    plan = planner.make_plan(occ, C, np.array([2.0, 1.0]), np.array([8.5, 1.5]), 0.5)
+    assert not plan.free.any() and not planner.path_from(plan, np.array([2.0, 1.0]))[1]
