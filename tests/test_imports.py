@@ -65,7 +65,7 @@ def test_no_import_cycles():
 # sim <- env <- agent <- train <- evaluate / ablate / mapping <- cli, with the leaf utilities
 # below everything and the offline LLM-cache builder beside train
 LAYERS = {"errors": 0, "obs_layout": 0, "config": 1, "compile_cache": 1, "logs": 1, "sim": 2, "env": 3, "agent": 4,
-          "llm_cache": 5, "train": 5, "evaluate": 6, "mapping": 7, "ablate": 7, "baselines": 7, "cli": 8}
+          "llm_cache": 5, "train": 5, "evaluate": 6, "slam": 6, "mapping": 7, "ablate": 7, "baselines": 7, "cli": 8}
 
 
 def test_imports_only_go_down_the_layers():

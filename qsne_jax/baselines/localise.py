@@ -25,20 +25,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from qsne_jax.errors import QsneError
+from qsne_jax.errors import import_extra
 from qsne_jax.sim.odometry import compose, relative, wrap
 
 
-class MissingExtra(QsneError):
-    """An optional dependency of a baseline is not installed."""
-
-
 def import_amcl():
-    try:
-        import amcl  # GPL-3 bindings, the optional extra "baselines"
-    except ImportError as e:
-        raise MissingExtra("the amcl localisation needs the optional extra: pip install -e '.[baselines]'") from e
-    return amcl
+    return import_extra("amcl", "baselines", "the amcl localisation")
 
 
 @dataclass(frozen=True)

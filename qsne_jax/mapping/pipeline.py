@@ -32,7 +32,8 @@ from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, load_config, replace
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate import stats
-from qsne_jax.mapping import grid, metrics, record, route, scanmatch
+from qsne_jax.mapping import grid, metrics, record, route
+from qsne_jax.slam import scanmatch
 from qsne_jax.sim import odometry
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import load_params

@@ -1,10 +1,11 @@
-import builtins
+import sys
 
 import numpy as np
 import pytest
 
 from baseline_helpers import C, cast, room
 from qsne_jax.baselines import localise
+from qsne_jax.errors import MissingExtra
 from qsne_jax.sim import lidar
 from qsne_jax.sim.odometry import wrap
 
@@ -12,15 +13,8 @@ ANG = np.asarray(lidar.ray_angles_rad(), np.float64)
 
 
 def test_missing_extra_names_it(monkeypatch):
-    real = builtins.__import__
-
-    def no_amcl(name, *a, **k):
-        if name == "amcl":
-            raise ImportError("No module named 'amcl'")
-        return real(name, *a, **k)
-
-    monkeypatch.setattr(builtins, "__import__", no_amcl)
-    with pytest.raises(localise.MissingExtra, match=r"\.\[baselines\]"):
+    monkeypatch.setitem(sys.modules, "amcl", None)  # what an absent package looks like to import
+    with pytest.raises(MissingExtra, match=r"\.\[baselines\]"):
         localise.import_amcl()
 
 

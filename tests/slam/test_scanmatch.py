@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.mapping import scanmatch
+from qsne_jax.slam import scanmatch
 from qsne_jax.sim import odometry
 from qsne_jax.sim import lidar
 
