@@ -5,7 +5,7 @@ outdoor and parking, per degradation condition, with the paper's numbers beside 
 stack's sanity bound (the true pose and clean scans on office at 3-15 m).
 
     python experiments/table4.py [--run runs/learn_office_shield/ppo_lstm] [--worlds office indoor outdoor parking]
-        [--conditions both noise flicker] [--trials 10] [--amcl paper] [--sanity-trials 50]
+        [--conditions both noise flicker] [--trials 10] [--amcl paper] [--sanity-trials 50] [--tag _x]
 
 The policy is the run's (every seed in it), trained on office only: on the other worlds it is a
 transfer. Per (world, condition): success, path length and time to goal (successful trials),
@@ -16,8 +16,8 @@ success and collisions. The stack's failure modes the paper describes, counted f
              in the costmap stopping a well-localised robot; aborted or stuck);
   pose_jump  the estimate jumped > 0.5 m more than the robot moved in one step;
   shifted    collided with the estimate > 0.3 m off at the end.
-Writes experiments/results/table4.json (cells of earlier calls with the same policy and protocol
-kept) and table4.md.
+Writes experiments/results/table4<tag>.json (cells of earlier calls with the same policy and protocol
+kept) and table4<tag>.md.
 """
 
 import argparse
@@ -74,6 +74,7 @@ def main():
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--amcl", default="paper", choices=["paper", "nav2"])
     ap.add_argument("--sanity-trials", type=int, default=50)
+    ap.add_argument("--tag", default="", help="results go to table4<tag>.json / .md")
     args = ap.parse_args()
     enable_compilation_cache()
     cfg_run, seeds, params, update = load_params(args.run)
@@ -84,7 +85,7 @@ def main():
                            seeds=seeds, update=update),
                protocol=dict(trials=args.trials, trial_keys="10000 + i", amcl_settings=args.amcl, goals_m="world's 3-15 m"),
                paper=PAPER)
-    out_path = RESULTS / "table4.json"
+    out_path = RESULTS / f"table4{args.tag}.json"
     # cells of earlier calls with the same policy and protocol are kept (one call per condition
     # set, e.g. every world at "both", then office at "noise" and "flicker")
     old = json.loads(out_path.read_text()) if out_path.exists() else {}
@@ -118,7 +119,7 @@ def main():
             print(f"{world}/{cond}: policy {ps:.0%}, AMCL stack {am:.0%}; AMCL failure modes "
                   f"{failure_modes(amcl)} ({time.time() - t0:.0f} s)", flush=True)
             out_path.write_text(json.dumps(out, indent=1))
-    (RESULTS / "table4.md").write_text(markdown(out))
+    (RESULTS / f"table4{args.tag}.md").write_text(markdown(out))
 
 
 def _pm(s: dict, k: str, scale: float = 1.0, spec: str = ".1f") -> str:
