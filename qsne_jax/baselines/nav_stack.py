@@ -33,7 +33,7 @@ import numpy as np
 
 from qsne_jax.baselines import dwa, planner
 from qsne_jax.baselines.costmap import LocalCostmap
-from qsne_jax.baselines.localise import AMCL_SETTINGS, Amcl, Oracle
+from qsne_jax.baselines.localise import AMCL_SETTINGS, Amcl, Oracle, import_amcl
 from qsne_jax.config import Config, ConfigError
 from qsne_jax.sim import worlds
 from qsne_jax.sim.odometry import DEFAULT_DRIFT, OdometryStream, wrap
@@ -50,6 +50,16 @@ COSTMAP_LOG_EVERY = 10  # steps between the local-costmap snapshots kept for the
 RECOVERIES = ("clear", "spin", "wait")
 BUILT_SOURCES = ("oracle", "amcl")  # baseline.localisation "slam" is not built yet
 MODES = ("navigate", "clear", "spin", "wait", "arrived", "aborted", "unreachable")
+
+
+def check_source(cfg: Config) -> None:
+    """A ``ConfigError`` for a localisation source not built yet, ``MissingExtra`` for AMCL
+    without its extra."""
+    src = cfg.baseline.localisation
+    if src not in BUILT_SOURCES:
+        raise ConfigError(f"baseline.localisation = {src!r} is not built yet (built: {', '.join(BUILT_SOURCES)})")
+    if src == "amcl":
+        import_amcl()
 
 
 @dataclass
@@ -86,13 +96,12 @@ class NavStack:
 
     def __post_init__(self):
         b = self.cfg.baseline
+        check_source(self.cfg)
         if b.localisation == "oracle":
             self.localiser = Oracle()
-        elif b.localisation == "amcl":
+        else:
             self.localiser = Amcl(self.map.occupancy, self.map.cell_m, self.angles_rad, self.cfg.lidar.range_max_m,
                                   self.start_pose, AMCL_SETTINGS[b.amcl])
-        else:
-            raise ConfigError(f"baseline.localisation = {b.localisation!r} is not built yet (built: {', '.join(BUILT_SOURCES)})")
         self.odometry = OdometryStream(DEFAULT_DRIFT, self.odom_seed)
         self.costmap = LocalCostmap(self.map.size_m, self.map.cell_m)
         self.plan = planner.make_plan(self.map.occupancy, self.map.cell_m, self.start_pose[:2], self.goal_xy,

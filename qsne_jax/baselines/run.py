@@ -22,9 +22,8 @@ import numpy as np
 from jax.experimental import io_callback
 
 from qsne_jax import obs_layout
-from qsne_jax.baselines.localise import import_amcl
-from qsne_jax.baselines.nav_stack import BUILT_SOURCES, MODES, NavStack, StackMap, pose_error
-from qsne_jax.config import Config, ConfigError
+from qsne_jax.baselines.nav_stack import MODES, NavStack, StackMap, check_source, pose_error
+from qsne_jax.config import Config
 from qsne_jax.env import episodes
 from qsne_jax.env.episodes import Controller
 from qsne_jax.env.nav import NavEnv
@@ -33,14 +32,6 @@ from qsne_jax.evaluate.stats import summarize
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics
 from qsne_jax.logs.mcap_log import EpisodeStack, McapLogWriter
 from qsne_jax.sim import lidar
-
-
-def check_source(cfg: Config) -> None:
-    src = cfg.baseline.localisation
-    if src not in BUILT_SOURCES:
-        raise ConfigError(f"baseline.localisation = {src!r} is not built yet (built: {', '.join(BUILT_SOURCES)})")
-    if src == "amcl":
-        import_amcl()
 
 
 class StackHost:
@@ -92,6 +83,7 @@ class BaselineRun(NamedTuple):
     estimate: np.ndarray  # (T, N, 3) the stacks' pose estimates
     rows: list[dict]  # one per trial (module docstring)
     host: StackHost  # the stacks (their plans and costmap snapshots, for the logs)
+    env: NavEnv  # the env the trials ran in (its worlds, for the logs)
 
 
 def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, record: bool = False) -> BaselineRun:
@@ -132,7 +124,7 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
                          loop_ms_median=float(np.median(loop_ms)), loop_ms_p95=float(np.percentile(loop_ms, 95)),
                          final_mode=MODES[int(x["mode"][n - 1, i])], unreachable=stack.mode == "unreachable",
                          recoveries=stack.failures, amcl_updates=getattr(stack.localiser, "updates", 0)))
-    return BaselineRun(ep, x["estimate"], rows, host)
+    return BaselineRun(ep, x["estimate"], rows, host, env)
 
 
 def baseline_summary(rows: list[dict]) -> dict:
@@ -158,9 +150,8 @@ def baseline_command(cfg: Config, trials: int, out: str | Path, record_trials: i
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"baseline_{cfg.baseline.localisation}_{cfg.world.name}_{cfg.degrade.condition}"
-    ep, estimate, rows, host = run_baseline(cfg, trials, record=record_trials > 0)
+    ep, estimate, rows, host, env = run_baseline(cfg, trials, record=record_trials > 0)
     if record_trials > 0:
-        env = NavEnv(cfg)
         with McapLogWriter(out / f"{stem}.mcap") as log:
             for j in range(min(record_trials, trials)):
                 n = int(ep.steps[j])

@@ -68,20 +68,20 @@ def size(buf: Replay) -> jax.Array:
     return jnp.maximum(jnp.minimum(buf.written, buf.obs.shape[0]) - 1, 0)
 
 
-def _window(buf: Replay, slot: jax.Array, env: jax.Array, hist_len: int, valid_back: jax.Array):
-    """History ending before ring ``slot`` of ``env``: (H, O), (H, A), (H,) mask. ``valid_back``
-    () how many steps back the ring still holds this env's stream."""
+def _window(buf: Replay, slot: jax.Array, env: jax.Array, hist_len: int, valid_back: jax.Array,
+            include_slot: bool):
+    """The H entries of ``env`` ending one step before ring ``slot`` (o_t's history), or at the
+    slot itself with ``include_slot`` (o_{t+1}'s, seen from inside the slot's episode):
+    (H, O), (H, A), (H,) mask. ``valid_back`` () how many steps back the ring still holds."""
     cap = buf.obs.shape[0]
-    back = jnp.arange(hist_len, 0, -1)  # H .. 1 steps before the slot
-    slots = (slot - back) % cap
-    # the episode of the slot began at the latest ``first`` at or before it: entries before that
-    # step (an earlier episode) are masked; so are entries the ring no longer holds
-    k = jnp.arange(hist_len + 1)  # 0 .. H steps back from the slot
+    back = jnp.arange(hist_len, 0, -1) - int(include_slot)  # steps before the slot, oldest first
+    # an entry j steps back is in the slot's episode iff no ``first`` at 0 .. j - 1 steps back;
+    # entries the ring no longer holds are masked too (their ``first`` flags are not read)
+    k = jnp.arange(hist_len + 1)
     firsts = buf.first[(slot - k) % cap, env] & (k <= valid_back)
-    # entry j steps back is in the episode iff no ``first`` at 0 .. j - 1 steps back
-    started_before = jnp.cumsum(firsts) - firsts  # firsts strictly closer than k
-    in_episode = (started_before[1:] == 0) & (k[1:] <= valid_back)  # for j = 1 .. H
-    mask = in_episode[::-1]  # oldest first, like ``back``
+    started_before = jnp.cumsum(firsts) - firsts  # firsts strictly closer than k steps back
+    mask = (started_before[back] == 0) & (back <= valid_back)
+    slots = (slot - back) % cap
     obs = jnp.where(mask[:, None], buf.obs[slots, env], 0.0)
     act = jnp.where(mask[:, None], buf.action[slots, env], 0.0)
     return obs, act, mask
@@ -101,29 +101,12 @@ def sample(buf: Replay, key: jax.Array, batch: int, hist_len: int) -> Batch:
     ended = buf.ended[slot, env]
     next_obs = jnp.where(ended[:, None], buf.final_obs[slot, env], buf.obs[nxt, env])
 
-    def hist(s, e, back_ok):
-        return _window(buf, s, e, hist_len, back_ok)
-
-    h_obs, h_act, h_mask = jax.vmap(hist)(slot, env, held - age)
+    window = jax.vmap(_window, (None, 0, 0, None, 0, None))
+    h_obs, h_act, h_mask = window(buf, slot, env, hist_len, held - age, False)
     # the next observation's history: the same window one step on; after an episode end the
     # next observation is its final one, whose history is the ended episode's (still no leak:
     # that window ends at o_t, inside the episode)
-    n_obs, n_act, n_mask = jax.vmap(lambda s, e, b: _window_incl(buf, s, e, hist_len, b))(slot, env, held - age)
+    n_obs, n_act, n_mask = window(buf, slot, env, hist_len, held - age, True)
     return Batch(buf.obs[slot, env], buf.action[slot, env], buf.reward[slot, env], buf.terminated[slot, env], next_obs,
                  h_obs, h_act, h_mask, n_obs, n_act, n_mask)
 
-
-def _window_incl(buf: Replay, slot: jax.Array, env: jax.Array, hist_len: int, valid_back: jax.Array):
-    """The history of slot + 1's observation as seen from inside slot's episode: the H pairs
-    ending at ``slot`` itself, masked before the slot's episode start."""
-    cap = buf.obs.shape[0]
-    back = jnp.arange(hist_len - 1, -1, -1)  # H - 1 .. 0 steps before the slot
-    slots = (slot - back) % cap
-    k = jnp.arange(hist_len)
-    firsts = buf.first[(slot - k) % cap, env] & (k <= valid_back)
-    started_before = jnp.cumsum(firsts) - firsts
-    in_episode = (started_before == 0) & (k <= valid_back)
-    mask = in_episode[::-1]
-    obs = jnp.where(mask[:, None], buf.obs[slots, env], 0.0)
-    act = jnp.where(mask[:, None], buf.action[slots, env], 0.0)
-    return obs, act, mask
