@@ -6,7 +6,7 @@ setting: experiments/tune_office.py chooses on keys 20000 + i) of the training l
 layouts never seen in training (world seeds from ``--unseen-seed``), beside a uniform random
 policy and the scripted reactive controller on the same trials.
 
-    python experiments/learn_office.py [--variants qsne ppo_lstm pqc llm paper] [--seeds 0-4]
+    python experiments/learn_office.py [--variants qsne ppo_lstm pqc llm paper lstm_td3 risk_td3] [--seeds 0-4]
         [--trials 100] [--set k=v ...] [--tag _x]
 
 Writes experiments/results/learn_office<tag>.json (per seed and pooled rates with Student-t 95 %
@@ -37,8 +37,7 @@ from qsne_jax.env.episodes import random_commands
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, run_commands
 from qsne_jax.logs.mcap_read import McapLogReader, train_log_parts
 from qsne_jax.train import checkpoint
-from qsne_jax.train.loop import load_params, train
-from qsne_jax.train.ppo import num_updates
+from qsne_jax.train.loop import load_params, schedule, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
@@ -108,15 +107,16 @@ def main():
         run_dir = ROOT / "runs" / f"learn_office{args.tag}" / variant
         last = checkpoint.latest(run_dir)
         t0 = None
-        if last is None or checkpoint.read_meta(last)["update"] < num_updates(cfg):
+        n_updates, steps_per_update = schedule(cfg)
+        if last is None or checkpoint.read_meta(last)["update"] < n_updates:
             t0 = time.time()
             load0 = os.getloadavg()[0]
             train(cfg, seeds, run_dir, resume=last is not None)
             wall = time.time() - t0
-            if load_params(run_dir)[3] < num_updates(cfg):
+            if load_params(run_dir)[3] < n_updates:
                 raise SystemExit(f"{variant}: training was interrupted; rerun to resume")
             out["variants"].setdefault(variant, {})["train"] = dict(
-                wall_s=round(wall, 1), seeds=len(seeds), env_steps_per_seed=num_updates(cfg) * cfg.ppo.num_envs * cfg.ppo.rollout_steps,
+                wall_s=round(wall, 1), seeds=len(seeds), env_steps_per_seed=n_updates * steps_per_update,
                 load_avg_1min_at_start=load0, load_avg_1min_at_end=os.getloadavg()[0], resumed=last is not None)
         cfg, seeds_run, params, _ = load_params(run_dir)
         v = out["variants"].setdefault(variant, {})

@@ -35,7 +35,7 @@ from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
 from qsne_jax.evaluate.run import evaluate_seeds
-from qsne_jax.evaluate.stats import paired_t, summarize
+from qsne_jax.evaluate.stats import fmt_pm, paired_t, summarize, trial_means
 from qsne_jax.train.loop import load_params
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -56,14 +56,6 @@ def failure_modes(rows: list[dict]) -> dict:
         pose_jump=sum(r["loc_jump_max_m"] > 0.5 for r in rows),
         shifted=sum(r["collisions"] > 0 and r["loc_error_final_m"] > 0.3 for r in rows),
     )
-
-
-def per_trial(rows: list[dict], key: str, trials: int) -> np.ndarray:
-    """The per-trial mean of ``key`` over the rows' seeds (trial order)."""
-    out = np.zeros(trials)
-    for i in range(trials):
-        out[i] = np.mean([float(r[key]) for r in rows if r["trial"] == i])
-    return out
 
 
 def main():
@@ -109,7 +101,7 @@ def main():
             t1 = time.time()
             amcl = run_baseline(with_overrides(cfg, ["baseline.localisation=amcl", f"baseline.amcl={args.amcl}"]),
                                 args.trials).rows
-            tests = {k: paired_t(per_trial(pol, k, args.trials), per_trial(amcl, k, args.trials))
+            tests = {k: paired_t(trial_means(pol, k, args.trials), trial_means(amcl, k, args.trials))
                      for k in ("success", "collisions")}
             out["cells"][f"{world}/{cond}"] = dict(
                 policy=summarize(pol, METRICS), amcl=baseline_summary(amcl), paired=tests,
@@ -122,13 +114,6 @@ def main():
     (RESULTS / f"table4{args.tag}.md").write_text(markdown(out))
 
 
-def _pm(s: dict, k: str, scale: float = 1.0, spec: str = ".1f") -> str:
-    m = s.get(k)
-    if not m or m["n"] == 0 or not np.isfinite(m["mean"]):
-        return "-"
-    return f"{format(m['mean'] * scale, spec)} ± {format(m['std'] * scale, spec)}"
-
-
 def markdown(out: dict) -> str:
     lines = ["# Table 4 regenerated (experiments/table4.py)", "",
              f"Policy: `{out['policy']['run']}` (seeds {out['policy']['seeds']}, trained on office); stack: AMCL "
@@ -137,7 +122,7 @@ def markdown(out: dict) -> str:
              f"{out['machine']['cores']}-core {out['machine']['cpu']}, JAX {out['machine']['jax']}.", ""]
     if "sanity_oracle_clean_office" in out:
         s = out["sanity_oracle_clean_office"]["summary"]
-        lines += [f"Sanity bound (true pose, clean scans, office): success {_pm(s, 'success', 100, '.0f')} % over "
+        lines += [f"Sanity bound (true pose, clean scans, office): success {fmt_pm(s, 'success', 100, '.0f')} % over "
                   f"{s['success']['n']} trials.", ""]
     lines += ["| world / condition | method | success % | path m | time s | collisions/trial | paired p (success) |",
               "|---|---|---|---|---|---|---|"]
@@ -146,8 +131,8 @@ def markdown(out: dict) -> str:
         for name, s in (("policy (ours)", c["policy"]), ("AMCL stack (ours)", c["amcl"])):
             p = c["paired"]["success"]["p"] if name.startswith("AMCL") else ""
             p = "" if p == "" else ("-" if not np.isfinite(p) else f"{p:.3g}")
-            lines.append(f"| {key} | {name} | {_pm(s, 'success', 100, '.0f')} | {_pm(s, 'path_length_m')} | "
-                         f"{_pm(s, 'time_to_goal_s')} | {_pm(s, 'collisions', 1, '.2f')} | {p} |")
+            lines.append(f"| {key} | {name} | {fmt_pm(s, 'success', 100, '.0f')} | {fmt_pm(s, 'path_length_m')} | "
+                         f"{fmt_pm(s, 'time_to_goal_s')} | {fmt_pm(s, 'collisions', 1, '.2f')} | {p} |")
         if cond == "both" and world in PAPER:
             for name in ("AMCL", "QSNE"):
                 v = PAPER[world][name]

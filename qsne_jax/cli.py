@@ -139,8 +139,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     cfg = _load_cfg(args)
     seeds = parse_seeds(args.seeds)
     out = args.out or str(Path(cfg.log.out_dir) / f"{Path(args.config).stem}-{time.strftime('%Y%m%d-%H%M%S')}")
-    print(f"training {Path(args.config).name} on {cfg.world.name}, seeds {seeds}, "
-          f"{cfg.ppo.total_steps} env steps per seed -> {out}", flush=True)
+    print(f"training {Path(args.config).name} ({cfg.algorithm}) on {cfg.world.name}, seeds {seeds}, "
+          f"{cfg.train_steps} env steps per seed -> {out}", flush=True)
     train(cfg, seeds, out)
     return 0
 

@@ -238,8 +238,51 @@ class BaselineConfig:
 
 
 @dataclass(frozen=True)
+class TD3Config:
+    """The learned baselines' off-policy learner (``train/td3_loop.py``; ``algorithm`` lstm_td3 or
+    risk_td3). Defaults: the official LSTM-TD3 code's (LinghengMeng/LSTM-TD3, CLI defaults) where
+    it gives one; ``configs/risk_td3.toml`` sets the perceived-risk code's."""
+
+    total_steps: int = 800_000
+    num_envs: int = 16
+    # LSTM-TD3's max_hist_len: the (observation, previous action) pairs its memory re-reads
+    hist_len: int = 5
+    # transitions the replay holds per seed (over all envs; the official 1e6)
+    buffer_size: int = 1_000_000
+    batch_size: int = 100
+    # uniform random actions for the first start_steps env steps (per seed, over all envs)
+    start_steps: int = 10_000
+    # no learner steps before this many env steps
+    update_after: int = 1_000
+    # env steps per env between learner bursts (the official update_every)
+    update_every: int = 50
+    # learner steps per env transition (the official 1: after update_every steps, as many learner
+    # steps); with num_envs envs a burst of update_every learner steps is 1 / num_envs
+    updates_per_step: float = 1.0
+    gamma: float = 0.99
+    polyak: float = 0.995
+    actor_lr: float = 1e-3
+    critic_lr: float = 1e-3
+    # Gaussian exploration noise on the normalised action (the box mapped to [-1, 1]^2)
+    act_noise: float = 0.1
+    target_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+    # Not in either code (they read their own robots' scans): the 720-ray degraded scan as every
+    # (720 / scan_beams)-th ray, a null read as scan_range_m (ROS's inf -> range_max), clipped
+    # to scan_range_m and divided by it
+    scan_beams: int = 72
+    scan_range_m: float = 10.0
+    # the perceived-risk reward's penalty applies above this collision probability
+    risk_cp_threshold: float = 0.4
+
+
+@dataclass(frozen=True)
 class Config:
     seed: int = 0
+    # "ppo": the QSNE agent (train/ppo.py); "lstm_td3" / "risk_td3": the learned baselines of
+    # Table 11 (train/td3_loop.py, section [td3])
+    algorithm: Literal["ppo", "lstm_td3", "risk_td3"] = "ppo"
     world: WorldConfig = field(default_factory=WorldConfig)
     sim: SimConfig = field(default_factory=SimConfig)
     lidar: LidarConfig = field(default_factory=LidarConfig)
@@ -251,6 +294,12 @@ class Config:
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
     log: LogConfig = field(default_factory=LogConfig)
     baseline: BaselineConfig = field(default_factory=BaselineConfig)
+    td3: TD3Config = field(default_factory=TD3Config)
+
+    @property
+    def train_steps(self) -> int:
+        """Env steps per seed a training run takes: its algorithm's ``total_steps``."""
+        return self.ppo.total_steps if self.algorithm == "ppo" else self.td3.total_steps
 
 
 # ---------------------------------------------------------------------------------------------
@@ -324,6 +373,12 @@ _BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
     "curriculum.start_max_m": _POS, "curriculum.step_m": _POS, "curriculum.advance_success": _PROB,
     "curriculum.min_episodes": (0, None, False),
     "baseline.map_cell_m": _POS, "baseline.plan_inflation_m": _POS, "baseline.max_failures": (0, None, False),
+    "td3.total_steps": _COUNT, "td3.num_envs": _COUNT, "td3.hist_len": _COUNT, "td3.buffer_size": _COUNT,
+    "td3.batch_size": _COUNT, "td3.start_steps": (0, None, False), "td3.update_after": (0, None, False),
+    "td3.update_every": _COUNT, "td3.updates_per_step": _POS, "td3.gamma": _PROB, "td3.polyak": _PROB,
+    "td3.actor_lr": _POS, "td3.critic_lr": _POS, "td3.act_noise": _NONNEG, "td3.target_noise": _NONNEG,
+    "td3.noise_clip": _NONNEG, "td3.policy_delay": _COUNT, "td3.scan_beams": (1, NUM_RAYS, False),
+    "td3.scan_range_m": _POS, "td3.risk_cp_threshold": _PROB,
     "log.updates_per_chunk": _COUNT, "log.checkpoint_every_updates": _COUNT, "log.eval_trials": _COUNT,
 }
 
@@ -417,6 +472,13 @@ def from_dict(data: dict[str, Any]) -> Config:
         raise ConfigError('env.goal_input = "waypoint" needs env.odom_frame = "body" (a world-frame d_t has no goal)')
     if cfg.agent.shield and cfg.agent.scan_fusion_scans == 0:
         raise ConfigError("agent.shield needs agent.scan_fusion_scans > 0 (on the raw scan its noise reads as obstacles)")
+    t = cfg.td3
+    if t.buffer_size <= t.batch_size:
+        raise ConfigError(f"td3.buffer_size ({t.buffer_size}) must exceed td3.batch_size ({t.batch_size})")
+    if t.buffer_size < 2 * t.num_envs:
+        raise ConfigError(f"td3.buffer_size ({t.buffer_size}) must hold at least 2 steps of td3.num_envs ({t.num_envs})")
+    if NUM_RAYS % t.scan_beams:
+        raise ConfigError(f"td3.scan_beams ({t.scan_beams}) must divide the {NUM_RAYS} rays")
     p = cfg.ppo
     if p.num_envs % p.num_minibatches:
         raise ConfigError(f"ppo.num_envs ({p.num_envs}) must be divisible by ppo.num_minibatches "

@@ -104,7 +104,7 @@ def test_shipped_configs_by_name_from_any_folder(tmp_path, monkeypatch):
     assert load_config("ppo_lstm").agent.encoder == "none"
     (tmp_path / "qsne.toml").write_text('extends = "' + str(CONFIG_DIR / "base.toml") + '"\n[agent]\nencoder = "mlp"\n')
     assert load_config("qsne.toml").agent.encoder == "mlp"  # a file in the folder wins
-    with pytest.raises(ConfigError, match="config file not found.*shipped configs: base, cpu_default, llm, paper"):
+    with pytest.raises(ConfigError, match="config file not found.*shipped configs: base, cpu_default, llm, lstm_td3, paper"):
         load_config("nope.toml")
 
 

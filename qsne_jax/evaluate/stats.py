@@ -147,6 +147,20 @@ def compare(rows_a: list[dict], rows_b: list[dict], metric: str) -> list[dict]:
     return out
 
 
+def trial_means(rows: list[dict], key: str, trials: int) -> np.ndarray:
+    """(trials,) the per-trial mean of ``key`` over the rows' seeds, in trial order: what a paired
+    test by trial compares when two methods ran different seeds on the same trials."""
+    return np.array([np.mean([float(r[key]) for r in rows if r["trial"] == i]) for i in range(trials)])
+
+
+def fmt_pm(summary: dict, key: str, scale: float = 1.0, spec: str = ".1f") -> str:
+    """"mean ± std" of a ``summarize`` entry, "-" when it has no finite value."""
+    m = summary.get(key)
+    if not m or m["n"] == 0 or not np.isfinite(m["mean"]):
+        return "-"
+    return f"{format(m['mean'] * scale, spec)} ± {format(m['std'] * scale, spec)}"
+
+
 def fmt_p(p: float) -> str:
     if not math.isfinite(p):
         return "n/a"

@@ -27,6 +27,7 @@ from qsne_jax.config import Config
 from qsne_jax.env import episodes
 from qsne_jax.env.episodes import Controller
 from qsne_jax.env.nav import NavEnv
+from qsne_jax.train import td3_loop
 
 TRIAL_KEY_BASE = 10_000
 # Trials for choosing settings (experiments/tune_office.py): keys disjoint from the reported
@@ -70,6 +71,14 @@ def policy_controller(cfg: Config, params: dict, tables: SemanticTables, determi
     return Controller(lambda n: policy.init_carry(cfg, (n,)), act, params)
 
 
+def trial_controller(cfg: Config, params: dict, tables: SemanticTables, deterministic: bool = True) -> Controller:
+    """The trained agent of ``cfg.algorithm`` as a controller: the QSNE policy
+    (``policy_controller``) or a TD3 baseline's actor (``train/td3_loop.controller``)."""
+    if cfg.algorithm == "ppo":
+        return policy_controller(cfg, params, tables, deterministic)
+    return td3_loop.controller(cfg, params, deterministic)
+
+
 def run_trials(
     cfg: Config,
     env: NavEnv,
@@ -80,7 +89,7 @@ def run_trials(
     deterministic: bool = True,
     key_base: int = TRIAL_KEY_BASE,
 ) -> Episodes:
-    """Run ``trials`` episodes in parallel for one params pytree (``policy_controller``; the
+    """Run ``trials`` episodes in parallel for one params pytree (``trial_controller``; the
     sampled policy's action noise stream is fixed, PRNGKey(0), so it is repeatable). Trial i
     starts from ``env.reset(PRNGKey(key_base + i))``. ``record=False`` keeps no scans."""
 
@@ -89,7 +98,7 @@ def run_trials(
         return dict(scans=scans if record else (), pose=state.info["pose"], cmd=cmd, triggered=aux["triggered"],
                     emb_used=aux["emb_used"], emb_age_s=aux["emb_age_s"])
 
-    r = episodes.run(env, policy_controller(cfg, params, tables, deterministic), episodes.trial_states(env, trials, key_base),
+    r = episodes.run(env, trial_controller(cfg, params, tables, deterministic), episodes.trial_states(env, trials, key_base),
                      cfg.env.horizon, jax.random.PRNGKey(0), "freeze", rec)
     active, x = r.active, r.records
     noisy, valid, dec, clean = x["scans"] if record else (np.zeros((active.shape[0], trials, 0)),) * 4

@@ -1,8 +1,8 @@
 """The training-metrics contract: every number a training update logs, declared once.
 
 The PPO update (``train/ppo.py``) and the training loop (``train/loop.py``, ``steps_per_s``;
-the writer adds ``seed``) emit exactly these keys per seed and update, on
-``/train/seed<k>/metrics``; ``qsne inspect`` ranks them by ``better``, ``qsne plot`` and the
+the writer adds ``seed``) emit exactly ``NAMES`` per seed and update, on
+``/train/seed<k>/metrics``; a TD3 iteration (``train/td3_loop.py``) emits ``TD3_NAMES``; ``qsne inspect`` ranks them by ``better``, ``qsne plot`` and the
 study curves (``ablate/cells.py``, ``experiments/learn_office.py``) read them by name. A test
 checks that a real update emits these keys and no others. No jax here: ``qsne inspect`` must
 start fast.
@@ -23,9 +23,9 @@ class Metric(NamedTuple):
     doc: str
 
 
-TRAIN_METRICS: tuple[Metric, ...] = (
+EPISODE_METRICS: tuple[Metric, ...] = (
     Metric("step", "env steps", 0, "env steps so far per seed, summed over its envs (the x axis)"),
-    Metric("update", "updates", 0, "PPO updates done"),
+    Metric("update", "updates", 0, "PPO updates (TD3: iterations of collecting and learning) done"),
     Metric("seed", "", 0, "the seed of this row (written by the logger)"),
     Metric("episodes", "episodes", 0, "training episodes that ended in this rollout"),
     Metric("episodic_return", "reward", +1, "mean undiscounted return of those episodes"),
@@ -35,6 +35,10 @@ TRAIN_METRICS: tuple[Metric, ...] = (
     Metric("steps_to_goal", "steps", -1, "mean length of the successful ones"),
     Metric("curriculum_goal_max_m", "m", 0, "the start-goal distance cap this rollout trained under"),
     Metric("reward_mean", "reward", +1, "mean per-step reward of the rollout"),
+    Metric("steps_per_s", "env steps / s", +1, "per seed, including the learner and host work of the chunk"),
+)
+
+TRAIN_METRICS: tuple[Metric, ...] = EPISODE_METRICS + (
     Metric("semantic_trigger_rate", "fraction", 0, "share of steps whose semantic gate fired"),
     Metric("semantic_query_rate", "fraction", 0, "share of steps that issued a (modelled) LLM query"),
     Metric("loss_total", "", -1, "the composite loss, mean over epochs and minibatches"),
@@ -47,11 +51,21 @@ TRAIN_METRICS: tuple[Metric, ...] = (
     Metric("ratio_mean", "", 0, "mean probability ratio"),
     Metric("first_minibatch_ratio_max_dev", "", 0, "max |ratio - 1| before the first gradient step (must be ~0)"),
     Metric("grad_norm", "", 0, "global gradient norm before clipping"),
-    Metric("steps_per_s", "env steps / s", +1, "per seed, including the learner and host work of the chunk"),
 )
 
-BY_NAME = {m.name: m for m in TRAIN_METRICS}
-NAMES = tuple(BY_NAME)
+TD3_METRICS: tuple[Metric, ...] = EPISODE_METRICS + (
+    Metric("critic_loss", "reward^2", -1, "sum of the twin critics' squared TD errors, mean over the burst"),
+    Metric("actor_loss", "reward", 0, "-Q1(s, mu(s)) over the burst's actor steps"),
+    Metric("q1_mean", "reward", 0, "mean Q1 of the sampled transitions"),
+    Metric("target_mean", "reward", 0, "mean clipped double-Q target y"),
+    Metric("replay_transitions", "transitions", 0, "transitions the replay can sample"),
+    Metric("risk_cp_mean", "fraction", 0, "mean largest collision probability per step (risk_td3; 0 otherwise)"),
+    Metric("explore_random", "fraction", 0, "1 while the iteration acted uniformly at random (start_steps)"),
+)
+
+BY_NAME = {m.name: m for m in TRAIN_METRICS + TD3_METRICS}
+NAMES = tuple(m.name for m in TRAIN_METRICS)
+TD3_NAMES = tuple(m.name for m in TD3_METRICS)
 
 
 def better(name: str) -> int:

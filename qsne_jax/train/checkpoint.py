@@ -130,7 +130,17 @@ def stored_shape(path: str | Path, leaf: str) -> tuple[int, ...] | None:
     return None
 
 
+def _by_update(run_dir: str | Path) -> list[Path]:
+    return sorted(Path(run_dir, "checkpoints").glob("ckpt_*.npz"), key=lambda p: int(p.stem.split("_")[1]))
+
+
 def latest(run_dir: str | Path) -> Path | None:
     """The newest ``ckpt_*.npz`` of a run folder (by update number), or None."""
-    ckpts = sorted(Path(run_dir, "checkpoints").glob("ckpt_*.npz"), key=lambda p: int(p.stem.split("_")[1]))
+    ckpts = _by_update(run_dir)
     return ckpts[-1] if ckpts else None
+
+
+def prune(run_dir: str | Path, keep: int) -> None:
+    """Delete all but the newest ``keep`` checkpoints of a run folder."""
+    for p in _by_update(run_dir)[:-keep]:
+        p.unlink()

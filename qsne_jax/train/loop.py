@@ -33,11 +33,13 @@ from qsne_jax.config import Config, ConfigError, from_dict, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.logs.mcap_log import McapLogWriter
-from qsne_jax.train import checkpoint, ppo
+from qsne_jax.train import checkpoint, ppo, td3_loop
 
 
 class Trainer:
-    """Compiled training program for one config and a list of seeds."""
+    """Compiled PPO training program for one config and a list of seeds."""
+
+    keep_checkpoints = None  # all
 
     def __init__(self, cfg: Config, seeds: list[int]):
         self.cfg = cfg
@@ -46,6 +48,7 @@ class Trainer:
         self.auto = BatchedAutoReset(self.env, cfg.ppo.num_envs)
         self.tables = load_tables(cfg)
         self.n_updates = ppo.num_updates(cfg)
+        self.samples_per_update = ppo.samples_per_update(cfg)
         self._chunks: dict[int, object] = {}
 
     def _init_one(self, seed_key, params):
@@ -121,6 +124,19 @@ class Trainer:
         return self.chunk_fn(n)(ts)
 
 
+def make_trainer(cfg: Config, seeds: list[int]):
+    """The trainer of ``cfg.algorithm``: PPO (``Trainer``) or TD3 (``td3_loop.TD3Trainer``)."""
+    return Trainer(cfg, seeds) if cfg.algorithm == "ppo" else td3_loop.TD3Trainer(cfg, seeds)
+
+
+def schedule(cfg: Config) -> tuple[int, int]:
+    """(updates a run of ``cfg`` takes, env steps per update and seed), for its algorithm (a
+    TD3 "update" is one iteration, ``td3_loop``)."""
+    if cfg.algorithm == "ppo":
+        return ppo.num_updates(cfg), ppo.samples_per_update(cfg)
+    return td3_loop.num_iterations(cfg), td3_loop.steps_per_iteration(cfg)
+
+
 # --- run folders -----------------------------------------------------------------------------
 
 
@@ -162,7 +178,7 @@ def train(
     ``max_updates`` stops early (tests, interruption drills); a later ``resume`` continues.
     """
     out_dir = Path(out_dir)
-    trainer = Trainer(cfg, seeds)
+    trainer = make_trainer(cfg, seeds)
     ckpt_dir = out_dir / "checkpoints"
     if resume:
         last = checkpoint.latest(out_dir)
@@ -187,12 +203,14 @@ def train(
     stop_at = n_total if max_updates is None else min(n_total, done + max_updates)
     k = max(1, cfg.log.updates_per_chunk)
     every = max(1, cfg.log.checkpoint_every_updates)
-    total_steps = n_total * ppo.samples_per_update(cfg)
+    total_steps = n_total * trainer.samples_per_update
     last_ckpt = done
 
     def save(ts):
         u = int(np.asarray(ts.update)[0])
         checkpoint.save(ckpt_dir / f"ckpt_{u}.npz", ts, meta=dict(update=u, seeds=seeds, env_steps=int(np.asarray(ts.env_steps)[0])))
+        if trainer.keep_checkpoints:
+            checkpoint.prune(out_dir, trainer.keep_checkpoints)
         return u
 
     # SIGTERM as Ctrl-C, so a killed job still checkpoints and closes its MCAP file
@@ -206,8 +224,8 @@ def train(
                 ts, metrics = trainer.run_updates(ts, n)
                 metrics = jax.tree.map(np.asarray, metrics)
                 dt = time.perf_counter() - t0
-                sps = n * ppo.samples_per_update(cfg) * len(seeds) / dt
-                metrics["steps_per_s"] = np.full_like(metrics["loss_total"], sps / len(seeds))
+                sps = n * trainer.samples_per_update * len(seeds) / dt
+                metrics["steps_per_s"] = np.full_like(metrics["step"], sps / len(seeds), dtype=np.float64)
                 done += n
                 log.log_train_metrics_per_seed({k_: v for k_, v in metrics.items()}, seeds)
                 if done - last_ckpt >= every or done == stop_at:
@@ -230,11 +248,15 @@ def train(
 
 
 def load_params(run_dir: str | Path) -> tuple[Config, list[int], dict, int]:
-    """(config, seeds, params stacked over seeds, update) from a run's latest checkpoint."""
+    """(config, seeds, params stacked over seeds, update) from a run's latest checkpoint (for a
+    TD3 run, the actor's)."""
     cfg, seeds = load_run(run_dir)
     last = checkpoint.latest(run_dir)
     if last is None:
         raise FileNotFoundError(f"{run_dir}: no checkpoint")
+    if cfg.algorithm != "ppo":
+        params, meta = td3_loop.load_actor(cfg, seeds, last)
+        return cfg, seeds, jax.tree.map(jnp.asarray, params), int(meta["update"])
     # the params' shapes from the config alone (no env, no cache): the embedding width the
     # semantic projection was built for is read off the stored array
     sem = checkpoint.stored_shape(last, ".params['sem_proj']['w']")

@@ -7,7 +7,7 @@ env's command box. One learner step on a replay batch (``update``):
   a'  = clip(mu_targ(s') + clip(N(0, target_noise^2), -noise_clip, noise_clip), -1, 1)
   y   = r + gamma * (1 - terminated) * min(Q1_targ(s', a'), Q2_targ(s', a'))
   critic loss = mean((Q1(s, a) - y)^2) + mean((Q2(s, a) - y)^2)
-  every ``policy_delay``-th step: actor loss = -mean(Q1(s, mu(s))), then every target
+  every ``policy_delay``-th step (``rounds``): actor loss = -mean(Q1(s, mu(s))), then every target
   theta_targ <- polyak * theta_targ + (1 - polyak) * theta
 
 Time-outs are not terminal (``terminated`` is goal or collision only), as in the official
@@ -80,9 +80,12 @@ def polyak(target: PyTree, online: PyTree, rho: float) -> PyTree:
     return jax.tree.map(lambda t, o: rho * t + (1.0 - rho) * o, target, online)
 
 
-def update(state: TD3State, batch: Any, key: jax.Array, actor: Callable, critic: Callable,
-           h: TD3Hyper) -> tuple[TD3State, dict]:
-    """One TD3 learner step (module docstring); returns the new state and scalar metrics."""
+def update(state: TD3State, batch: Any, key: jax.Array, actor: Callable, critic: Callable, h: TD3Hyper,
+           with_actor: bool) -> tuple[TD3State, dict]:
+    """One TD3 learner step (module docstring): the critics' step, and with ``with_actor`` (static:
+    the trainer makes every ``policy_delay``-th step one, ``rounds``) the actor's step and the
+    targets' polyak averaging after it. Returns the new state and scalar metrics (actor_loss NaN
+    without the actor step)."""
     p = state.params
     mu_next = actor(p.actor_targ, batch, "next")
     a_next = smoothed_target_action(mu_next, key, h.target_noise, h.noise_clip)
@@ -96,20 +99,34 @@ def update(state: TD3State, batch: Any, key: jax.Array, actor: Callable, critic:
 
     (c_loss, q1), c_grad = jax.value_and_grad(critic_loss, has_aux=True)(p.critic)
     critic_p, critic_opt = optim.update(c_grad, state.critic_opt, p.critic, h.critic_lr)
+    metrics = dict(critic_loss=c_loss, actor_loss=jnp.float32(jnp.nan), q1_mean=jnp.mean(q1), target_mean=jnp.mean(y))
+    if not with_actor:
+        return TD3State(TD3Params(p.actor, critic_p, p.actor_targ, p.critic_targ), state.actor_opt, critic_opt,
+                        state.step + 1), metrics
 
     def actor_loss(ap):
         return -jnp.mean(critic(critic_p["q1"], batch, "obs", actor(ap, batch, "obs")))
 
-    def with_actor(_):
-        a_loss, a_grad = jax.value_and_grad(actor_loss)(p.actor)
-        actor_p, actor_opt = optim.update(a_grad, state.actor_opt, p.actor, h.actor_lr)
-        targs = (polyak(p.actor_targ, actor_p, h.polyak), polyak(p.critic_targ, critic_p, h.polyak))
-        return actor_p, actor_opt, targs, a_loss
+    metrics["actor_loss"], a_grad = jax.value_and_grad(actor_loss)(p.actor)
+    actor_p, actor_opt = optim.update(a_grad, state.actor_opt, p.actor, h.actor_lr)
+    new = TD3Params(actor_p, critic_p, polyak(p.actor_targ, actor_p, h.polyak), polyak(p.critic_targ, critic_p, h.polyak))
+    return TD3State(new, actor_opt, critic_opt, state.step + 1), metrics
 
-    def without_actor(_):
-        return p.actor, state.actor_opt, (p.actor_targ, p.critic_targ), jnp.float32(jnp.nan)
 
-    delayed = (state.step + 1) % h.policy_delay == 0
-    actor_p, actor_opt, (actor_t, critic_t), a_loss = jax.lax.cond(delayed, with_actor, without_actor, None)
-    new = TD3State(TD3Params(actor_p, critic_p, actor_t, critic_t), actor_opt, critic_opt, state.step + 1)
-    return new, dict(critic_loss=c_loss, actor_loss=a_loss, q1_mean=jnp.mean(q1), target_mean=jnp.mean(y))
+def rounds(state: TD3State, draw: Callable[[jax.Array], Any], key: jax.Array, n_rounds: int, actor: Callable,
+           critic: Callable, h: TD3Hyper) -> tuple[TD3State, dict]:
+    """``n_rounds`` x ``policy_delay`` learner steps, each on a fresh batch ``draw(key)``; the last
+    step of every round also updates the actor and the targets (the delayed policy update).
+    Returns the state and the metrics averaged over steps (actor_loss over the actor steps)."""
+
+    def one_round(st, k):
+        out = []
+        for i, k_i in enumerate(jax.random.split(k, h.policy_delay)):
+            k_draw, k_upd = jax.random.split(k_i)
+            st, m = update(st, draw(k_draw), k_upd, actor, critic, h, with_actor=i == h.policy_delay - 1)
+            out.append(m)
+        m = {name: jnp.stack([o[name] for o in out]) for name in out[0]}
+        return st, m
+
+    state, m = jax.lax.scan(one_round, state, jax.random.split(key, n_rounds))
+    return state, {name: jnp.nanmean(v) for name, v in m.items()}

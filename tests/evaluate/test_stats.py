@@ -109,3 +109,10 @@ def test_summarize_and_seed_rates_by_hand():
     assert stats.seed_rates(rows) == [
         dict(seed=3, success=0.5, collision=0.5, timeout=0.0, steps_success_mean=40.0),
         dict(seed=1, success=0.5, collision=0.0, timeout=0.5, steps_success_mean=60.0)]
+
+
+def test_trial_means_average_over_seeds_by_trial():
+    rows = [dict(seed=s, trial=t, success=(s + t) % 2 == 0) for s in (0, 1, 2) for t in (0, 1)]
+    np.testing.assert_allclose(stats.trial_means(rows, "success", 2), [2 / 3, 1 / 3])
+    assert stats.fmt_pm(stats.summarize(rows, ["success"]), "success", 100, ".0f") == "50 ± 55"  # std (ddof 1) sqrt(0.3)
+    assert stats.fmt_pm({}, "success") == "-"

@@ -62,7 +62,7 @@ def test_update_matches_a_hand_reference_and_delays_the_actor():
                      policy_delay=2)
     st = td3.init_state(a0, c0)
     key = jax.random.PRNGKey(3)
-    st1, m1 = td3.update(st, batch, key, actor, critic, h)
+    st1, m1 = td3.update(st, batch, key, actor, critic, h, with_actor=False)
     # step 1 of a delay of 2: critics move, the actor and every target do not
     np.testing.assert_array_equal(st1.params.actor["w"], a0["w"])
     np.testing.assert_array_equal(st1.params.critic_targ["q1"]["w"], c0["q1"]["w"])
@@ -76,9 +76,21 @@ def test_update_matches_a_hand_reference_and_delays_the_actor():
         want = c0[q]["w"] - 1e-3 * g / (jnp.abs(g) + 1e-8)  # Adam's first step: lr * sign(g)
         np.testing.assert_allclose(st1.params.critic[q]["w"], want, rtol=1e-4, atol=1e-6)
     # step 2: the actor moves along -dQ1/da and the targets take 0.5 % of the new nets
-    st2, m2 = td3.update(st1, batch, key, actor, critic, h)
+    st2, m2 = td3.update(st1, batch, key, actor, critic, h, with_actor=True)
     assert not np.allclose(st2.params.actor["w"], a0["w"]) and np.isfinite(float(m2["actor_loss"]))
     np.testing.assert_allclose(st2.params.critic_targ["q1"]["w"],
                                0.995 * c0["q1"]["w"] + 0.005 * st2.params.critic["q1"]["w"], rtol=1e-6)
     np.testing.assert_allclose(st2.params.actor_targ["w"], 0.995 * a0["w"] + 0.005 * st2.params.actor["w"], rtol=1e-6)
     assert int(st2.step) == 2 and int(st2.actor_opt.step) == 1 and int(st2.critic_opt.step) == 2
+
+
+def test_rounds_delay_the_actor_to_every_second_step():
+    rng = np.random.default_rng(1)
+    batch = B(*(jnp.asarray(rng.normal(size=(8, 3)), jnp.float32) for _ in range(2)),
+              jnp.asarray(rng.uniform(-1, 1, (8, 2)), jnp.float32), jnp.asarray(rng.normal(size=8), jnp.float32),
+              jnp.zeros(8, bool))
+    h = td3.TD3Hyper(0.99, 0.995, 1e-3, 1e-3, 0.2, 0.5, policy_delay=2)
+    st = td3.init_state({"w": jnp.ones((3, 2))}, {"q1": {"w": jnp.ones(5)}, "q2": {"w": -jnp.ones(5)}})
+    st, m = td3.rounds(st, lambda k: batch, jax.random.PRNGKey(0), 3, actor, critic, h)
+    assert int(st.step) == 6 and int(st.critic_opt.step) == 6 and int(st.actor_opt.step) == 3
+    assert all(np.isfinite(float(v)) for v in m.values())

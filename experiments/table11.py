@@ -1,0 +1,153 @@
+"""Table 11 regenerated: QSNE against the learned baselines for degraded sensing (LSTM-TD3 and
+perceived-risk DRL, trained on the QSNE protocol: ``configs/lstm_td3.toml``,
+``configs/risk_td3.toml``), SLAM-based navigation and LIO-SAM, on the paired evaluation trials
+(keys 10000 + i: the same layouts, start/goal and degradation stream for every method) of
+office, indoor, outdoor and parking, condition "both", with the paper's numbers beside ours.
+
+    python experiments/table11.py [--qsne runs/learn_office_qsne_shield/qsne]
+        [--lstm-td3 runs/learn_office_td3/lstm_td3] [--risk-td3 runs/learn_office_risk/risk_td3]
+        [--worlds office indoor outdoor parking] [--trials 10] [--tag _x]
+
+Every learned policy was trained on office only (other worlds are transfers) and acts
+deterministically. Per (world, method): success, path length and time to goal (successful
+trials), collisions per trial, mean +- std over seeds x trials; the success rate's Student-t
+95 % CI over seeds; paired t-tests by trial against QSNE (each method's per-trial mean over its
+seeds) on success and collisions. A method whose run folder is missing is listed as not trained.
+SLAM-based navigation runs through ``qsne baseline slam`` once that localisation source is built
+(``baselines.nav_stack.BUILT_SOURCES``); until then its row reads "pending". LIO-SAM needs a 3-D
+LiDAR and an IMU, which this 2-D-scan Husky does not have: its row says so.
+Writes experiments/results/table11<tag>.json and table11<tag>.md.
+"""
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from qsne_jax.baselines.nav_stack import BUILT_SOURCES
+from qsne_jax.baselines.run import baseline_summary, run_baseline
+from qsne_jax.compile_cache import enable_compilation_cache
+from qsne_jax.config import replace, with_overrides
+from qsne_jax.evaluate.run import evaluate_seeds
+from qsne_jax.evaluate.stats import describe, fmt_pm, paired_t, seed_rates, summarize, trial_means
+from qsne_jax.train.loop import load_params
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "experiments" / "results"
+# Table 11 of the paper (real robot, 10 trials per environment, averaged over its three
+# environments): success %, path m, time s, collisions per trial, each (mean, std)
+PAPER = {
+    "LSTM-TD3": ((58, 13), (14.0, 1.8), (76, 11), (0.82, 0.55)),
+    "perceived-risk DRL": ((64, 11), (13.2, 1.5), (70, 9), (0.55, 0.42)),
+    "LIO-SAM": ((61, 12), (13.6, 1.6), (73, 10), (0.68, 0.48)),
+    "SLAM Toolbox": ((60, 13), (13.5, 1.5), (72, 9), (0.66, 0.46)),
+    "QSNE": ((75, 9), (11.3, 1.1), (57, 6), (0.27, 0.25)),
+}
+METRICS = ("success", "path_length_m", "time_to_goal_s", "collisions")
+LIO_SAM = "not applicable: LIO-SAM is 3-D LiDAR-inertial odometry (a 3-D LiDAR and an IMU); this Husky has a 2-D scan"
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--qsne", default=str(ROOT / "runs" / "learn_office_qsne_shield" / "qsne"))
+    ap.add_argument("--lstm-td3", default=str(ROOT / "runs" / "learn_office_td3" / "lstm_td3"))
+    ap.add_argument("--risk-td3", default=str(ROOT / "runs" / "learn_office_risk" / "risk_td3"))
+    ap.add_argument("--worlds", nargs="+", default=["office", "indoor", "outdoor", "parking"])
+    ap.add_argument("--trials", type=int, default=10)
+    ap.add_argument("--tag", default="")
+    args = ap.parse_args()
+    enable_compilation_cache()
+    runs = {"QSNE": args.qsne, "LSTM-TD3": args.lstm_td3, "perceived-risk DRL": args.risk_td3}
+    out = dict(command="python experiments/table11.py " + " ".join(sys.argv[1:]),
+               machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
+                            load_avg_1min_at_start=os.getloadavg()[0]),
+               protocol=dict(trials=args.trials, trial_keys="10000 + i", condition="both", goals_m="world's 3-15 m",
+                             trained_on="office"),
+               paper=PAPER, methods={}, cells={})
+    loaded = {}
+    for name, run in runs.items():
+        if not (Path(run) / "checkpoints").is_dir():
+            out["methods"][name] = dict(run=run, status="not trained (no run folder)")
+            continue
+        cfg, seeds, params, update = load_params(run)
+        loaded[name] = (cfg, seeds, params)
+        out["methods"][name] = dict(run=_rel(run), status="trained", algorithm=cfg.algorithm, seeds=seeds,
+                                    update=update, env_steps_per_seed=cfg.train_steps)
+    slam_built = "slam" in BUILT_SOURCES
+    out["methods"]["SLAM Toolbox"] = dict(status="qsne baseline slam" if slam_built else
+                                          "pending: the slam localisation source is not built yet (issue 13)")
+    out["methods"]["LIO-SAM"] = dict(status=LIO_SAM)
+    if "QSNE" not in loaded:
+        raise SystemExit(f"no QSNE run at {args.qsne}: the table is paired against it")
+    for world in args.worlds:
+        cell = {}
+        for name, (cfg, seeds, params) in loaded.items():
+            t0 = time.time()
+            rows = evaluate_seeds(replace(cfg, world={"name": world}, degrade={"condition": "both"}), seeds, params,
+                                  args.trials)
+            cell[name] = dict(summary=summarize(rows, METRICS), wall_s=round(time.time() - t0, 1), rows=rows,
+                              success_ci_over_seeds=describe(r["success"] for r in seed_rates(rows)))
+        if slam_built:
+            cfg = replace(loaded["QSNE"][0], world={"name": world}, degrade={"condition": "both"})
+            rows = run_baseline(with_overrides(cfg, ["baseline.localisation=slam"]), args.trials).rows
+            cell["SLAM Toolbox"] = dict(summary=baseline_summary(rows), rows=rows)
+        q = cell["QSNE"]["rows"]
+        for name, c in cell.items():
+            if name != "QSNE":
+                c["paired_vs_qsne"] = {k: paired_t(trial_means(c["rows"], k, args.trials), trial_means(q, k, args.trials))
+                                       for k in ("success", "collisions")}
+        out["cells"][world] = cell
+        print(world + ": " + ", ".join(f"{n} {np.mean([r['success'] for r in c['rows']]):.0%}" for n, c in cell.items()),
+              flush=True)
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        (RESULTS / f"table11{args.tag}.json").write_text(json.dumps(out, indent=1))
+    (RESULTS / f"table11{args.tag}.md").write_text(markdown(out))
+
+
+def _rel(run: str) -> str:
+    p = Path(run).resolve()
+    return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else run
+
+
+def markdown(out: dict) -> str:
+    lines = ["# Table 11 regenerated (experiments/table11.py)", "",
+             f"{out['protocol']['trials']} paired trials per world (keys 10000 + i), condition both, goals at the "
+             f"world's 3-15 m; every learned policy trained on office only. Machine: {out['machine']['cores']}-core "
+             f"{out['machine']['cpu']}, JAX {out['machine']['jax']}.", "", "Methods:", ""]
+    for name, m in out["methods"].items():
+        extra = f" `{m['run']}`, {m['algorithm']}, seeds {m['seeds']}, {m['env_steps_per_seed']:,} env steps per seed" \
+            if m.get("status") == "trained" else ""
+        lines.append(f"- {name}: {m['status']}{extra}")
+    lines += ["", "| world | method | success % | 95 % CI over seeds | path m | time s | collisions/trial | "
+              "paired p vs QSNE (success / collisions) |", "|---|---|---|---|---|---|---|---|"]
+    for world, cell in out["cells"].items():
+        for name, c in cell.items():
+            s = c["summary"]
+            ci = c.get("success_ci_over_seeds", {})
+            ci_txt = "-" if not ci or not np.isfinite(ci.get("ci_low", np.nan)) else \
+                f"{100 * ci['ci_low']:.0f}-{100 * ci['ci_high']:.0f}"
+            p = c.get("paired_vs_qsne")
+            p_txt = "" if p is None else " / ".join("-" if not np.isfinite(p[k]["p"]) else f"{p[k]['p']:.3g}"
+                                                     for k in ("success", "collisions"))
+            lines.append(f"| {world} | {name} | {fmt_pm(s, 'success', 100, '.0f')} | {ci_txt} | "
+                         f"{fmt_pm(s, 'path_length_m')} | {fmt_pm(s, 'time_to_goal_s')} | "
+                         f"{fmt_pm(s, 'collisions', 1, '.2f')} | {p_txt} |")
+        for name in ("SLAM Toolbox", "LIO-SAM"):
+            if name not in cell:
+                lines.append(f"| {world} | {name} | {out['methods'][name]['status']} | | | | | |")
+    lines += ["", "The paper's Table 11 (real robot, mean over its three environments, 10 trials each):", "",
+              "| method | success % | path m | time s | collisions/trial |", "|---|---|---|---|---|"]
+    for name, v in out["paper"].items():
+        lines.append(f"| {name} | {v[0][0]} ± {v[0][1]} | {v[1][0]} ± {v[1][1]} | {v[2][0]} ± {v[2][1]} | "
+                     f"{v[3][0]} ± {v[3][1]} |")
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    main()
