@@ -13,10 +13,11 @@ deterministically. Per (world, method): success, path length and time to goal (s
 trials), collisions per trial, mean +- std over seeds x trials; the success rate's Student-t
 95 % CI over seeds; paired t-tests by trial against QSNE (each method's per-trial mean over its
 seeds) on success and collisions. A method whose run folder is missing is listed as not trained.
-SLAM-based navigation runs through ``qsne baseline slam`` once that localisation source is built
-(``baselines.nav_stack.BUILT_SOURCES``); until then its row reads "pending". LIO-SAM needs a 3-D
+SLAM-based navigation is the classical stack of Table 4 on online pose-graph SLAM (``qsne baseline
+slam``: Karto's matcher, a gtsam pose graph with loop closures, no prior map). LIO-SAM needs a 3-D
 LiDAR and an IMU, which this 2-D-scan Husky does not have: its row says so.
-Writes experiments/results/table11<tag>.json and table11<tag>.md.
+Writes experiments/results/table11<tag>.json and table11<tag>.md; a cell of an earlier call with the
+same protocol and the same run (folder and update) is kept, not recomputed.
 """
 
 import argparse
@@ -30,7 +31,6 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from qsne_jax.baselines.nav_stack import BUILT_SOURCES
 from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
@@ -70,6 +70,8 @@ def main():
                protocol=dict(trials=args.trials, trial_keys="10000 + i", condition="both", goals_m="world's 3-15 m",
                              trained_on="office"),
                paper=PAPER, methods={}, cells={})
+    out_path = RESULTS / f"table11{args.tag}.json"
+    old = json.loads(out_path.read_text()) if out_path.exists() else {}
     loaded = {}
     for name, run in runs.items():
         if not (Path(run) / "checkpoints").is_dir():
@@ -79,24 +81,32 @@ def main():
         loaded[name] = (cfg, seeds, params)
         out["methods"][name] = dict(run=_rel(run), status="trained", algorithm=cfg.algorithm, seeds=seeds,
                                     update=update, env_steps_per_seed=cfg.train_steps)
-    slam_built = "slam" in BUILT_SOURCES
-    out["methods"]["SLAM Toolbox"] = dict(status="qsne baseline slam" if slam_built else
-                                          "pending: the slam localisation source is not built yet (issue 13)")
+    out["methods"]["SLAM Toolbox"] = dict(status="the classical stack on online pose-graph SLAM (Karto + gtsam, no prior "
+                                          "map; qsne baseline slam)")
     out["methods"]["LIO-SAM"] = dict(status=LIO_SAM)
     if "QSNE" not in loaded:
         raise SystemExit(f"no QSNE run at {args.qsne}: the table is paired against it")
+    same_protocol = old.get("protocol") == out["protocol"]
     for world in args.worlds:
         cell = {}
         for name, (cfg, seeds, params) in loaded.items():
+            prev = old.get("cells", {}).get(world, {}).get(name) if same_protocol else None
+            if prev is not None and old["methods"].get(name) == out["methods"][name]:
+                cell[name] = prev  # this policy's cell from an earlier call (same run, update, trials)
+                continue
             t0 = time.time()
             rows = evaluate_seeds(replace(cfg, world={"name": world}, degrade={"condition": "both"}), seeds, params,
                                   args.trials)
             cell[name] = dict(summary=summarize(rows, METRICS), wall_s=round(time.time() - t0, 1), rows=rows,
                               success_ci_over_seeds=describe(r["success"] for r in seed_rates(rows)))
-        if slam_built:
+        prev = old.get("cells", {}).get(world, {}).get("SLAM Toolbox") if same_protocol else None
+        if prev is not None:
+            cell["SLAM Toolbox"] = prev
+        else:
+            t0 = time.time()
             cfg = replace(loaded["QSNE"][0], world={"name": world}, degrade={"condition": "both"})
             rows = run_baseline(with_overrides(cfg, ["baseline.localisation=slam"]), args.trials).rows
-            cell["SLAM Toolbox"] = dict(summary=baseline_summary(rows), rows=rows)
+            cell["SLAM Toolbox"] = dict(summary=baseline_summary(rows), rows=rows, wall_s=round(time.time() - t0, 1))
         q = cell["QSNE"]["rows"]
         for name, c in cell.items():
             if name != "QSNE":
@@ -106,7 +116,7 @@ def main():
         print(world + ": " + ", ".join(f"{n} {np.mean([r['success'] for r in c['rows']]):.0%}" for n, c in cell.items()),
               flush=True)
         RESULTS.mkdir(parents=True, exist_ok=True)
-        (RESULTS / f"table11{args.tag}.json").write_text(json.dumps(out, indent=1))
+        out_path.write_text(json.dumps(out, indent=1))
     (RESULTS / f"table11{args.tag}.md").write_text(markdown(out))
 
 

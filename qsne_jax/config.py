@@ -223,7 +223,7 @@ class BaselineConfig:
     """The classical navigation stack (``qsne_jax/baselines``, ``qsne baseline``)."""
 
     # where the stack's pose comes from: Nav2's AMCL on the saved map, online pose-graph SLAM
-    # (not built yet), or the true pose (an upper bound)
+    # (Karto + gtsam, no prior map: slam/online.py), or the true pose (an upper bound)
     localisation: Literal["amcl", "slam", "oracle"] = "amcl"
     # AMCL's settings: the paper's reduced robustness (max particles 100, laser z_hit 0.05)
     # or Nav2's defaults (baselines/localise.py)

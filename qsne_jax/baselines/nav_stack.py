@@ -1,5 +1,6 @@
 """The classical navigation stack (move_base / Nav2 in miniature; host, numpy): localisation
-(``localise``), a global plan on the saved map (``planner``), a local costmap from the current
+(``localise``: the true pose or AMCL on the saved map; or ``slam/online``: pose-graph SLAM with
+no prior map, whose own map the planner then plans on), a global plan on the map (``planner``), a local costmap from the current
 degraded scan (``costmap``) and DWA (``dwa``), with Nav2's recoveries, at the RL agent's
 control rate (``sim.ctrl_dt_s``); a trial succeeds as the agent's do, when the true pose comes
 within ``env.goal_radius_m`` (0.5 m) of the goal.
@@ -34,7 +35,9 @@ import numpy as np
 from qsne_jax.baselines import dwa, planner
 from qsne_jax.baselines.costmap import LocalCostmap
 from qsne_jax.baselines.localise import AMCL_SETTINGS, Amcl, Oracle, import_amcl
-from qsne_jax.config import Config, ConfigError
+from qsne_jax.slam.online import OnlineSlam
+from qsne_jax.config import Config
+from qsne_jax.errors import import_extra
 from qsne_jax.sim import worlds
 from qsne_jax.sim.odometry import DEFAULT_DRIFT, OdometryStream, wrap
 
@@ -48,18 +51,20 @@ SPIN_RAD = math.pi / 2  # Nav2's default spin recovery
 WAIT_S = 5.0
 COSTMAP_LOG_EVERY = 10  # steps between the local-costmap snapshots kept for the logs
 RECOVERIES = ("clear", "spin", "wait")
-BUILT_SOURCES = ("oracle", "amcl")  # baseline.localisation "slam" is not built yet
+# with slam, the global potential is rebuilt on the SLAM map this often (slam_toolbox's
+# map_update_interval, 5 s) when the map changed; the path is still re-descended every second
+SLAM_REPLAN_EVERY_STEPS = 50
 MODES = ("navigate", "clear", "spin", "wait", "arrived", "aborted", "unreachable")
 
 
 def check_source(cfg: Config) -> None:
-    """A ``ConfigError`` for a localisation source not built yet, ``MissingExtra`` for AMCL
-    without its extra."""
+    """``MissingExtra`` for AMCL or SLAM without their extras."""
     src = cfg.baseline.localisation
-    if src not in BUILT_SOURCES:
-        raise ConfigError(f"baseline.localisation = {src!r} is not built yet (built: {', '.join(BUILT_SOURCES)})")
     if src == "amcl":
         import_amcl()
+    if src == "slam":
+        import_extra("gtsam", "baselines", "the slam localisation's pose graph")
+        import_extra("karto_scanmatcher", "mapping", "the slam localisation's scan matcher")
 
 
 @dataclass
@@ -99,13 +104,17 @@ class NavStack:
         check_source(self.cfg)
         if b.localisation == "oracle":
             self.localiser = Oracle()
-        else:
+        elif b.localisation == "amcl":
             self.localiser = Amcl(self.map.occupancy, self.map.cell_m, self.angles_rad, self.cfg.lidar.range_max_m,
                                   self.start_pose, AMCL_SETTINGS[b.amcl])
+        else:  # no prior map: the planner plans on the SLAM map (see _replan)
+            self.localiser = OnlineSlam(self.start_pose, self.map.occupancy.shape, self.map.cell_m, self.angles_rad,
+                                        self.cfg.lidar.range_max_m)
         self.odometry = OdometryStream(DEFAULT_DRIFT, self.odom_seed)
         self.costmap = LocalCostmap(self.map.size_m, self.map.cell_m)
-        self.plan = planner.make_plan(self.map.occupancy, self.map.cell_m, self.start_pose[:2], self.goal_xy,
-                                      b.plan_inflation_m)
+        known = self.map.occupancy if b.localisation != "slam" else np.zeros_like(self.map.occupancy)
+        self.plan = planner.make_plan(known, self.map.cell_m, self.start_pose[:2], self.goal_xy, b.plan_inflation_m)
+        self.plan_version = -1
         self.path, ok = planner.path_from(self.plan, self.start_pose[:2])
         self.mode = "navigate" if ok else "unreachable"
         self.t = 0
@@ -166,6 +175,8 @@ class NavStack:
             if self.t < self.recovery_until:
                 return np.zeros(2)
             self._resume()
+        if isinstance(self.localiser, OnlineSlam) and self.t % SLAM_REPLAN_EVERY_STEPS == 0:
+            self._replan(est)
         if self.t % REPLAN_EVERY_STEPS == 0:
             path, ok = planner.path_from(self.plan, est[:2])
             if ok:
@@ -184,6 +195,17 @@ class NavStack:
             self.blocked_steps = 0
             self._fail()
         return cmd
+
+    def _replan(self, est: np.ndarray) -> None:
+        """The potential on the SLAM map as it is now (unknown cells free); a map on which the
+        goal is unreachable (phantom marks sealing a passage) keeps the previous potential."""
+        slam = self.localiser
+        if slam.map_version == self.plan_version:
+            return
+        plan = planner.make_plan(slam.occupancy(), self.map.cell_m, est[:2], self.goal_xy, self.cfg.baseline.plan_inflation_m)
+        self.plan_version = slam.map_version
+        if plan.free.any():
+            self.plan = plan
 
     def _resume(self) -> None:
         self.mode = "navigate"

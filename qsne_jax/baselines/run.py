@@ -7,7 +7,8 @@ Rows: ``evaluate.trials.trial_metrics``'s (the paper's metrics, the trial's scri
 localisation error (mean and max, m and rad, over the trial's steps; at its last step, m), the
 largest jump of the estimate (m: how much farther it moved in one step than the robot), the stack's host time per
 control step (median and p95, ms), how the stack ended (``final_mode``: arrived, aborted,
-unreachable, or still navigating when the episode ended), its recoveries and AMCL updates.
+unreachable, or still navigating when the episode ended), its recoveries, AMCL updates, and SLAM
+keyframes and loop closures.
 """
 
 from __future__ import annotations
@@ -123,7 +124,9 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
                          loc_error_final_m=float(err[-1, 0]), loc_jump_max_m=jump,
                          loop_ms_median=float(np.median(loop_ms)), loop_ms_p95=float(np.percentile(loop_ms, 95)),
                          final_mode=MODES[int(x["mode"][n - 1, i])], unreachable=stack.mode == "unreachable",
-                         recoveries=stack.failures, amcl_updates=getattr(stack.localiser, "updates", 0)))
+                         recoveries=stack.failures, amcl_updates=getattr(stack.localiser, "updates", 0),
+                         slam_keyframes=getattr(stack.localiser, "keyframes", 0),
+                         slam_loops=getattr(stack.localiser, "loops", 0)))
     return BaselineRun(ep, x["estimate"], rows, host, env)
 
 
@@ -172,9 +175,9 @@ def format_baseline(result: dict) -> str:
         return f"{format(m['mean'] * scale, spec)} +- {format(m['std'] * scale, spec)}"
 
     modes = ", ".join(f"{k} {v}" for k, v in s["final_modes"].items() if v)
+    source = f"amcl ({result['amcl']} settings)" if result["localisation"] == "amcl" else result["localisation"]
     return "\n".join([
-        f"{result['localisation']} ({result['amcl']} AMCL settings) on {result['world']}, {result['condition']}: "
-        f"{result['trials']} trials",
+        f"{source} on {result['world']}, {result['condition']}: {result['trials']} trials",
         f"  success rate       {pm('success', 100, '.0f')} %",
         f"  path length        {pm('path_length_m')} m (successful trials)",
         f"  collisions/trial   {pm('collisions')}",

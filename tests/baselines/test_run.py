@@ -40,10 +40,16 @@ def test_amcl_through_the_cli(tmp_path):
     assert (tmp_path / "baseline_amcl_office_both.mcap").stat().st_size > 0
 
 
-def test_slam_is_refused_until_built():
-    cfg = load_config("base.toml", SHORT + ["baseline.localisation=slam"])
-    with pytest.raises(ConfigError, match="not built"):
-        run_baseline(cfg, 1)
+def test_slam_through_the_cli(tmp_path):
+    pytest.importorskip("gtsam", reason="optional extra 'baselines' (gtsam) not installed")
+    pytest.importorskip("karto_scanmatcher", reason="optional extra 'mapping' (karto-scanmatcher) not installed")
+    sets = sum((["--set", s] for s in SHORT), [])
+    assert main(["baseline", "slam", "--trials", "1", "--record", "1", "--out", str(tmp_path)] + sets) == 0
+    row = json.loads((tmp_path / "baseline_slam_office_both.json").read_text())["rows"][0]
+    assert row["localisation"] == "slam" and row["amcl_updates"] == 0
+    assert row["path_length_m"] > 1.0 and row["slam_keyframes"] >= 2  # it drove, keyframing as it went
+    assert row["loc_error_max_m"] < 1.0  # scan matching holds the pose over a 3-4 m trial
+    assert (tmp_path / "baseline_slam_office_both.mcap").stat().st_size > 0
 
 
 def test_bad_source_key():
