@@ -236,7 +236,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--run", dest="run_dir", default=None, help="run folder whose decoder gives the corrected stream")
     p.add_argument("--world", default="lab")
     p.add_argument("--trials", type=int, default=10)
-    p.add_argument("--pose-modes", nargs="+", default=["gt", "odom", "scanmatch"], choices=["gt", "odom", "scanmatch"])
+    p.add_argument("--pose-modes", nargs="+", default=["gt", "odom", "scanmatch"],
+                   choices=["gt", "odom", "scanmatch", "posegraph"])
     p.add_argument("--out", default="map_out", help="folder for map_<world>.json/.npz")
     p.set_defaults(func=_cmd_map)
 

@@ -3,8 +3,9 @@ map every scan stream under every pose mode and score the maps (paper 3.2, Table
 
 Streams: ``raw`` (the degraded scan, nulls skipped), ``clean`` (the simulator's exact scan) and
 ``corrected:<agent>`` (that agent's decoder output, every ray used). Pose modes: ``gt`` (true
-poses), ``odom`` (drifting odometry, ``odometry.py``) and ``scanmatch`` (odometry corrected by
-Karto on the stream being mapped, ``scanmatch.py``). Odometry noise of trial i is seeded with
+poses), ``odom`` (drifting odometry, ``odometry.py``), ``scanmatch`` (odometry corrected by
+Karto on the stream being mapped, ``scanmatch.py``) and ``posegraph`` (that front end plus the
+gtsam pose graph's loop closures, ``slam/online.py``; every step's pose from the final graph). Odometry noise of trial i is seeded with
 20000 + i, so every stream of a trial drifts the same way.
 
 Mapping time is reported twice (``metrics.mapping_time``): ``mapping_time_s`` is the paper's
@@ -33,14 +34,14 @@ from qsne_jax.config import Config, load_config, replace
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate import stats
 from qsne_jax.mapping import grid, metrics, record, route
-from qsne_jax.slam import scanmatch
-from qsne_jax.sim import odometry
+from qsne_jax.slam import online, scanmatch
+from qsne_jax.sim import lidar, odometry
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import load_params
 from qsne_jax.sim.worlds import build_world
 
 ODOM_SEED_BASE = 20_000
-POSE_MODES = ("gt", "odom", "scanmatch")
+POSE_MODES = ("gt", "odom", "scanmatch", "posegraph")
 
 
 @dataclass(frozen=True)
@@ -126,15 +127,20 @@ def streams_of(rec: record.Recording) -> dict[str, np.ndarray]:
     return out
 
 
-def poses_for(mode: str, stream_m: np.ndarray, rec: record.Recording, odom: np.ndarray, s: MappingSettings):
-    """(N, T, 3) poses of ``mode`` for one stream, plus per-trial matcher stats."""
+def poses_for(mode: str, stream_m: np.ndarray, rec: record.Recording, odom: np.ndarray, s: MappingSettings, w):
+    """(N, T, 3) poses of ``mode`` for one stream, plus per-trial matcher stats (``w``: the
+    world, whose grid the pose graph's own map uses)."""
     if mode == "gt":
         return rec.pose, None
     if mode == "odom":
         return odom, None
     out, stats = [], []
     for i in range(len(stream_m)):
-        p, st = scanmatch.scanmatch_poses(stream_m[i], odom[i], settings=s.matcher)
+        if mode == "posegraph":
+            p, st = online.posegraph_poses(stream_m[i], odom[i], np.ones(len(odom[i]), bool), w.occupancy.shape,
+                                           w.cell_m, np.asarray(lidar.ray_angles_rad(), np.float64), s.model.range_max_m)
+        else:
+            p, st = scanmatch.scanmatch_poses(stream_m[i], odom[i], settings=s.matcher)
         out.append(p)
         stats.append(st)
     return np.stack(out), stats
@@ -163,7 +169,7 @@ def map_world(rec: record.Recording, w, s: MappingSettings, keep_maps: int = 1) 
     for sname, stream in streams_of(rec).items():
         for mode in s.pose_modes:
             t0 = time.time()
-            poses, sm_stats = poses_for(mode, stream, rec, odom, s)
+            poses, sm_stats = poses_for(mode, stream, rec, odom, s, w)
             t_sm = time.time() - t0
             run = grid.build_maps(jnp.asarray(poses[:, sel], jnp.float32), jnp.asarray(stream[:, sel], jnp.float32),
                                   jnp.asarray(active), spec, s.model)

@@ -70,6 +70,7 @@ class OnlineSlam:
         self.ranges: list[np.ndarray] = []
         self.poses = np.zeros((0, 3))  # (K, 3) corrected keyframe poses
         self.odom_at_key: np.ndarray | None = None
+        self.key_odom: list[np.ndarray] = []  # the odometry pose at each keyframe
         self.matched = 0
         self.loops = 0
         self.map_version = 0  # bumps whenever the map changes (a new keyframe or a loop closure)
@@ -93,6 +94,7 @@ class OnlineSlam:
         self.ranges.append(np.asarray(ranges_m, np.float64))
         self.poses = np.concatenate([self.poses, pose[None]], 0)
         self.odom_at_key = odom_pose
+        self.key_odom.append(odom_pose)
         if self._close_loop(q, pose):
             self.poses = self.graph.optimize()
             for scan, p in zip(self.scans, self.poses):
@@ -110,6 +112,7 @@ class OnlineSlam:
         self.ranges.append(np.asarray(ranges_m, np.float64))
         self.poses = pose[None].copy()
         self.odom_at_key = odom_pose
+        self.key_odom.append(odom_pose)
         self._integrate(self.ranges[0], pose)
         self.map_version += 1
         return pose.copy()
@@ -172,3 +175,25 @@ class OnlineSlam:
     @property
     def keyframes(self) -> int:
         return len(self.poses)
+
+
+def posegraph_poses(ranges_m: np.ndarray, odom_poses: np.ndarray, active: np.ndarray, shape: tuple[int, int],
+                    cell_m: float, angles_rad: np.ndarray, range_max_m: float) -> tuple[np.ndarray, dict]:
+    """The mapping experiment's pose mode ``posegraph``: one episode's (T, R) scan stream and (T,
+    3) odometry through ``OnlineSlam`` (anchored at the first odometry pose), then every step's
+    pose from the final, loop-closed keyframe poses: its keyframe's composed with the odometry
+    since it (what the optimised graph says, not what was known online). Inactive steps keep the
+    last pose. Returns (T, 3) poses and stats {keyframes, matched, loops}."""
+    T = len(ranges_m)
+    slam = OnlineSlam(odom_poses[0], shape, cell_m, angles_rad, range_max_m)
+    key_of = np.zeros(T, int)
+    last = 0
+    for t in range(T):
+        if active[t]:
+            slam.update(odom_poses[t], odom_poses[t], ranges_m[t])
+            last = t
+        key_of[t] = slam.keyframes - 1
+    key_odom = np.asarray(slam.key_odom)
+    src = np.minimum(np.arange(T), last) if active.any() else np.zeros(T, int)  # inactive: the last pose
+    out = np.array([compose(slam.poses[key_of[t]], relative(key_odom[key_of[t]], odom_poses[t])) for t in src])
+    return out, {"keyframes": slam.keyframes, "matched": slam.matched, "loops": slam.loops}

@@ -71,3 +71,22 @@ def test_null_rays_are_neither_points_nor_free_space():
     # every cell the dropped-ray map touched, the full scan touched too (nulls add nothing)
     assert ((slam.logodds != 0) & (full.logodds == 0)).sum() == 0
     assert (slam.logodds != 0).sum() < (full.logodds != 0).sum()
+
+
+def test_posegraph_poses_take_the_final_graph():
+    from qsne_jax.slam.online import posegraph_poses
+
+    occ = room()
+    truth = np.array(_drive())
+    odom = [truth[0].copy()]
+    for a, b in zip(truth[:-1], truth[1:]):
+        d = relative(a, b)
+        odom.append(compose(odom[-1], d * [1.05, 1.05, 1.0] + [0.0, 0.0, 0.03 * np.hypot(d[0], d[1])]))
+    odom = np.array(odom)
+    scans = np.stack([cast(occ, t) for t in truth])
+    active = np.ones(len(truth), bool)
+    active[-5:] = False  # the episode ended: its last pose is kept
+    poses, st = posegraph_poses(scans, odom, active, occ.shape, C, ANG, 30.0)
+    err = np.hypot(*(poses[:, :2] - truth[:, :2]).T)
+    assert st["loops"] >= 1 and err[:-5].max() < 0.1  # after the closures the whole track is corrected
+    np.testing.assert_array_equal(poses[-5:], np.repeat(poses[-6:-5], 5, 0))
