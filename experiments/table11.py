@@ -36,7 +36,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
 from qsne_jax.evaluate.run import evaluate_seeds
 from qsne_jax.evaluate.stats import describe, fmt_pm, paired_t, seed_rates, summarize, trial_means
-from qsne_jax.train.loop import load_params
+from qsne_jax.train.loop import load_params, schedule
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
@@ -72,15 +72,16 @@ def main():
                paper=PAPER, methods={}, cells={})
     out_path = RESULTS / f"table11{args.tag}.json"
     old = json.loads(out_path.read_text()) if out_path.exists() else {}
-    loaded = {}
+    loaded, update_of = {}, {}
     for name, run in runs.items():
         if not (Path(run) / "checkpoints").is_dir():
             out["methods"][name] = dict(run=run, status="not trained (no run folder)")
             continue
         cfg, seeds, params, update = load_params(run)
         loaded[name] = (cfg, seeds, params)
+        update_of[name] = update
         out["methods"][name] = dict(run=_rel(run), status="trained", algorithm=cfg.algorithm, seeds=seeds,
-                                    update=update, env_steps_per_seed=cfg.train_steps)
+                                    update=update, env_steps_per_seed=update * schedule(cfg)[1])
     out["methods"]["SLAM Toolbox"] = dict(status="the classical stack on online pose-graph SLAM (Karto + gtsam, no prior "
                                           "map; qsne baseline slam)")
     out["methods"]["LIO-SAM"] = dict(status=LIO_SAM)
@@ -91,7 +92,8 @@ def main():
         cell = {}
         for name, (cfg, seeds, params) in loaded.items():
             prev = old.get("cells", {}).get(world, {}).get(name) if same_protocol else None
-            if prev is not None and old["methods"].get(name) == out["methods"][name]:
+            was = old.get("methods", {}).get(name, {})
+            if prev is not None and (was.get("run"), was.get("update")) == (out["methods"][name]["run"], update_of[name]):
                 cell[name] = prev  # this policy's cell from an earlier call (same run, update, trials)
                 continue
             t0 = time.time()
@@ -151,7 +153,9 @@ def markdown(out: dict) -> str:
         for name in ("SLAM Toolbox", "LIO-SAM"):
             if name not in cell:
                 lines.append(f"| {world} | {name} | {out['methods'][name]['status']} | | | | | |")
-    lines += ["", "The paper's Table 11 (real robot, mean over its three environments, 10 trials each):", "",
+    lines += ["", "p '-': the paired differences do not vary (e.g. 100 % against 0 % on every trial) and the t statistic "
+              "is undefined; the 95 % CI is Student-t over seeds, unclipped.", "",
+              "The paper's Table 11 (real robot, mean over its three environments, 10 trials each):", "",
               "| method | success % | path m | time s | collisions/trial |", "|---|---|---|---|---|"]
     for name, v in out["paper"].items():
         lines.append(f"| {name} | {v[0][0]} ± {v[0][1]} | {v[1][0]} ± {v[1][1]} | {v[2][0]} ± {v[2][1]} | "
