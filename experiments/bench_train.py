@@ -2,6 +2,7 @@
 goes, compile times, and the learner's FLOPs per env step.
 
     python experiments/bench_train.py [--config configs/qsne.toml] [--updates 6] [--seeds 1]
+    python experiments/bench_train.py --config configs/lstm_td3.toml --out experiments/results/bench_train_lstm_td3.json
 
 Parts, each jitted alone on the config's batch (best of ``--repeats``, wall clock):
   env      the batched env (physics, LiDAR, degradation, auto-reset) stepping random commands
@@ -34,7 +35,7 @@ import jax.numpy as jnp
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config
 from qsne_jax.env.wrappers import BatchedAutoReset
-from qsne_jax.train import ppo
+from qsne_jax.train import ppo, td3_loop
 from qsne_jax.train.loop import Trainer, train
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -64,6 +65,8 @@ def main():
     enable_compilation_cache()
     load0 = os.getloadavg()[0]
     cfg = load_config(args.config, args.overrides)
+    if cfg.algorithm != "ppo":
+        return bench_td3(args, cfg, load0)
     t0 = time.perf_counter()
     trainer = Trainer(cfg, list(range(args.seeds)))
     ts = trainer.init()
@@ -133,6 +136,46 @@ def main():
                 compile_s=dict(update_program=compile_s, cache_dir=os.environ.get("QSNE_JAX_CACHE", "~/.cache/qsne_jax/xla")),
         init_s=init_s,
         train_3_updates_wall_s=train3_s,
+    )
+    print(json.dumps(result, indent=2))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2))
+
+
+def bench_td3(args, cfg, load0: float) -> None:
+    """The TD3 baselines (``algorithm`` lstm_td3 / risk_td3): one iteration (num_envs x
+    update_every env steps, then the learner burst) as ``qsne train`` runs it, and its two parts
+    jitted alone: collecting (env stepping, features, acting, replay writes) and the learner."""
+    seeds = list(range(args.seeds))
+    trainer = td3_loop.TD3Trainer(cfg, seeds)
+    ts = trainer.init()
+    t0 = time.perf_counter()
+    ts, _ = trainer.run_updates(ts, 1)  # compiles
+    jax.block_until_ready(ts)
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(args.updates):
+        ts, _ = trainer.run_updates(ts, 1)
+    jax.block_until_ready(ts)
+    iter_s = (time.perf_counter() - t0) / args.updates
+    collect = jax.jit(lambda ts: td3_loop.collect(ts, cfg, trainer.auto))
+    collect_s, _ = best_of(collect, (ts,), args.repeats)
+    keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
+    learn = jax.jit(lambda ts: jax.vmap(lambda st, buf, k, e: td3_loop.learn(st, buf, k, e, cfg))(
+        ts.learner, ts.replay, keys, jnp.full_like(ts.env_steps, cfg.td3.update_after)))
+    learner_s, _ = best_of(learn, (ts,), args.repeats)
+    n_step = td3_loop.steps_per_iteration(cfg) * args.seeds
+    result = dict(
+        machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
+                     load_avg_1min_start=load0, load_avg_1min_end=os.getloadavg()[0]),
+        config=Path(args.config).name, overrides=args.overrides, seeds=args.seeds, algorithm=cfg.algorithm,
+        td3=dict(num_envs=cfg.td3.num_envs, update_every=cfg.td3.update_every, batch_size=cfg.td3.batch_size,
+                 hist_len=cfg.td3.hist_len, learner_steps_per_iteration=td3_loop.learner_steps(cfg)),
+        env_steps_per_iteration=n_step,
+        steps_per_s_including_learner=n_step / iter_s,
+        iteration_s=iter_s,
+        breakdown_s=dict(collect=collect_s, learner=learner_s, learner_per_step_ms=1e3 * learner_s / td3_loop.learner_steps(cfg)),
+        compile_and_first_iteration_s=compile_s,
     )
     print(json.dumps(result, indent=2))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
