@@ -16,7 +16,7 @@ from qsne_jax.logs.mcap_read import McapLogReader
 from qsne_jax.train import checkpoint, replay, td3_loop
 from qsne_jax.train.loop import load_run, train
 
-from tests.train.test_replay import ENDED, ENVS, FIRST, H, STEPS, _obs
+from test_replay import ENDED, ENVS, FIRST, H, STEPS, _obs  # same folder: pytest puts it on sys.path
 
 TINY = ["world.name=lab", "td3.num_envs=2", "td3.update_every=4", "td3.batch_size=8", "td3.buffer_size=64",
         "td3.start_steps=8", "td3.update_after=9", "td3.updates_per_step=0.5", "td3.total_steps=32",
