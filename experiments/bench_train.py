@@ -34,6 +34,7 @@ import jax.numpy as jnp
 
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config
+from qsne_jax.env.episodes import command_box
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.train import ppo, td3_loop
 from qsne_jax.train.loop import Trainer, train
@@ -98,7 +99,7 @@ def main():
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
     learner_flops = float(cost.get("flops", float("nan")))
     b = cfg.ppo.num_envs * args.seeds
-    lo, hi = jnp.array([0.0, -cfg.sim.max_w_radps]), jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
+    lo, hi = command_box(cfg.sim)
     env0 = jax.tree.map(lambda x: x.reshape((b,) + x.shape[2:]), ts.runner.env)
     auto_all = BatchedAutoReset(trainer.env, b)
 

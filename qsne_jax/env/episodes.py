@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qsne_jax.config import SimConfig
 from qsne_jax.env.nav import NavEnv, State
 from qsne_jax.env.wrappers import start_fresh
 
@@ -54,13 +55,13 @@ def command_controller(command_fn: Callable[[State, jax.Array], jax.Array]) -> C
 
 def random_commands(env: NavEnv) -> Callable[[State, jax.Array], jax.Array]:
     """``command_fn`` of the uniform random policy over the env's command box."""
-    lo, hi = command_box(env)
+    lo, hi = command_box(env.cfg.sim)
     return lambda s, k: jax.random.uniform(k, (s.obs.shape[0], 2), minval=lo, maxval=hi)
 
 
-def command_box(env: NavEnv) -> tuple[jax.Array, jax.Array]:
-    """(lo, hi) (2,) each: [0, max_v] x [-max_w, max_w], what ``NavEnv.step`` executes."""
-    s = env.cfg.sim
+def command_box(s: SimConfig) -> tuple[jax.Array, jax.Array]:
+    """(lo, hi) (2,) each: [0, max_v] x [-max_w, max_w], what ``NavEnv.step`` executes (``s``: its
+    ``cfg.sim``)."""
     return jnp.array([0.0, -s.max_w_radps]), jnp.array([s.max_v_mps, s.max_w_radps])
 
 
@@ -102,7 +103,7 @@ def run(
     if record_every < 1 or steps % record_every:
         raise ValueError(f"steps ({steps}) must be a positive multiple of record_every ({record_every})")
     n = state.obs.shape[0]
-    lo, hi = command_box(env)
+    lo, hi = command_box(env.cfg.sim)
     step_batch, reset_batch = jax.vmap(env.step), jax.vmap(env.reset)
     record = record or (lambda *_: ())
 

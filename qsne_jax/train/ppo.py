@@ -198,19 +198,7 @@ def rollout(
 
         v_final = jax.lax.cond(jnp.any(trunc), final_values, lambda _: jnp.zeros_like(out.value), None)
         done = term | trunc
-        ret = r.stats.ret + env.reward
-        length = r.stats.length + 1.0
-        succ = env.info["success"]
-        coll = env.info["collision"]
-        sums = dict(
-            episodes=sums["episodes"] + done.sum(-1),
-            ret=sums["ret"] + jnp.where(done, ret, 0.0).sum(-1),
-            length=sums["length"] + jnp.where(done, length, 0.0).sum(-1),
-            success=sums["success"] + (done & succ).sum(-1),
-            goal_steps=sums["goal_steps"] + jnp.where(done & succ, length, 0.0).sum(-1),
-            collision=sums["collision"] + (done & coll).sum(-1),
-        )
-        stats = EpisodeStats(jnp.where(done, 0.0, ret), jnp.where(done, 0.0, length))
+        sums, stats = count_episodes(sums, r.stats, env.reward, done, env.info["success"], env.info["collision"])
         tr = Transition(
             obs=out.obs_net,
             reset=reset,
@@ -226,15 +214,42 @@ def rollout(
         )
         return (r._replace(env=env, agent=agent, reset=done, stats=stats, key=keys[:, 0]), sums), tr
 
-    zero = jnp.zeros((n_seeds,), jnp.float32)
-    sums0 = dict(episodes=zero, ret=zero, length=zero, success=zero, goal_steps=zero, collision=zero)
-    (runner, sums), traj = jax.lax.scan(step, (runner, sums0), None, length=cfg.ppo.rollout_steps)
+    (runner, sums), traj = jax.lax.scan(step, (runner, episode_sums(n_seeds)), None, length=cfg.ppo.rollout_steps)
     last_value = jax.vmap(_bootstrap_value, (0, None, 0, None))(params, tables, runner, cfg)
     if axis_name is not None:
         sums = jax.lax.psum(sums, axis_name)
+    return runner, traj, last_value, episode_metrics(sums)
+
+
+def episode_sums(n_seeds: int) -> dict:
+    """Zeroed per-seed (S,) sums over the episodes that end in a rollout (``count_episodes``)."""
+    zero = jnp.zeros((n_seeds,), jnp.float32)
+    return dict(episodes=zero, ret=zero, length=zero, success=zero, goal_steps=zero, collision=zero)
+
+
+def count_episodes(sums: dict, stats: EpisodeStats, reward: jax.Array, done: jax.Array, success: jax.Array,
+                   collision: jax.Array) -> tuple[dict, EpisodeStats]:
+    """One step of (S, B) envs: the running return and length of each env's episode (``stats``),
+    and the episodes that ``done`` ended added into the per-seed ``sums`` (other keys kept)."""
+    ret, length = stats.ret + reward, stats.length + 1.0
+    sums = dict(
+        sums,
+        episodes=sums["episodes"] + done.sum(-1),
+        ret=sums["ret"] + jnp.where(done, ret, 0.0).sum(-1),
+        length=sums["length"] + jnp.where(done, length, 0.0).sum(-1),
+        success=sums["success"] + (done & success).sum(-1),
+        goal_steps=sums["goal_steps"] + jnp.where(done & success, length, 0.0).sum(-1),
+        collision=sums["collision"] + (done & collision).sum(-1),
+    )
+    return sums, EpisodeStats(jnp.where(done, 0.0, ret), jnp.where(done, 0.0, length))
+
+
+def episode_metrics(sums: dict) -> dict:
+    """The episode metrics (S,) of ``logs/metrics.EPISODE_METRICS`` from the sums; NaN where no
+    episode ended."""
     n = jnp.maximum(sums["episodes"], 1.0)
     some = sums["episodes"] > 0
-    ep_metrics = dict(
+    return dict(
         episodes=sums["episodes"],
         episodic_return=jnp.where(some, sums["ret"] / n, jnp.nan),
         episode_length=jnp.where(some, sums["length"] / n, jnp.nan),
@@ -242,7 +257,6 @@ def rollout(
         collision_rate=jnp.where(some, sums["collision"] / n, jnp.nan),
         steps_to_goal=jnp.where(sums["success"] > 0, sums["goal_steps"] / jnp.maximum(sums["success"], 1.0), jnp.nan),
     )
-    return runner, traj, last_value, ep_metrics
 
 
 def _bootstrap_value(params: dict, tables: SemanticTables, runner: RunnerState, cfg: Config) -> jax.Array:

@@ -34,7 +34,8 @@ from qsne_jax.env.episodes import Controller, command_box
 from qsne_jax.env.nav import NavEnv, State
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.train import checkpoint, replay, td3
-from qsne_jax.train.ppo import EpisodeStats, advance_curriculum, curriculum_start_m
+from qsne_jax.train.ppo import (EpisodeStats, advance_curriculum, count_episodes, curriculum_start_m, episode_metrics,
+                                episode_sums)
 
 ACT_DIM = 2
 _NETS = {"lstm_td3": lstm_td3, "risk_td3": mlp_td3}
@@ -113,7 +114,7 @@ def controller(cfg: Config, actor_params, deterministic: bool = True) -> Control
     action, or with ``deterministic=False`` plus the training exploration noise. aux matches
     ``evaluate.trials.policy_controller``'s (no decoder: a 0-ray corrected scan; no semantic
     stage)."""
-    lo, hi = jnp.array([0.0, -cfg.sim.max_w_radps]), jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
+    lo, hi = command_box(cfg.sim)
 
     def step(params, carry, state, first, key):
         n = first.shape[0]
@@ -198,7 +199,7 @@ def collect(ts: TD3TrainState, cfg: Config, auto: BatchedAutoReset) -> tuple[TD3
     t = cfg.td3
     r0 = ts.runner
     n_seeds, b = r0.first.shape
-    lo, hi = command_box(auto.env)
+    lo, hi = command_box(cfg.sim)
     actor_p = ts.learner.params.actor
     act_seeds = jax.vmap(lambda p, c, f: act(p, c, f, cfg))
     feats = jax.vmap(lambda c, o, f: td3_features.features(c, o, f, cfg))
@@ -227,29 +228,16 @@ def collect(ts: TD3TrainState, cfg: Config, auto: BatchedAutoReset) -> tuple[TD3
 
         fc, feat = jax.lax.cond(jnp.any(done), restarted, lambda _: (fc, final_feat), None)
         carry = jax.vmap(push)(r.act, r.feat, a, done)._replace(feat=fc)
-        ret, length = r.stats.ret + reward, r.stats.length + 1.0
-        succ, coll = env.info["success"], env.info["collision"]
-        sums = dict(episodes=sums["episodes"] + done.sum(-1), ret=sums["ret"] + jnp.where(done, ret, 0.0).sum(-1),
-                    length=sums["length"] + jnp.where(done, length, 0.0).sum(-1),
-                    success=sums["success"] + (done & succ).sum(-1),
-                    goal_steps=sums["goal_steps"] + jnp.where(done & succ, length, 0.0).sum(-1),
-                    collision=sums["collision"] + (done & coll).sum(-1), reward=sums["reward"] + reward.mean(-1),
-                    cp=sums["cp"] + cp.mean(-1))
-        stats = EpisodeStats(jnp.where(done, 0.0, ret), jnp.where(done, 0.0, length))
+        sums, stats = count_episodes(sums, r.stats, reward, done, env.info["success"], env.info["collision"])
+        sums = dict(sums, reward=sums["reward"] + reward.mean(-1), cp=sums["cp"] + cp.mean(-1))
         r = r._replace(env=env, act=carry, feat=feat, first=done, stats=stats, key=keys[:, 0])
         return (r, buf, env_steps + b, sums), None
 
     zero = jnp.zeros((n_seeds,))
-    sums0 = {k: zero for k in ("episodes", "ret", "length", "success", "goal_steps", "collision", "reward", "cp")}
+    sums0 = dict(episode_sums(n_seeds), reward=zero, cp=zero)
     (runner, buf, env_steps, s), _ = jax.lax.scan(step, (r0, ts.replay, ts.env_steps, sums0), None, length=t.update_every)
-    n, some = jnp.maximum(s["episodes"], 1.0), s["episodes"] > 0
     metrics = dict(
-        episodes=s["episodes"],
-        episodic_return=jnp.where(some, s["ret"] / n, jnp.nan),
-        episode_length=jnp.where(some, s["length"] / n, jnp.nan),
-        success_rate=jnp.where(some, s["success"] / n, jnp.nan),
-        collision_rate=jnp.where(some, s["collision"] / n, jnp.nan),
-        steps_to_goal=jnp.where(s["success"] > 0, s["goal_steps"] / jnp.maximum(s["success"], 1.0), jnp.nan),
+        episode_metrics(s),
         reward_mean=s["reward"] / t.update_every,
         risk_cp_mean=s["cp"] / t.update_every,
         curriculum_goal_max_m=runner.env.pipeline_state.goal_max_m[:, 0],

@@ -41,7 +41,7 @@ def test_freeze_matches_a_python_loop(env):
     r = episodes.run(env, counting_controller(), start, T, jax.random.PRNGKey(0), "freeze", record)
     # reference: step each env by hand until its first done
     step = jax.jit(jax.vmap(env.step))
-    s, lo, hi = start, *episodes.command_box(env)
+    s, lo, hi = start, *episodes.command_box(env.cfg.sim)
     ended = np.full(5, -1)
     outcome = {}
     for t in range(T):
