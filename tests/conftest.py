@@ -1,11 +1,32 @@
-"""Shared test setup: JAX's persistent compilation cache (compile is the main cost of this suite
-on 2 cores) and float32 everywhere."""
+"""Shared test setup: JAX's persistent compilation cache and cheaper XLA compiles (compile is the
+main cost of this suite on 2 cores), and float32 everywhere."""
 
 import os
 from pathlib import Path
 
+# LLVM at -O0 for the tests' programs: compiling, not running, is what this suite spends its time
+# on (tiny batches), and -O0 roughly halves XLA's CPU compile time (the tiny training chunk: 28 s
+# -> 17 s). Set before the first computation initialises the backend; subprocesses inherit it.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 import jax
 import pytest
+
+TESTS = Path(__file__).resolve().parent
+# The test files that take longest from a cold cache (measured with --durations on 2 workers),
+# longest first. They are scheduled first so that under `--dist loadfile` the two workers end
+# together instead of one running a heavy file alone at the end (collection order is
+# alphabetical, which put the training tests last).
+HEAVY_FIRST = ("train/test_ppo.py", "env/test_nav.py", "ablate/test_cells.py", "train/test_td3_loop.py",
+               "test_cli.py", "experiments/test_peer_brax_ppo.py", "baselines/test_run.py", "evaluate/test_trials.py",
+               "env/test_episodes.py", "agent/test_policy.py", "agent/test_shield.py", "train/test_sharding.py",
+               "train/test_loop.py", "slam/test_online.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    rank = {f: i for i, f in enumerate(HEAVY_FIRST)}
+    items.sort(key=lambda it: rank.get(Path(str(it.path)).resolve().relative_to(TESTS).as_posix(), len(rank)))
 
 _CACHE = os.environ.get("QSNE_JAX_CACHE", str(Path(__file__).resolve().parent.parent / ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", _CACHE)

@@ -361,7 +361,7 @@ class NavEnv:
             path_length_m=zero,
             t=jnp.int32(0),
             goal_max_m=jnp.asarray(self.cfg.world.start_goal_max_m if goal_max_m is None else goal_max_m, jnp.float32),
-            t_limit=self.cfg.env.horizon if goal_max_m is None else self.train_horizon(progress0_m),
+            t_limit=jnp.int32(self.cfg.env.horizon) if goal_max_m is None else self.train_horizon(progress0_m),
         )
         obs, clean, valid, pose = self._observe(sim, jnp.zeros(2), k_obs)
         false = jnp.bool_(False)

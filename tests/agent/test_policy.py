@@ -205,7 +205,8 @@ def test_replay_reproduces_rollout(agent, sem_mode):
         # a held step leaves the carry as it was: replaying with held dropped changes h
     else:
         assert not held.any()
-        np.testing.assert_array_equal(np.asarray(out.action_exec), np.asarray(policy.command(out.action, cfg)))
+        # two programs (the jitted rollout and eager ops) may round differently in the last bit
+        np.testing.assert_allclose(np.asarray(out.action_exec), np.asarray(policy.command(out.action, cfg)), rtol=1e-6, atol=1e-6)
         if cfg.agent.action_dist == "tanh":
             assert not np.array_equal(np.asarray(out.action_exec), np.asarray(out.action))
         if cfg.agent.policy_scan == "corrected":

@@ -72,15 +72,25 @@ def test_minibatches_must_divide_envs():
         load_config(None, ["ppo.num_envs=6", "ppo.num_minibatches=4"])
 
 
-def test_curriculum_advances_on_success_and_stops_at_the_world_max(tiny_train):
+@pytest.fixture(scope="module")
+def curriculum_fusion(tiny_train):
+    """One 4-seed trainer with a curriculum and scan fusion, and two updates of it: the two tests
+    below read different parts of it (one compiled program instead of two)."""
+    cfg = load_config(None, tiny_train + ["curriculum.enabled=true", "curriculum.start_max_m=4.0",
+                                          "curriculum.step_m=2.5", "curriculum.advance_success=0.5",
+                                          "curriculum.min_episodes=3", "world.start_goal_max_m=8.0",
+                                          "agent.scan_fusion_scans=3", "ppo.epochs=1", "ppo.num_minibatches=1"])
+    tr = Trainer(cfg, [0, 1, 2, 3])
+    ts = tr.init()
+    _, m = tr.run_updates(ts, 2)
+    return cfg, tr, ts, jax.tree.map(np.asarray, m)
+
+
+def test_curriculum_advances_on_success_and_stops_at_the_world_max(curriculum_fusion):
     """The cap grows by step_m for the seeds whose latest min_episodes finished episodes met
     advance_success, never past world.start_goal_max_m, and new episodes are
     drawn under each env's own cap."""
-    cfg = load_config(None, tiny_train + ["curriculum.enabled=true", "curriculum.start_max_m=4.0",
-                                                        "curriculum.step_m=2.5", "curriculum.advance_success=0.5",
-                                                        "curriculum.min_episodes=3", "world.start_goal_max_m=8.0"])
-    tr = Trainer(cfg, [0, 1, 2, 3])
-    ts = tr.init()
+    cfg, tr, ts, m = curriculum_fusion
     level = np.asarray(ts.runner.env.pipeline_state.goal_max_m)
     assert level.shape == (4, cfg.ppo.num_envs) and np.all(level == 4.0)
     # seed 0: succeeded; 1: too few episodes (yet); 2: below the bar; 3: no episode ended (NaN)
@@ -110,21 +120,17 @@ def test_curriculum_advances_on_success_and_stops_at_the_world_max(tiny_train):
         assert np.mean((d >= lo - 1e-4) & (d <= hi + 1e-4)) > 0.9, (cap, d.min(), d.max())
         assert np.all(np.asarray(s.pipeline_state.goal_max_m) == cap)
     # the trainer logs the cap it trained under
-    _, m = tr.run_updates(ts, 1)
-    np.testing.assert_array_equal(np.asarray(m["curriculum_goal_max_m"])[:, 0], 4.0)
+    np.testing.assert_array_equal(m["curriculum_goal_max_m"][:, 0], 4.0)
 
 
 
-def test_fused_scan_is_stored_and_replayed(tiny_train):
+def test_fused_scan_is_stored_and_replayed(curriculum_fusion):
     """With scan fusion the rollout stores the fused observation (the fusion state is not part
     of the replay), so the learner's replay still reproduces the rollout exactly (ratio 1), and
     the stored scans are the fused ones: fewer nulls than the ~50 % of the degraded scan."""
-    cfg = load_config(None, tiny_train + ["agent.scan_fusion_scans=3", "ppo.epochs=1", "ppo.num_minibatches=1"])
-    tr = Trainer(cfg, [0])
-    ts = tr.init()
-    _, m = tr.run_updates(ts, 2)
-    assert np.all(np.asarray(m["first_minibatch_ratio_max_dev"]) < 1e-5), m["first_minibatch_ratio_max_dev"]
-    assert np.isfinite(np.asarray(m["loss_total"])).all()
+    cfg, tr, ts, m = curriculum_fusion
+    assert np.all(m["first_minibatch_ratio_max_dev"] < 1e-5), m["first_minibatch_ratio_max_dev"]
+    assert np.isfinite(m["loss_total"]).all()
     _, traj, _, _ = jax.jit(lambda p, r: ppo.rollout(p, r, cfg, tr.auto, tr.tables))(ts.params, ts.runner)
     null_frac = float(np.mean(np.asarray(traj.obs)[..., :720] < 0))
     assert null_frac < 0.05, null_frac

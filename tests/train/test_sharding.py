@@ -30,7 +30,8 @@ print(json.dumps(dict(
 
 
 def test_two_devices(tiny_train):
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+    flags = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2").strip()  # keeps conftest's
+    env = dict(os.environ, XLA_FLAGS=flags,
                QSNE_JAX_CACHE=str(ROOT / ".jax_cache"))
     code = "import jax; jax.config.update('jax_compilation_cache_dir', %r)\n" % str(ROOT / ".jax_cache") + SCRIPT
     out = subprocess.run([sys.executable, "-c", code, json.dumps(tiny_train)], cwd=ROOT, env=env,
