@@ -84,19 +84,23 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--worlds", nargs="+", default=["indoor", "outdoor", "parking", "lab"])
     ap.add_argument("--trials", type=int, default=10)
-    ap.add_argument("--qsne", default="runs/learning_check/qsne", help="run whose latest checkpoint is the Table 5 decoder")
+    ap.add_argument("--qsne", default="runs/learn_office_qsne_shield/qsne",
+                    help="run whose latest checkpoint (seed 0) is the Table 5 decoder; default: the protocol run of "
+                         "experiments/learn_office.py --variants qsne --tag _qsne_shield")
     ap.add_argument("--variant", action="append", default=None, metavar="NAME=RUN_DIR",
-                    help="Table 7 checkpoints (lab); default ppo_lstm and qsne of runs/learning_check")
-    ap.add_argument("--pose-modes", nargs="+", default=["gt", "odom", "scanmatch"])
+                    help="Table 7 checkpoints (lab); default the four paper variants' protocol runs of "
+                         "experiments/learn_office.py")
+    ap.add_argument("--pose-modes", nargs="+", default=["gt", "odom", "scanmatch", "posegraph"])
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
     args = ap.parse_args()
     enable_compilation_cache()
     import jax
 
-    from qsne_jax.mapping import run as mrun
+    from qsne_jax.mapping import pipeline as mrun
 
-    variants = args.variant or ["ppo_lstm=runs/learning_check/ppo_lstm", "qsne=runs/learning_check/qsne"]
+    variants = args.variant or ["ppo_lstm=runs/learn_office_shield/ppo_lstm", "pqc=runs/learn_office_variants/pqc",
+                                "llm=runs/learn_office_variants/llm", "qsne=runs/learn_office_qsne_shield/qsne"]
     variants = dict(v.split("=", 1) for v in variants)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -175,20 +179,26 @@ def markdown(result) -> str:
         err_r = [e["scan_error_m"]["raw_valid"] for e in worlds.values()]
         f1 = {k: [e["rows"][f"{k}|gt"]["summary"]["accuracy"]["mean"] for e in worlds.values() if f"{k}|gt" in e["rows"]]
               for k in ("raw", "corrected:qsne", "clean")}
-        lines += ["**Result, stated plainly: the decoder's corrected scans are (so far) worse than the raw "
-                  "degraded scans for mapping.** "
+        # the verdict is read from the numbers: corrected vs raw F1 with true poses, world by world
+        better = [c > r for c, r in zip(f1["corrected:qsne"], f1["raw"])] if all(f1.values()) else []
+        verdict = ("better than" if better and all(better) else "worse than" if better and not any(better)
+                   else "mixed against" if better else "not compared with")
+        lines += [f"**Result, stated plainly: for mapping, the decoder's corrected scans are {verdict} the raw "
+                  "degraded scans** (F1 with true poses, world by world). "
                   f"Their mean |corrected - clean| range error is {_rng(err_c)} m over all rays (per world), against "
                   f"{_rng(err_r)} m for the raw stream over its valid rays (the raw stream's nulls are skipped, "
-                  "the decoder fills every ray, and fills them badly). "
+                  "the decoder fills every ray). "
                   + (f"With true poses the maps reach F1 {_rng(f1['corrected:qsne'], '.0f', 100)} % from corrected scans, "
                      f"{_rng(f1['raw'], '.0f', 100)} % from raw and {_rng(f1['clean'], '.0f', 100)} % from clean ones. "
                      if all(f1.values()) else "")
-                  + "The paper's claim (corrected close to clean, far above raw) is not reproduced by this checkpoint.", ""]
+                  + "The paper's claim is corrected close to clean and far above raw.", ""]
     lines += [f"Table 5 decoder: {_ckpt(result['decoder_table5'])}.", "",
               f"Driver: {result['driver']}. Machine: {result['machine']}. Wall {result.get('wall_s', float('nan')):.0f} s.", "",
               ("Definitions. Streams: raw = degraded scan, null rays skipped; corrected = the decoder's output, every ray "
               "used; clean = the simulator's exact scan. Poses: gt = true; odom = drifting odometry alone "
-              f"(drift {st['drift']}); scanmatch = that odometry corrected by Karto scan matching on the stream being mapped. "
+              f"(drift {st['drift']}); scanmatch = that odometry corrected by Karto scan matching on the stream being mapped; "
+              "posegraph = the same front end plus loop closures in a gtsam pose graph (qsne_jax/slam/online.py), "
+              "every step's pose read from the final, loop-closed graph. "
               f"Mapping time, paper rule: first scan until no trinary cell change for {st['window_s']:.0f} s (a run that never "
               "gets such a window counts at the episode length; 'conv' = share of trials that got one). Mapping time, "
               f"tolerant: the same with a window counting as quiet when fewer than {st['tol_window_cells']} cells "
@@ -212,18 +222,20 @@ def markdown(result) -> str:
                              f"{_pm(sm, 'completeness', 100, '.0f')} | {_pm(sm, 'accuracy', 100, '.0f')} | "
                              f"{r['pose_error']['trans_m']:.2f} |")
         lines.append("")
+    cmp_modes = [m for m in ("gt", "odom", "scanmatch", "posegraph") if m in modes]
     if {"odom", "scanmatch"} <= set(modes):
-        lines += ["## What scan matching buys (F1 %, mean over trials; pose error = mean translation error, m)", "",
-                  "| world | stream | F1 gt | F1 odom | F1 scanmatch | pose err odom | pose err scanmatch |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += ["## What scan matching and loop closure buy (F1 %, mean over trials; pose error = mean translation "
+                  "error, m)", "",
+                  "| world | stream | F1 " + " | F1 ".join(cmp_modes) + " | pose err " + " | pose err ".join(cmp_modes[1:]) + " |",
+                  "|---" * (2 + 2 * len(cmp_modes) - 1) + "|"]
         for world, e in worlds.items():
             for stn in ("raw", "corrected:qsne", "clean"):
-                rows = {m: e["rows"].get(f"{stn}|{m}") for m in ("gt", "odom", "scanmatch")}
+                rows = {m: e["rows"].get(f"{stn}|{m}") for m in cmp_modes}
                 if any(v is None for v in rows.values()):
                     continue
-                f = {m: 100 * v["summary"]["accuracy"]["mean"] for m, v in rows.items()}
-                lines.append(f"| {world} | {stn.replace(':qsne', '')} | {f['gt']:.0f} | {f['odom']:.0f} | {f['scanmatch']:.0f} | "
-                             f"{rows['odom']['pose_error']['trans_m']:.2f} | {rows['scanmatch']['pose_error']['trans_m']:.2f} |")
+                f1s = " | ".join(f"{100 * v['summary']['accuracy']['mean']:.0f}" for v in rows.values())
+                errs = " | ".join(f"{rows[m]['pose_error']['trans_m']:.2f}" for m in cmp_modes[1:])
+                lines.append(f"| {world} | {stn.replace(':qsne', '')} | {f1s} | {errs} |")
         lines.append("")
     lines += ["## Scans and routes", "", "Scan error (mean |scan - clean| in m; raw over its valid rays, corrected over all rays):", ""]
     for world, e in worlds.items():
