@@ -64,11 +64,16 @@ def memory(p: dict, hist_obs: jax.Array, hist_act: jax.Array, mask: jax.Array) -
     return state.h
 
 
-def actor_apply(p: dict, obs: jax.Array, hist_obs: jax.Array, hist_act: jax.Array, mask: jax.Array) -> jax.Array:
-    """(O,), history -> (A,) in [-1, 1]."""
+def actor_preact(p: dict, obs: jax.Array, hist_obs: jax.Array, hist_act: jax.Array, mask: jax.Array) -> jax.Array:
+    """(O,), history -> (A,) the actor's output before its tanh (how saturated it is)."""
     cur = jax.nn.relu(nn.mlp_apply(p["cur"], obs, act=jax.nn.relu))
     h = jnp.concatenate([memory(p, hist_obs, hist_act, mask), cur])
-    return jnp.tanh(nn.mlp_apply(p["head"], h, act=jax.nn.relu))
+    return nn.mlp_apply(p["head"], h, act=jax.nn.relu)
+
+
+def actor_apply(p: dict, obs: jax.Array, hist_obs: jax.Array, hist_act: jax.Array, mask: jax.Array) -> jax.Array:
+    """(O,), history -> (A,) in [-1, 1]."""
+    return jnp.tanh(actor_preact(p, obs, hist_obs, hist_act, mask))
 
 
 def critic_apply(p: dict, obs: jax.Array, action: jax.Array, hist_obs: jax.Array, hist_act: jax.Array,

@@ -23,9 +23,14 @@ def init(key: jax.Array, obs_dim: int, act_dim: int) -> tuple[dict, dict]:
     return actor, {"q1": q[0], "q2": q[1]}
 
 
+def actor_preact(p: dict, obs: jax.Array, hist_obs=None, hist_act=None, mask=None) -> jax.Array:
+    """(O,) -> (A,) the actor's output before its tanh."""
+    return nn.mlp_apply(p, obs, act=jax.nn.relu)
+
+
 def actor_apply(p: dict, obs: jax.Array, hist_obs=None, hist_act=None, mask=None) -> jax.Array:
     """(O,) -> (A,) in [-1, 1]."""
-    return jnp.tanh(nn.mlp_apply(p, obs, act=jax.nn.relu))
+    return jnp.tanh(actor_preact(p, obs))
 
 
 def critic_apply(p: dict, obs: jax.Array, action: jax.Array, hist_obs=None, hist_act=None, mask=None) -> jax.Array:

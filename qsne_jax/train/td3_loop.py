@@ -43,7 +43,8 @@ RISK_REWARD_SCALE = 1.0 / 20.0
 
 
 def nets(cfg: Config):
-    """The algorithm's network module (``init``, ``actor_apply``, ``batch_actor``, ``batch_critic``)."""
+    """The algorithm's network module (``init``, ``actor_apply``, ``actor_preact``, ``batch_actor``,
+    ``batch_critic``)."""
     return _NETS[cfg.algorithm]
 
 
