@@ -5,7 +5,7 @@ perceived-risk DRL, trained on the QSNE protocol: ``configs/lstm_td3.toml``,
 office, indoor, outdoor and parking, condition "both", with the paper's numbers beside ours.
 
     python experiments/table11.py [--qsne runs/learn_office_qsne_shield/qsne]
-        [--lstm-td3 runs/learn_office_td3/lstm_td3] [--risk-td3 runs/learn_office_risk/risk_td3]
+        [--lstm-td3 runs/learn_office_td3_lr3e4/lstm_td3] [--risk-td3 runs/learn_office_risk/risk_td3]
         [--worlds office indoor outdoor parking] [--trials 10] [--tag _x]
 
 Every learned policy was trained on office only (other worlds are transfers) and acts
@@ -56,7 +56,7 @@ LIO_SAM = "not applicable: LIO-SAM is 3-D LiDAR-inertial odometry (a 3-D LiDAR a
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--qsne", default=str(ROOT / "runs" / "learn_office_qsne_shield" / "qsne"))
-    ap.add_argument("--lstm-td3", default=str(ROOT / "runs" / "learn_office_td3" / "lstm_td3"))
+    ap.add_argument("--lstm-td3", default=str(ROOT / "runs" / "learn_office_td3_lr3e4" / "lstm_td3"))
     ap.add_argument("--risk-td3", default=str(ROOT / "runs" / "learn_office_risk" / "risk_td3"))
     ap.add_argument("--worlds", nargs="+", default=["office", "indoor", "outdoor", "parking"])
     ap.add_argument("--trials", type=int, default=10)
