@@ -34,6 +34,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from qsne_jax.compile_cache import enable_compilation_cache
+from qsne_jax.mapping.pipeline import POSE_MODES
 
 VARIANTS_T7 = ("ppo_lstm", "pqc", "llm", "qsne")
 
@@ -90,7 +91,7 @@ def main() -> int:
     ap.add_argument("--variant", action="append", default=None, metavar="NAME=RUN_DIR",
                     help="Table 7 checkpoints (lab); default the four paper variants' protocol runs of "
                          "experiments/learn_office.py")
-    ap.add_argument("--pose-modes", nargs="+", default=["gt", "odom", "scanmatch", "posegraph"])
+    ap.add_argument("--pose-modes", nargs="+", default=list(POSE_MODES), choices=POSE_MODES)
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
     args = ap.parse_args()
@@ -222,19 +223,20 @@ def markdown(result) -> str:
                              f"{_pm(sm, 'completeness', 100, '.0f')} | {_pm(sm, 'accuracy', 100, '.0f')} | "
                              f"{r['pose_error']['trans_m']:.2f} |")
         lines.append("")
-    cmp_modes = [m for m in ("gt", "odom", "scanmatch", "posegraph") if m in modes]
+    cmp_modes = [m for m in POSE_MODES if m in modes]
+    err_modes = [m for m in cmp_modes if m != "gt"]  # true poses have no pose error
     if {"odom", "scanmatch"} <= set(modes):
         lines += ["## What scan matching and loop closure buy (F1 %, mean over trials; pose error = mean translation "
                   "error, m)", "",
-                  "| world | stream | F1 " + " | F1 ".join(cmp_modes) + " | pose err " + " | pose err ".join(cmp_modes[1:]) + " |",
-                  "|---" * (2 + 2 * len(cmp_modes) - 1) + "|"]
+                  "| world | stream | F1 " + " | F1 ".join(cmp_modes) + " | pose err " + " | pose err ".join(err_modes) + " |",
+                  "|---" * (2 + len(cmp_modes) + len(err_modes)) + "|"]
         for world, e in worlds.items():
             for stn in ("raw", "corrected:qsne", "clean"):
                 rows = {m: e["rows"].get(f"{stn}|{m}") for m in cmp_modes}
                 if any(v is None for v in rows.values()):
                     continue
                 f1s = " | ".join(f"{100 * v['summary']['accuracy']['mean']:.0f}" for v in rows.values())
-                errs = " | ".join(f"{rows[m]['pose_error']['trans_m']:.2f}" for m in cmp_modes[1:])
+                errs = " | ".join(f"{rows[m]['pose_error']['trans_m']:.2f}" for m in err_modes)
                 lines.append(f"| {world} | {stn.replace(':qsne', '')} | {f1s} | {errs} |")
         lines.append("")
     lines += ["## Scans and routes", "", "Scan error (mean |scan - clean| in m; raw over its valid rays, corrected over all rays):", ""]

@@ -26,9 +26,9 @@ HEAVY_FIRST = ("train/test_ppo.py", "env/test_nav.py", "ablate/test_cells.py", "
 
 def pytest_collection_modifyitems(config, items):
     rank = {f: i for i, f in enumerate(HEAVY_FIRST)}
-    items.sort(key=lambda it: rank.get(Path(str(it.path)).resolve().relative_to(TESTS).as_posix(), len(rank)))
+    items.sort(key=lambda it: rank.get(it.path.resolve().relative_to(TESTS).as_posix(), len(rank)))
 
-_CACHE = os.environ.get("QSNE_JAX_CACHE", str(Path(__file__).resolve().parent.parent / ".jax_cache"))
+_CACHE = os.environ.get("QSNE_JAX_CACHE", str(TESTS.parent / ".jax_cache"))
 jax.config.update("jax_compilation_cache_dir", _CACHE)
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
