@@ -1,5 +1,5 @@
 """The TD3 trainer: acting windows equal the replay's, the perceived-risk reward by hand, a tiny
-LSTM-TD3 run (resume == uninterrupted, the metrics contract, pruned checkpoints, evaluation
+LSTM-TD3 run (interrupted by Ctrl-C, then resumed == uninterrupted, the metrics contract, pruned checkpoints, evaluation
 through the one path) and a tiny perceived-risk iteration."""
 
 import types
@@ -9,10 +9,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.config import ConfigError, load_config
+from qsne_jax.config import ConfigError, load_config, replace
 from qsne_jax.evaluate.run import evaluate_run
 from qsne_jax.logs import metrics as train_metrics
-from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.logs.mcap_read import McapLogReader, format_inspect
 from qsne_jax.train import checkpoint, replay, td3_loop
 from qsne_jax.train.loop import load_run, train
 
@@ -81,11 +81,26 @@ def test_bad_td3_config(override, match):
         load_config("lstm_td3.toml", [override])
 
 
-def test_tiny_lstm_td3_run_resumes_exactly_and_evaluates(tmp_path):
+def test_tiny_lstm_td3_run_interrupted_resumes_exactly_and_evaluates(tmp_path, monkeypatch, capsys):
     cfg = load_config("lstm_td3.toml", TINY)
     assert td3_loop.learner_steps(cfg) == 4 and td3_loop.num_iterations(cfg) == 4
     full = train(cfg, [0, 1], tmp_path / "full", quiet=True)
-    part = train(cfg, [0, 1], tmp_path / "part", max_updates=2, quiet=True)
+    # Ctrl-C (SIGTERM arrives the same way) during the third chunk of a run that checkpoints
+    # every 3 updates: the interruption itself must write update 2 and close the MCAP file
+    real, calls = td3_loop.TD3Trainer.run_updates, []
+
+    def interrupted_third(self, ts, n):
+        calls.append(n)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(self, ts, n)
+
+    monkeypatch.setattr(td3_loop.TD3Trainer, "run_updates", interrupted_third)
+    part = train(replace(cfg, log={"checkpoint_every_updates": 3}), [0, 1], tmp_path / "part")
+    assert "interrupted: checkpointing update 2" in capsys.readouterr().out
+    assert [p.name for p in (part / "checkpoints").iterdir()] == ["ckpt_2.npz"]
+    assert "RECOVERED" not in format_inspect(part / "train.mcap")
+    monkeypatch.undo()
     train(*load_run(part), part, resume=True, quiet=True)
     # the replay makes TD3 checkpoints big: only the newest two are kept
     assert sorted(p.name for p in (full / "checkpoints").iterdir()) == ["ckpt_3.npz", "ckpt_4.npz"]
