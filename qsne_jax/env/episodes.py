@@ -92,17 +92,33 @@ def run(
     record_every: int = 1,
 ) -> Rollout:
     """Drive the N envs of ``state`` (a batch from ``jax.vmap(env.reset)``) for ``steps``
-    control steps; step t's controller key is ``jax.random.split(key, steps)[t]``.
+    control steps with ``controller.params``; step t's controller key is
+    ``jax.random.split(key, steps)[t]``.
 
     ``record(state, cmd, aux, nxt) -> pytree of (N, ...)``: what to keep of a step (state before
     it, the clipped command it executed, the controller's aux, the state after it); recorded on
     steps record_every - 1, 2 record_every - 1, ... (``steps`` must be a multiple). None keeps
-    nothing. Callers pass closures over the same objects, so ``run`` is traced per call."""
+    nothing. Callers pass closures over the same objects, so ``run`` is traced per call: to run
+    several params (seeds) or start states through one traced program, use ``runner``."""
+    go = runner(env, controller, state.obs.shape[0], steps, on_done, record, record_every)
+    return go(controller.params, state, key)
+
+
+def runner(
+    env: NavEnv,
+    controller: Controller,
+    n: int,
+    steps: int,
+    on_done: OnDone = "freeze",
+    record: Callable[[State, jax.Array, Any, State], Any] | None = None,
+    record_every: int = 1,
+) -> Callable[[Any, State, jax.Array], Rollout]:
+    """``run`` as ``f(params, state, key) -> Rollout`` for batches of ``n`` envs: traced and
+    compiled on its first call, reused by the next ones (``controller.params`` is not read)."""
     if on_done not in ("freeze", "reset", "ignore"):
         raise ValueError(f"on_done must be freeze, reset or ignore, got {on_done!r}")
     if record_every < 1 or steps % record_every:
         raise ValueError(f"steps ({steps}) must be a positive multiple of record_every ({record_every})")
-    n = state.obs.shape[0]
     lo, hi = command_box(env.cfg.sim)
     step_batch, reset_batch = jax.vmap(env.step), jax.vmap(env.reset)
     record = record or (lambda *_: ())
@@ -140,10 +156,15 @@ def run(
             active = active.reshape((-1, n))
         return c, active, rec
 
-    (_, final, _, _, _, count), active, rec = go(controller.params, state, key)
-    ep, succ, coll, taken = (np.asarray(x) for x in count)
-    return Rollout(active=np.asarray(active), records=jax.tree.map(np.asarray, rec), episodes=ep, successes=succ,
-                   collisions=coll, steps=taken, final=final)
+    def call(params, state: State, key: jax.Array) -> Rollout:
+        if state.obs.shape[0] != n:
+            raise ValueError(f"this runner steps {n} envs, got a batch of {state.obs.shape[0]}")
+        (_, final, _, _, _, count), active, rec = go(params, state, key)
+        ep, succ, coll, taken = (np.asarray(x) for x in count)
+        return Rollout(active=np.asarray(active), records=jax.tree.map(np.asarray, rec), episodes=ep, successes=succ,
+                       collisions=coll, steps=taken, final=final)
+
+    return call
 
 
 def trial_keys(trials: int, key_base: int) -> jax.Array:

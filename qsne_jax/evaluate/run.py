@@ -13,7 +13,7 @@ from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, replace
 from qsne_jax.env.nav import NavEnv, mover_poses
 from qsne_jax.evaluate.stats import summarize
-from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, run_trials, trial_metrics
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics, trial_runner
 from qsne_jax.logs.mcap_log import EpisodeScans, EpisodeScene, EpisodeSemantic, EpisodeStack, McapLogWriter, SceneGeometry
 from qsne_jax.sim import model
 from qsne_jax.train.loop import load_params
@@ -22,15 +22,16 @@ from qsne_jax.train.loop import load_params
 def evaluate_seeds(cfg: Config, seeds: list[int], params: dict, trials: int, key_base: int = TRIAL_KEY_BASE,
                    deterministic: bool = True, on_episodes=None) -> list[dict]:
     """The one evaluation path: every seed of ``params`` (stacked over ``seeds``) on ``trials``
-    fixed trials of ``cfg``'s world (``run_trials``), one row per (seed, trial): seed, world,
-    the paper's metrics (``trial_metrics``) and the trial's script. ``on_episodes(i, seed, ep)``,
-    when given, also receives seed i's recorded ``Episodes`` (scans kept only then)."""
+    fixed trials of ``cfg``'s world (``trial_runner``, one traced program for all seeds), one row
+    per (seed, trial): seed, world, the paper's metrics (``trial_metrics``) and the trial's
+    script. ``on_episodes(i, seed, ep)``, when given, also receives seed i's recorded
+    ``Episodes`` (scans kept only then)."""
     env, tables = NavEnv(cfg), load_tables(cfg)
+    go = trial_runner(cfg, env, tables, trials, record=on_episodes is not None, deterministic=deterministic,
+                      key_base=key_base)
     rows = []
     for i, seed in enumerate(seeds):
-        p = jax.tree.map(lambda x: x[i], params)
-        ep = run_trials(cfg, env, p, tables, trials, record=on_episodes is not None, deterministic=deterministic,
-                        key_base=key_base)
+        ep = go(jax.tree.map(lambda x: x[i], params))
         rows += [dict(seed=seed, world=cfg.world.name, **r) for r in trial_metrics(ep, cfg.sim.ctrl_dt_s)]
         if on_episodes is not None:
             on_episodes(i, seed, ep)

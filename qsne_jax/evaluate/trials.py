@@ -14,7 +14,7 @@ was issued; cold-start and timed-out steps excluded).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -92,35 +92,54 @@ def run_trials(
     """Run ``trials`` episodes in parallel for one params pytree (``trial_controller``; the
     sampled policy's action noise stream is fixed, PRNGKey(0), so it is repeatable). Trial i
     starts from ``env.reset(PRNGKey(key_base + i))``. ``record=False`` keeps no scans."""
+    return trial_runner(cfg, env, tables, trials, record, deterministic, key_base)(params)
+
+
+def trial_runner(
+    cfg: Config,
+    env: NavEnv,
+    tables: SemanticTables,
+    trials: int,
+    record: bool = True,
+    deterministic: bool = True,
+    key_base: int = TRIAL_KEY_BASE,
+) -> Callable[[dict], Episodes]:
+    """``run_trials`` as ``f(params) -> Episodes``, traced once for every params pytree of the
+    same shapes (the seeds of a run)."""
 
     def rec(state, cmd, aux, nxt):
         scans = (obs_layout.scan(state.obs), state.info["valid"], aux["decoded_m"], state.info["clean_scan"])
         return dict(scans=scans if record else (), pose=state.info["pose"], cmd=cmd, triggered=aux["triggered"],
                     emb_used=aux["emb_used"], emb_age_s=aux["emb_age_s"])
 
-    r = episodes.run(env, trial_controller(cfg, params, tables, deterministic), episodes.trial_states(env, trials, key_base),
-                     cfg.env.horizon, jax.random.PRNGKey(0), "freeze", rec)
-    active, x = r.active, r.records
-    noisy, valid, dec, clean = x["scans"] if record else (np.zeros((active.shape[0], trials, 0)),) * 4
-    use = active & x["emb_used"]
-    age_n = use.sum(0)
-    return Episodes(
-        active=active,
-        noisy_m=noisy,
-        valid=valid.astype(bool),
-        corrected_m=dec,
-        clean_m=clean,
-        pose=x["pose"],
-        cmd_vel=x["cmd"],
-        triggered=x["triggered"],
-        goal=np.asarray(r.final.info["goal"]),
-        layout=np.asarray(r.final.pipeline_state.layout),
-        success=r.successes > 0,
-        collision=r.collisions > 0,
-        steps=r.steps,
-        path_length_m=np.asarray(r.final.info["path_length_m"]),
-        staleness_s=np.where(age_n > 0, (x["emb_age_s"] * use).sum(0) / np.maximum(age_n, 1), np.nan),
-    )
+    go = episodes.runner(env, trial_controller(cfg, None, tables, deterministic), trials, cfg.env.horizon, "freeze", rec)
+    starts = episodes.trial_states(env, trials, key_base)
+
+    def call(params: dict) -> Episodes:
+        r = go(params, starts, jax.random.PRNGKey(0))
+        active, x = r.active, r.records
+        noisy, valid, dec, clean = x["scans"] if record else (np.zeros((active.shape[0], trials, 0)),) * 4
+        use = active & x["emb_used"]
+        age_n = use.sum(0)
+        return Episodes(
+            active=active,
+            noisy_m=noisy,
+            valid=valid.astype(bool),
+            corrected_m=dec,
+            clean_m=clean,
+            pose=x["pose"],
+            cmd_vel=x["cmd"],
+            triggered=x["triggered"],
+            goal=np.asarray(r.final.info["goal"]),
+            layout=np.asarray(r.final.pipeline_state.layout),
+            success=r.successes > 0,
+            collision=r.collisions > 0,
+            steps=r.steps,
+            path_length_m=np.asarray(r.final.info["path_length_m"]),
+            staleness_s=np.where(age_n > 0, (x["emb_age_s"] * use).sum(0) / np.maximum(age_n, 1), np.nan),
+        )
+
+    return call
 
 
 class CommandOutcome(NamedTuple):

@@ -16,6 +16,7 @@ across devices (``pmean``), params stay replicated. A multi-host run is the same
 
 from __future__ import annotations
 
+import functools
 import json
 import signal
 import sys
@@ -125,8 +126,17 @@ class Trainer:
 
 
 def make_trainer(cfg: Config, seeds: list[int]):
-    """The trainer of ``cfg.algorithm``: PPO (``Trainer``) or TD3 (``td3_loop.TD3Trainer``)."""
-    return Trainer(cfg, seeds) if cfg.algorithm == "ppo" else td3_loop.TD3Trainer(cfg, seeds)
+    """The trainer of ``cfg.algorithm``: PPO (``Trainer``) or TD3 (``td3_loop.TD3Trainer``).
+
+    The last one is kept: a run continued in the same process (stop, then ``resume``; a study
+    resuming a cell) reuses its traced programs instead of tracing them again (seconds to tens
+    of seconds; a trainer holds nothing but its config and compiled programs)."""
+    return _trainer(cfg, tuple(seeds))
+
+
+@functools.lru_cache(maxsize=1)
+def _trainer(cfg: Config, seeds: tuple[int, ...]):
+    return Trainer(cfg, list(seeds)) if cfg.algorithm == "ppo" else td3_loop.TD3Trainer(cfg, list(seeds))
 
 
 def schedule(cfg: Config) -> tuple[int, int]:

@@ -1,7 +1,9 @@
 """The runner end to end on a tiny spec with real training (2 variants x the lab world x 2 seeds
-x 2 trials, 3 PPO updates of the tests' TINY_TRAIN shape, so the compile cache hits): the trials
-are paired by index, the report is written, a rerun trains nothing, and a cell whose result was
-lost resumes from its checkpoint and reproduces its trials exactly."""
+x 2 trials of the tests' TINY_TRAIN shape): the trials are paired by index, the report is
+written, a rerun trains nothing, and a cell whose result was lost resumes from its checkpoint and
+reproduces its trials exactly. The second variant changes only the step budget (3 -> 4 PPO
+updates), so both cells run one compiled program: compiling is what this test would otherwise
+spend its time on, and a network change is not what it checks."""
 
 import csv
 import json
@@ -26,8 +28,8 @@ trials = 2
 worlds = ["lab"]
 baseline = "qsne"
 [variants.qsne]
-[variants.mlp]
-agent.encoder = "mlp"
+[variants.long]
+ppo.total_steps = 128
 """)
     spec = load_spec(p)
     out = tmp / "out"
@@ -57,10 +59,12 @@ def test_tiny_study_trials_are_paired_and_reported(study):
     res = {json.loads((out / "cells" / c / "result.json").read_text())["variant"]: c for c in done["ok"]}
     pqc = json.loads((out / "cells" / res["qsne"] / "result.json").read_text())
     assert pqc["params"]["encoder"] == 6 * 4 * 2 and pqc["env_steps_per_seed"] == 96 and pqc["update"] == 3
-    curves = json.loads((out / "cells" / res["mlp"] / "curves.json").read_text())
-    assert set(curves) == {"0", "1"} and curves["0"]["step"] == [32.0, 64.0, 96.0]
+    longer = json.loads((out / "cells" / res["long"] / "result.json").read_text())
+    assert longer["env_steps_per_seed"] == 128 and longer["update"] == 4
+    curves = json.loads((out / "cells" / res["long"] / "curves.json").read_text())
+    assert set(curves) == {"0", "1"} and curves["0"]["step"] == [32.0, 64.0, 96.0, 128.0]
     table = (out / "table.md").read_text()
-    assert "| lab | mlp |" in table and "| lab | mlp | success | McNemar exact |" in table
+    assert "| lab | long |" in table and "| lab | long | success | McNemar exact |" in table
 
 
 def test_rerun_skips_finished_cells_and_a_lost_result_resumes(study, monkeypatch):
@@ -77,11 +81,11 @@ def test_rerun_skips_finished_cells_and_a_lost_result_resumes(study, monkeypatch
     monkeypatch.setattr(loop, "train", counting)
     done = run_study(spec, out, log=lambda s: None, report=False)
     assert calls == [] and len(done["skipped"]) == 2
-    cid = next(c.cell_id for c in spec.cells() if c.variant == "mlp")
+    cid = next(c.cell_id for c in spec.cells() if c.variant == "long")
     cdir = out / "cells" / cid
     before = _rows(cdir / "trials.csv")
-    # as if killed during update 2 of 3: the last checkpoint is update 1 and there is no result
-    for f in ("result.json", "run/checkpoints/ckpt_2.npz", "run/checkpoints/ckpt_3.npz"):
+    # as if killed during update 2 of 4: the last checkpoint is update 1 and there is no result
+    for f in ("result.json", *(f"run/checkpoints/ckpt_{u}.npz" for u in (2, 3, 4))):
         (cdir / f).unlink()
     # an interrupted training (train() returns after checkpointing) leaves the cell unfinished
     monkeypatch.setattr(loop, "train", lambda *a, **kw: counting(*a, **dict(kw, max_updates=1)))

@@ -8,7 +8,7 @@ from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.stats import summarize
-from qsne_jax.evaluate.trials import run_trials, trial_metrics
+from qsne_jax.evaluate.trials import run_trials, trial_metrics, trial_runner
 
 
 def test_trials_are_paired_deterministic_and_scored():
@@ -17,9 +17,8 @@ def test_trials_are_paired_deterministic_and_scored():
     tables = load_tables(cfg)
     p1 = policy.init(jax.random.PRNGKey(1), cfg, tables.embeddings.shape[1])
     p2 = policy.init(jax.random.PRNGKey(2), cfg, tables.embeddings.shape[1])
-    a = run_trials(cfg, env, p1, tables, trials=3)
-    b = run_trials(cfg, env, p1, tables, trials=3)
-    c = run_trials(cfg, env, p2, tables, trials=3)
+    det = trial_runner(cfg, env, tables, trials=3)  # one traced program for every params pytree
+    a, b, c = det(p1), det(p1), det(p2)
     # same policy twice: identical; another policy meets the same starts and goals
     np.testing.assert_array_equal(a.pose, b.pose)
     np.testing.assert_array_equal(a.goal, c.goal)
@@ -45,7 +44,7 @@ def test_trials_are_paired_deterministic_and_scored():
         assert (r["start_x_m"], r["start_y_m"]) == (float(start[0]), float(start[1]))
     # the sampled policy: repeatable (fixed noise stream), and it executes mean + std * noise
     d1 = run_trials(cfg, env, p1, tables, trials=3, deterministic=False)
-    d2 = run_trials(cfg, env, p1, tables, trials=3, deterministic=False)
+    d2 = trial_runner(cfg, env, tables, trials=3, deterministic=False)(p1)
     np.testing.assert_array_equal(d1.cmd_vel, d2.cmd_vel)
     np.testing.assert_array_equal(d1.pose[0], a.pose[0])
     assert np.abs(d1.cmd_vel[0] - a.cmd_vel[0]).max() > 1e-3
