@@ -47,8 +47,11 @@ def trainer(tiny_train):
 
 def test_two_updates_finite_and_ratio_one_first(trainer):
     ts = trainer.init()
-    ts2, m = trainer.run_updates(ts, 2)
-    m = jax.tree.map(np.asarray, m)
+    # two one-update chunks: the program the run loop compiles for TINY_TRAIN (updates_per_chunk
+    # 1), so test_loop, test_cells and test_cli find it in the compilation cache
+    ts1, m1 = trainer.run_updates(ts, 1)
+    ts2, m2 = trainer.run_updates(ts1, 1)
+    m = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)], axis=1), m1, m2)
     assert m["loss_total"].shape == (2, 2)  # (seeds, updates)
     # every sample of the first minibatch of the first epoch, in both updates (the second
     # starts mid-episode from a non-zero LSTM carry): the replay reproduces the rollout
