@@ -5,8 +5,12 @@ perceived-risk DRL, trained on the QSNE protocol: ``configs/lstm_td3.toml``,
 office, indoor, outdoor and parking, condition "both", with the paper's numbers beside ours.
 
     python experiments/table11.py [--qsne runs/learn_office_qsne_shield/qsne]
-        [--lstm-td3 runs/learn_office_td3_lr3e4/lstm_td3] [--risk-td3 runs/learn_office_risk/risk_td3]
+        [--lstm-td3 runs/learn_office_td3_lr3e4/lstm_td3]
+        [--risk-td3 runs/learn_office_risk/risk_td3 runs/learn_office_risk_s34/risk_td3]
         [--worlds office indoor outdoor parking] [--trials 10] [--tag _x]
+
+A method given several run folders (one config, seeds trained in separate runs) is evaluated on
+all their seeds together.
 
 Every learned policy was trained on office only (other worlds are transfers) and acts
 deterministically. Per (world, method): success, path length and time to goal (successful
@@ -29,6 +33,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax.baselines.run import baseline_summary, run_baseline
@@ -55,9 +60,11 @@ LIO_SAM = "not applicable: LIO-SAM is 3-D LiDAR-inertial odometry (a 3-D LiDAR a
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--qsne", default=str(ROOT / "runs" / "learn_office_qsne_shield" / "qsne"))
-    ap.add_argument("--lstm-td3", default=str(ROOT / "runs" / "learn_office_td3_lr3e4" / "lstm_td3"))
-    ap.add_argument("--risk-td3", default=str(ROOT / "runs" / "learn_office_risk" / "risk_td3"))
+    # a method may be several run folders of one config (seeds trained in separate runs)
+    ap.add_argument("--qsne", nargs="+", default=[str(ROOT / "runs" / "learn_office_qsne_shield" / "qsne")])
+    ap.add_argument("--lstm-td3", nargs="+", default=[str(ROOT / "runs" / "learn_office_td3_lr3e4" / "lstm_td3")])
+    ap.add_argument("--risk-td3", nargs="+", default=[str(ROOT / "runs" / n / "risk_td3")
+                                                       for n in ("learn_office_risk", "learn_office_risk_s34")])
     ap.add_argument("--worlds", nargs="+", default=["office", "indoor", "outdoor", "parking"])
     ap.add_argument("--trials", type=int, default=10)
     ap.add_argument("--tag", default="")
@@ -73,14 +80,16 @@ def main():
     out_path = RESULTS / f"table11{args.tag}.json"
     old = json.loads(out_path.read_text()) if out_path.exists() else {}
     loaded, update_of = {}, {}
-    for name, run in runs.items():
-        if not (Path(run) / "checkpoints").is_dir():
-            out["methods"][name] = dict(run=run, status="not trained (no run folder)")
+    for name, dirs in runs.items():
+        missing = [d for d in dirs if not (Path(d) / "checkpoints").is_dir()]
+        if missing:
+            out["methods"][name] = dict(run=missing, status="not trained (no run folder)")
             continue
-        cfg, seeds, params, update = load_params(run)
+        cfg, seeds, params, update = load_runs(dirs)
         loaded[name] = (cfg, seeds, params)
         update_of[name] = update
-        out["methods"][name] = dict(run=_rel(run), status="trained", algorithm=cfg.algorithm, seeds=seeds,
+        run = _rel(dirs[0]) if len(dirs) == 1 else [_rel(d) for d in dirs]
+        out["methods"][name] = dict(run=run, status="trained", algorithm=cfg.algorithm, seeds=seeds,
                                     update=update, env_steps_per_seed=update * schedule(cfg)[1])
     out["methods"]["SLAM Toolbox"] = dict(status="the classical stack on online pose-graph SLAM (Karto + gtsam, no prior "
                                           "map; qsne baseline slam)")
@@ -122,6 +131,21 @@ def main():
     (RESULTS / f"table11{args.tag}.md").write_text(markdown(out))
 
 
+def load_runs(dirs: list[str]):
+    """``load_params`` of one or more run folders of the same config and update, their seeds and
+    params concatenated."""
+    parts = [load_params(d) for d in dirs]
+    cfg, _, _, update = parts[0]
+    for d, (c, _, _, u) in zip(dirs[1:], parts[1:]):
+        if c != cfg or u != update:
+            raise SystemExit(f"{d}: another config or update than {dirs[0]}; pool only runs of one experiment")
+    seeds = [s for p in parts for s in p[1]]
+    if len(set(seeds)) != len(seeds):
+        raise SystemExit(f"{dirs}: seeds repeat across the runs: {seeds}")
+    params = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[p[2] for p in parts])
+    return cfg, seeds, params, update
+
+
 def _rel(run: str) -> str:
     p = Path(run).resolve()
     return str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else run
@@ -133,7 +157,8 @@ def markdown(out: dict) -> str:
              f"world's 3-15 m; every learned policy trained on office only. Machine: {out['machine']['cores']}-core "
              f"{out['machine']['cpu']}, JAX {out['machine']['jax']}.", "", "Methods:", ""]
     for name, m in out["methods"].items():
-        extra = f" `{m['run']}`, {m['algorithm']}, seeds {m['seeds']}, {m['env_steps_per_seed']:,} env steps per seed" \
+        run = ", ".join(f"`{r}`" for r in m["run"]) if isinstance(m.get("run"), list) else f"`{m.get('run')}`"
+        extra = f" {run}, {m['algorithm']}, seeds {m['seeds']}, {m['env_steps_per_seed']:,} env steps per seed" \
             if m.get("status") == "trained" else ""
         lines.append(f"- {name}: {m['status']}{extra}")
     lines += ["", "| world | method | success % | 95 % CI over seeds | path m | time s | collisions/trial | "
