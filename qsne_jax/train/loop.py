@@ -130,7 +130,8 @@ def make_trainer(cfg: Config, seeds: list[int]):
 
     The last one is kept: a run continued in the same process (stop, then ``resume``; a study
     resuming a cell) reuses its traced programs instead of tracing them again (seconds to tens
-    of seconds; a trainer holds nothing but its config and compiled programs)."""
+    of seconds). A trainer holds its config, env, compiled programs and, for PPO, the semantic
+    tables as read when it was built; training state lives outside it."""
     return _trainer(cfg, tuple(seeds))
 
 
