@@ -7,13 +7,14 @@ layouts never seen in training (world seeds from ``--unseen-seed``), beside a un
 policy and the scripted reactive controller on the same trials.
 
     python experiments/learn_office.py [--variants qsne ppo_lstm pqc llm paper lstm_td3 risk_td3] [--seeds 0-4]
-        [--trials 100] [--set k=v ...] [--tag _x]
+        [--trials 100] [--set k=v ...] [--tag _x] [--curves-only]
 
 Writes experiments/results/learn_office<tag>.json (per seed and pooled rates with Student-t 95 %
 CIs over seeds, training curves against env steps and wall seconds, wall times, machine,
 load) and learn_office<tag>.png (success / collision / timeout of the training episodes against
 env steps and against seconds, the floors as lines). Runs go to runs/learn_office<tag>/<variant>.
-A variant whose run folder already holds a finished training is evaluated, not retrained.
+A variant whose run folder already holds a finished training is evaluated, not retrained;
+``--curves-only`` re-reads the curves of finished runs into existing results and redraws.
 """
 
 import argparse
@@ -64,21 +65,34 @@ def evaluate(cfg, seeds, params, trials: int) -> dict:
     return dict(per_seed=per_seed, over_seeds=pooled, world_seed=cfg.world.seed, layouts=cfg.world.num_layouts)
 
 
-def curves(run_dir: Path, seeds: list[int], t0_s: float | None) -> dict:
-    """Training-episode rates per update and seed against env steps and wall seconds since the
-    training started (``t0_s``, Unix time; None when the training ran in an earlier call)."""
-    out = {}
+def curves(run_dir: Path, seeds: list[int], steps_per_update: int) -> dict:
+    """Training-episode rates per update and seed against env steps and wall seconds of training.
+
+    Wall seconds run from each part's start (train.mcap, then every resumed part), the parts
+    laid end to end: a part starts one chunk (compile included) before its first rows were
+    logged, that chunk's duration read off its ``steps_per_s``; the process start-up before it
+    is not counted. A resumed part redoes the updates after its checkpoint: the later rows win.
+    """
+    rows: dict[str, dict[float, dict]] = {}
+    offset = 0.0
     for path in train_log_parts(run_dir):
         log = McapLogReader(path)
-        for seed in seeds:
-            topic = f"/train/seed{seed}/metrics"
-            for m in log.iter_messages(topic):
-                c = out.setdefault(str(seed), {k: [] for k in CURVE_KEYS + ("wall_s",)})
-                for k in CURVE_KEYS:
-                    v = m.data.get(k)
-                    c[k].append(None if v is None or not np.isfinite(v) else float(v))
-                c["wall_s"].append(None if t0_s is None else m.log_time_ns / 1e9 - t0_s)
-    return out
+        msgs = {seed: list(log.iter_messages(f"/train/seed{seed}/metrics")) for seed in seeds}
+        first = msgs[seeds[0]]
+        if not first:
+            continue
+        t_first = first[0].log_time_ns / 1e9
+        in_chunk = sum(m.log_time_ns == first[0].log_time_ns for m in first)
+        start = t_first - in_chunk * steps_per_update / first[0].data["steps_per_s"]
+        for seed, ms in msgs.items():
+            for m in ms:
+                row = {k: None if m.data.get(k) is None or not np.isfinite(m.data[k]) else float(m.data[k])
+                       for k in CURVE_KEYS}
+                row["wall_s"] = offset + m.log_time_ns / 1e9 - start
+                rows.setdefault(str(seed), {})[row["step"]] = row
+        offset += first[-1].log_time_ns / 1e9 - start
+    return {seed: {k: [by_step[s][k] for s in sorted(by_step)] for k in CURVE_KEYS + ("wall_s",)}
+            for seed, by_step in rows.items()}
 
 
 def main():
@@ -89,16 +103,21 @@ def main():
     ap.add_argument("--unseen-seed", type=int, default=100, help="first world seed of the unseen layouts")
     ap.add_argument("--set", nargs="*", default=[], dest="overrides", help="config overrides for every variant")
     ap.add_argument("--tag", default="")
+    ap.add_argument("--curves-only", action="store_true",
+                    help="only re-read the training curves of finished runs into the results and redraw the plot")
     args = ap.parse_args()
     enable_compilation_cache()
     seeds = parse_seeds(args.seeds)
     out_path = RESULTS / f"learn_office{args.tag}.json"
     out = json.loads(out_path.read_text()) if out_path.exists() else {}
-    out.update(command="python experiments/learn_office.py " + " ".join(sys.argv[1:]),
-               machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__),
-               protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)", seeds=seeds,
-                             trials=args.trials, trial_keys=f"{TRIAL_KEY_BASE} + i", policy="deterministic (mean)",
-                             unseen_world_seeds=f"{args.unseen_seed}.."))
+    if args.curves_only and not out:
+        raise SystemExit(f"--curves-only: no results at {out_path}")
+    if not args.curves_only:
+        out.update(command="python experiments/learn_office.py " + " ".join(sys.argv[1:]),
+                   machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__),
+                   protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)", seeds=seeds,
+                                 trials=args.trials, trial_keys=f"{TRIAL_KEY_BASE} + i", policy="deterministic (mean)",
+                                 unseen_world_seeds=f"{args.unseen_seed}.."))
     out.setdefault("variants", {})
     base_cfg = None
     for variant in args.variants:
@@ -108,6 +127,11 @@ def main():
         last = checkpoint.latest(run_dir)
         t0 = None
         n_updates, steps_per_update = schedule(cfg)
+        if args.curves_only:
+            if last is None or variant not in out["variants"]:
+                raise SystemExit(f"{variant}: no finished run at {run_dir} with results in {out_path}")
+            out["variants"][variant]["curves"] = curves(run_dir, load_params(run_dir)[1], steps_per_update)
+            continue
         if last is None or checkpoint.read_meta(last)["update"] < n_updates:
             t0 = time.time()
             load0 = os.getloadavg()[0]
@@ -123,14 +147,17 @@ def main():
         v["config"] = to_dict(cfg)
         v["eval_training_layouts"] = evaluate(cfg, seeds_run, params, args.trials)
         v["eval_unseen_layouts"] = evaluate(replace(cfg, world={"seed": args.unseen_seed}), seeds_run, params, args.trials)
-        if t0 is not None or "curves" not in v:
-            v["curves"] = curves(run_dir, seeds_run, t0)
+        v["curves"] = curves(run_dir, seeds_run, steps_per_update)
         tr, un = v["eval_training_layouts"]["over_seeds"]["success"], v["eval_unseen_layouts"]["over_seeds"]["success"]
         print(f"{variant}: success {tr['mean']:.0%} (+- {tr['ci_half']:.0%}) on training layouts, "
               f"{un['mean']:.0%} on unseen; per seed {[r['success'] for r in v['eval_training_layouts']['per_seed']]}",
               flush=True)
         RESULTS.mkdir(parents=True, exist_ok=True)
         out_path.write_text(json.dumps(out, indent=1))
+    if args.curves_only:
+        out_path.write_text(json.dumps(out, indent=1))
+        plot(out, RESULTS / f"learn_office{args.tag}.png")
+        return
     floors = {}
     env = NavEnv(base_cfg)
     r = run_commands(base_cfg, env, random_commands(env), args.trials)
