@@ -232,13 +232,16 @@ def train(
             while done < stop_at:
                 n = min(k, stop_at - done)
                 t0 = time.perf_counter()
-                ts, metrics = trainer.run_updates(ts, n)
+                ts_next, metrics = trainer.run_updates(ts, n)
                 metrics = jax.tree.map(np.asarray, metrics)
                 dt = time.perf_counter() - t0
                 sps = n * trainer.samples_per_update * len(seeds) / dt
                 metrics["steps_per_s"] = np.full_like(metrics["step"], sps / len(seeds), dtype=np.float64)
-                done += n
                 log.log_train_metrics_per_seed({k_: v for k_, v in metrics.items()}, seeds)
+                # the state advances once its chunk's rows are logged: a Ctrl-C before this line
+                # checkpoints the state before the chunk (rows and checkpoint agree; the resumed
+                # run redoes the chunk, and readers keep a redone update's later rows)
+                ts, done = ts_next, done + n
                 if done - last_ckpt >= every or done == stop_at:
                     last_ckpt = save(ts)
                 if not quiet:

@@ -8,6 +8,7 @@ import pytest
 
 from qsne_jax.config import load_config
 from qsne_jax.logs import metrics as train_metrics
+from qsne_jax.logs.mcap_log import McapLogWriter
 from qsne_jax.logs.mcap_read import McapLogReader, run_train_metrics, train_log_parts
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import Trainer, load_run, train
@@ -63,3 +64,24 @@ def test_bad_checkpoints_fail_clearly(tmp_path, tiny_train):
         checkpoint.load(path, other)
     with pytest.raises(checkpoint.CheckpointError, match="not found"):
         checkpoint.load(tmp_path / "nope.npz", template)
+
+
+def test_ctrl_c_while_logging_keeps_rows_and_checkpoint_in_step(tmp_path, tiny_train, monkeypatch):
+    """Ctrl-C after a chunk ran but before its rows were written: the checkpoint is the state
+    before that chunk, so the log and the checkpoint agree and a resume redoes the chunk."""
+    cfg = load_config(None, tiny_train)
+    real, calls = McapLogWriter.log_train_metrics_per_seed, []
+
+    def interrupted_second(self, *a, **kw):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(McapLogWriter, "log_train_metrics_per_seed", interrupted_second)
+    run = train(cfg, [0, 1], tmp_path / "run", quiet=True)
+    monkeypatch.undo()
+    assert [p.name for p in (run / "checkpoints").iterdir()] == ["ckpt_1.npz"]
+    np.testing.assert_array_equal(McapLogReader(run / "train.mcap").train_metrics()["/train/seed0/metrics"]["step"], [32])
+    train(*load_run(run), run, resume=True, quiet=True)
+    np.testing.assert_array_equal(run_train_metrics(run)["/train/seed0/metrics"]["step"], [32, 64, 96])
