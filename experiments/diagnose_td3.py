@@ -25,7 +25,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.env import episodes
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.agent import td3_features
-from qsne_jax.evaluate.trials import run_trials
+from qsne_jax.evaluate.trials import trial_runner
 from qsne_jax.train import td3_loop
 from qsne_jax.train.loop import load_params
 
@@ -43,9 +43,10 @@ def diagnose(run_dir: Path, trials: int) -> dict:
     _, feat, _ = td3_features.features(carry.feat, start.obs, jnp.ones(trials, bool), cfg)
     preact = jax.vmap(td3_loop.nets(cfg).actor_preact, (None, 0, 0, 0, 0))
     out = {"run": str(run_dir), "algorithm": cfg.algorithm, "update": update, "seeds": {}}
+    go = trial_runner(cfg, env, None, trials, record=False, key_base=KEY_BASE)
     for i, seed in enumerate(seeds):
         p = jax.tree.map(lambda x: x[i], params)
-        ep = run_trials(cfg, env, p, None, trials, record=False, key_base=KEY_BASE)
+        ep = go(p)
         cmd = ep.cmd_vel[ep.active]  # (steps, 2) executed [v_mps, w_radps]
         z = np.asarray(preact(p, feat, carry.hist_obs, carry.hist_act, carry.hist_mask))
         out["seeds"][str(seed)] = {
