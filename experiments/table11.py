@@ -5,7 +5,7 @@ perceived-risk DRL, trained on the QSNE protocol: ``configs/lstm_td3.toml``,
 office, indoor, outdoor and parking, condition "both", with the paper's numbers beside ours.
 
     python experiments/table11.py [--qsne runs/learn_office_qsne_shield/qsne]
-        [--lstm-td3 runs/learn_office_td3_lr3e4/lstm_td3]
+        [--lstm-td3 runs/learn_office_td3_5seeds/lstm_td3]
         [--risk-td3 runs/learn_office_risk/risk_td3 runs/learn_office_risk_s34/risk_td3]
         [--worlds office indoor outdoor parking] [--trials 10] [--tag _x]
 
@@ -62,7 +62,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     # a method may be several run folders of one config (seeds trained in separate runs)
     ap.add_argument("--qsne", nargs="+", default=[str(ROOT / "runs" / "learn_office_qsne_shield" / "qsne")])
-    ap.add_argument("--lstm-td3", nargs="+", default=[str(ROOT / "runs" / "learn_office_td3_lr3e4" / "lstm_td3")])
+    ap.add_argument("--lstm-td3", nargs="+", default=[str(ROOT / "runs" / "learn_office_td3_5seeds" / "lstm_td3")])
     ap.add_argument("--risk-td3", nargs="+", default=[str(ROOT / "runs" / n / "risk_td3")
                                                        for n in ("learn_office_risk", "learn_office_risk_s34")])
     ap.add_argument("--worlds", nargs="+", default=["office", "indoor", "outdoor", "parking"])
