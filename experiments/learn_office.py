@@ -38,7 +38,7 @@ from qsne_jax.env.episodes import random_commands
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, run_commands
 from qsne_jax.logs.mcap_read import McapLogReader, train_log_parts
 from qsne_jax.train import checkpoint
-from qsne_jax.train.loop import load_params, schedule, train
+from qsne_jax.train.loop import load_params, load_run, schedule, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
@@ -130,7 +130,7 @@ def main():
         if args.curves_only:
             if last is None or variant not in out["variants"]:
                 raise SystemExit(f"{variant}: no finished run at {run_dir} with results in {out_path}")
-            out["variants"][variant]["curves"] = curves(run_dir, load_params(run_dir)[1], steps_per_update)
+            out["variants"][variant]["curves"] = curves(run_dir, load_run(run_dir)[1], steps_per_update)
             continue
         if last is None or checkpoint.read_meta(last)["update"] < n_updates:
             t0 = time.time()
