@@ -7,9 +7,12 @@ from pathlib import Path
 import pytest
 
 from qsne_jax.ablate.spec import SpecError, load_spec
+from qsne_jax.config import load_config, to_dict
 
 ROOT = Path(__file__).resolve().parents[2]
 SPECS = sorted((ROOT / "experiments").glob("ablate_*.toml"))
+PAPER_STUDIES = {"ablate_ablation", "ablate_encoders", "ablate_pqc_sweep", "ablate_odom_frame", "ablate_semantic",
+                 "ablate_policy_scan"}
 
 
 def _write(tmp_path, text, name="ablate_t.toml"):
@@ -82,7 +85,9 @@ worlds = ["indoor"]
 @pytest.mark.parametrize("path", SPECS, ids=lambda p: p.name)
 def test_shipped_specs_load_at_full_size_and_every_budget(path):
     spec = load_spec(path)
-    assert spec.seeds == (0, 1, 2, 3, 4) and spec.trials == 10  # the paper's protocol at full size
+    assert spec.seeds == (0, 1, 2, 3, 4)
+    if path.stem in PAPER_STUDIES:
+        assert spec.trials == 10  # the paper's protocol at full size
     for c in spec.cells():
         c.config()
     for b in tomllib.loads(path.read_text()).get("budgets", {}):
@@ -90,8 +95,31 @@ def test_shipped_specs_load_at_full_size_and_every_budget(path):
 
 
 def test_all_six_studies_are_shipped():
-    assert {p.stem for p in SPECS} >= {"ablate_ablation", "ablate_encoders", "ablate_pqc_sweep", "ablate_odom_frame",
-                                       "ablate_semantic", "ablate_policy_scan"}
+    assert {p.stem for p in SPECS} >= PAPER_STUDIES
+
+
+def _flat(d, prefix=""):
+    out = {}
+    for k, v in d.items():
+        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def test_deviation_study_undoes_each_deviation_alone_and_all_of_them_is_paper_toml():
+    spec = load_spec(ROOT / "experiments" / "ablate_deviations.toml", budget="cpu")
+    cells = {c.variant: c for c in spec.cells()}
+    full = _flat(to_dict(cells["full"].config()))
+    assert full == _flat(to_dict(load_config(ROOT / "configs" / "qsne.toml", [*spec.set, 'world.name="office"'])))
+    undone = set()
+    for name, keys in spec.variants.items():
+        changed = {k for k, v in _flat(to_dict(cells[name].config())).items() if v != full[k]}
+        assert changed == set(keys), name  # every key of a variant changes the config, nothing else does
+        if name not in ("full", "paper"):
+            undone |= changed
+    # the leave-one-outs together undo exactly what paper.toml undoes, and "paper" is paper.toml
+    paper = load_config(ROOT / "configs" / "paper.toml", [*spec.set, 'world.name="office"'])
+    assert cells["paper"].config() == paper
+    assert undone == set(spec.variants["paper"])
 
 
 def test_cli_rejects_a_bad_spec_with_exit_2_and_lists_cells(tmp_path, capsys):
