@@ -10,12 +10,17 @@ Parts, each jitted alone on the config's batch (best of ``--repeats``, wall cloc
   rollout  the trainer's rollout: env stepping + acting (semantic step, network, sampling) +
            bookkeeping; "acting" is rollout - env
   learner  GAE + epochs x minibatches of replay, loss, backward and Adam
-  update   the trainer's jitted chunk per update (rollout + learner in one program); "host" is
-           the wall time of a ``qsne train`` chunk (metrics to numpy, MCAP, progress line)
-           beyond it
+  update   the trainer's jitted chunk per update (rollout + learner in one program); "rest" is
+           what it takes beyond the two parts jitted alone (curriculum, metrics, fusion of the
+           two into one program); "host" is the wall time per update of a ``qsne train`` run
+           (one update per chunk: metrics to numpy, MCAP, progress line) beyond it
+  without  the rollout and the learner again with one optional component removed (scan fusion
+           with the shield, the shield, the conv scan features, the semantic module, the PQC
+           encoder): what each costs, by difference
 FLOPs: XLA's cost analysis of the compiled learner (multiply-add = 2) counts each loop body
 once (not times its trip count: epochs x minibatches x T), so it is a lower bound; the README
-gives the count by hand. Cold compile: point QSNE_JAX_CACHE at an empty folder; warm: run again.
+gives the count by hand. Compile: point QSNE_JAX_CACHE at an empty folder for the cold time; the
+warm time is the same program compiled again, read from that cache.
 Writes experiments/results/bench_train.json (``--out``); run it on a quiet machine (the JSON
 records the load average).
 """
@@ -31,11 +36,13 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from qsne_jax.compile_cache import enable_compilation_cache
-from qsne_jax.config import load_config
+from qsne_jax.config import load_config, with_overrides
 from qsne_jax.env.episodes import command_box
 from qsne_jax.env.wrappers import BatchedAutoReset
+from qsne_jax.logs.mcap_read import McapLogReader
 from qsne_jax.train import ppo, td3_loop
 from qsne_jax.train.loop import Trainer, train
 
@@ -52,6 +59,29 @@ def best_of(f, args, repeats):
         jax.block_until_ready(out)
         times.append(time.perf_counter() - t0)
     return min(times), out
+
+
+# Optional parts of the network and the acting, each removed alone (the fusion takes the shield
+# with it: the shield refuses the raw scan).
+COMPONENTS = {
+    "scan_fusion_and_shield": ("agent.scan_fusion_scans=0", "agent.shield=false"),
+    "shield": ("agent.shield=false",),
+    "conv_scan_features": ('agent.scan_features="off"',),
+    "semantic": ('semantic.mode="off"',),
+    "pqc_encoder": ('agent.encoder="none"', "agent.odometry_input=false"),
+}
+
+
+def rollout_and_learner(trainer, ts, cfg, seeds: int, repeats: int):
+    """Best-of wall seconds of one rollout and of one learner call on its trajectory, each
+    jitted alone; also the jitted learner and its inputs (for XLA's cost analysis)."""
+    auto, tables = trainer.auto, trainer.tables
+    roll = jax.jit(lambda ts: ppo.rollout(ts.params, ts.runner, cfg, auto, tables))
+    rollout_s, (_, traj, last_value, _) = best_of(roll, (ts,), repeats)
+    learn = jax.jit(lambda ts, traj, lv: jax.vmap(ppo.learn, (0, 0, 0, 1, 0, 0, None, None, None))(
+        ts.params, ts.opt, ts.runner.agent.net, traj, lv, jax.random.split(jax.random.PRNGKey(0), seeds), cfg, tables, None))
+    learner_s, _ = best_of(learn, (ts, traj, last_value), repeats)
+    return rollout_s, learner_s, learn, (traj, last_value)
 
 
 def main():
@@ -80,6 +110,12 @@ def main():
     t0 = time.perf_counter()
     compiled = chunk.lower(ts).compile()
     compile_s = time.perf_counter() - t0
+    # the same program again, as a second `qsne train` meets it: JAX's in-process caches
+    # cleared, so it is read back from the persistent compilation cache
+    jax.clear_caches()
+    t0 = time.perf_counter()
+    chunk.lower(ts).compile()
+    warm_compile_s = time.perf_counter() - t0
     ts, _ = compiled(ts)
     jax.block_until_ready(ts)
     t0 = time.perf_counter()
@@ -89,12 +125,7 @@ def main():
     update_s = (time.perf_counter() - t0) / args.updates
 
     # parts
-    auto, tables = trainer.auto, trainer.tables
-    roll = jax.jit(lambda ts: ppo.rollout(ts.params, ts.runner, cfg, auto, tables))
-    rollout_s, (runner, traj, last_value, _) = best_of(roll, (ts,), args.repeats)
-    learn = jax.jit(lambda ts, traj, lv: jax.vmap(ppo.learn, (0, 0, 0, 1, 0, 0, None, None, None))(
-        ts.params, ts.opt, ts.runner.agent.net, traj, lv, jax.random.split(jax.random.PRNGKey(0), args.seeds), cfg, tables, None))
-    learner_s, _ = best_of(learn, (ts, traj, last_value), args.repeats)
+    rollout_s, learner_s, learn, (traj, last_value) = rollout_and_learner(trainer, ts, cfg, args.seeds, args.repeats)
     cost = learn.lower(ts, traj, last_value).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
     learner_flops = float(cost.get("flops", float("nan")))
@@ -112,13 +143,25 @@ def main():
 
     env_s, _ = best_of(env_only, (env0,), args.repeats)
 
-    # host work: a short `qsne train` into a scratch folder, chunk wall time per update
+    # what each optional component costs: the rollout and the learner with it removed
+    without = {}
+    for name, removal in COMPONENTS.items():
+        if with_overrides(cfg, removal) == cfg:
+            continue  # already off in this config
+        c = load_config(args.config, [*args.overrides, *removal])
+        tr = Trainer(c, list(range(args.seeds)))
+        r_s, l_s, _, _ = rollout_and_learner(tr, tr.init(), c, args.seeds, args.repeats)
+        without[name] = dict(overrides=list(removal), rollout_s=r_s, learner_s=l_s)
+
+    # host work: a short `qsne train` into a scratch folder, one update per chunk; the MCAP stamps
+    # of consecutive updates (after the first, which compiles) give its wall time per update
     tmp = Path(tempfile.mkdtemp())
-    small = load_config(args.config, [*args.overrides, f"ppo.total_steps={3 * ppo.samples_per_update(cfg)}",
+    n_host = 5
+    small = load_config(args.config, [*args.overrides, f"ppo.total_steps={n_host * ppo.samples_per_update(cfg)}",
                                       "log.updates_per_chunk=1", "log.checkpoint_every_updates=100"])
-    t0 = time.perf_counter()
     train(small, list(range(args.seeds)), tmp / "run", quiet=True)
-    train3_s = time.perf_counter() - t0
+    stamps = sorted(m.log_time_ns for m in McapLogReader(tmp / "run" / "train.mcap").iter_messages("/train/seed0/metrics"))
+    train_update_s = float(np.median(np.diff(stamps))) / 1e9
     shutil.rmtree(tmp, ignore_errors=True)
 
     result = dict(
@@ -131,12 +174,14 @@ def main():
         steps_per_s_including_learner=n_step / update_s,
         update_s=update_s,
         breakdown_s=dict(env_stepping=env_s, acting=max(rollout_s - env_s, 0.0), learner=learner_s,
-                         host_and_dispatch=max(update_s - rollout_s - learner_s, 0.0)),
+                         rest_of_update_program=update_s - rollout_s - learner_s,
+                         host=train_update_s - update_s),
+        qsne_train_s_per_update=train_update_s,
         rollout_s=rollout_s,
+        without_component_s=without,
         learner_flops_per_update_xla_loop_bodies_once=learner_flops,
-                compile_s=dict(update_program=compile_s, cache_dir=os.environ.get("QSNE_JAX_CACHE", "~/.cache/qsne_jax/xla")),
+                compile_s=dict(update_program=compile_s, update_program_warm_cache=warm_compile_s, cache_dir=os.environ.get("QSNE_JAX_CACHE", "~/.cache/qsne_jax/xla")),
         init_s=init_s,
-        train_3_updates_wall_s=train3_s,
     )
     print(json.dumps(result, indent=2))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
