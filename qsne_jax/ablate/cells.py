@@ -140,6 +140,9 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
     write_atomic(cdir / "train_time.json", json.dumps({"train_wall_s": train_wall_s}))
 
     t1 = time.perf_counter()
+    if checkpoint.latest(run_dir) is None:
+        # stopped before its first checkpoint: nothing to evaluate, not a failure
+        raise KeyboardInterrupt("training stopped before its first checkpoint")
     cfg, seeds_run, params, update = loop.load_params(run_dir)
     assert list(seeds_run) == seeds
     if update < ppo.num_updates(cfg):

@@ -97,3 +97,21 @@ def test_rerun_skips_finished_cells_and_a_lost_result_resumes(study, monkeypatch
     assert calls == [True, True] and done["ok"] == [cid]
     # resumed training is bit-identical, so are the deterministic trials
     assert _rows(cdir / "trials.csv") == before
+
+
+def test_a_cell_stopped_before_its_first_checkpoint_is_unfinished_not_failed(study, tmp_path, monkeypatch):
+    from qsne_jax.ablate.cells import run_cell
+    from qsne_jax.train import loop
+
+    spec, _, _ = study
+    cell = spec.cells()[0]
+
+    def stopped_at_once(cfg, seeds, out_dir, resume=False, **kw):  # Ctrl-C during the first chunk
+        out_dir.mkdir(parents=True)
+        (out_dir / "config.json").write_text("{}")
+        return out_dir
+
+    monkeypatch.setattr(loop, "train", stopped_at_once)
+    with pytest.raises(KeyboardInterrupt):
+        run_cell(cell.to_json(), str(tmp_path))
+    assert not (tmp_path / "cells" / cell.cell_id / "error.txt").exists()
