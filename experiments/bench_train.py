@@ -146,9 +146,9 @@ def main():
     # what each optional component costs: the rollout and the learner with it removed
     without = {}
     for name, removal in COMPONENTS.items():
-        if with_overrides(cfg, removal) == cfg:
+        c = with_overrides(cfg, removal)
+        if c == cfg:
             continue  # already off in this config
-        c = load_config(args.config, [*args.overrides, *removal])
         tr = Trainer(c, list(range(args.seeds)))
         r_s, l_s, _, _ = rollout_and_learner(tr, tr.init(), c, args.seeds, args.repeats)
         without[name] = dict(overrides=list(removal), rollout_s=r_s, learner_s=l_s)

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from qsne_jax.ablate.spec import SpecError, load_spec
+from qsne_jax.ablate.spec import SpecError, _flatten, load_spec
 from qsne_jax.config import load_config, to_dict
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -98,21 +98,14 @@ def test_all_six_studies_are_shipped():
     assert {p.stem for p in SPECS} >= PAPER_STUDIES
 
 
-def _flat(d, prefix=""):
-    out = {}
-    for k, v in d.items():
-        out.update(_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
-    return out
-
-
 def test_deviation_study_undoes_each_deviation_alone_and_all_of_them_is_paper_toml():
     spec = load_spec(ROOT / "experiments" / "ablate_deviations.toml", budget="cpu")
     cells = {c.variant: c for c in spec.cells()}
-    full = _flat(to_dict(cells["full"].config()))
-    assert full == _flat(to_dict(load_config(ROOT / "configs" / "qsne.toml", [*spec.set, 'world.name="office"'])))
+    full = _flatten(to_dict(cells["full"].config()))
+    assert full == _flatten(to_dict(load_config(ROOT / "configs" / "qsne.toml", [*spec.set, 'world.name="office"'])))
     undone = set()
     for name, keys in spec.variants.items():
-        changed = {k for k, v in _flat(to_dict(cells[name].config())).items() if v != full[k]}
+        changed = {k for k, v in _flatten(to_dict(cells[name].config())).items() if v != full[k]}
         assert changed == set(keys), name  # every key of a variant changes the config, nothing else does
         if name not in ("full", "paper"):
             undone |= changed
