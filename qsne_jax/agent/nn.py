@@ -12,6 +12,7 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 Normal = Callable[[tuple[int, ...]], jnp.ndarray]
@@ -132,6 +133,86 @@ def lstm_apply_projected(p: dict, state: LSTMState, xw: jnp.ndarray) -> LSTMStat
     c = jax.nn.sigmoid(f) * state.c + jax.nn.sigmoid(i) * jnp.tanh(g)
     h = jax.nn.sigmoid(o) * jnp.tanh(c)
     return LSTMState(h, c)
+
+
+def lstm_scan(p: dict, state0: LSTMState, xw: jnp.ndarray, reset: jnp.ndarray, hold: jnp.ndarray
+              ) -> tuple[jnp.ndarray, LSTMState]:
+    """T steps of B sequences from projected inputs, with a hand-written backward pass.
+
+    Args:
+      p: the cell's params (only "wh" is read: its bias is already in ``xw``).
+      state0: h, c (B, H) before step 0.
+      xw: (T, B, 4H) ``lstm_input_projection`` of each step's input.
+      reset: (T, B) bool, the state entering step t is zeroed first (an episode starts).
+      hold: (T, B) bool, step t leaves the (reset) state as it was (its output is still computed).
+    Returns:
+      hs (T, B, H) every step's cell output h, and the state after step T - 1.
+
+    Same values as a ``lax.scan`` of ``lstm_apply_projected``; the gradient (to wh, xw and
+    state0) is ``jax.custom_vjp``: the reverse scan carries (dh, dc) and emits each step's gate
+    gradient dz, and dL/dwh = sum_t h_{t-1}^T dz_t is one (T B, H)^T (T B, 4H) matmul after it.
+    Autodiff of the scan instead did that outer product per step and kept ~18 per-step
+    buffers; at the learner's minibatches (T 64, B 4, H 128) the loop is latency-bound and this
+    halved its time on this 2-core CPU.
+    """
+    hs, h, c = _lstm_scan(p["wh"], xw, state0.h, state0.c, reset, hold)
+    return hs, LSTMState(h, c)
+
+
+def _lstm_forward(wh, xw, h0, c0, reset, hold):
+    keep = 1.0 - reset.astype(xw.dtype)[..., None]
+    held = hold.astype(xw.dtype)[..., None]
+
+    def body(carry, xs):
+        z_in, k, hd = xs
+        hp, cp = k * carry[0], k * carry[1]
+        zi, zf, zg, zo = jnp.split(z_in + hp @ wh, 4, axis=-1)
+        i, f, g, o = jax.nn.sigmoid(zi), jax.nn.sigmoid(zf), jnp.tanh(zg), jax.nn.sigmoid(zo)
+        c = f * cp + i * g
+        h = o * jnp.tanh(c)
+        # one stacked residual per step: fewer buffers written in the loop
+        return (h + hd * (hp - h), c + hd * (cp - c)), (h, jnp.concatenate([hp, cp, i, f, g, o, c], -1))
+
+    (h, c), (hs, res) = jax.lax.scan(body, (h0, c0), (xw, keep, held))
+    return hs, h, c, (res, keep, held)
+
+
+@jax.custom_vjp
+def _lstm_scan(wh, xw, h0, c0, reset, hold):
+    return _lstm_forward(wh, xw, h0, c0, reset, hold)[:3]
+
+
+def _lstm_scan_fwd(wh, xw, h0, c0, reset, hold):
+    hs, h, c, saved = _lstm_forward(wh, xw, h0, c0, reset, hold)
+    return (hs, h, c), (wh, saved, reset, hold)
+
+
+def _lstm_scan_bwd(saved, grads):
+    wh, (res, keep, held), reset, hold = saved
+    dhs, dh_last, dc_last = grads
+    wh_t = wh.T
+
+    def body(carry, xs):
+        dh, dc = carry  # gradient of the state leaving this step
+        dy, r, k, hd = xs
+        hp, cp, i, f, g, o, c = jnp.split(r, 7, axis=-1)
+        dh_new = (1.0 - hd) * dh + dy
+        tc = jnp.tanh(c)
+        dc_new = (1.0 - hd) * dc + dh_new * o * (1.0 - tc * tc)
+        dz = jnp.concatenate([dc_new * g * i * (1.0 - i), dc_new * cp * f * (1.0 - f),
+                              dc_new * i * (1.0 - g * g), dh_new * tc * o * (1.0 - o)], -1)
+        dhp = dz @ wh_t + hd * dh
+        dcp = dc_new * f + hd * dc
+        return (k * dhp, k * dcp), dz
+
+    (dh0, dc0), dz = jax.lax.scan(body, (dh_last, dc_last), (dhs, res, keep, held), reverse=True)
+    hp = res[..., : wh.shape[0]]
+    dwh = jnp.einsum("tbh,tbg->hg", hp, dz)
+    no_grad = lambda x: np.zeros(x.shape, jax.dtypes.float0)
+    return dwh, dz, dh0, dc0, no_grad(reset), no_grad(hold)
+
+
+_lstm_scan.defvjp(_lstm_scan_fwd, _lstm_scan_bwd)
 
 
 def count_params(tree) -> int:

@@ -319,7 +319,7 @@ def network_unroll(
 
     With the raw scan as policy input nothing before the LSTM depends on the carry, so the
     inputs and their input-to-hidden product are computed for all T * B samples at once and
-    only h @ W_hh runs step by step; the heads then run on the stacked h. That is the same
+    only h @ W_hh runs step by step (``nn.lstm_scan``); the heads then run on the stacked h. That is the same
     arithmetic as ``network_step`` (the rollout), in a few large matmuls instead of T small
     ones. The "corrected" scan depends on the previous step's decoder, so that mode steps.
     """
@@ -346,15 +346,16 @@ def network_unroll(
     xw = nn.lstm_input_projection(params["lstm"], x)  # (T, B, 4H)
     held = sem_out.held if cfg.semantic.mode == "sync" else jnp.zeros_like(resets)
 
-    def body(carry, xs):
-        z, r, hd = xs
-        carry = _reset_carry(carry, r, cfg)
-        lstm = nn.lstm_apply_projected(params["lstm"], carry.lstm, z)
-        new = NetCarry(lstm, carry.prev_scan_m, jnp.ones_like(carry.has_prev))
-        new = jax.tree_util.tree_map(lambda c, n: jnp.where(hd.reshape(hd.shape + (1,) * (c.ndim - 1)), c, n), carry, new)
-        return new, lstm.h
+    h, lstm_t = nn.lstm_scan(params["lstm"], carry0.lstm, xw, resets, held)
 
-    carry_t, h = jax.lax.scan(body, carry0, (xw, resets, held))
+    def rest(carry, xs):  # the carry's other fields (the learner discards them: XLA drops this)
+        r, hd = xs
+        carry = _reset_carry(carry, r, cfg)
+        new = carry._replace(has_prev=jnp.ones_like(carry.has_prev))
+        return jax.tree_util.tree_map(lambda c, n: jnp.where(hd.reshape(hd.shape + (1,) * (c.ndim - 1)), c, n), carry, new), None
+
+    carry_t, _ = jax.lax.scan(rest, carry0, (resets, held))
+    carry_t = carry_t._replace(lstm=lstm_t)
     mean, log_std, value = heads(params, h)
     decoded = decoder(params, h, cfg.lidar.range_max_m, decode_rays)
     return NetOut(mean, log_std, value, decoded), carry_t

@@ -18,7 +18,7 @@ Per step, for one env (``step``):
      scan and of each past one, valid readings only: K * WINDOW_RAYS values.
   4. m1 = their median; the output is the median of the values within INLIER_TOL_M of m1 (the
      exact readings cluster, the noisy ones scatter), m1 where none is, and the null sentinel
-     where the pool holds no valid reading. One sorting network (min/max only) sorts the pool.
+     where the pool holds no valid reading. The pool is ranked by counting, not sorted.
   5. The current raw scan (not the fused one: the pool stays independent readings) becomes the
      newest past scan; the oldest leaves.
 An episode start (``reset``) clears the history, so the first step fuses one scan spatially.
@@ -26,7 +26,8 @@ An episode start (``reset``) clears the history, so the first step fuses one sca
 Measured on 64 office robots driven by random commands (``experiments/fusion_quality.py``):
 mean |error| of min(r, 8 m), a null read as 8 m, 2.19 m raw, 0.38 m from 1 scan (spatial only),
 0.11 m from 3 scans (0.08 m on rays with an obstacle within 2 m; missed obstacles 60 % -> 4 %
-of those rays), 0.09 m from 4. K = 3 in base.toml; it costs ~9 ms per control step of 32 envs.
+of those rays), 0.09 m from 4. K = 3 in base.toml; it costs ~4.4 ms per control step of 32 envs
+(6.8 ms with the sorting network the ranking replaced; a 2-core AMD EPYC VM, nothing else running).
 
 Param-free and deterministic: the rollout stores the fused observation (``policy.ActOut.obs_net``)
 and the learner replays on it, so nothing in the replay depends on the fusion state.
@@ -34,7 +35,6 @@ and the learner replays on it, so nothing in the replay depends on the fusion st
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -88,61 +88,50 @@ def bin_to_rays(points_xy: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
     return jnp.full((NUM_RAYS,), jnp.inf, jnp.float32).at[idx].min(jnp.where(valid, r, jnp.inf))
 
 
-@functools.lru_cache(maxsize=None)
-def sorting_network(n: int) -> tuple[tuple[int, int], ...]:
-    """Batcher's odd-even merge sort comparators (i < j: min to i, max to j) for n inputs: the
-    network for the next power of two with every comparator that touches a position >= n
-    dropped (those positions hold +inf, so such a comparator never swaps)."""
-    size = 1 << max(n - 1, 0).bit_length()
-    pairs = []
-    p = 1
-    while p < size:
-        k = p
-        while k >= 1:
-            for j in range(k % p, size - k, 2 * k):
-                for i in range(min(k, size - j - k)):
-                    if (i + j) // (2 * p) == (i + j + k) // (2 * p):
-                        pairs.append((i + j, i + j + k))
-            k //= 2
-        p *= 2
-    return tuple((a, b) for a, b in pairs if b < n)
+def stable_ranks(x: jnp.ndarray) -> jnp.ndarray:
+    """(n, ...) values -> (n, ...) int32 rank of each along axis 0 (0 = smallest; equal values
+    ranked by position), a permutation of 0 .. n-1 at every index of the other axes.
+
+    By counting (n^2 comparisons, no data movement) rather than sorting: XLA fuses it into a few
+    passes, where a min/max sorting network of the 21 pool values became 21 fusions that each
+    recomputed most of the network (~1.7x slower per control step of 32 envs, this 2-core CPU)
+    and its CPU sort of many short rows ran ~30x slower still."""
+    n = x.shape[0]
+    pos = jnp.arange(n).reshape((n,) + (1,) * (x.ndim - 1))
+    earlier = (pos[None] < pos[:, None])  # [j, i]: i before j
+    less = (x[None] < x[:, None]) | ((x[None] == x[:, None]) & earlier)  # [j, i]: i ranks below j
+    return jnp.sum(less, axis=1, dtype=jnp.int32)
 
 
-def sort_columns(cols: list[jnp.ndarray]) -> list[jnp.ndarray]:
-    """Sort n same-shape arrays elementwise (cols[0] the smallest) by ``sorting_network``: only
-    min/max, which XLA fuses into one pass; its CPU sort of many short rows ran ~30x slower here."""
-    cols = list(cols)
-    for a, b in sorting_network(len(cols)):
-        cols[a], cols[b] = jnp.minimum(cols[a], cols[b]), jnp.maximum(cols[a], cols[b])
-    return cols
+def _kth(x: jnp.ndarray, rank: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
+    """The k-th smallest (0-based) of x (n, ...) along axis 0, k (...) clipped to 0 .. n-1."""
+    k = jnp.clip(k, 0, x.shape[0] - 1)
+    return jnp.sum(jnp.where(rank == k, x, 0.0), axis=0)
 
 
-def _pick(sorted_vals: jnp.ndarray, index: jnp.ndarray) -> jnp.ndarray:
-    return jnp.take_along_axis(sorted_vals, jnp.clip(index, 0, sorted_vals.shape[-1] - 1)[..., None], -1)[..., 0]
-
-
-def _median_of_range(s: jnp.ndarray, first: jnp.ndarray, count: jnp.ndarray) -> jnp.ndarray:
-    """Median of the sorted entries first .. first + count - 1 (last axis)."""
-    return 0.5 * (_pick(s, first + (count - 1) // 2) + _pick(s, first + count // 2))
+def _median_of_range(x, rank, first, count):
+    """Median of the order statistics first .. first + count - 1 of x (axis 0)."""
+    return 0.5 * (_kth(x, rank, first + (count - 1) // 2) + _kth(x, rank, first + count // 2))
 
 
 def robust_median(scans_m: jnp.ndarray) -> jnp.ndarray:
     """(S, 720) scans, +inf or negative = no reading -> (720,) fused ranges (steps 3-4 of the
     module docstring), ``NULL_RANGE_M`` where the pool of a ray has no reading.
 
-    The pool is sorted once (no reading = +inf, at the end); the readings within INLIER_TOL_M of
-    the first median m1 are then a contiguous run of the sorted pool, found by counting."""
+    The pool is ranked once (no reading = +inf, ranked last); the readings within INLIER_TOL_M
+    of the first median m1 are then a contiguous run of order statistics, found by counting."""
     half = WINDOW_RAYS // 2
     cols = []
     for scan in scans_m:
         scan = jnp.where((scan >= 0.0) & jnp.isfinite(scan), scan, jnp.inf)
         cols += [jnp.roll(scan, -o) for o in range(-half, half + 1)]  # ray i sees ray i + o
-    s = jnp.stack(sort_columns(cols), axis=-1)  # (720, S * W) ascending
-    n = jnp.sum(jnp.isfinite(s), axis=-1)
-    m1 = _median_of_range(s, jnp.zeros_like(n), n)
-    below = jnp.sum(s < m1[:, None] - INLIER_TOL_M, axis=-1)
-    inliers = jnp.sum(s <= m1[:, None] + INLIER_TOL_M, axis=-1) - below  # +inf is never <=
-    fused = jnp.where(inliers > 0, _median_of_range(s, below, inliers), m1)
+    x = jnp.stack(cols)  # (S * W, 720), rays on the fast axis
+    rank = stable_ranks(x)
+    n = jnp.sum(jnp.isfinite(x), axis=0)
+    m1 = _median_of_range(x, rank, jnp.zeros_like(n), n)
+    below = jnp.sum(x < m1 - INLIER_TOL_M, axis=0)
+    inliers = jnp.sum(x <= m1 + INLIER_TOL_M, axis=0) - below  # +inf is never <=
+    fused = jnp.where(inliers > 0, _median_of_range(x, rank, below, inliers), m1)
     return jnp.where(n > 0, fused, NULL_RANGE_M)
 
 

@@ -36,6 +36,50 @@ def test_lstm_matches_numpy_equations():
     np.testing.assert_allclose(np.asarray(out.h), h, rtol=1e-5, atol=1e-6)
 
 
+def test_lstm_scan_values_and_gradients_match_autodiff_of_the_plain_scan():
+    # reference: lax.scan of lstm_apply_projected with the reset and hold masks, differentiated
+    # by JAX; lstm_scan has a hand-written backward pass
+    t_len, b, hdim = 9, 3, 4
+    p = jax.jit(lambda k: nn.init_from_key(lambda normal: nn.lstm_init(normal, 2, hdim), k))(jax.random.key(3))
+    rng = np.random.default_rng(1)
+    xw = jnp.asarray(rng.normal(size=(t_len, b, 4 * hdim)).astype(np.float32))
+    h0, c0 = (jnp.asarray(rng.normal(size=(b, hdim)).astype(np.float32)) for _ in range(2))
+    reset = np.zeros((t_len, b), bool)
+    reset[0, 0] = reset[4, 1] = reset[6, 2] = True
+    hold = np.zeros((t_len, b), bool)
+    hold[2, 0] = hold[3, 0] = hold[4, 1] = hold[8, 2] = True  # held on a reset step too
+    reset, hold = jnp.asarray(reset), jnp.asarray(hold)
+    w_out, w_h, w_c = (jnp.asarray(rng.normal(size=s).astype(np.float32)) for s in [(t_len, b, hdim), (b, hdim), (b, hdim)])
+
+    def plain(p, xw, h0, c0):
+        def body(st, xs):
+            z, r, hd = xs
+            st = nn.LSTMState(*(jnp.where(r[:, None], 0.0, x) for x in st))
+            new = nn.lstm_apply_projected(p, st, z)
+            return nn.LSTMState(*(jnp.where(hd[:, None], a, n) for a, n in zip(st, new))), new.h
+        st, hs = jax.lax.scan(body, nn.LSTMState(h0, c0), (xw, reset, hold))
+        return hs, st
+
+    def loss(fn):
+        def f(p, xw, h0, c0):
+            hs, st = fn(p, xw, h0, c0)
+            return jnp.sum(hs * w_out) + jnp.sum(st.h * w_h) + jnp.sum(st.c * w_c)
+        return jax.jit(jax.value_and_grad(f, argnums=(0, 1, 2, 3)))
+
+    fast = lambda p, xw, h0, c0: nn.lstm_scan(p, nn.LSTMState(h0, c0), xw, reset, hold)
+    (hs_f, st_f), (hs_p, st_p) = jax.jit(fast)(p, xw, h0, c0), jax.jit(plain)(p, xw, h0, c0)
+    for a, r in [(hs_f, hs_p), (st_f.h, st_p.h), (st_f.c, st_p.c)]:
+        np.testing.assert_allclose(np.asarray(a), np.asarray(r), rtol=1e-5, atol=1e-6)
+    (v_f, g_f), (v_p, g_p) = loss(fast)(p, xw, h0, c0), loss(plain)(p, xw, h0, c0)
+    assert abs(float(v_f) - float(v_p)) < 1e-4
+    np.testing.assert_allclose(np.asarray(g_f[0]["wh"]), np.asarray(g_p[0]["wh"]), rtol=1e-4, atol=1e-5)
+    assert float(jnp.abs(g_f[0]["wh"]).max()) > 0
+    for a, r in zip(g_f[1:], g_p[1:]):  # xw, h0, c0
+        np.testing.assert_allclose(np.asarray(a), np.asarray(r), rtol=1e-4, atol=1e-5)
+    # env 0 is reset at step 0: nothing flows back to its initial state
+    assert not np.asarray(g_f[2])[0].any() and np.asarray(g_f[2])[1].any()
+
+
 def test_mlp_and_count():
     p = jax.jit(lambda k: nn.init_from_key(lambda normal: nn.mlp_init(normal, (3, 4, 2)), k))(jax.random.key(2))
     assert nn.count_params(p) == 3 * 4 + 4 + 4 * 2 + 2

@@ -149,11 +149,43 @@ def test_scan_fusion_scans_is_range_checked():
         load_config(None, ["agent.scan_fusion_scans=-1"])
 
 
-@pytest.mark.parametrize("n", [1, 2, 7, 15, 21, 28, 32])
-def test_sorting_network_sorts(n):
+@pytest.mark.parametrize("n", [1, 2, 7, 21])
+def test_stable_ranks_are_numpys_stable_argsort(n):
     rng = np.random.default_rng(n)
     x = rng.normal(size=(n, 50)).astype(np.float32)
-    x[:, :5] = np.inf  # no-reading entries sort last
-    x[0, 5:10] = x[1 % n, 5:10]  # ties
-    got = np.stack([np.asarray(c) for c in scan_fusion.sort_columns([jnp.asarray(r) for r in x])])
-    np.testing.assert_array_equal(got, np.sort(x, axis=0))
+    x[:, :5] = np.inf  # no-reading entries rank last
+    x[0, 5:10] = x[1 % n, 5:10]  # ties: the earlier position ranks first
+    x[:, 10:12] = 1.0
+    want = np.argsort(np.argsort(x, axis=0, kind="stable"), axis=0, kind="stable")
+    np.testing.assert_array_equal(np.asarray(scan_fusion.stable_ranks(jnp.asarray(x))), want)
+
+
+def reference_robust_median(scans: np.ndarray) -> np.ndarray:
+    """The module docstring's steps 3-4 in numpy, one ray at a time, with np.sort."""
+    half = scan_fusion.WINDOW_RAYS // 2
+    out = np.empty(N, np.float32)
+    for i in range(N):
+        pool = scans[:, [(i + o) % N for o in range(-half, half + 1)]].ravel()
+        pool = np.sort(pool[(pool >= 0) & np.isfinite(pool)])
+        if pool.size == 0:
+            out[i] = NULL_RANGE_M
+            continue
+        med = lambda v: 0.5 * (v[(v.size - 1) // 2] + v[v.size // 2])
+        m1 = med(pool)
+        near = pool[(pool >= m1 - scan_fusion.INLIER_TOL_M) & (pool <= m1 + scan_fusion.INLIER_TOL_M)]
+        out[i] = med(near) if near.size else m1
+    return out
+
+
+def test_robust_median_matches_a_numpy_sort_reference():
+    rng = np.random.default_rng(3)
+    clean = rng.uniform(0.3, 8.0, N).astype(np.float32)
+    scans = np.repeat(clean[None], 3, 0)
+    u = rng.random((3, N))
+    scans[u < 0.25] += rng.normal(0, 2.0, (u < 0.25).sum()).astype(np.float32)
+    scans[(u >= 0.25) & (u < 0.5)] = NULL_RANGE_M
+    scans[1:, 200:260] = np.inf  # past bins no point fell in
+    scans[:, 400:430] = NULL_RANGE_M  # pools with nothing
+    scans[:, 500:520] = 4.0  # ties
+    got = np.asarray(scan_fusion.robust_median(jnp.asarray(scans)))
+    np.testing.assert_allclose(got, reference_robust_median(scans), rtol=1e-6, atol=1e-6)
