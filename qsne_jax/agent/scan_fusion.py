@@ -26,7 +26,7 @@ An episode start (``reset``) clears the history, so the first step fuses one sca
 Measured on 64 office robots driven by random commands (``experiments/fusion_quality.py``):
 mean |error| of min(r, 8 m), a null read as 8 m, 2.19 m raw, 0.38 m from 1 scan (spatial only),
 0.11 m from 3 scans (0.08 m on rays with an obstacle within 2 m; missed obstacles 60 % -> 4 %
-of those rays), 0.09 m from 4. K = 3 in base.toml; it costs ~4.4 ms per control step of 32 envs
+of those rays), 0.09 m from 4. K = 3 in base.toml; it costs ~2.5 ms per control step of 32 envs
 (6.8 ms with the sorting network the ranking replaced; a 2-core AMD EPYC VM, nothing else running).
 
 Param-free and deterministic: the rollout stores the fused observation (``policy.ActOut.obs_net``)
@@ -82,36 +82,42 @@ def to_current_frame(points_xy: jnp.ndarray, d: jnp.ndarray, dtheta: jnp.ndarray
 def bin_to_rays(points_xy: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
     """Points (720, 2) with mask (720,) -> (720,) range per ray bin, +inf where no point fell;
     the nearest point wins a shared bin (it occludes the others)."""
-    r = jnp.linalg.norm(points_xy, axis=-1)
+    x, y = points_xy[..., 0], points_xy[..., 1]
+    r = jnp.sqrt(x * x + y * y)  # not linalg.norm: XLA's CPU reduction over the axis of 2 cost more
     bearing = jnp.arctan2(points_xy[..., 1], points_xy[..., 0])
     idx = jnp.round(bearing * (NUM_RAYS / (2 * jnp.pi))).astype(jnp.int32) % NUM_RAYS
     return jnp.full((NUM_RAYS,), jnp.inf, jnp.float32).at[idx].min(jnp.where(valid, r, jnp.inf))
 
 
-def stable_ranks(x: jnp.ndarray) -> jnp.ndarray:
-    """(n, ...) values -> (n, ...) int32 rank of each along axis 0 (0 = smallest; equal values
-    ranked by position), a permutation of 0 .. n-1 at every index of the other axes.
+def stable_ranks(cols: list[jnp.ndarray]) -> list[jnp.ndarray]:
+    """n same-shape arrays -> n int32 arrays: the rank of each value among the n at the same
+    index (0 = smallest; equal values ranked by list position), a permutation of 0 .. n-1.
 
-    By counting (n^2 comparisons, no data movement) rather than sorting: XLA fuses it into a few
-    passes, where a min/max sorting network of the 21 pool values became 21 fusions that each
-    recomputed most of the network (~1.7x slower per control step of 32 envs, this 2-core CPU)
-    and its CPU sort of many short rows ran ~30x slower still."""
-    n = x.shape[0]
-    pos = jnp.arange(n).reshape((n,) + (1,) * (x.ndim - 1))
-    earlier = (pos[None] < pos[:, None])  # [j, i]: i before j
-    less = (x[None] < x[:, None]) | ((x[None] == x[:, None]) & earlier)  # [j, i]: i ranks below j
-    return jnp.sum(less, axis=1, dtype=jnp.int32)
-
-
-def _kth(x: jnp.ndarray, rank: jnp.ndarray, k: jnp.ndarray) -> jnp.ndarray:
-    """The k-th smallest (0-based) of x (n, ...) along axis 0, k (...) clipped to 0 .. n-1."""
-    k = jnp.clip(k, 0, x.shape[0] - 1)
-    return jnp.sum(jnp.where(rank == k, x, 0.0), axis=0)
+    By counting (n^2 elementwise comparisons, summed as n separate arrays, not a reduction
+    over a stacked axis): XLA fuses them into a few passes. Measured per control step of 32
+    envs on this 2-core CPU, the whole ``robust_median``: 0.85 ms this way; 2.75 ms with the
+    comparisons summed over a stacked (21, 21, 720) axis (XLA's CPU reductions over a short
+    axis); ~4.9 ms with a min/max sorting network (XLA split it into 21 fusions that each
+    recomputed most of the network); XLA's CPU sort of many short rows was ~30x slower still."""
+    n = len(cols)
+    below = lambda i, j: (cols[i] <= cols[j]) if i < j else (cols[i] < cols[j])  # i ranks below j
+    return [sum((below(i, j).astype(jnp.int32) for i in range(n) if i != j), jnp.zeros(cols[j].shape, jnp.int32))
+            for j in range(n)]
 
 
-def _median_of_range(x, rank, first, count):
-    """Median of the order statistics first .. first + count - 1 of x (axis 0)."""
-    return 0.5 * (_kth(x, rank, first + (count - 1) // 2) + _kth(x, rank, first + count // 2))
+def _count(masks) -> jnp.ndarray:
+    return sum(m.astype(jnp.int32) for m in masks)
+
+
+def _kth(cols: list[jnp.ndarray], ranks: list[jnp.ndarray], k: jnp.ndarray) -> jnp.ndarray:
+    """The k-th smallest (0-based) of ``cols`` at every index, k clipped to 0 .. n-1."""
+    k = jnp.clip(k, 0, len(cols) - 1)
+    return sum(jnp.where(r == k, c, 0.0) for c, r in zip(cols, ranks))
+
+
+def _median_of_range(cols, ranks, first, count):
+    """Median of the order statistics first .. first + count - 1 of ``cols``."""
+    return 0.5 * (_kth(cols, ranks, first + (count - 1) // 2) + _kth(cols, ranks, first + count // 2))
 
 
 def robust_median(scans_m: jnp.ndarray) -> jnp.ndarray:
@@ -125,13 +131,12 @@ def robust_median(scans_m: jnp.ndarray) -> jnp.ndarray:
     for scan in scans_m:
         scan = jnp.where((scan >= 0.0) & jnp.isfinite(scan), scan, jnp.inf)
         cols += [jnp.roll(scan, -o) for o in range(-half, half + 1)]  # ray i sees ray i + o
-    x = jnp.stack(cols)  # (S * W, 720), rays on the fast axis
-    rank = stable_ranks(x)
-    n = jnp.sum(jnp.isfinite(x), axis=0)
-    m1 = _median_of_range(x, rank, jnp.zeros_like(n), n)
-    below = jnp.sum(x < m1 - INLIER_TOL_M, axis=0)
-    inliers = jnp.sum(x <= m1 + INLIER_TOL_M, axis=0) - below  # +inf is never <=
-    fused = jnp.where(inliers > 0, _median_of_range(x, rank, below, inliers), m1)
+    ranks = stable_ranks(cols)
+    n = _count(jnp.isfinite(c) for c in cols)
+    m1 = _median_of_range(cols, ranks, jnp.zeros_like(n), n)
+    below = _count(c < m1 - INLIER_TOL_M for c in cols)
+    inliers = _count(c <= m1 + INLIER_TOL_M for c in cols) - below  # +inf is never <=
+    fused = jnp.where(inliers > 0, _median_of_range(cols, ranks, below, inliers), m1)
     return jnp.where(n > 0, fused, NULL_RANGE_M)
 
 

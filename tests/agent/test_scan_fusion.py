@@ -157,7 +157,8 @@ def test_stable_ranks_are_numpys_stable_argsort(n):
     x[0, 5:10] = x[1 % n, 5:10]  # ties: the earlier position ranks first
     x[:, 10:12] = 1.0
     want = np.argsort(np.argsort(x, axis=0, kind="stable"), axis=0, kind="stable")
-    np.testing.assert_array_equal(np.asarray(scan_fusion.stable_ranks(jnp.asarray(x))), want)
+    got = np.stack([np.asarray(r) for r in scan_fusion.stable_ranks([jnp.asarray(r) for r in x])])
+    np.testing.assert_array_equal(got, want)
 
 
 def reference_robust_median(scans: np.ndarray) -> np.ndarray:
