@@ -49,6 +49,17 @@ from qsne_jax.train.loop import Trainer, train
 ROOT = Path(__file__).resolve().parent.parent
 
 
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo): this project's VM is not always the same machine."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def best_of(f, args, repeats):
     out = f(*args)
     jax.block_until_ready(out)
@@ -165,7 +176,7 @@ def main():
     shutil.rmtree(tmp, ignore_errors=True)
 
     result = dict(
-        machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
+        machine=dict(cpu=platform.processor() or platform.machine(), cpu_model=cpu_model(), cores=os.cpu_count(), jax=jax.__version__,
                      devices=len(jax.devices()), load_avg_1min_start=load0, load_avg_1min_end=os.getloadavg()[0]),
         config=Path(args.config).name, overrides=args.overrides, seeds=args.seeds,
         ppo=dict(num_envs=cfg.ppo.num_envs, rollout_steps=cfg.ppo.rollout_steps, epochs=cfg.ppo.epochs,
@@ -212,7 +223,7 @@ def bench_td3(args, cfg, load0: float) -> None:
     learner_s, _ = best_of(learn, (ts,), args.repeats)
     n_step = td3_loop.steps_per_iteration(cfg) * args.seeds
     result = dict(
-        machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
+        machine=dict(cpu=platform.processor() or platform.machine(), cpu_model=cpu_model(), cores=os.cpu_count(), jax=jax.__version__,
                      load_avg_1min_start=load0, load_avg_1min_end=os.getloadavg()[0]),
         config=Path(args.config).name, overrides=args.overrides, seeds=args.seeds, algorithm=cfg.algorithm,
         td3=dict(num_envs=cfg.td3.num_envs, update_every=cfg.td3.update_every, batch_size=cfg.td3.batch_size,

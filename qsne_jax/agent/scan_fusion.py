@@ -83,7 +83,7 @@ def bin_to_rays(points_xy: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
     """Points (720, 2) with mask (720,) -> (720,) range per ray bin, +inf where no point fell;
     the nearest point wins a shared bin (it occludes the others)."""
     x, y = points_xy[..., 0], points_xy[..., 1]
-    r = jnp.sqrt(x * x + y * y)  # not linalg.norm: XLA's CPU reduction over the axis of 2 cost more
+    r = jnp.sqrt(x * x + y * y)  # elementwise: no reduction over an axis of 2
     bearing = jnp.arctan2(points_xy[..., 1], points_xy[..., 0])
     idx = jnp.round(bearing * (NUM_RAYS / (2 * jnp.pi))).astype(jnp.int32) % NUM_RAYS
     return jnp.full((NUM_RAYS,), jnp.inf, jnp.float32).at[idx].min(jnp.where(valid, r, jnp.inf))

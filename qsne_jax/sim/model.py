@@ -101,10 +101,7 @@ def chassis_clearance_m(points_xy: jax.Array) -> jax.Array:
     axis, radius CHASSIS_RADIUS_M, the robot's one collision geom) to the nearest of the
     body-frame points (..., P, 2); negative inside the capsule."""
     x, y = points_xy[..., 0], points_xy[..., 1]
-    dx = jnp.maximum(jnp.abs(x) - CHASSIS_HALF_LEN_M, 0.0)
-    # the root of the smallest square, not the smallest hypot: one root per query, and no
-    # hypot rescaling (distances here are metres, far from overflow); the shield ran ~18 % faster
-    return jnp.sqrt(jnp.min(dx * dx + y * y, axis=-1)) - CHASSIS_RADIUS_M
+    return jnp.min(jnp.hypot(jnp.maximum(jnp.abs(x) - CHASSIS_HALF_LEN_M, 0.0), y), axis=-1) - CHASSIS_RADIUS_M
 
 
 def build_mj_model(world: World, cfg: SimConfig) -> mujoco.MjModel:

@@ -1,0 +1,136 @@
+"""A/B of training speed: a git commit against this checkout, on the same machine, alternating.
+
+    python experiments/bench_ab.py --base 9b8f362 [--rounds 2] [--config configs/qsne.toml]
+
+The VM this project runs on changes between sessions and drifts within one, so a speed-up is
+only shown by timing both builds back to back. ``--base`` is checked out into a temporary git
+worktree; each round times the base, then this checkout, each in a fresh process whose
+``qsne_jax`` is that build's (PYTHONPATH), on the same config file (this checkout's):
+
+  update    the trainer's jitted one-update chunk (rollout + learner), best of 4
+  rollout   the rollout alone, best of 4;   learner  the learner alone on its trajectory, best of 4
+  fusion    ``scan_fusion.step`` for 32 envs (K = 3 history filled), ms per control step
+  shield    ``shield.filter_batch`` for 32 envs, ms per control step
+
+Writes experiments/results/bench_ab.json (every round of both sides, the machine and the load).
+Run it on a quiet machine.
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+# this checkout's bench helpers (the child imports them too: its sys.path[0] is this folder)
+from bench_train import best_of, cpu_model  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def per_call_s(f, args, repeats=10, inner=20):
+    """Best-of wall seconds per call of a fast jitted ``f``, timed over ``inner`` calls."""
+    return best_of(lambda *a: [f(*a) for _ in range(inner)][-1], args, repeats)[0] / inner
+
+
+def measure(config: str) -> dict:
+    """Timings of the build on sys.path (run in a child process)."""
+    import jax
+    import jax.numpy as jnp
+
+    import qsne_jax
+    from qsne_jax.agent import scan_fusion, shield
+    from qsne_jax.compile_cache import enable_compilation_cache
+    from qsne_jax.config import load_config
+    from qsne_jax.train import ppo
+    from qsne_jax.train.loop import Trainer
+
+    enable_compilation_cache()
+    cfg = load_config(config)
+    trainer = Trainer(cfg, [0])
+    ts = trainer.init()
+    chunk = trainer.chunk_fn(1).lower(ts).compile()
+    ts, _ = chunk(ts)
+    jax.block_until_ready(ts)
+    update_s = float("inf")
+    for _ in range(4):
+        t0 = time.perf_counter()
+        ts, _ = chunk(ts)
+        jax.block_until_ready(ts)
+        update_s = min(update_s, time.perf_counter() - t0)
+    auto, tables = trainer.auto, trainer.tables
+    roll = jax.jit(lambda ts: ppo.rollout(ts.params, ts.runner, cfg, auto, tables))
+    rollout_s, (_, traj, last_value, _) = best_of(roll, (ts,), 4)
+    learn = jax.jit(lambda ts, traj, lv: jax.vmap(ppo.learn, (0, 0, 0, 1, 0, 0, None, None, None))(
+        ts.params, ts.opt, ts.runner.agent.net, traj, lv, jax.random.split(jax.random.PRNGKey(0), 1), cfg, tables, None))
+    learner_s, _ = best_of(learn, (ts, traj, last_value), 4)
+
+    b, k = 32, jax.random.split(jax.random.PRNGKey(0), 3)
+    scan = jax.random.uniform(k[0], (b, 720), minval=-1.0, maxval=8.0)  # about 1 in 9 null
+    state = scan_fusion.init_state(3, (b,))
+    state = state._replace(valid=jnp.ones_like(state.valid), points_xy=3.0 * jax.random.normal(k[1], state.points_xy.shape))
+    fuse = jax.jit(jax.vmap(lambda s, x, v, r: scan_fusion.step(s, x, v, r, cfg.sim.ctrl_dt_s)))
+    fusion_ms = 1e3 * per_call_s(fuse, (state, scan, jnp.full((b, 2), 0.5), jnp.zeros((b,), bool)))
+    cmd = jax.random.uniform(k[2], (b, 2))
+    filt = jax.jit(lambda s, c: shield.filter_batch(s, c, cfg.sim.max_v_mps, cfg.sim.max_w_radps))
+    shield_ms = 1e3 * per_call_s(filt, (jnp.abs(scan) + 0.3, cmd))
+    n = ppo.samples_per_update(cfg)
+    return dict(build=str(Path(qsne_jax.__file__).parent.parent), update_s=update_s, steps_per_s=n / update_s,
+                rollout_s=rollout_s, learner_s=learner_s, fusion_ms_per_step_32_envs=fusion_ms,
+                shield_ms_per_step_32_envs=shield_ms)
+
+
+def run_side(root: Path, config: str) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(root))
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--measure", "--config", config],
+                         cwd=root, env=env, check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", help="git commit to compare against")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--config", default=str(ROOT / "configs" / "qsne.toml"))
+    ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)  # the child's entry
+    ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_ab.json"))
+    args = ap.parse_args()
+    if args.measure:
+        print(json.dumps(measure(args.config)))
+        return
+    if not args.base:
+        ap.error("--base COMMIT is required")
+    config = str(Path(args.config).resolve())
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
+    base = subprocess.run(["git", "rev-parse", args.base], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, check=True,
+                                capture_output=True, text=True).stdout.strip())
+    load0 = os.getloadavg()[0]
+    rounds = []
+    with tempfile.TemporaryDirectory() as tmp:
+        wt = Path(tmp) / "base"
+        subprocess.run(["git", "worktree", "add", "--detach", str(wt), base], cwd=ROOT, check=True, capture_output=True)
+        try:
+            for i in range(args.rounds):
+                row = {"base": run_side(wt, config), "this": run_side(ROOT, config)}
+                rounds.append(row)
+                print(f"round {i + 1}: update {row['base']['update_s']:.3f} s -> {row['this']['update_s']:.3f} s "
+                      f"({row['base']['steps_per_s']:,.0f} -> {row['this']['steps_per_s']:,.0f} env steps/s); "
+                      f"fusion {row['base']['fusion_ms_per_step_32_envs']:.2f} -> {row['this']['fusion_ms_per_step_32_envs']:.2f} ms; "
+                      f"shield {row['base']['shield_ms_per_step_32_envs']:.2f} -> {row['this']['shield_ms_per_step_32_envs']:.2f} ms",
+                      flush=True)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(wt)], cwd=ROOT, capture_output=True)
+    result = dict(base=base, this=head, this_has_uncommitted_changes=dirty, config=Path(args.config).name,
+                  machine=dict(cpu_model=cpu_model(), cores=os.cpu_count(), load_avg_1min_start=load0,
+                               load_avg_1min_end=os.getloadavg()[0]),
+                  rounds=rounds)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
