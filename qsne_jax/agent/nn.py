@@ -151,9 +151,9 @@ def lstm_scan(p: dict, state0: LSTMState, xw: jnp.ndarray, reset: jnp.ndarray, h
     Same values as a ``lax.scan`` of ``lstm_apply_projected``; the gradient (to wh, xw and
     state0) is ``jax.custom_vjp``: the reverse scan carries (dh, dc) and emits each step's gate
     gradient dz, and dL/dwh = sum_t h_{t-1}^T dz_t is one (T B, H)^T (T B, 4H) matmul after it.
-    Autodiff of the scan instead did that outer product per step and kept ~18 per-step
-    buffers; at the learner's minibatches (T 64, B 4, H 128) the loop is latency-bound and this
-    halved its time on this 2-core CPU.
+    Autodiff of the scan instead did that outer product per step and wrote several buffers per
+    step; at the learner's minibatches (T 64, B 4, H 128) the loop is latency-bound, so fewer
+    ops per step is what counts (experiments/bench_ab.py times the learner before and after).
     """
     hs, h, c = _lstm_scan(p["wh"], xw, state0.h, state0.c, reset, hold)
     return hs, LSTMState(h, c)

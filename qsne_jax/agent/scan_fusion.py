@@ -26,8 +26,9 @@ An episode start (``reset``) clears the history, so the first step fuses one sca
 Measured on 64 office robots driven by random commands (``experiments/fusion_quality.py``):
 mean |error| of min(r, 8 m), a null read as 8 m, 2.19 m raw, 0.38 m from 1 scan (spatial only),
 0.11 m from 3 scans (0.08 m on rays with an obstacle within 2 m; missed obstacles 60 % -> 4 %
-of those rays), 0.09 m from 4. K = 3 in base.toml; it costs ~2.5 ms per control step of 32 envs
-(6.8 ms with the sorting network the ranking replaced; a 2-core AMD EPYC VM, nothing else running).
+of those rays), 0.09 m from 4. K = 3 in base.toml; it costs 1.6-2.0 ms per control step of 32
+envs (4.1-4.3 ms with the sorting network the ranking replaced; experiments/bench_ab.py, a
+2-core AMD EPYC VM).
 
 Param-free and deterministic: the rollout stores the fused observation (``policy.ActOut.obs_net``)
 and the learner replays on it, so nothing in the replay depends on the fusion state.
@@ -93,12 +94,12 @@ def stable_ranks(cols: list[jnp.ndarray]) -> list[jnp.ndarray]:
     """n same-shape arrays -> n int32 arrays: the rank of each value among the n at the same
     index (0 = smallest; equal values ranked by list position), a permutation of 0 .. n-1.
 
-    By counting (n^2 elementwise comparisons, summed as n separate arrays, not a reduction
-    over a stacked axis): XLA fuses them into a few passes. Measured per control step of 32
-    envs on this 2-core CPU, the whole ``robust_median``: 0.85 ms this way; 2.75 ms with the
-    comparisons summed over a stacked (21, 21, 720) axis (XLA's CPU reductions over a short
-    axis); ~4.9 ms with a min/max sorting network (XLA split it into 21 fusions that each
-    recomputed most of the network); XLA's CPU sort of many short rows was ~30x slower still."""
+    By counting (n^2 elementwise comparisons, summed as n separate arrays), not sorting: XLA
+    fuses them into a few passes. A min/max sorting network of the 21 pool values became 21
+    fusions that each recomputed most of the network, summing the comparisons over a stacked
+    (n, n, ...) axis hit XLA's slow CPU reductions over a short axis, and its CPU sort of many
+    short rows was slower still (experiments/bench_ab.py: the fusion step of 32 envs 4.1-4.3 ms
+    with the sorting network, 1.6-2.0 ms now)."""
     n = len(cols)
     below = lambda i, j: (cols[i] <= cols[j]) if i < j else (cols[i] < cols[j])  # i ranks below j
     return [sum((below(i, j).astype(jnp.int32) for i in range(n) if i != j), jnp.zeros(cols[j].shape, jnp.int32))
