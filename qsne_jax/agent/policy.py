@@ -319,9 +319,9 @@ def network_unroll(
 
     With the raw scan as policy input nothing before the LSTM depends on the carry, so the
     inputs and their input-to-hidden product are computed for all T * B samples at once and
-    only h @ W_hh runs step by step (``nn.lstm_scan``); the heads then run on the stacked h. That is the same
-    arithmetic as ``network_step`` (the rollout), in a few large matmuls instead of T small
-    ones. The "corrected" scan depends on the previous step's decoder, so that mode steps.
+    only h @ W_hh runs step by step (``nn.lstm_scan``, with its own backward pass); the heads
+    then run on the stacked h. That is the same arithmetic as ``network_step`` (the rollout),
+    in a few large matmuls instead of T small ones. The "corrected" scan depends on the previous step's decoder, so that mode steps.
     """
     if cfg.agent.policy_scan == "corrected":
         def body(carry, xs):

@@ -85,7 +85,7 @@ def bin_to_rays(points_xy: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
     the nearest point wins a shared bin (it occludes the others)."""
     x, y = points_xy[..., 0], points_xy[..., 1]
     r = jnp.sqrt(x * x + y * y)  # elementwise: no reduction over an axis of 2
-    bearing = jnp.arctan2(points_xy[..., 1], points_xy[..., 0])
+    bearing = jnp.arctan2(y, x)
     idx = jnp.round(bearing * (NUM_RAYS / (2 * jnp.pi))).astype(jnp.int32) % NUM_RAYS
     return jnp.full((NUM_RAYS,), jnp.inf, jnp.float32).at[idx].min(jnp.where(valid, r, jnp.inf))
 
