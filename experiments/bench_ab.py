@@ -26,7 +26,7 @@ import time
 from pathlib import Path
 
 # this checkout's bench helpers (the child imports them too: its sys.path[0] is this folder)
-from bench_train import best_of, cpu_model  # noqa: E402
+from bench_train import best_of, cpu_model, rollout_and_learner  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -61,12 +61,7 @@ def measure(config: str) -> dict:
         ts, _ = chunk(ts)
         jax.block_until_ready(ts)
         update_s = min(update_s, time.perf_counter() - t0)
-    auto, tables = trainer.auto, trainer.tables
-    roll = jax.jit(lambda ts: ppo.rollout(ts.params, ts.runner, cfg, auto, tables))
-    rollout_s, (_, traj, last_value, _) = best_of(roll, (ts,), 4)
-    learn = jax.jit(lambda ts, traj, lv: jax.vmap(ppo.learn, (0, 0, 0, 1, 0, 0, None, None, None))(
-        ts.params, ts.opt, ts.runner.agent.net, traj, lv, jax.random.split(jax.random.PRNGKey(0), 1), cfg, tables, None))
-    learner_s, _ = best_of(learn, (ts, traj, last_value), 4)
+    rollout_s, learner_s, _, _ = rollout_and_learner(trainer, ts, cfg, seeds=1, repeats=4)
 
     b, k = 32, jax.random.split(jax.random.PRNGKey(0), 3)
     scan = jax.random.uniform(k[0], (b, 720), minval=-1.0, maxval=8.0)  # about 1 in 9 null
