@@ -21,12 +21,20 @@ Budget: ceil(--steps / samples per update) updates, rounded up to ``--evals`` eq
 both run exactly that. Wall seconds count from just before each trainer is built (env
 construction, compilation and training; evaluation runs afterwards and is not counted). Our
 side's times are the MCAP log stamps of the updates that end each chunk (train/loop.py).
+Seeds (``--seeds 0-2``) run one after the other in this one process, Brax first then ours for
+each. The persistent compilation cache is off in this script, so every seed of both trainers
+compiles cold and the wall-clock curves include a full compile each time.
+
+At equal wall-clock each side's success at time t is that of its latest evaluated snapshot
+trained by t (its untrained policy before the first); ``equal_wall_clock`` compares the two on a
+grid of times up to the shorter run's end, per seed and as the mean over seeds.
 
     python experiments/peer_brax_ppo.py [--config configs/qsne.toml] [--steps 1000000]
-        [--evals 10] [--trials 100] [--seed 0] [--set key=value ...] [--brax-set key=value ...]
+        [--evals 10] [--trials 100] [--seeds 0] [--set key=value ...] [--brax-set key=value ...]
 
-Writes experiments/results/peer_brax_ppo.json (machine, load, config, budget, both curves) and
-experiments/results/peer_brax_ppo.png; our run folder is runs/peer_brax_ppo/qsne.
+Writes experiments/results/peer_brax_ppo.json (machine, load, config, budget, both curves per
+seed, their means, the equal-wall-clock table) and experiments/results/peer_brax_ppo.png; our
+run folders are runs/peer_brax_ppo/qsne_seed<N>.
 """
 
 from __future__ import annotations
@@ -48,11 +56,12 @@ import numpy as np
 from brax.envs.wrappers import training as brax_wrappers
 from brax.training.agents.ppo import train as brax_ppo
 
-from qsne_jax.config import Config, SimConfig, load_config, replace, to_dict
+from qsne_jax.config import Config, SimConfig, load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.episodes import trial_keys
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BraxAutoReset
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+from qsne_jax.sim import geodesic
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
@@ -212,18 +221,18 @@ def train_ours(cfg: Config, seed: int, run_dir: Path, quiet: bool = False) -> li
 
 def our_trials(cfg: Config, seed: int, points: list[dict], trials: int) -> list[tuple]:
     """(success (N,), collision (N,)) of our deterministic policy at the untrained params and at
-    each checkpoint of ``points``, through ``run_trials``."""
-    from qsne_jax.evaluate.trials import run_trials
+    each checkpoint of ``points``, through one traced ``trial_runner``."""
+    from qsne_jax.evaluate.trials import trial_runner
     from qsne_jax.train import checkpoint
     from qsne_jax.train.loop import Trainer
 
     trainer = Trainer(cfg, [seed])
     template = trainer.state_template()
     params = [trainer.init_params()] + [checkpoint.load(p["path"], template)[0].params for p in points]
+    run = trial_runner(cfg, trainer.env, trainer.tables, trials, record=False)
     out = []
     for p in params:
-        p = jax.tree.map(lambda x: jnp.asarray(x)[0], p)  # the one seed
-        ep = run_trials(cfg, trainer.env, p, trainer.tables, trials, record=False)
+        ep = run(jax.tree.map(lambda x: jnp.asarray(x)[0], p))  # the one seed
         out.append((np.asarray(ep.success), np.asarray(ep.collision)))
     return out
 
@@ -247,6 +256,30 @@ def budget(cfg: Config, steps: int, evals: int) -> dict:
                 updates=per * intervals, env_steps=per * intervals * spu)
 
 
+def success_at(curve: list[dict], t_s: float) -> float:
+    """Success rate of the latest point of ``curve`` (sorted by ``wall_s``) with wall_s <= t_s."""
+    return [p["success_rate"] for p in curve if p["wall_s"] <= t_s][-1]
+
+
+def mean_curve(curves: list[list[dict]]) -> list[dict]:
+    """Point-wise mean over seeds of curves evaluated at the same env steps."""
+    keys = ("wall_s", "success_rate", "collision_rate", "timeout_rate")
+    return [dict(env_steps=pts[0]["env_steps"], seeds=len(pts), **{k: float(np.mean([p[k] for p in pts])) for k in keys})
+            for pts in zip(*curves)]
+
+
+def equal_wall_clock(runs: list[dict], every_s: float) -> list[dict]:
+    """Both sides' success at t = 0, every_s, 2 every_s, ... up to the shorter run's end (each
+    seed's own), per seed and as the mean over the seeds that reached t."""
+    end = min(min(r["brax_ppo"]["curve"][-1]["wall_s"], r["qsne"]["curve"][-1]["wall_s"]) for r in runs)
+    rows = []
+    for t in np.arange(0.0, end + 1e-9, every_s):
+        b = [success_at(r["brax_ppo"]["curve"], t) for r in runs]
+        q = [success_at(r["qsne"]["curve"], t) for r in runs]
+        rows.append(dict(wall_s=float(t), brax_ppo=b, qsne=q, brax_ppo_mean=float(np.mean(b)), qsne_mean=float(np.mean(q))))
+    return rows
+
+
 def plot(result: dict, path: Path) -> None:
     import matplotlib
 
@@ -254,21 +287,58 @@ def plot(result: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
-    for name, label in (("qsne", "qsne train (ours)"), ("brax_ppo", "Brax PPO (feed-forward)")):
-        c = result[name]["curve"]
+    for name, label, colour in (("qsne", "qsne train (ours)", "C0"), ("brax_ppo", "Brax PPO (feed-forward)", "C1")):
         for ax, x in zip(axes, ("env_steps", "wall_s")):
-            ax.plot([p[x] for p in c], [100 * p["success_rate"] for p in c], "o-", label=label)
+            for r in result["runs"]:  # each seed thin, the mean thick
+                c = r[name]["curve"]
+                ax.plot([p[x] for p in c], [100 * p["success_rate"] for p in c], "-", color=colour, alpha=0.3, lw=1)
+            c = result["mean"][name]
+            ax.plot([p[x] for p in c], [100 * p["success_rate"] for p in c], "o-", color=colour, label=label + ", mean")
     b = result["budget"]
     axes[0].set_xlabel("env steps")
-    axes[1].set_xlabel("wall-clock seconds (build + compile + train)")
+    axes[1].set_xlabel("wall-clock seconds (build + cold compile + train)")
     axes[0].set_ylabel(f"success % ({b['trials']} fixed trials, deterministic)")
     for ax in axes:
         ax.grid(alpha=0.3)
     axes[0].legend()
-    fig.suptitle(f"{result['config']['world']['name']}: Brax PPO vs qsne train, {b['env_steps']:,} env steps, seed {b['seed']}")
+    seeds = ", ".join(str(r["seed"]) for r in result["runs"])
+    fig.suptitle(f"{result['config']['world']['name']}: Brax PPO vs qsne train, {b['env_steps']:,} env steps, seeds {seeds} (thin: each seed)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def run_seed(cfg: Config, kwargs: dict, seed: int, trials: int, run_dir: Path, load: dict) -> dict:
+    """Both trainers for one seed, then both scored on the trials at every snapshot."""
+    kwargs = dict(kwargs, seed=seed)
+    # each trainer builds its env from scratch: the geodesic goal fields (seconds per layout)
+    # are memoised per process and would otherwise be free to whichever side comes second
+    geodesic.clear_cache()
+    t = time.perf_counter()
+    make_policy, brax_points, brax_metrics = train_brax(cfg, kwargs)
+    brax_train_s = time.perf_counter() - t
+    load[f"seed{seed}_after_brax_train"] = os.getloadavg()
+    our_dir = run_dir / f"qsne_seed{seed}"
+    geodesic.clear_cache()
+    t = time.perf_counter()
+    our_points = train_ours(cfg, seed, our_dir)
+    our_train_s = time.perf_counter() - t
+    load[f"seed{seed}_after_qsne_train"] = os.getloadavg()
+
+    t = time.perf_counter()
+    run = brax_trials(cfg, make_policy, trials)
+    brax_curve = [dict(env_steps=p["env_steps"], wall_s=p["wall_s"], **rates(*run(p["params"]))) for p in brax_points]
+    ours = our_trials(cfg, seed, our_points, trials)  # the untrained params first
+    our_curve = [dict(env_steps=p["env_steps"], wall_s=p["wall_s"], **rates(s, c))
+                 for p, (s, c) in zip([dict(env_steps=0, wall_s=0.0)] + our_points, ours)]
+    for name, c in (("brax_ppo", brax_curve), ("qsne", our_curve)):
+        print(f"seed {seed}", name, [(p["env_steps"], round(p["wall_s"], 1), p["success_rate"]) for p in c], flush=True)
+    return dict(
+        seed=seed,
+        eval_wall_s=time.perf_counter() - t,
+        brax_ppo=dict(ppo_train_kwargs=kwargs, train_wall_s=brax_train_s, curve=brax_curve, train_metrics=brax_metrics),
+        qsne=dict(run_dir=str(our_dir), train_wall_s=our_train_s, curve=our_curve),
+    )
 
 
 def _parse_brax_set(items: list[str]) -> dict:
@@ -289,65 +359,50 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--steps", type=int, default=1_000_000, help="env steps per learner")
     ap.add_argument("--evals", type=int, default=10, help="evaluation intervals (plus the untrained policy)")
     ap.add_argument("--trials", type=int, default=100)
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", default="0", help="e.g. 0-2 or 0,3")
+    ap.add_argument("--every-s", type=float, default=15.0, help="time grid of the equal-wall-clock table")
     ap.add_argument("--brax-set", action="append", default=[], help="ppo.train keyword, e.g. unroll_length=20")
     ap.add_argument("--run-dir", default=str(ROOT / "runs" / "peer_brax_ppo"))
     ap.add_argument("--out", default=str(RESULTS / "peer_brax_ppo"), help="result path without suffix")
     args = ap.parse_args(argv)
-    from qsne_jax.compile_cache import enable_compilation_cache
-
-    enable_compilation_cache()
     import brax
+    from bench_train import cpu_model  # experiments/ is sys.path[0] when this runs as a script
 
+    seeds = parse_seeds(args.seeds)
     load = {"start": os.getloadavg()}
     base = load_config(args.config, args.set)
     b = budget(base, args.steps, args.evals)
-    b.update(trials=args.trials, seed=args.seed)
+    b.update(trials=args.trials, seeds=seeds)
     # ours: one chunk (and checkpoint) per evaluation interval, exactly b["updates"] updates
     cfg = replace(base, ppo={"total_steps": b["env_steps"]},
                   log={"updates_per_chunk": b["updates_per_interval"], "checkpoint_every_updates": b["updates_per_interval"]})
-    kwargs = brax_kwargs(cfg, b["env_steps"], b["intervals"], args.seed, _parse_brax_set(args.brax_set))
-
-    t = time.perf_counter()
-    make_policy, brax_points, brax_metrics = train_brax(cfg, kwargs)
-    brax_train_s = time.perf_counter() - t
-    load["after_brax_train"] = os.getloadavg()
-    t = time.perf_counter()
-    our_points = train_ours(cfg, args.seed, Path(args.run_dir) / "qsne")
-    our_train_s = time.perf_counter() - t
-    load["after_qsne_train"] = os.getloadavg()
-
-    t = time.perf_counter()
-    run = brax_trials(cfg, make_policy, args.trials)
-    brax_curve = [dict(env_steps=p["env_steps"], wall_s=p["wall_s"], **rates(*run(p["params"]))) for p in brax_points]
-    ours = our_trials(cfg, args.seed, our_points, args.trials)  # the untrained params first
-    our_curve = [dict(env_steps=p["env_steps"], wall_s=p["wall_s"], **rates(s, c))
-                 for p, (s, c) in zip([dict(env_steps=0, wall_s=0.0)] + our_points, ours)]
-    eval_s = time.perf_counter() - t
-    load["end"] = os.getloadavg()
-
+    kwargs = brax_kwargs(cfg, b["env_steps"], b["intervals"], seeds[0], _parse_brax_set(args.brax_set))
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     result = dict(
         command=" ".join([Path(sys.argv[0]).name] + (sys.argv[1:] if argv is None else argv)),
-        machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), devices=[str(d) for d in jax.devices()],
+        machine=dict(cpu=cpu_model(), cores=os.cpu_count(), devices=[str(d) for d in jax.devices()],
                      jax=jax.__version__, brax=brax.__version__, python=platform.python_version()),
         load_avg_1_5_15m=load,
         config_file=str(args.config), overrides=args.set, config=to_dict(cfg),
         budget=b,
-        wall_s_meaning="since just before the trainer was built: env construction + compilation + training; "
-                       "0 at the untrained point; evaluation not counted",
-        eval_wall_s=eval_s,
-        brax_ppo=dict(ppo_train_kwargs=kwargs, network="brax default make_ppo_networks (policy 4x32, value 5x256, tanh-Gaussian)",
-                      action_map="[-1, 1]^2 -> [0, max_v] x [-max_w, max_w]", train_wall_s=brax_train_s,
-                      curve=brax_curve, train_metrics=brax_metrics),
-        qsne=dict(run_dir=str(Path(args.run_dir) / "qsne"), train_wall_s=our_train_s, curve=our_curve,
-                  not_mapped_to_brax="agent.*, semantic.*, ppo.recon_coef, ppo.lr_decay"),
+        wall_s_meaning="since just before the trainer was built: env construction + cold compilation (no persistent "
+                       "cache) + training; 0 at the untrained point; evaluation not counted",
+        brax_ppo_setup=dict(network="brax default make_ppo_networks (policy 4x32, value 5x256, tanh-Gaussian)",
+                            action_map="[-1, 1]^2 -> [0, max_v] x [-max_w, max_w]"),
+        qsne_not_mapped_to_brax="agent.*, semantic.*, ppo.recon_coef, ppo.lr_decay",
+        runs=[],
     )
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(result, indent=2))
-    plot(result, out.with_suffix(".png"))
-    for name in ("brax_ppo", "qsne"):
-        print(name, [(p["env_steps"], round(p["wall_s"], 1), p["success_rate"]) for p in result[name]["curve"]], flush=True)
+    for seed in seeds:
+        result["runs"].append(run_seed(cfg, kwargs, seed, args.trials, Path(args.run_dir), load))
+        # after every seed, so an interrupted run keeps the seeds it finished
+        result.update(mean={name: mean_curve([r[name]["curve"] for r in result["runs"]]) for name in ("brax_ppo", "qsne")},
+                      equal_wall_clock=equal_wall_clock(result["runs"], args.every_s))
+        load["end"] = os.getloadavg()
+        out.with_suffix(".json").write_text(json.dumps(result, indent=2))
+        plot(result, out.with_suffix(".png"))
+    for row in result["equal_wall_clock"]:
+        print(f"t {row['wall_s']:6.0f} s  brax {row['brax_ppo_mean']:.2f}  qsne {row['qsne_mean']:.2f}", flush=True)
     print("wrote", out.with_suffix(".json"), out.with_suffix(".png"))
     return result
 

@@ -204,6 +204,11 @@ def goal_fields_cached(
     return field
 
 
+def clear_cache() -> None:
+    """Forget the memoised fields (a timing that must include building them)."""
+    _CACHE.clear()
+
+
 def quantize(fields: np.ndarray) -> tuple[np.ndarray, float]:
     """Fields (..., Hc, Wc) float (m) as uint16 fixed point: (codes, step_m) with value =
     code * step_m, step_m = max / 65535 (office: ~1.5 mm, 1-2 % of one control step's approach).

@@ -59,3 +59,24 @@ def test_fresh_reset_after_an_episode_ends():
     s = step(s, still)
     assert np.all(np.asarray(s.done) == 0) and np.all(np.asarray(s.info["steps"]) == 1)
     np.testing.assert_array_equal(np.asarray(s.pipeline_state.goal_xy), new_goal)
+
+
+def test_equal_wall_clock_uses_the_latest_snapshot_trained_by_then():
+    def curve(points):
+        return [dict(env_steps=i * 10, wall_s=w, success_rate=s, collision_rate=1 - s, timeout_rate=0.0)
+                for i, (w, s) in enumerate(points)]
+
+    # seed 0: brax fast and weak, ours slow and strong; seed 1 the same shape, other numbers
+    runs = [dict(brax_ppo=dict(curve=curve([(0, 0.0), (10, 0.2), (20, 0.3), (30, 0.3)])),
+                 qsne=dict(curve=curve([(0, 0.1), (25, 0.8), (50, 0.9), (75, 1.0)]))),
+            dict(brax_ppo=dict(curve=curve([(0, 0.0), (12, 0.1), (24, 0.2), (36, 0.4)])),
+                 qsne=dict(curve=curve([(0, 0.0), (20, 0.6), (40, 0.7), (60, 0.9)])))]
+    rows = peer.equal_wall_clock(runs, every_s=10.0)
+    # up to the shorter run's end over both seeds: brax seed 0 ends at 30 s
+    assert [r["wall_s"] for r in rows] == [0.0, 10.0, 20.0, 30.0]
+    assert [r["brax_ppo"] for r in rows] == [[0.0, 0.0], [0.2, 0.0], [0.3, 0.1], [0.3, 0.2]]
+    assert [r["qsne"] for r in rows] == [[0.1, 0.0], [0.1, 0.0], [0.1, 0.6], [0.8, 0.6]]
+    np.testing.assert_allclose([r["qsne_mean"] for r in rows], [0.05, 0.05, 0.35, 0.7])
+    m = peer.mean_curve([runs[0]["qsne"]["curve"], runs[1]["qsne"]["curve"]])
+    assert [p["env_steps"] for p in m] == [0, 10, 20, 30] and m[1]["wall_s"] == 22.5
+    np.testing.assert_allclose([p["success_rate"] for p in m], [0.05, 0.7, 0.8, 0.95])

@@ -210,6 +210,9 @@ def test_office_goal_cells_reach_each_other_and_cache():
     fields = geo.goal_fields_cached(w.occupancy, w.cell_m, goals)
     assert fields.shape == (64, 120, 160)
     assert geo.goal_fields_cached(w.occupancy, w.cell_m, goals) is fields  # memoised
+    geo.clear_cache()
+    again = geo.goal_fields_cached(w.occupancy, w.cell_m, goals)
+    assert again is not fields and np.array_equal(again, fields)  # rebuilt, the same
     look = jax.vmap(jax.vmap(lambda fld, xy: geo.bilinear(fld, xy, C), (None, 0)), (0, None))
     at = np.asarray(jax.jit(look)(jnp.asarray(fields), jnp.asarray(goals)))  # (a, b): goal a at goal b
     straight = np.linalg.norm(goals[:, None] - goals[None], axis=-1)
