@@ -456,6 +456,10 @@ def act_batch(
         carry.sem, obs, reset, keys[1:], tables, cfg
     )
     fusion, obs_net = fuse_batch(carry.fusion, obs, reset, cfg)
+    # computed once: without the barrier XLA fused the fusion's elementwise median into each of
+    # its consumers (network, shield) and recomputed it there, ~3x the acting time in evaluation
+    # scans (the training rollout stores obs_net, which materialised it anyway)
+    obs_net = jax.lax.optimization_barrier(obs_net)
     net_out, net = network_step_batch(params, tables, obs_net, sem_out, reset, carry.net, cfg)
     if deterministic:
         action = net_out.mean
