@@ -177,7 +177,11 @@ def fuse_batch(fusion: scan_fusion.FusionState, obs: jnp.ndarray, reset: jnp.nda
         return fusion, obs
     step = lambda f, o, r: scan_fusion.step(f, obs_layout.scan(o), obs_layout.velocity(o), r, cfg.sim.ctrl_dt_s)
     fusion, scan = jax.vmap(step)(fusion, obs, reset)
-    return fusion, jnp.concatenate([scan, obs_layout.odometry(obs)], axis=-1)
+    # computed once: without the barrier XLA fused the fusion's elementwise median into each
+    # consumer of the fused obs (network, shield) and recomputed it there; acting in an
+    # evaluation scan took ~7x as long (the training rollout stores the fused obs, which
+    # materialised it). A barrier on the scan alone, before the concatenation, did not help.
+    return fusion, jax.lax.optimization_barrier(jnp.concatenate([scan, obs_layout.odometry(obs)], axis=-1))
 
 
 # --------------------------------------------------------------------------------------------
@@ -321,7 +325,8 @@ def network_unroll(
     inputs and their input-to-hidden product are computed for all T * B samples at once and
     only h @ W_hh runs step by step (``nn.lstm_scan``, with its own backward pass); the heads
     then run on the stacked h. That is the same arithmetic as ``network_step`` (the rollout),
-    in a few large matmuls instead of T small ones. The "corrected" scan depends on the previous step's decoder, so that mode steps.
+    in a few large matmuls instead of T small ones. The "corrected" scan depends on the
+    previous step's decoder, so that mode steps.
     """
     if cfg.agent.policy_scan == "corrected":
         def body(carry, xs):
@@ -456,10 +461,6 @@ def act_batch(
         carry.sem, obs, reset, keys[1:], tables, cfg
     )
     fusion, obs_net = fuse_batch(carry.fusion, obs, reset, cfg)
-    # computed once: without the barrier XLA fused the fusion's elementwise median into each of
-    # its consumers (network, shield) and recomputed it there, ~3x the acting time in evaluation
-    # scans (the training rollout stores obs_net, which materialised it anyway)
-    obs_net = jax.lax.optimization_barrier(obs_net)
     net_out, net = network_step_batch(params, tables, obs_net, sem_out, reset, carry.net, cfg)
     if deterministic:
         action = net_out.mean
