@@ -27,13 +27,16 @@ compiles cold and the wall-clock curves include a full compile each time.
 
 At equal wall-clock each side's success at time t is that of its latest evaluated snapshot
 trained by t (its untrained policy before the first); ``equal_wall_clock`` compares the two on a
-grid of times up to the shorter run's end, per seed and as the mean over seeds.
+grid of times up to the shorter run's end, per seed and as the mean over seeds; ``segments``
+gives the same comparison of the seed means exactly, one row per interval on which neither
+changes.
 
     python experiments/peer_brax_ppo.py [--config configs/qsne.toml] [--steps 1000000]
         [--evals 10] [--trials 100] [--seeds 0] [--set key=value ...] [--brax-set key=value ...]
+    python experiments/peer_brax_ppo.py --report experiments/results/peer_brax_ppo.json
 
 Writes experiments/results/peer_brax_ppo.json (machine, load, config, budget, both curves per
-seed, their means, the equal-wall-clock table) and experiments/results/peer_brax_ppo.png; our
+seed, their means, the equal-wall-clock table and segments) and experiments/results/peer_brax_ppo.png; our
 run folders are runs/peer_brax_ppo/qsne_seed<N>.
 """
 
@@ -280,6 +283,39 @@ def equal_wall_clock(runs: list[dict], every_s: float) -> list[dict]:
     return rows
 
 
+def segments(runs: list[dict]) -> list[dict]:
+    """The exact equal-wall-clock comparison: both sides' seed-mean success (each seed's latest
+    snapshot trained by t) is a step function of t; one row per interval [t0_s, t1_s) on which
+    neither changes, up to the shorter run's end (as ``equal_wall_clock``). No grid, so a
+    window shorter than ``every_s`` where one side leads is not missed."""
+    end = min(min(r["brax_ppo"]["curve"][-1]["wall_s"], r["qsne"]["curve"][-1]["wall_s"]) for r in runs)
+    ts = sorted({p["wall_s"] for r in runs for n in ("brax_ppo", "qsne") for p in r[n]["curve"] if p["wall_s"] < end})
+    rows = []
+    for t0, t1 in zip(ts, ts[1:] + [end]):
+        b = float(np.mean([success_at(r["brax_ppo"]["curve"], t0) for r in runs]))
+        q = float(np.mean([success_at(r["qsne"]["curve"], t0) for r in runs]))
+        if rows and (rows[-1]["brax_ppo_mean"], rows[-1]["qsne_mean"]) == (b, q):
+            rows[-1]["t1_s"] = t1
+        else:
+            rows.append(dict(t0_s=t0, t1_s=t1, brax_ppo_mean=b, qsne_mean=q))
+    return rows
+
+
+def report(result: dict) -> None:
+    """Print the per-snapshot curves (each seed and the mean) and where Brax is not behind."""
+    for name in ("brax_ppo", "qsne"):
+        print(name)
+        for i, m in enumerate(result["mean"][name]):
+            per = " ".join(f"{100 * r[name]['curve'][i]['success_rate']:3.0f}/{r[name]['curve'][i]['wall_s']:5.1f}s"
+                           for r in result["runs"])
+            print(f"  {m['env_steps']:>9,} steps  mean success {100 * m['success_rate']:5.1f} % collided "
+                  f"{100 * m['collision_rate']:5.1f} %  wall {m['wall_s']:6.1f} s  | per seed {per}")
+    for row in segments(result["runs"]):
+        flag = "  <- brax not behind" if row["brax_ppo_mean"] >= row["qsne_mean"] else ""
+        print(f"  {row['t0_s']:6.1f}-{row['t1_s']:6.1f} s  brax {100 * row['brax_ppo_mean']:5.1f} %  "
+              f"qsne {100 * row['qsne_mean']:5.1f} %{flag}")
+
+
 def plot(result: dict, path: Path) -> None:
     import matplotlib
 
@@ -289,11 +325,15 @@ def plot(result: dict, path: Path) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
     for name, label, colour in (("qsne", "qsne train (ours)", "C0"), ("brax_ppo", "Brax PPO (feed-forward)", "C1")):
         for ax, x in zip(axes, ("env_steps", "wall_s")):
+            # in seconds a side's success is its latest snapshot's until the next one: steps
+            draw = "steps-post" if x == "wall_s" else "default"
             for r in result["runs"]:  # each seed thin, the mean thick
                 c = r[name]["curve"]
-                ax.plot([p[x] for p in c], [100 * p["success_rate"] for p in c], "-", color=colour, alpha=0.3, lw=1)
+                ax.plot([p[x] for p in c], [100 * p["success_rate"] for p in c], "-", color=colour, alpha=0.3, lw=1,
+                        drawstyle=draw)
             c = result["mean"][name]
-            ax.plot([p[x] for p in c], [100 * p["success_rate"] for p in c], "o-", color=colour, label=label + ", mean")
+            ax.plot([p[x] for p in c], [100 * p["success_rate"] for p in c], "o-", color=colour, label=label + ", mean",
+                    drawstyle=draw)
     b = result["budget"]
     axes[0].set_xlabel("env steps")
     axes[1].set_xlabel("wall-clock seconds (build + cold compile + train)")
@@ -364,7 +404,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--brax-set", action="append", default=[], help="ppo.train keyword, e.g. unroll_length=20")
     ap.add_argument("--run-dir", default=str(ROOT / "runs" / "peer_brax_ppo"))
     ap.add_argument("--out", default=str(RESULTS / "peer_brax_ppo"), help="result path without suffix")
+    ap.add_argument("--report", metavar="JSON", help="print the tables of a finished run's JSON, redraw its PNG, exit")
     args = ap.parse_args(argv)
+    if args.report:
+        result = json.loads(Path(args.report).read_text())
+        report(result)
+        plot(result, Path(args.report).with_suffix(".png"))
+        return result
     import brax
     from bench_train import cpu_model  # experiments/ is sys.path[0] when this runs as a script
 
@@ -397,12 +443,11 @@ def main(argv: list[str] | None = None) -> dict:
         result["runs"].append(run_seed(cfg, kwargs, seed, args.trials, Path(args.run_dir), load))
         # after every seed, so an interrupted run keeps the seeds it finished
         result.update(mean={name: mean_curve([r[name]["curve"] for r in result["runs"]]) for name in ("brax_ppo", "qsne")},
-                      equal_wall_clock=equal_wall_clock(result["runs"], args.every_s))
+                      equal_wall_clock=equal_wall_clock(result["runs"], args.every_s), segments=segments(result["runs"]))
         load["end"] = os.getloadavg()
         out.with_suffix(".json").write_text(json.dumps(result, indent=2))
         plot(result, out.with_suffix(".png"))
-    for row in result["equal_wall_clock"]:
-        print(f"t {row['wall_s']:6.0f} s  brax {row['brax_ppo_mean']:.2f}  qsne {row['qsne_mean']:.2f}", flush=True)
+    report(result)
     print("wrote", out.with_suffix(".json"), out.with_suffix(".png"))
     return result
 

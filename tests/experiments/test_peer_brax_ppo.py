@@ -80,3 +80,20 @@ def test_equal_wall_clock_uses_the_latest_snapshot_trained_by_then():
     m = peer.mean_curve([runs[0]["qsne"]["curve"], runs[1]["qsne"]["curve"]])
     assert [p["env_steps"] for p in m] == [0, 10, 20, 30] and m[1]["wall_s"] == 22.5
     np.testing.assert_allclose([p["success_rate"] for p in m], [0.05, 0.7, 0.8, 0.95])
+
+
+def test_segments_compare_the_seed_means_exactly_between_snapshots():
+    def curve(points):
+        return [dict(env_steps=i * 10, wall_s=w, success_rate=s, collision_rate=1 - s, timeout_rate=0.0)
+                for i, (w, s) in enumerate(points)]
+
+    # brax leads only on [5, 8) s, shorter than any grid step one would pick
+    runs = [dict(brax_ppo=dict(curve=curve([(0, 0.0), (5, 0.4), (20, 0.5)])),
+                 qsne=dict(curve=curve([(0, 0.2), (8, 0.9), (30, 1.0)]))),
+            dict(brax_ppo=dict(curve=curve([(0, 0.2), (6, 0.2), (25, 0.3)])),
+                 qsne=dict(curve=curve([(0, 0.2), (8, 0.5), (40, 0.7)])))]
+    rows = peer.segments(runs)
+    # breakpoints 0, 5, 6, 8 up to the shorter end (20 s); brax's mean does not change at 6 s
+    # (seed 1: 0.2 -> 0.2), so [5, 8) is one row
+    got = [(r["t0_s"], r["t1_s"], round(r["brax_ppo_mean"], 6), round(r["qsne_mean"], 6)) for r in rows]
+    assert got == [(0, 5, 0.1, 0.2), (5, 8, 0.3, 0.2), (8, 20, 0.3, 0.7)]
