@@ -39,7 +39,13 @@ def _timed(fn, *args, repeats: int = 3) -> tuple[float, float]:
 
 
 def random_rollout_fn(env: NavEnv, batch: int, steps: int):
-    """A jitted ``f(key) -> (returns, episodes_done)`` running a uniform random policy."""
+    """A jitted ``f(key) -> (returns, episodes_done, obs_sum)`` running a uniform random policy:
+    the sums over all steps and envs of reward, done and every observation.
+
+    The observation sum is what makes the timing count the LiDAR and the degradation: with only
+    reward and done as outputs XLA drops the observation (nothing else reads it) and this
+    rollout ran ~3x faster than one that keeps it (14-18k against 4.4-5.2k env steps/s, batch
+    32, office, a 2-core AMD EPYC VM)."""
     auto = BatchedAutoReset(env, batch)
     lo = jnp.array([0.0, -env.cfg.sim.max_w_radps])
     hi = jnp.array([env.cfg.sim.max_v_mps, env.cfg.sim.max_w_radps])
@@ -52,10 +58,10 @@ def random_rollout_fn(env: NavEnv, batch: int, steps: int):
         def body(state, k):
             a = jax.random.uniform(k, (batch, 2), minval=lo, maxval=hi)
             state = auto.step(state, a)
-            return state, (state.reward.sum(), state.done.sum())
+            return state, (state.reward.sum(), state.done.sum(), state.obs.sum())
 
-        state, (r, d) = jax.lax.scan(body, state, jax.random.split(k_act, steps))
-        return r.sum(), d.sum()
+        state, (r, d, o) = jax.lax.scan(body, state, jax.random.split(k_act, steps))
+        return r.sum(), d.sum(), o.sum()
 
     return run
 

@@ -1,0 +1,30 @@
+"""qsne_jax/env/bench.py: the timed random rollout computes what the env step returns, the
+observation included (without it XLA drops the LiDAR and the timing overstates the env)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qsne_jax.config import load_config
+from qsne_jax.env.bench import random_rollout_fn
+from qsne_jax.env.nav import NavEnv
+from qsne_jax.env.wrappers import BatchedAutoReset
+
+
+def test_random_rollout_sums_match_a_step_by_step_rollout():
+    cfg = load_config(None, ["world.name=lab", "env.horizon=4"])  # episodes end inside the run
+    env, batch, steps = NavEnv(cfg), 3, 6
+    got = random_rollout_fn(env, batch, steps)(jax.random.PRNGKey(5))
+
+    auto = BatchedAutoReset(env, batch)
+    lo = jnp.array([0.0, -cfg.sim.max_w_radps])
+    hi = jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
+    k_reset, k_act = jax.random.split(jax.random.PRNGKey(5))
+    state, step = auto.reset(k_reset), jax.jit(auto.step)
+    ret = done = obs = 0.0
+    for k in jax.random.split(k_act, steps):
+        state = step(state, jax.random.uniform(k, (batch, 2), minval=lo, maxval=hi))
+        ret, done, obs = ret + float(state.reward.sum()), done + float(state.done.sum()), obs + float(state.obs.sum())
+    assert done >= batch  # every env reached the horizon once
+    np.testing.assert_allclose([float(x) for x in got], [ret, done, obs], rtol=1e-4)
+    assert abs(obs) > 1.0  # the scans are in it, not a zero placeholder
