@@ -271,10 +271,15 @@ def mean_curve(curves: list[list[dict]]) -> list[dict]:
             for pts in zip(*curves)]
 
 
+def common_end_s(runs: list[dict]) -> float:
+    """The earliest last snapshot of either side over all seeds: where both still train."""
+    return min(min(r["brax_ppo"]["curve"][-1]["wall_s"], r["qsne"]["curve"][-1]["wall_s"]) for r in runs)
+
+
 def equal_wall_clock(runs: list[dict], every_s: float) -> list[dict]:
     """Both sides' success at t = 0, every_s, 2 every_s, ... up to the shorter run's end (each
     seed's own), per seed and as the mean over the seeds that reached t."""
-    end = min(min(r["brax_ppo"]["curve"][-1]["wall_s"], r["qsne"]["curve"][-1]["wall_s"]) for r in runs)
+    end = common_end_s(runs)
     rows = []
     for t in np.arange(0.0, end + 1e-9, every_s):
         b = [success_at(r["brax_ppo"]["curve"], t) for r in runs]
@@ -288,7 +293,7 @@ def segments(runs: list[dict]) -> list[dict]:
     snapshot trained by t) is a step function of t; one row per interval [t0_s, t1_s) on which
     neither changes, up to the shorter run's end (as ``equal_wall_clock``). No grid, so a
     window shorter than ``every_s`` where one side leads is not missed."""
-    end = min(min(r["brax_ppo"]["curve"][-1]["wall_s"], r["qsne"]["curve"][-1]["wall_s"]) for r in runs)
+    end = common_end_s(runs)
     ts = sorted({p["wall_s"] for r in runs for n in ("brax_ppo", "qsne") for p in r[n]["curve"] if p["wall_s"] < end})
     rows = []
     for t0, t1 in zip(ts, ts[1:] + [end]):

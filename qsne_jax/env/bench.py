@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from qsne_jax.config import Config, replace
+from qsne_jax.env.episodes import command_box
 from qsne_jax.env.nav import NavEnv, robot_pose
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.sim import model
@@ -47,8 +48,7 @@ def random_rollout_fn(env: NavEnv, batch: int, steps: int):
     rollout ran ~3x faster than one that keeps it (14-18k against 4.4-5.2k env steps/s, batch
     32, office, a 2-core AMD EPYC VM)."""
     auto = BatchedAutoReset(env, batch)
-    lo = jnp.array([0.0, -env.cfg.sim.max_w_radps])
-    hi = jnp.array([env.cfg.sim.max_v_mps, env.cfg.sim.max_w_radps])
+    lo, hi = command_box(env.cfg.sim)
 
     @jax.jit
     def run(key):

@@ -2,11 +2,11 @@
 observation included (without it XLA drops the LiDAR and the timing overstates the env)."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax.config import load_config
 from qsne_jax.env.bench import random_rollout_fn
+from qsne_jax.env.episodes import command_box
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
 
@@ -17,8 +17,7 @@ def test_random_rollout_sums_match_a_step_by_step_rollout():
     got = random_rollout_fn(env, batch, steps)(jax.random.PRNGKey(5))
 
     auto = BatchedAutoReset(env, batch)
-    lo = jnp.array([0.0, -cfg.sim.max_w_radps])
-    hi = jnp.array([cfg.sim.max_v_mps, cfg.sim.max_w_radps])
+    lo, hi = command_box(cfg.sim)
     k_reset, k_act = jax.random.split(jax.random.PRNGKey(5))
     state, step = auto.reset(k_reset), jax.jit(auto.step)
     ret = done = obs = 0.0
