@@ -120,6 +120,25 @@ def _throughput(curves: dict) -> float:
     return float(np.median(v)) if v else math.nan
 
 
+def by_variant(results: dict[str, dict], curves: dict[str, dict]) -> list[tuple[dict, dict]]:
+    """(result, curves) per (variant, training world), pooling the cells a ``seeds_per_cell``
+    study splits it into (first-seen order): per-seed entries and curves side by side, the
+    training time summed (what the variant cost), the rest from its first cell."""
+    merged: dict[tuple[str, str], tuple[dict, dict]] = {}
+    for cid, r in results.items():
+        key = (r["variant"], r["world"])
+        if key not in merged:
+            merged[key] = (dict(r, per_seed=dict(r.get("per_seed", {})), seeds=list(r.get("seeds", []))),
+                           dict(curves.get(cid, {})))
+            continue
+        m, c = merged[key]
+        m["per_seed"].update(r.get("per_seed", {}))
+        m["seeds"] += list(r.get("seeds", []))
+        m["train_wall_s"] = m["train_wall_s"] + r["train_wall_s"]
+        c.update(curves.get(cid, {}))
+    return list(merged.values())
+
+
 def _extras(spec: Spec, results: dict[str, dict], curves: dict[str, dict]) -> list[str]:
     thr = f"{spec.success_threshold:.0%}"
     head = ["Variant", "Train world", "Env steps/seed", "Train time (min, incl. compile)",
@@ -129,7 +148,7 @@ def _extras(spec: Spec, results: dict[str, dict], curves: dict[str, dict]) -> li
     if lat:
         head.append("Inference latency (ms, batch-1 act, median [p95])")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for cid, r in results.items():
+    for r, curve in by_variant(results, curves):
         ps = r.get("per_seed", {})
         reach = [v["steps_to_threshold"] for v in ps.values() if v["steps_to_threshold"] is not None
                  and math.isfinite(v["steps_to_threshold"])]
@@ -137,7 +156,7 @@ def _extras(spec: Spec, results: dict[str, dict], curves: dict[str, dict]) -> li
         ent = [v["early_entropy_nats"] for v in ps.values() if v["early_entropy_nats"] is not None
                and math.isfinite(v["early_entropy_nats"])]
         ent_s = f"{np.mean(ent):.2f} ± {np.std(ent, ddof=1) if len(ent) > 1 else 0.0:.2f}" if ent else "n/a"
-        tp = _throughput(curves.get(cid, {}))
+        tp = _throughput(curve)
         row = [r["variant"], r["world"], f"{r.get('env_steps_per_seed', 0):,}", f"{r['train_wall_s'] / 60:.1f}",
                "n/a" if not math.isfinite(tp) else f"{tp:,.0f}", str(r.get("params", {}).get("encoder", "?")),
                s80, ent_s]
@@ -151,7 +170,7 @@ def _extras(spec: Spec, results: dict[str, dict], curves: dict[str, dict]) -> li
 def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: list[str],
                  curves: dict | None = None) -> str:
     d = summ["describe"]
-    seeds = len(spec.seeds)
+    per_cell = spec.seeds_per_cell or len(spec.seeds)
     out = [f"# Study `{spec.name}`" + (f" — paper: {spec.paper}" if spec.paper else ""), ""]
     if spec.description:
         out += [spec.description, ""]
@@ -199,7 +218,8 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
         out += ["", "## Cells not in this report", ""]
         out += [f"- FAILED `{cid}`: {err} (see cells/{cid}/error.txt)" for cid, err in failed.items()]
         out += [f"- not finished `{cid}`" for cid in missing if cid not in failed]
-    out += ["", f"Seeds per cell: {seeds}. Every trial is in `trials.csv`; numbers in `summary.json`."]
+    pooled = f" (a variant's {len(spec.seed_groups())} cells pooled; train time summed)" if per_cell < len(spec.seeds) else ""
+    out += ["", f"Seeds per cell: {per_cell}{pooled}. Every trial is in `trials.csv`; numbers in `summary.json`."]
     return "\n".join(out) + "\n"
 
 
@@ -274,10 +294,10 @@ def plot_curves(spec: Spec, results: dict, curves: dict, out: Path) -> list[Path
     worlds = list(dict.fromkeys(r["world"] for r in results.values()))
     for w in worlds:
         fig, axes = plt.subplots(len(panels), 1, figsize=(7.5, 8.0), sharex=True)
-        for cid, r in results.items():
-            if r["world"] != w or not curves.get(cid):
+        for r, curve in by_variant(results, curves):
+            if r["world"] != w or not curve:
                 continue
-            seeds = [c for c in curves[cid].values() if c["step"]]
+            seeds = [c for c in curve.values() if c["step"]]
             if not seeds:
                 continue
             n = min(len(c["step"]) for c in seeds)

@@ -9,6 +9,7 @@ variants), the worlds, the seeds and the evaluation trials of one ablation study
     eval_set = []                     # overrides of the evaluation env only (default: none,
                                       # evaluation meets the training config's degradation)
     seeds = "0-4"                     # all seeds of a cell train in one vmapped program
+    seeds_per_cell = 1                # optional: split the seeds into cells of this many
     trials = 10                       # evaluation trials per world per seed (paired scripts)
     worlds = ["office", "indoor"]     # a cell per (variant, training world)
     baseline = "ppo_lstm"             # paired tests compare every variant with this one
@@ -37,6 +38,11 @@ Every config key is checked against ``qsne_jax.config`` when the spec is loaded 
 key or a bad value raises ``SpecError`` naming the key and what is valid), and so is every spec
 key. A cell's identity is the hash of its resolved config, seeds and evaluation worlds: a
 changed spec or budget makes new cells and never reuses stale results.
+
+``seeds_per_cell`` trades the vmapped program's throughput for finer resumption: the seeds are
+split into cells of that many, run seed group by seed group (every variant of seeds 0.., then
+of the next group), so a study stopped part-way holds whole seed groups, and a budget of fewer
+seeds (``seeds = "0"``) shares its cells with the full one. The report pools a variant's cells.
 """
 
 from __future__ import annotations
@@ -75,6 +81,7 @@ STUDY_KEYS = {
     "set": "list of section.key=value overrides for every cell",
     "eval_set": "overrides of the evaluation env only (e.g. another degradation)",
     "seeds": "seeds, e.g. '0-4' or [0, 1]",
+    "seeds_per_cell": "split the seeds into cells of this many (default: all in one cell)",
     "trials": "evaluation trials per world per seed",
     "worlds": "training worlds",
     "eval_worlds": "table: training world -> extra evaluation worlds",
@@ -159,23 +166,32 @@ class Spec:
     budget_description: str = ""
     description: str = ""
     axes: dict[str, list] = field(default_factory=dict)
+    seeds_per_cell: int = 0  # 0: all seeds in one cell
+
+    def seed_groups(self) -> list[tuple[int, ...]]:
+        """The seeds of each cell of a variant, in run order."""
+        k = self.seeds_per_cell or len(self.seeds)
+        return [self.seeds[i:i + k] for i in range(0, len(self.seeds), k)]
 
     def cells(self) -> list[Cell]:
+        """Every cell, seed group by seed group (variants, then worlds, within a group)."""
         out = []
-        for v, keys in self.variants.items():
-            for w in self.worlds:
-                ov = tuple(self.set) + tuple(_override(k, x) for k, x in keys.items()) + (f'world.name="{w}"',)
-                ev = (w,) + tuple(e for e in self.eval_worlds.get(w, ()) if e != w)
-                cfg = load_config(self.base or None, ov)
-                out.append(Cell(v, w, ov, self.seeds, ev, self.trials, self.measure, self.base,
-                                self.eval_set, self.early_steps, self.success_threshold,
-                                json.dumps(to_dict(cfg), sort_keys=True)))
+        for group in self.seed_groups():
+            for v, keys in self.variants.items():
+                for w in self.worlds:
+                    ov = tuple(self.set) + tuple(_override(k, x) for k, x in keys.items()) + (f'world.name="{w}"',)
+                    ev = (w,) + tuple(e for e in self.eval_worlds.get(w, ()) if e != w)
+                    cfg = load_config(self.base or None, ov)
+                    out.append(Cell(v, w, ov, group, ev, self.trials, self.measure, self.base,
+                                    self.eval_set, self.early_steps, self.success_threshold,
+                                    json.dumps(to_dict(cfg), sort_keys=True)))
         return out
 
     def summary(self) -> dict:
         return {"name": self.name, "spec": self.path, "paper": self.paper, "base": self.base, "set": list(self.set),
                     "eval_set": list(self.eval_set),
-                    "seeds": list(self.seeds), "trials": self.trials, "worlds": list(self.worlds),
+                    "seeds": list(self.seeds), "seeds_per_cell": self.seeds_per_cell or len(self.seeds),
+                    "trials": self.trials, "worlds": list(self.worlds),
                     "eval_worlds": {k: list(v) for k, v in self.eval_worlds.items()},
                     "variants": self.variants, "baseline": self.baseline, "budget": self.budget,
                     "budget_description": self.budget_description, "measure": list(self.measure)}
@@ -304,6 +320,9 @@ def spec_from_dict(raw: dict, path: Path, budget: str | None = None, extra_set: 
     sets += list(_check_set(list(extra_set), "--set"))
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise SpecError(f"study.trials must be a positive integer, got {trials!r}")
+    per_cell = study.get("seeds_per_cell", 0)
+    if "seeds_per_cell" in study and (isinstance(per_cell, bool) or not isinstance(per_cell, int) or per_cell < 1):
+        raise SpecError(f"study.seeds_per_cell must be a positive integer, got {per_cell!r}")
 
     if "axes" in raw and "variants" in raw:
         raise SpecError("give either [axes] (a grid) or [variants.<name>] tables, not both")
@@ -341,4 +360,5 @@ def spec_from_dict(raw: dict, path: Path, budget: str | None = None, extra_set: 
                 eval_set=eval_set, seeds=seeds,
                 trials=trials, worlds=worlds, eval_worlds=eval_worlds, variants=variants, baseline=baseline,
                 measure=measure, early_steps=int(early), success_threshold=thr, budget=budget_name,
-                budget_description=budget_desc, description=study.get("description", ""), axes=axes)
+                budget_description=budget_desc, description=study.get("description", ""), axes=axes,
+                seeds_per_cell=per_cell)

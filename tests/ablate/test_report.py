@@ -55,3 +55,32 @@ def test_report_files_tables_and_polar_normalisation(tmp_path):
     for env in ("lab", "indoor", "office (trained on indoor)"):
         assert sc[env]["none"] == [0.0, 0.0, 0.0, 0.0]
         assert sc[env]["good"] == [1.0, 1.0, 1.0, 1.0]
+
+
+def test_a_split_study_pools_a_variants_cells_as_one_row(tmp_path):
+    """seeds_per_cell = 1: three cells per variant and world, reported as the unsplit study is
+    (the same rows, tests and seed counts), their training rows merged; a run of the first seed
+    alone (a smaller budget) leaves cells the full run skips."""
+    split = SPEC.replace('seeds = "0-2"', 'seeds = "0-2"\nseeds_per_cell = 1') + '[budgets.one]\nseeds = [0]\n'
+    p = tmp_path / "ablate_rep.toml"
+    p.write_text(split)
+    out = tmp_path / "out"
+    run_study(load_spec(p, budget="one"), out, cell_fn=fake_cell, log=lambda s: None)
+    assert len((out / "calls.log").read_text().split()) == 4  # 2 variants x 2 worlds, seed 0
+    spec = load_spec(p)
+    run_study(spec, out, cell_fn=fake_cell, log=lambda s: None)
+    calls = (out / "calls.log").read_text().split()
+    assert len(calls) == 12 and len(set(calls)) == 12  # seed 0's cells were not trained again
+    table = (out / "table.md").read_text()
+    std = math.sqrt(18 * 0.25 / 17) * 100
+    assert f"| lab | good | 50 ± {std:.0f} |" in table and "| 3 × 6 |" in table
+    # one training row per variant and world: 3 seeds reaching the threshold, 3 x 1 s of training
+    rows = [line for line in table.splitlines() if line.startswith("| good | lab |")]
+    assert len(rows) == 1 and "| 96 (3/3) |" in rows[0] and "| 0.1 |" in rows[0]
+    assert "Seeds per cell: 1 (a variant's 3 cells pooled; train time summed)" in table
+    import json
+
+    summ = json.loads((out / "summary.json").read_text())
+    t = next(t for t in summ["tests"] if t["env"] == "lab" and t["metric"] == "success" and t["test"] == "McNemar exact")
+    assert t["n_pairs"] == 18 and t["n_seeds"] == 3 and abs(t["p"] - 2 / 2**9) < 1e-12
+    assert not summ["missing"]

@@ -82,6 +82,34 @@ worlds = ["indoor"]
         load_spec(p, budget="big")
 
 
+def test_seeds_per_cell_splits_seed_group_by_seed_group_and_shares_cells_with_a_smaller_budget(tmp_path):
+    p = _write(tmp_path, """
+[study]
+seeds = "0-4"
+seeds_per_cell = 2
+worlds = ["lab"]
+[variants.a]
+agent.encoder = "none"
+[variants.b]
+agent.encoder = "mlp"
+[budgets.first]
+seeds = [0, 1]
+""")
+    spec = load_spec(p)
+    assert spec.seed_groups() == [(0, 1), (2, 3), (4,)]
+    # every variant of a group before the next group: a study stopped part-way holds whole groups
+    assert [(c.variant, c.seeds) for c in spec.cells()] == [
+        ("a", (0, 1)), ("b", (0, 1)), ("a", (2, 3)), ("b", (2, 3)), ("a", (4,)), ("b", (4,))]
+    assert len({c.cell_id for c in spec.cells()}) == 6
+    first = load_spec(p, budget="first").cells()
+    assert [c.cell_id for c in first] == [c.cell_id for c in spec.cells()[:2]]  # the same cells
+    unsplit = _write(tmp_path, p.read_text().replace("seeds_per_cell = 2\n", ""), "ablate_u.toml")
+    assert [c.seeds for c in load_spec(unsplit).cells()] == [(0, 1, 2, 3, 4)] * 2
+    for bad in ("0", "true", '"2"'):
+        with pytest.raises(SpecError, match="study.seeds_per_cell must be a positive integer"):
+            load_spec(_write(tmp_path, p.read_text().replace("seeds_per_cell = 2", f"seeds_per_cell = {bad}"), "ablate_b.toml"))
+
+
 @pytest.mark.parametrize("path", SPECS, ids=lambda p: p.name)
 def test_shipped_specs_load_at_full_size_and_every_budget(path):
     spec = load_spec(path)
