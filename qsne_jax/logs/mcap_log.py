@@ -68,6 +68,7 @@ import numpy as np
 from mcap.writer import CompressionType, Writer
 
 from qsne_jax.logs import foxglove_schemas as fs
+from qsne_jax.logs.metrics import EXPECTED_NAN
 
 # Mirrors qsne_jax.sim.degrade.NULL_RANGE_M (a test checks they agree). Not imported from there so
 # that `qsne inspect` does not import jax.
@@ -203,7 +204,7 @@ class McapLogWriter:
         self._last_train_time_ns: dict[str, int] = {}
         self._num_episodes = 0
         self._wrote_movers = False
-        self._warned_nonfinite = False
+        self._warned_nonfinite: set[str] = set()
         self._finished = False
         _OPEN_WRITERS.add(self)
         for name, data in (metadata or {}).items():
@@ -300,9 +301,11 @@ class McapLogWriter:
         f = float(v)
         if math.isfinite(f):
             return f
-        if not self._warned_nonfinite:
+        # NaN by design (a rate of an update where no episode ended: metrics.EXPECTED_NAN) is
+        # quiet; any other non-finite number (a NaN PPO loss) is a fault worth seeing, once per name
+        if key not in EXPECTED_NAN and key not in self._warned_nonfinite:
             warnings.warn(f"MCAP metrics: non-finite {key}={f} written as null", stacklevel=4)
-            self._warned_nonfinite = True
+            self._warned_nonfinite.add(key)
         return None
 
     def log_train_metrics(

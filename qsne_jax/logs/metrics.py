@@ -8,7 +8,8 @@ checks that a real update emits these keys and no others. No jax here: ``qsne in
 start fast.
 
 Rates over "episodes that ended in this update's rollout" are NaN (logged as null) when none
-ended.
+ended, and TD3's learner numbers before it starts learning (``EXPECTED_NAN``); the MCAP writer
+warns about any other non-finite number.
 """
 
 from __future__ import annotations
@@ -64,6 +65,11 @@ TD3_METRICS: tuple[Metric, ...] = EPISODE_METRICS + (
 )
 
 BY_NAME = {m.name: m for m in TRAIN_METRICS + TD3_METRICS}
+# NaN (written as null) by design, not a fault: the per-episode numbers of an update where no
+# episode ended, and TD3's learner numbers before td3.update_after (actor_loss also on the
+# critic-only rounds of a burst)
+EXPECTED_NAN = frozenset({"episodic_return", "success_rate", "collision_rate", "episode_length", "steps_to_goal",
+                          "critic_loss", "actor_loss", "q1_mean", "target_mean"})
 NAMES = tuple(m.name for m in TRAIN_METRICS)
 TD3_NAMES = tuple(m.name for m in TD3_METRICS)
 

@@ -11,6 +11,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -216,8 +217,18 @@ def test_train_metrics_round_trip_exact(tmp_path):
     with McapLogWriter(path) as w:
         for r in rows:
             assert w.log_train_metrics(r) == 1
-        with pytest.warns(UserWarning, match="non-finite"):
+        # a return of an update where no episode ended is null without a warning
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
             assert w.log_train_metrics(chunk, log_time_ns=2_000_000_000_000_000_000) == 3
+    # any other non-finite number is written as null too, with a warning once per name
+    with McapLogWriter(tmp_path / "nan_loss.mcap") as w, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        w.log_train_metrics({"step": 0, "update": 0, "loss_policy": np.nan, "grad_norm": np.inf})
+        w.log_train_metrics({"step": 1, "update": 1, "loss_policy": np.nan, "grad_norm": 1.0})
+    assert sorted(str(c.message) for c in caught) == ["MCAP metrics: non-finite grad_norm=inf written as null",
+                                                      "MCAP metrics: non-finite loss_policy=nan written as null"]
+    assert [m[4]["loss_policy"] for m in _raw_messages(tmp_path / "nan_loss.mcap")] == [None, None]
     msgs = _raw_messages(path)
     assert [m[0] for m in msgs] == ["/train/metrics"] * 5
     assert {m[1] for m in msgs} == {"qsne.TrainMetrics"} and {m[2] for m in msgs} == {"jsonschema"}
