@@ -217,7 +217,13 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
     if failed or missing:
         out += ["", "## Cells not in this report", ""]
         out += [f"- FAILED `{cid}`: {err} (see cells/{cid}/error.txt)" for cid, err in failed.items()]
-        out += [f"- not finished `{cid}`" for cid in missing if cid not in failed]
+        seeds_of = {c.cell_id: c.seeds for c in spec.cells()}
+        unfinished: dict[tuple[int, ...], list[str]] = {}
+        for cid in missing:
+            if cid not in failed:
+                unfinished.setdefault(seeds_of.get(cid, ()), []).append(cid)
+        for seeds, cids in unfinished.items():
+            out.append(f"- not finished, seeds {list(seeds)}: " + ", ".join(f"`{cid}`" for cid in cids))
     pooled = f" (a variant's {len(spec.seed_groups())} cells pooled; train time summed)" if per_cell < len(spec.seeds) else ""
     out += ["", f"Seeds per cell: {per_cell}{pooled}. Every trial is in `trials.csv`; numbers in `summary.json`."]
     return "\n".join(out) + "\n"

@@ -5,7 +5,7 @@ import math
 
 from ablate_fakes import fake_cell
 
-from qsne_jax.ablate.report import polar_scores
+from qsne_jax.ablate.report import polar_scores, write_report
 from qsne_jax.ablate.runner import run_study
 from qsne_jax.ablate.spec import load_spec
 
@@ -68,6 +68,12 @@ def test_a_split_study_pools_a_variants_cells_as_one_row(tmp_path):
     run_study(load_spec(p, budget="one"), out, cell_fn=fake_cell, log=lambda s: None)
     assert len((out / "calls.log").read_text().split()) == 4  # 2 variants x 2 worlds, seed 0
     spec = load_spec(p)
+    write_report(spec, out)  # the full study's report with seed 0 alone: seeds 1 and 2 listed as missing
+    part = (out / "table.md").read_text()
+    assert "| lab | good | 50 ± " in part and "| 1 × 6 |" in part and "| 3 × 6 |" not in part
+    for seed in (1, 2):
+        line = next(x for x in part.splitlines() if x.startswith(f"- not finished, seeds [{seed}]: "))
+        assert line.count("`") == 8  # its 4 cells
     run_study(spec, out, cell_fn=fake_cell, log=lambda s: None)
     calls = (out / "calls.log").read_text().split()
     assert len(calls) == 12 and len(set(calls)) == 12  # seed 0's cells were not trained again
