@@ -85,8 +85,14 @@ def summarize(spec: Spec, rows: list[dict]) -> dict:
             rs = g.get((env, v))
             if not rs:
                 continue
-            desc[f"{env}|{v}"] = dict(env=env, variant=v, seeds=len({r["seed"] for r in rs}),
-                                      trials=len({r["trial"] for r in rs}),
+            by_seed: dict[int, list[dict]] = {}
+            for r in rs:
+                by_seed.setdefault(r["seed"], []).append(r)
+            per_seed = {str(k): dict(success=float(np.mean([bool(r["success"]) for r in x])),
+                                     collided=float(np.mean([r["collisions"] > 0 for r in x])))
+                        for k, x in sorted(by_seed.items())}
+            desc[f"{env}|{v}"] = dict(env=env, variant=v, seeds=len(by_seed),
+                                      trials=len({r["trial"] for r in rs}), per_seed=per_seed,
                                       **stats.summarize(rs))
         base = g.get((env, spec.baseline))
         for v in variants:
@@ -201,6 +207,15 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
                 ns = "/".join(str(x[m]["n"]) for m, *_ in PAPER_COLUMNS)
                 out.append(f"| {env} | {v} | " + " | ".join(_ci(x[m], s, k) for m, _, s, k in PAPER_COLUMNS)
                            + f" | {ns} | {_pm(x['trigger_rate'], 1, 3)} | {_pm(x['staleness_s'], 1, 2)} |")
+    out += ["", "## Per seed (success % / collided %, seeds in order)", "",
+            "| Environment | Variant | Seeds | Success per seed | Collided per seed |", "|---|---|---|---|---|"]
+    for env in summ["envs"]:
+        for v in summ["variants"]:
+            x = d.get(f"{env}|{v}")
+            if x:
+                ps = x["per_seed"]
+                out.append(f"| {env} | {v} | {', '.join(ps)} | " + " / ".join(f"{100 * p['success']:.0f}" for p in ps.values())
+                           + " | " + " / ".join(f"{100 * p['collided']:.0f}" for p in ps.values()) + " |")
     out += ["", "## Training and cost", ""] + _extras(spec, results, curves or {})
     out += ["", f"## Paired tests against `{spec.baseline}` (pairs: world, seed, trial)", "",
             ("Two-sided. `paired t` = scipy.stats.ttest_rel (the paper's test); `McNemar exact` = binomial test "

@@ -84,6 +84,9 @@ def test_a_split_study_pools_a_variants_cells_as_one_row(tmp_path):
     rows = [line for line in table.splitlines() if line.startswith("| good | lab |")]
     assert len(rows) == 1 and "| 96 (3/3) |" in rows[0] and "| 0.1 |" in rows[0]
     assert "Seeds per cell: 1 (a variant's 3 cells pooled; train time summed)" in table
+    # per seed: "good" succeeds on trials 0, 2, 4 of 6 and collides on trial 3; "none" collides on 0 and 3
+    assert "| lab | good | 0, 1, 2 | 50 / 50 / 50 | 17 / 17 / 17 |" in table
+    assert "| lab | none | 0, 1, 2 | 0 / 0 / 0 | 33 / 33 / 33 |" in table
     import json
 
     summ = json.loads((out / "summary.json").read_text())
