@@ -25,9 +25,10 @@ import json
 import multiprocessing as mp
 import os
 import platform
+import signal
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from pathlib import Path
 
 import jax
@@ -139,14 +140,33 @@ def _dispatch(args, backend, jobs, cell_fn, address, record, t0, log) -> None:
             record(_safe(cell_fn, *a), t0)
     else:
         # spawn: a forked child would inherit JAX's threads mid-flight
-        with ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn")) as ex:
-            futs = {ex.submit(_with_files, cell_fn, *a): a for a in args}
-            for f in as_completed(futs):
-                try:
-                    res = f.result()
-                except Exception as e:  # noqa: BLE001 - the worker process itself died: report, go on
-                    res = {"cell_id": _cell_id(futs[f]), "status": "failed", "error": f"{type(e).__name__}: {e}"}
-                record(res, t0)
+        # At most `jobs` cells are handed to the pool at a time: a pool holding the whole queue
+        # would, after an interrupt, start the next cell in each worker whose cell stopped.
+        ex = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"))
+        todo, running = list(args), {}
+        try:
+            while todo or running:
+                while todo and len(running) < jobs:
+                    a = todo.pop(0)
+                    running[ex.submit(_with_files, cell_fn, *a)] = a
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for f in finished:
+                    a = running.pop(f)
+                    try:
+                        res = f.result()
+                    except KeyboardInterrupt:  # a cell stopped in its worker: stop the study
+                        raise
+                    except Exception as e:  # noqa: BLE001 - the worker process itself died: report, go on
+                        res = {"cell_id": _cell_id(a), "status": "failed", "error": f"{type(e).__name__}: {e}"}
+                    record(res, t0)
+        except KeyboardInterrupt:
+            # interrupt the cells in flight (a Ctrl-C in a terminal reached them already, a
+            # `kill -INT` of this process did not): each checkpoints and stays unfinished
+            for child in mp.active_children():
+                os.kill(child.pid, signal.SIGINT)
+            raise
+        finally:
+            ex.shutdown(wait=True, cancel_futures=True)
 
 
 def _cell_id(args: tuple) -> str:

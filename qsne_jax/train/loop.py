@@ -250,10 +250,16 @@ def train(
                     print("\r" + line if sys.stdout.isatty() else line, end="" if sys.stdout.isatty() else "\n", flush=True)
         except KeyboardInterrupt:
             interrupted = True
-            if not quiet:
-                print(f"\ninterrupted: checkpointing update {done}", flush=True)
-            if done > last_ckpt:
-                save(ts)
+            # a second Ctrl-C (or a study forwarding one) must not cut the checkpoint short
+            held = signal.signal(signal.SIGINT, signal.SIG_IGN), signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            try:
+                if not quiet:
+                    print(f"\ninterrupted: checkpointing update {done}", flush=True)
+                if done > last_ckpt:
+                    save(ts)
+            finally:
+                signal.signal(signal.SIGINT, held[0])
+                signal.signal(signal.SIGTERM, held[1])
         finally:
             signal.signal(signal.SIGTERM, old)
     if not quiet:

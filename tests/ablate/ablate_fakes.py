@@ -47,3 +47,22 @@ def fake_cell(cell_json: dict, study_dir: str) -> dict:
            "params": {"encoder": 48, "total": 1000}}
     write_atomic(cdir / "result.json", json.dumps(res))
     return res
+
+
+def slow_cell(cell_json: dict, study_dir: str) -> dict:
+    """A cell that trains for up to a minute, logging its start and, if interrupted (SIGINT),
+    its stop, and then stays unfinished like a real cell (``KeyboardInterrupt`` out)."""
+    import time
+
+    cell = Cell.from_json(cell_json)
+    log = Path(study_dir) / "calls.log"
+    with open(log, "a") as f:
+        f.write(f"start {cell.cell_id}\n")
+    try:
+        for _ in range(600):
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        with open(log, "a") as f:
+            f.write(f"stopped {cell.cell_id}\n")
+        raise
+    return fake_cell(cell_json, study_dir)

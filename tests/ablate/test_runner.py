@@ -4,6 +4,10 @@ cells run in parallel processes and as Ray tasks into the same layout."""
 
 import json
 import os
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -68,6 +72,47 @@ def test_parallel_processes_fill_the_same_layout(tmp_path):
     for cid in done["ok"]:
         assert json.loads((out / "cells" / cid / "result.json").read_text())["status"] == "ok"
     assert len(_calls(out)) == 3
+
+
+def test_interrupting_a_parallel_study_stops_its_cells_and_starts_no_more(tmp_path):
+    """``kill -INT`` of the study process alone (not its workers) with 2 cells in flight and 2
+    queued: both in flight are stopped, unfinished, and the queued ones never start."""
+    spec_path = tmp_path / "ablate_fake.toml"
+    spec_path.write_text(SPEC.replace('[variants.broken]\nagent.encoder = "fourier"',
+                                      '[variants.a]\nagent.encoder = "fourier"\n[variants.b]\nagent.encoder = "pqc"'))
+    out = tmp_path / "out"
+    script = tmp_path / "study.py"
+    script.write_text(
+        "import sys\n"
+        "from ablate_fakes import slow_cell\n"
+        "from qsne_jax.ablate.runner import run_study\n"
+        "from qsne_jax.ablate.spec import load_spec\n"
+        "if __name__ == '__main__':  # the spawned workers import this file\n"
+        "    try:\n"
+        f"        run_study(load_spec({str(spec_path)!r}), {str(out)!r}, jobs=2, cell_fn=slow_cell, log=lambda s: None)\n"
+        "    except KeyboardInterrupt:\n"
+        "        sys.exit(130)\n")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, str(script)], env=env)
+    try:
+        deadline = time.time() + 120
+        while len([x for x in _log(out) if x.startswith("start")]) < 2:
+            assert time.time() < deadline and proc.poll() is None, "the two first cells did not start"
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 130
+    finally:
+        proc.kill()
+    log = _log(out)
+    started = [x.split()[1] for x in log if x.startswith("start")]
+    assert len(started) == 2  # the queued cells never started
+    assert sorted(x.split()[1] for x in log if x.startswith("stopped")) == sorted(started)
+    assert not list(out.glob("cells/*/result.json"))
+
+
+def _log(out: Path) -> list[str]:
+    f = out / "calls.log"
+    return f.read_text().splitlines() if f.is_file() else []
 
 
 def test_ray_backend_on_a_local_two_cpu_runtime(tmp_path):
