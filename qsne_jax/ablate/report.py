@@ -19,7 +19,7 @@ import numpy as np
 
 from qsne_jax.evaluate import stats
 from qsne_jax.ablate.cells import TRIAL_FIELDS, is_finished, write_atomic
-from qsne_jax.ablate.spec import Spec
+from qsne_jax.ablate.spec import Cell, Spec
 
 # (metric, column title, scale, decimals)
 PAPER_COLUMNS = (
@@ -52,11 +52,11 @@ def env_label(train_world: str, world: str) -> str:
     return world if world == train_world else f"{world} (trained on {train_world})"
 
 
-def collect(spec: Spec, out: Path) -> tuple[list[dict], dict[str, dict], dict[str, dict]]:
-    """Trial rows, results and curves of the finished cells of ``spec`` (cells of other specs or
-    budgets in the same folder are ignored)."""
+def collect(cells: list[Cell], out: Path) -> tuple[list[dict], dict[str, dict], dict[str, dict]]:
+    """Trial rows, results and curves of the finished ``cells`` (a spec's: cells of other specs
+    or budgets in the same folder are ignored)."""
     rows, results, curves = [], {}, {}
-    for c in spec.cells():
+    for c in cells:
         cdir = out / "cells" / c.cell_id
         if not is_finished(cdir):
             continue
@@ -134,13 +134,11 @@ def by_variant(results: dict[str, dict], curves: dict[str, dict]) -> list[tuple[
     for cid, r in results.items():
         key = (r["variant"], r["world"])
         if key not in merged:
-            merged[key] = (dict(r, per_seed=dict(r.get("per_seed", {})), seeds=list(r.get("seeds", []))),
-                           dict(curves.get(cid, {})))
+            merged[key] = (dict(r, per_seed=dict(r.get("per_seed", {}))), dict(curves.get(cid, {})))
             continue
         m, c = merged[key]
         m["per_seed"].update(r.get("per_seed", {}))
-        m["seeds"] += list(r.get("seeds", []))
-        m["train_wall_s"] = m["train_wall_s"] + r["train_wall_s"]
+        m["train_wall_s"] += r["train_wall_s"]
         c.update(curves.get(cid, {}))
     return list(merged.values())
 
@@ -173,7 +171,7 @@ def _extras(spec: Spec, results: dict[str, dict], curves: dict[str, dict]) -> li
     return lines
 
 
-def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: list[str],
+def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: list[Cell],
                  curves: dict | None = None) -> str:
     d = summ["describe"]
     per_cell = spec.seeds_per_cell or len(spec.seeds)
@@ -232,11 +230,10 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
     if failed or missing:
         out += ["", "## Cells not in this report", ""]
         out += [f"- FAILED `{cid}`: {err} (see cells/{cid}/error.txt)" for cid, err in failed.items()]
-        seeds_of = {c.cell_id: c.seeds for c in spec.cells()}
         unfinished: dict[tuple[int, ...], list[str]] = {}
-        for cid in missing:
-            if cid not in failed:
-                unfinished.setdefault(seeds_of.get(cid, ()), []).append(cid)
+        for c in missing:
+            if c.cell_id not in failed:
+                unfinished.setdefault(c.seeds, []).append(c.cell_id)
         for seeds, cids in unfinished.items():
             out.append(f"- not finished, seeds {list(seeds)}: " + ", ".join(f"`{cid}`" for cid in cids))
     pooled = f" (a variant's {len(spec.seed_groups())} cells pooled; train time summed)" if per_cell < len(spec.seeds) else ""
@@ -354,14 +351,14 @@ class _quiet:
 def write_report(spec: Spec, out: str | Path, failed: dict | None = None) -> dict:
     """Write trials.csv, summary.json, table.md and the figures; returns the summary."""
     out = Path(out)
-    rows, results, curves = collect(spec, out)
-    ids = [c.cell_id for c in spec.cells()]
-    missing = [cid for cid in ids if cid not in results]
+    cells = spec.cells()
+    rows, results, curves = collect(cells, out)
+    missing = [c for c in cells if c.cell_id not in results]
     failed = dict(failed or {})
-    for cid in missing:  # failures of earlier invocations are still failures
-        err = out / "cells" / cid / "error.txt"
-        if cid not in failed and err.is_file():
-            failed[cid] = err.read_text().strip().splitlines()[-1]
+    for c in missing:  # failures of earlier invocations are still failures
+        err = out / "cells" / c.cell_id / "error.txt"
+        if c.cell_id not in failed and err.is_file():
+            failed[c.cell_id] = err.read_text().strip().splitlines()[-1]
     tmp = out / ".trials.csv.tmp"
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
@@ -370,7 +367,7 @@ def write_report(spec: Spec, out: str | Path, failed: dict | None = None) -> dic
             w.writerow({k: r[k] for k in TRIAL_FIELDS})
     tmp.replace(out / "trials.csv")
     summ = summarize(spec, rows)
-    summ.update(cells=results, missing=missing, failed=failed, spec=spec.summary())
+    summ.update(cells=results, missing=[c.cell_id for c in missing], failed=failed, spec=spec.summary())
     write_atomic(out / "summary.json", json.dumps(summ, indent=2, default=float))
     write_atomic(out / "table.md", format_table(spec, summ, results, failed, missing, curves))
     if rows:
