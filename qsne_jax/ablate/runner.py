@@ -26,6 +26,7 @@ import multiprocessing as mp
 import os
 import platform
 import signal
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -62,6 +63,31 @@ def _with_files(fn: Callable, cell_json: dict, study_dir: str) -> dict:
         cdir = Path(study_dir) / "cells" / res["cell_id"]
         res["_files"] = {n: (cdir / n).read_text() for n in CELL_FILES if (cdir / n).is_file()}
     return res
+
+
+# A worker process's state: whether a cell runs, and whether it was interrupted already.
+_worker = {"cell": False, "interrupted": False}
+
+
+def _worker_init() -> None:
+    signal.signal(signal.SIGINT, _worker_sigint)
+
+
+def _worker_sigint(signum, frame) -> None:
+    # One KeyboardInterrupt per cell: a Ctrl-C in a terminal and the study's forward of it both
+    # arrive, and the second must neither cut the first one's checkpoint short nor kill an idle
+    # worker (it would die in the middle of reading its queue).
+    if _worker["cell"] and not _worker["interrupted"]:
+        _worker["interrupted"] = True
+        raise KeyboardInterrupt
+
+
+def _worker_cell(fn: Callable, cell_json: dict, study_dir: str) -> dict:
+    _worker.update(cell=True, interrupted=False)
+    try:
+        return _with_files(fn, cell_json, study_dir)
+    finally:
+        _worker["cell"] = False
 
 
 def _store(study_dir: Path, res: dict) -> None:
@@ -139,34 +165,47 @@ def _dispatch(args, backend, jobs, cell_fn, address, record, t0, log) -> None:
             log(f"run    {_cell_id(a)}")
             record(_safe(cell_fn, *a), t0)
     else:
-        # spawn: a forked child would inherit JAX's threads mid-flight
-        # At most `jobs` cells are handed to the pool at a time: a pool holding the whole queue
-        # would, after an interrupt, start the next cell in each worker whose cell stopped.
-        ex = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"))
-        todo, running = list(args), {}
-        try:
-            while todo or running:
-                while todo and len(running) < jobs:
-                    a = todo.pop(0)
-                    running[ex.submit(_with_files, cell_fn, *a)] = a
-                finished, _ = wait(running, return_when=FIRST_COMPLETED)
-                for f in finished:
-                    a = running.pop(f)
-                    try:
-                        res = f.result()
-                    except KeyboardInterrupt:  # a cell stopped in its worker: stop the study
-                        raise
-                    except Exception as e:  # noqa: BLE001 - the worker process itself died: report, go on
-                        res = {"cell_id": _cell_id(a), "status": "failed", "error": f"{type(e).__name__}: {e}"}
-                    record(res, t0)
-        except KeyboardInterrupt:
-            # interrupt the cells in flight (a Ctrl-C in a terminal reached them already, a
-            # `kill -INT` of this process did not): each checkpoints and stays unfinished
+        _run_processes(args, jobs, cell_fn, record, t0)
+
+
+def _run_processes(args, jobs, cell_fn, record, t0) -> None:
+    """The cells in ``jobs`` spawned processes (a forked child would inherit JAX's threads
+    mid-flight). At most ``jobs`` cells are handed to the pool at a time: a pool holding the whole
+    queue would, after an interrupt, start the next cell in each worker whose cell stopped.
+
+    SIGINT only sets a flag here, read between waits, so no KeyboardInterrupt is raised inside
+    ``concurrent.futures`` (say while it holds a future's lock, which ``shutdown`` then waits on).
+    On it the cells in flight get SIGINT (a Ctrl-C in a terminal reached them already, a
+    ``kill -INT`` of this process did not): each checkpoints and stays unfinished."""
+    stop = threading.Event()
+    prev = signal.signal(signal.SIGINT, lambda *_: stop.set()) if threading.current_thread() is threading.main_thread() else None
+    ex = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
+    todo, running = list(args), {}
+    try:
+        while (todo or running) and not stop.is_set():
+            while todo and len(running) < jobs:
+                a = todo.pop(0)
+                running[ex.submit(_worker_cell, cell_fn, *a)] = a
+            finished, _ = wait(running, timeout=0.5, return_when=FIRST_COMPLETED)
+            for f in finished:
+                a = running.pop(f)
+                try:
+                    res = f.result()
+                except KeyboardInterrupt:  # a cell stopped in its worker: stop the study
+                    stop.set()
+                    continue
+                except Exception as e:  # noqa: BLE001 - the worker process itself died: report, go on
+                    res = {"cell_id": _cell_id(a), "status": "failed", "error": f"{type(e).__name__}: {e}"}
+                record(res, t0)
+        if stop.is_set():
             for child in mp.active_children():
                 os.kill(child.pid, signal.SIGINT)
-            raise
-        finally:
-            ex.shutdown(wait=True, cancel_futures=True)
+    finally:
+        ex.shutdown(wait=True, cancel_futures=True)
+        if prev is not None:
+            signal.signal(signal.SIGINT, prev)
+    if stop.is_set():
+        raise KeyboardInterrupt
 
 
 def _cell_id(args: tuple) -> str:

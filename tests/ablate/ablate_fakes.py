@@ -51,7 +51,8 @@ def fake_cell(cell_json: dict, study_dir: str) -> dict:
 
 def slow_cell(cell_json: dict, study_dir: str) -> dict:
     """A cell that trains for up to a minute, logging its start and, if interrupted (SIGINT),
-    its stop, and then stays unfinished like a real cell (``KeyboardInterrupt`` out)."""
+    its stop a second later (the checkpoint), and then stays unfinished like a real cell
+    (``KeyboardInterrupt`` out)."""
     import time
 
     cell = Cell.from_json(cell_json)
@@ -62,6 +63,7 @@ def slow_cell(cell_json: dict, study_dir: str) -> dict:
         for _ in range(600):
             time.sleep(0.1)
     except KeyboardInterrupt:
+        time.sleep(1.0)  # its checkpoint being written: a second SIGINT now would cut it short
         with open(log, "a") as f:
             f.write(f"stopped {cell.cell_id}\n")
         raise
