@@ -70,6 +70,8 @@ _worker = {"cell": False, "interrupted": False}
 
 
 def _worker_init() -> None:
+    # also where SIGINT was ignored (inherited from a study started in the background): the
+    # study's forward of a stop must reach the cell
     signal.signal(signal.SIGINT, _worker_sigint)
 
 
@@ -173,12 +175,15 @@ def _run_processes(args, jobs, cell_fn, record, t0) -> None:
     mid-flight). At most ``jobs`` cells are handed to the pool at a time: a pool holding the whole
     queue would, after an interrupt, start the next cell in each worker whose cell stopped.
 
-    SIGINT only sets a flag here, read between waits, so no KeyboardInterrupt is raised inside
-    ``concurrent.futures`` (say while it holds a future's lock, which ``shutdown`` then waits on).
-    On it the cells in flight get SIGINT (a Ctrl-C in a terminal reached them already, a
-    ``kill -INT`` of this process did not): each checkpoints and stays unfinished."""
+    SIGINT and SIGTERM only set a flag here, read between waits, so no KeyboardInterrupt is
+    raised inside ``concurrent.futures`` (say while it holds a future's lock, which ``shutdown``
+    then waits on). The handlers are installed even where SIGINT was ignored: a study started
+    in the background of a shell inherits SIGINT ignored, and ``kill -INT`` did nothing. On
+    either signal the cells in flight get SIGINT (a Ctrl-C in a terminal reached them already, a
+    ``kill`` of this process did not): each checkpoints and stays unfinished."""
     stop = threading.Event()
-    prev = signal.signal(signal.SIGINT, lambda *_: stop.set()) if threading.current_thread() is threading.main_thread() else None
+    main = threading.current_thread() is threading.main_thread()
+    prev = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)} if main else {}
     ex = ProcessPoolExecutor(max_workers=jobs, mp_context=mp.get_context("spawn"), initializer=_worker_init)
     todo, running = list(args), {}
     try:
@@ -202,8 +207,8 @@ def _run_processes(args, jobs, cell_fn, record, t0) -> None:
                 os.kill(child.pid, signal.SIGINT)
     finally:
         ex.shutdown(wait=True, cancel_futures=True)
-        if prev is not None:
-            signal.signal(signal.SIGINT, prev)
+        for sig, handler in prev.items():
+            signal.signal(sig, handler)
     if stop.is_set():
         raise KeyboardInterrupt
 

@@ -74,13 +74,14 @@ def test_parallel_processes_fill_the_same_layout(tmp_path):
     assert len(_calls(out)) == 3
 
 
-@pytest.mark.parametrize("to_group", [False, True], ids=["kill_study_process", "ctrl_c_twice_in_a_terminal"])
-def test_interrupting_a_parallel_study_stops_its_cells_and_starts_no_more(tmp_path, to_group):
-    """SIGINT with 2 cells in flight and 2 queued, to the study process alone (``kill -INT``) or
-    twice to its process group (Ctrl-C pressed twice in a terminal: each worker gets both, plus
-    the study's forward, the second while its cell writes its checkpoint): both cells in flight
-    stop once, cleanly (their "stopped" line after the checkpoint), unfinished, the queued ones
-    never start, and no process dies with a traceback."""
+@pytest.mark.parametrize("how", ["kill_int", "kill_term", "ctrl_c_twice_in_a_terminal"])
+def test_interrupting_a_parallel_study_stops_its_cells_and_starts_no_more(tmp_path, how):
+    """With 2 cells in flight and 2 queued: SIGINT or SIGTERM to the study process alone
+    (``kill``), started with SIGINT ignored as a shell's background job is, or SIGINT twice to its
+    process group (Ctrl-C pressed twice in a terminal: each worker gets both, plus the study's
+    forward, the second while its cell writes its checkpoint). Both cells in flight stop once,
+    cleanly (their "stopped" line after the checkpoint), unfinished, the queued ones never start,
+    and no process dies with a traceback."""
     spec_path = tmp_path / "ablate_fake.toml"
     spec_path.write_text(SPEC.replace('[variants.broken]\nagent.encoder = "fourier"',
                                       '[variants.a]\nagent.encoder = "fourier"\n[variants.b]\nagent.encoder = "pqc"'))
@@ -97,22 +98,28 @@ def test_interrupting_a_parallel_study_stops_its_cells_and_starts_no_more(tmp_pa
         "    except KeyboardInterrupt:\n"
         "        sys.exit(130)\n")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.Popen([sys.executable, str(script)], env=env, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    # a background job's SIGINT is ignored (inherited by the study and its workers)
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if how != "ctrl_c_twice_in_a_terminal" else None
+    proc = subprocess.Popen([sys.executable, str(script)], env=env, start_new_session=True, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=ignore)
     try:
         deadline = time.time() + 120
         while len([x for x in _log(out) if x.startswith("start")]) < 2:
             assert time.time() < deadline and proc.poll() is None, "the two first cells did not start"
             time.sleep(0.2)
-        if to_group:
+        if how == "ctrl_c_twice_in_a_terminal":
             os.killpg(proc.pid, signal.SIGINT)
             time.sleep(0.3)  # within the cells' 1 s checkpoint
             os.killpg(proc.pid, signal.SIGINT)
         else:
-            proc.send_signal(signal.SIGINT)
+            proc.send_signal(signal.SIGINT if how == "kill_int" else signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 130, err
     finally:
-        proc.kill()
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)  # its workers too, if any is left
+        except ProcessLookupError:
+            pass
     assert "Traceback" not in err
     log = _log(out)
     started = [x.split()[1] for x in log if x.startswith("start")]
