@@ -74,10 +74,12 @@ def test_parallel_processes_fill_the_same_layout(tmp_path):
     assert len(_calls(out)) == 3
 
 
-@pytest.mark.parametrize("how", ["kill_int", "kill_term", "ctrl_c_twice_in_a_terminal"])
+# SIGTERM goes through the same handler as SIGINT; not run separately (each case costs ~25 s of
+# spawning and imports in CI)
+@pytest.mark.parametrize("how", ["kill_int", "ctrl_c_twice_in_a_terminal"])
 def test_interrupting_a_parallel_study_stops_its_cells_and_starts_no_more(tmp_path, how):
-    """With 2 cells in flight and 2 queued: SIGINT or SIGTERM to the study process alone
-    (``kill``), started with SIGINT ignored as a shell's background job is, or SIGINT twice to its
+    """With 2 cells in flight and 2 queued: SIGINT to the study process alone (``kill -INT``),
+    started with SIGINT ignored as a shell's background job is, or SIGINT twice to its
     process group (Ctrl-C pressed twice in a terminal: each worker gets both, plus the study's
     forward, the second while its cell writes its checkpoint). Both cells in flight stop once,
     cleanly (their "stopped" line after the checkpoint), unfinished, the queued ones never start,
@@ -99,7 +101,7 @@ def test_interrupting_a_parallel_study_stops_its_cells_and_starts_no_more(tmp_pa
         "        sys.exit(130)\n")
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(Path(__file__).parent), os.environ.get("PYTHONPATH", "")]))
     # a background job's SIGINT is ignored (inherited by the study and its workers)
-    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if how != "ctrl_c_twice_in_a_terminal" else None
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if how == "kill_int" else None
     proc = subprocess.Popen([sys.executable, str(script)], env=env, start_new_session=True, stderr=subprocess.PIPE, text=True,
                             preexec_fn=ignore)
     try:
@@ -112,7 +114,7 @@ def test_interrupting_a_parallel_study_stops_its_cells_and_starts_no_more(tmp_pa
             time.sleep(0.3)  # within the cells' 1 s checkpoint
             os.killpg(proc.pid, signal.SIGINT)
         else:
-            proc.send_signal(signal.SIGINT if how == "kill_int" else signal.SIGTERM)
+            proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=60)
         assert proc.returncode == 130, err
     finally:
