@@ -39,8 +39,9 @@ def _spec(tmp_path, text=SPEC):
 
 
 def _calls(out: Path) -> list[str]:
+    """The lines of calls.log: a cell id per training (fake_cell), "start/stopped <id>" (slow_cell)."""
     f = out / "calls.log"
-    return f.read_text().split() if f.is_file() else []
+    return f.read_text().splitlines() if f.is_file() else []
 
 
 def test_failed_cell_is_reported_others_finish_and_rerun_skips_finished(tmp_path):
@@ -106,7 +107,7 @@ def test_interrupting_a_parallel_study_stops_its_cells_and_starts_no_more(tmp_pa
                             preexec_fn=ignore)
     try:
         deadline = time.time() + 120
-        while len([x for x in _log(out) if x.startswith("start")]) < 2:
+        while len([x for x in _calls(out) if x.startswith("start")]) < 2:
             assert time.time() < deadline and proc.poll() is None, "the two first cells did not start"
             time.sleep(0.2)
         if how == "ctrl_c_twice_in_a_terminal":
@@ -123,16 +124,11 @@ def test_interrupting_a_parallel_study_stops_its_cells_and_starts_no_more(tmp_pa
         except ProcessLookupError:
             pass
     assert "Traceback" not in err
-    log = _log(out)
+    log = _calls(out)
     started = [x.split()[1] for x in log if x.startswith("start")]
     assert len(started) == 2  # the queued cells never started
     assert sorted(x.split()[1] for x in log if x.startswith("stopped")) == sorted(started)
     assert not list(out.glob("cells/*/result.json"))
-
-
-def _log(out: Path) -> list[str]:
-    f = out / "calls.log"
-    return f.read_text().splitlines() if f.is_file() else []
 
 
 def test_ray_backend_on_a_local_two_cpu_runtime(tmp_path):
