@@ -30,6 +30,7 @@ import numpy as np
 
 from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
+from qsne_jax.compile_cache import jit_once
 from qsne_jax.config import Config, ConfigError, from_dict, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
@@ -60,12 +61,12 @@ class Trainer:
 
     def init_params(self) -> dict:
         """Params stacked over seeds (S, ...), one seed at a time (see ``ppo.init_params``)."""
-        one = jax.jit(lambda k: ppo.init_params(k, self.cfg, self.tables))
+        one = jit_once(lambda k: ppo.init_params(k, self.cfg, self.tables))
         return jax.tree.map(lambda *xs: jnp.stack(xs), *[one(k) for k in self.seed_keys()])
 
     def init(self) -> ppo.TrainState:
         """(S, ...) train states, one per seed."""
-        return jax.jit(jax.vmap(self._init_one))(self.seed_keys(), self.init_params())
+        return jit_once(jax.vmap(self._init_one))(self.seed_keys(), self.init_params())
 
     def state_template(self):
         """Shapes and dtypes of ``init()`` without running it (for loading checkpoints)."""

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 
 from qsne_jax import obs_layout
 from qsne_jax.agent import lstm_td3, mlp_td3, td3_features
+from qsne_jax.compile_cache import jit_once
 from qsne_jax.config import Config
 from qsne_jax.env.episodes import Controller, command_box
 from qsne_jax.env.nav import NavEnv, State
@@ -303,9 +304,9 @@ class TD3Trainer:
         return init_train_state(key, params, self.cfg, self.auto)
 
     def init(self) -> TD3TrainState:
-        one = jax.jit(lambda k: init_params(k, self.cfg))  # seed by seed: the orthogonal init's QR
+        one = jit_once(lambda k: init_params(k, self.cfg))  # seed by seed: the orthogonal init's QR
         params = jax.tree.map(lambda *xs: jnp.stack(xs), *[one(k) for k in self.seed_keys()])
-        return jax.jit(jax.vmap(self._init_one))(self.seed_keys(), params)
+        return jit_once(jax.vmap(self._init_one))(self.seed_keys(), params)
 
     def state_template(self):
         keys = self.seed_keys()
