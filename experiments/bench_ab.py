@@ -7,7 +7,10 @@ only shown by timing both builds back to back. ``--base`` is checked out into a 
 worktree; each round times the base, then this checkout, each in a fresh process whose
 ``qsne_jax`` is that build's (PYTHONPATH), on the same config file (this checkout's):
 
+  cold      Trainer construction, init, and the update chunk's lower + compile, each in s, with
+            the persistent compilation cache at an empty folder (a first run's start)
   update    the trainer's jitted one-update chunk (rollout + learner), best of 4
+  env       one rollout's env steps alone (random commands), best of 4
   rollout   the rollout alone, best of 4;   learner  the learner alone on its trajectory, best of 4
   fusion    ``scan_fusion.step`` for 32 envs (K = 3 history filled), ms per control step
   shield    ``shield.filter_batch`` for 32 envs, ms per control step
@@ -26,7 +29,7 @@ import time
 from pathlib import Path
 
 # this checkout's bench helpers (the child imports them too: its sys.path[0] is this folder)
-from bench_train import best_of, cpu_model, rollout_and_learner  # noqa: E402
+from bench_train import best_of, cpu_model, env_stepping_s, rollout_and_learner  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -50,9 +53,15 @@ def measure(config: str) -> dict:
 
     enable_compilation_cache()
     cfg = load_config(config)
+    t0 = time.perf_counter()
     trainer = Trainer(cfg, [0])
-    ts = trainer.init()
-    chunk = trainer.chunk_fn(1).lower(ts).compile()
+    t1 = time.perf_counter()
+    ts = jax.block_until_ready(trainer.init())
+    t2 = time.perf_counter()
+    lowered = trainer.chunk_fn(1).lower(ts)
+    t3 = time.perf_counter()
+    chunk = lowered.compile()
+    cold = dict(construct_s=t1 - t0, init_s=t2 - t1, lower_s=t3 - t2, compile_s=time.perf_counter() - t3)
     ts, _ = chunk(ts)
     jax.block_until_ready(ts)
     update_s = float("inf")
@@ -62,6 +71,7 @@ def measure(config: str) -> dict:
         jax.block_until_ready(ts)
         update_s = min(update_s, time.perf_counter() - t0)
     rollout_s, learner_s, _, _ = rollout_and_learner(trainer, ts, cfg, seeds=1, repeats=4)
+    env_s = env_stepping_s(trainer, ts, cfg, seeds=1, repeats=4)
 
     b, k = 32, jax.random.split(jax.random.PRNGKey(0), 3)
     scan = jax.random.uniform(k[0], (b, 720), minval=-1.0, maxval=8.0)  # about 1 in 9 null
@@ -74,14 +84,15 @@ def measure(config: str) -> dict:
     shield_ms = 1e3 * per_call_s(filt, (jnp.abs(scan) + 0.3, cmd))
     n = ppo.samples_per_update(cfg)
     return dict(build=str(Path(qsne_jax.__file__).parent.parent), update_s=update_s, steps_per_s=n / update_s,
-                rollout_s=rollout_s, learner_s=learner_s, fusion_ms_per_step_32_envs=fusion_ms,
+                rollout_s=rollout_s, learner_s=learner_s, env_s=env_s, cold=cold, fusion_ms_per_step_32_envs=fusion_ms,
                 shield_ms_per_step_32_envs=shield_ms)
 
 
 def run_side(root: Path, config: str) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(root))
-    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--measure", "--config", config],
-                         cwd=root, env=env, check=True, capture_output=True, text=True).stdout
+    with tempfile.TemporaryDirectory() as cache:  # every side compiles cold
+        env = dict(os.environ, PYTHONPATH=str(root), QSNE_JAX_CACHE=cache)
+        out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--measure", "--config", config],
+                             cwd=root, env=env, check=True, capture_output=True, text=True).stdout
     return json.loads(out.strip().splitlines()[-1])
 
 
@@ -115,7 +126,9 @@ def main():
                 print(f"round {i + 1}: update {row['base']['update_s']:.3f} s -> {row['this']['update_s']:.3f} s "
                       f"({row['base']['steps_per_s']:,.0f} -> {row['this']['steps_per_s']:,.0f} env steps/s); "
                       f"fusion {row['base']['fusion_ms_per_step_32_envs']:.2f} -> {row['this']['fusion_ms_per_step_32_envs']:.2f} ms; "
-                      f"shield {row['base']['shield_ms_per_step_32_envs']:.2f} -> {row['this']['shield_ms_per_step_32_envs']:.2f} ms",
+                      f"shield {row['base']['shield_ms_per_step_32_envs']:.2f} -> {row['this']['shield_ms_per_step_32_envs']:.2f} ms; "
+                      f"env {row['base']['env_s']:.3f} -> {row['this']['env_s']:.3f} s; cold compile "
+                      f"{row['base']['cold']['compile_s']:.1f} -> {row['this']['cold']['compile_s']:.1f} s",
                       flush=True)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(wt)], cwd=ROOT, capture_output=True)

@@ -95,6 +95,24 @@ def rollout_and_learner(trainer, ts, cfg, seeds: int, repeats: int):
     return rollout_s, learner_s, learn, (traj, last_value)
 
 
+def env_stepping_s(trainer, ts, cfg, seeds: int, repeats: int) -> float:
+    """Best-of seconds of one rollout's env steps alone (uniform random commands, auto-reset),
+    all seeds' envs as one batch."""
+    b = cfg.ppo.num_envs * seeds
+    lo, hi = command_box(cfg.sim)
+    env0 = jax.tree.map(lambda x: x.reshape((b,) + x.shape[2:]), ts.runner.env)
+    auto_all = BatchedAutoReset(trainer.env, b)
+
+    @jax.jit
+    def env_only(state):
+        def body(s, k):
+            return auto_all.step(s, jax.random.uniform(k, (b, 2), minval=lo, maxval=hi)), None
+
+        return jax.lax.scan(body, state, jax.random.split(jax.random.PRNGKey(1), cfg.ppo.rollout_steps))[0]
+
+    return best_of(env_only, (env0,), repeats)[0]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=str(ROOT / "configs" / "qsne.toml"))
@@ -140,19 +158,7 @@ def main():
     cost = learn.lower(ts, traj, last_value).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
     learner_flops = float(cost.get("flops", float("nan")))
-    b = cfg.ppo.num_envs * args.seeds
-    lo, hi = command_box(cfg.sim)
-    env0 = jax.tree.map(lambda x: x.reshape((b,) + x.shape[2:]), ts.runner.env)
-    auto_all = BatchedAutoReset(trainer.env, b)
-
-    @jax.jit
-    def env_only(state):
-        def body(s, k):
-            return auto_all.step(s, jax.random.uniform(k, (b, 2), minval=lo, maxval=hi)), None
-
-        return jax.lax.scan(body, state, jax.random.split(jax.random.PRNGKey(1), cfg.ppo.rollout_steps))[0]
-
-    env_s, _ = best_of(env_only, (env0,), args.repeats)
+    env_s = env_stepping_s(trainer, ts, cfg, args.seeds, args.repeats)
 
     # what each optional component costs: the rollout and the learner with it removed
     without = {}

@@ -55,9 +55,6 @@ class SimConfig:
     max_w_radps: float = 1.0
     # Multiplicative wheel-slip noise on achieved (v, w): v_achieved = v * (1 + N(0, slip_std)).
     slip_std: float = 0.05
-    solver_iterations: int = 1
-    solver_ls_iterations: int = 4
-    solver_tolerance: float = 1e-4
 
 
 @dataclass(frozen=True)
@@ -355,8 +352,7 @@ _BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
     "world.num_layouts": _COUNT, "world.start_goal_min_m": _NONNEG, "world.start_goal_max_m": _POS,
     "world.clearance_m": _NONNEG, "world.grid_cell_m": _POS,
     "sim.ctrl_dt_s": _POS, "sim.sim_dt_s": _POS, "sim.max_v_mps": _POS, "sim.max_w_radps": _POS,
-    "sim.slip_std": _NONNEG, "sim.solver_iterations": _COUNT, "sim.solver_ls_iterations": _COUNT,
-    "sim.solver_tolerance": _POS,
+    "sim.slip_std": _NONNEG,
     "env.train_horizon_per_m": _NONNEG, "lidar.range_max_m": _POS, "lidar.num_rays": (NUM_RAYS, NUM_RAYS, False),
     "degrade.p_drop": _PROB, "degrade.p_noise": _PROB, "degrade.noise_std_m": _NONNEG,
     "env.horizon": _COUNT, "env.goal_radius_m": _POS,
@@ -519,6 +515,24 @@ def config_path(path: str | Path) -> Path:
             return CONFIG_DIR / name
     raise ConfigError(f"config file not found: {p.resolve()} (shipped configs: "
                       f"{', '.join(sorted(q.stem for q in CONFIG_DIR.glob('*.toml')))})")
+
+
+# Keys that stored runs may hold and no config has any more, with the one value every stored run
+# had: ``from_stored`` drops them so an older run folder still loads (a TOML or --set naming one is
+# refused like any unknown key), and a study cell's id still hashes them (``ablate/spec.Cell.key``)
+# so finished cells keep their ids. sim.solver_*: MJX's constraint solver, which the env's step
+# no longer runs (``sim/model.advance``: it acted only on a contact, which ends the episode).
+RETIRED = {"sim": {"solver_iterations": 1, "solver_ls_iterations": 4, "solver_tolerance": 1e-4}}
+
+
+def from_stored(data: dict[str, Any]) -> Config:
+    """The config a stored ``to_dict`` describes (a run folder's ``config.json``, a study
+    cell's resolved config), written by this version or an older one."""
+    data = dict(data)
+    for section, keys in RETIRED.items():
+        if isinstance(data.get(section), dict):
+            data[section] = {k: v for k, v in data[section].items() if k not in keys}
+    return from_dict(data)
 
 
 def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] = ()) -> Config:

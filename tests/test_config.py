@@ -4,7 +4,8 @@ import dataclasses
 
 import pytest
 
-from qsne_jax.config import Config, ConfigError, load_config, parse_seeds, replace, to_dict, with_overrides
+from qsne_jax.config import (Config, ConfigError, from_stored, load_config, parse_seeds, replace, to_dict,
+                             with_overrides)
 
 
 def test_defaults_are_paper_values():
@@ -71,6 +72,19 @@ def test_round_trip_and_replace():
     data = to_dict(cfg)
     assert load_config(None, [f"ppo.lr={data['ppo']['lr']}"]).ppo == cfg.ppo
     assert dataclasses.is_dataclass(cfg)
+
+
+def test_a_stored_config_with_retired_keys_loads_and_a_new_one_is_refused():
+    """A run folder written before sim.solver_* retired still loads; a config naming them now
+    is refused like any unknown key."""
+    stored = to_dict(Config())
+    stored["sim"].update(solver_iterations=1, solver_ls_iterations=4, solver_tolerance=1e-4)
+    assert from_stored(stored) == Config()
+    with pytest.raises(ConfigError, match="unknown config key 'sim.solver_iterations'"):
+        load_config(None, ["sim.solver_iterations=1"])
+    stored["sim"]["slip_stdd"] = 0.1  # only the retired keys are dropped
+    with pytest.raises(ConfigError, match="unknown config key 'sim.slip_stdd'"):
+        from_stored(stored)
 
 
 def test_with_overrides_applies_and_validates():

@@ -59,8 +59,9 @@ from typing import Any
 
 from qsne_jax.config import (
     Config,
+    RETIRED,
     ConfigError,
-    from_dict,
+    from_stored,
     load_config,
     parse_override,
     parse_seeds,
@@ -118,13 +119,16 @@ class Cell:
 
     def config(self) -> Config:
         if self.resolved:
-            return from_dict(json.loads(self.resolved))
+            return from_stored(json.loads(self.resolved))
         return load_config(self.base or None, self.overrides)
 
     @property
     def key(self) -> str:
         """Stable hash of everything that decides the cell's results."""
-        blob = json.dumps({"cfg": to_dict(self.config()), "seeds": list(self.seeds), "eval": list(self.eval_worlds),
+        cfg = to_dict(self.config())
+        for section, old in RETIRED.items():
+            cfg[section].update(old)
+        blob = json.dumps({"cfg": cfg, "seeds": list(self.seeds), "eval": list(self.eval_worlds),
                                "eval_set": list(self.eval_set),
                                "trials": self.trials, "measure": list(self.measure), "early": self.early_steps,
                                "thr": self.success_threshold}, sort_keys=True)

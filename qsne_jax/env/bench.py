@@ -22,7 +22,6 @@ from qsne_jax.env.nav import NavEnv, robot_pose
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.sim import model
 from qsne_jax.sim.degrade import degrade
-from qsne_jax.sim.mjx_quiet import mjx
 from qsne_jax.sim.worlds import WORLD_NAMES
 
 
@@ -76,7 +75,7 @@ def breakdown(cfg: Config, batch: int, repeats: int = 20) -> dict[str, float]:
         m = model.with_layout(env.mx, env.layouts, sim.layout)
         d = sim.data
         for _ in range(env.n_substeps):
-            d = mjx.step(m, d.replace(qvel=jnp.array([0.5, 0.0, 0.1])))
+            d, _ = model.advance(m, d, jnp.array([0.5, 0.0, 0.1]))
         return d.qpos
 
     poses = jax.vmap(lambda s: robot_pose(s.data))(sim)
@@ -131,10 +130,7 @@ def run_bench(
             load_avg_1_5_15min=list(os.getloadavg()),
         ),
         note="random uniform policy, auto-reset, one jitted lax.scan per timing, best of 3",
-        sim=dict(ctrl_dt_s=cfg.sim.ctrl_dt_s, sim_dt_s=cfg.sim.sim_dt_s,
-                 solver_iterations=cfg.sim.solver_iterations,
-                 solver_ls_iterations=cfg.sim.solver_ls_iterations,
-                 solver_tolerance=cfg.sim.solver_tolerance),
+        sim=dict(ctrl_dt_s=cfg.sim.ctrl_dt_s, sim_dt_s=cfg.sim.sim_dt_s),
         rows=rows,
         breakdown=where,
     )

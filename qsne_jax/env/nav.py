@@ -394,13 +394,11 @@ class NavEnv:
         def substep(data, i):
             yaw = data.qpos[2]
             qvel = jnp.stack([vel_body[0] * jnp.cos(yaw), vel_body[0] * jnp.sin(yaw), vel_body[1]])
-            data = self._mocap(data, sim.layout, t0_s + i * cfg.sim.sim_dt_s)
-            data = mjx.step(m, data.replace(qvel=qvel))
-            return data, jnp.min(data._impl.contact.dist, initial=jnp.inf)
+            return model.advance(m, self._mocap(data, sim.layout, t0_s + i * cfg.sim.sim_dt_s), qvel)
 
         data, dists = jax.lax.scan(substep, sim.data, jnp.arange(self.n_substeps))
-        # Exact tracking: the commanded body velocity is the achieved one (the solver's contact
-        # impulse is irrelevant since a contact ends the episode).
+        # Exact tracking: the commanded body velocity is the achieved one (``model.advance``
+        # computes no contact response: a contact ends the episode).
         data = data.replace(qvel=jnp.zeros(3))
         collision = jnp.min(dists) < 0.0
         pose = robot_pose(data)

@@ -71,8 +71,7 @@ def world_mjcf(world: World, cfg: SimConfig) -> str:
     r, hl = CHASSIS_RADIUS_M, CHASSIS_HALF_LEN_M
     return f"""<mujoco model="husky_{world.name}_{world.seed}">
   <compiler angle="radian"/>
-  <option timestep="{cfg.sim_dt_s}" gravity="0 0 0" iterations="{cfg.solver_iterations}"
-          ls_iterations="{cfg.solver_ls_iterations}" tolerance="{cfg.solver_tolerance}"/>
+  <option timestep="{cfg.sim_dt_s}" gravity="0 0 0"/>
   <custom><numeric name="max_geom_pairs" data="8"/></custom>
   <asset>
     <material name="obs" rgba="0.6 0.6 0.6 1"/>
@@ -94,6 +93,24 @@ def world_mjcf(world: World, cfg: SimConfig) -> str:
     </body>
   </worldbody>
 </mujoco>"""
+
+
+def advance(m: mjx.Model, data: mjx.Data, qvel: jax.Array) -> tuple[mjx.Data, jax.Array]:
+    """One physics substep of the velocity-controlled base: MJX kinematics and collision at the
+    current pose, then the pose moves by ``qvel`` (3,) [vx, vy, yaw rate] x ``m.opt.timestep``.
+
+    Returns the advanced data and () the smallest contact distance at the pose it started from
+    (negative: penetration), as ``mjx.step`` reports it. Wherever no contact is active this is
+    ``mjx.step`` on this model: no gravity, damping or actuators, so the acceleration is zero
+    and its Euler integrator gives qpos + qvel dt (``tests/sim/test_model.py`` checks a drive
+    against it). The constraint solver and the mass matrix are skipped: they only act on a
+    contact, and a contact ends the episode (the pose the episode ends at is then the
+    unresolved one). Skipping them cut the env step's compile from 11 s to 4 s and its physics
+    from 2.7 to 1.7 ms (office, 32 envs, 2 substeps; a scratch A/B on the 2-core VM)."""
+    data = mjx.collision(m, mjx.kinematics(m, data.replace(qvel=qvel)))
+    dist = jnp.min(data._impl.contact.dist, initial=jnp.inf)
+    dt = m.opt.timestep
+    return data.replace(qpos=data.qpos + qvel * dt, time=data.time + dt), dist
 
 
 def chassis_clearance_m(points_xy: jax.Array) -> jax.Array:

@@ -31,7 +31,7 @@ import numpy as np
 from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.compile_cache import jit_once
-from qsne_jax.config import Config, ConfigError, from_dict, to_dict
+from qsne_jax.config import Config, ConfigError, from_stored, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.logs.mcap_log import McapLogWriter
@@ -155,7 +155,7 @@ def schedule(cfg: Config) -> tuple[int, int]:
 def load_run(run_dir: str | Path) -> tuple[Config, list[int]]:
     run_dir = Path(run_dir)
     try:
-        cfg = from_dict(json.loads((run_dir / "config.json").read_text()))
+        cfg = from_stored(json.loads((run_dir / "config.json").read_text()))
         seeds = json.loads((run_dir / "seeds.json").read_text())
     except FileNotFoundError as e:
         raise FileNotFoundError(f"{run_dir} is not a run folder (no {e.filename})") from e

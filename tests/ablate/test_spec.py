@@ -143,6 +143,15 @@ def test_deviation_study_undoes_each_deviation_alone_and_all_of_them_is_paper_to
     assert undone == set(spec.variants["paper"])
 
 
+def test_the_committed_deviations_study_keeps_its_cell_ids():
+    """Every cell of ablate_deviations.toml (5 seeds) names a committed result folder: a config
+    change that alters the ids (a new key, a retired one) would orphan all 70 results."""
+    spec = load_spec(ROOT / "experiments" / "ablate_deviations.toml")
+    stored = {p.name for p in (ROOT / "experiments" / "results" / "ablate_deviations" / "cells").iterdir()}
+    ids = [c.cell_id for c in spec.cells()]
+    assert len(ids) == 70 and set(ids) <= stored, sorted(set(ids) - stored)[:3]
+
+
 def test_cli_rejects_a_bad_spec_with_exit_2_and_lists_cells(tmp_path, capsys):
     from qsne_jax.cli import main
 
