@@ -18,9 +18,10 @@ TESTS = Path(__file__).resolve().parent
 # longest first. They are scheduled first so that under `--dist loadfile` the two workers end
 # together instead of one running a heavy file alone at the end (collection order is
 # alphabetical, which put the training tests last).
-HEAVY_FIRST = ("train/test_ppo.py", "env/test_nav.py", "ablate/test_cells.py", "train/test_td3_loop.py",
-               "test_cli.py", "experiments/test_peer_brax_ppo.py", "baselines/test_run.py", "evaluate/test_trials.py",
-               "env/test_episodes.py", "agent/test_policy.py", "agent/test_shield.py", "train/test_sharding.py",
+HEAVY_FIRST = ("train/test_ppo.py", "train/test_td3_loop.py", "env/test_nav.py", "test_cli.py", "ablate/test_runner.py",
+               "experiments/test_peer_brax_ppo.py", "baselines/test_run.py", "ablate/test_cells.py",
+               "train/test_sharding.py", "agent/test_policy.py", "env/test_episodes.py", "evaluate/test_trials.py",
+               "agent/test_shield.py", "env/test_bench.py", "agent/test_scan_fusion.py", "sim/test_model.py",
                "train/test_loop.py", "slam/test_online.py")
 
 

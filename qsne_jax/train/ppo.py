@@ -33,6 +33,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from qsne_jax import obs_layout
 from qsne_jax.agent import policy
 from qsne_jax.agent.semantic import SemanticOut, SemanticTables, semantic_step
 from qsne_jax.config import Config
@@ -430,6 +431,7 @@ def update(
         semantic_trigger_rate=traj.sem.triggered.mean(axis=(0, 2)),
         semantic_query_rate=traj.sem.issued.mean(axis=(0, 2)),
         reward_mean=traj.reward.mean(axis=(0, 2)),
+        scan_null_rate=(obs_layout.scan(traj.obs) < 0).mean(axis=(0, 2, 3)),
     )
     if axis_name is not None:
         rates = jax.lax.pmean(rates, axis_name)

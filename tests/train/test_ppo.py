@@ -68,6 +68,8 @@ def test_two_updates_finite_and_ratio_one_first(trainer):
     assert not np.allclose(np.asarray(p2[0]), np.asarray(p2[1]))
     # the recon term is in r_max units: O(0.1) at init, not ~100x the policy loss
     assert m["loss_recon"][0, 0] < 1.0
+    # without scan fusion the policy reads the degraded scan: about half its rays are null
+    assert np.all((m["scan_null_rate"] > 0.4) & (m["scan_null_rate"] < 0.6)), m["scan_null_rate"]
 
 
 def test_minibatches_must_divide_envs():
@@ -117,8 +119,9 @@ def test_curriculum_advances_on_success_and_stops_at_the_world_max(curriculum_fu
     # resets under the cap: distances in [min(3, cap / 2), cap] (the world's range once at the max)
     env = tr.env
     keys = jax.random.split(jax.random.PRNGKey(3), 256)
+    reset = jax.jit(jax.vmap(env.reset, (0, None)))  # one compile for both caps (eager vmap: ~10 s)
     for cap, (lo, hi) in ((4.0, (2.0, 4.0)), (8.0, (3.0, 8.0))):
-        s = jax.vmap(env.reset, (0, None))(keys, jnp.float32(cap))
+        s = reset(keys, jnp.float32(cap))
         d = np.linalg.norm(np.asarray(s.info["goal"]) - np.asarray(s.info["pose"])[:, :2], axis=1)
         assert np.mean((d >= lo - 1e-4) & (d <= hi + 1e-4)) > 0.9, (cap, d.min(), d.max())
         assert np.all(np.asarray(s.pipeline_state.goal_max_m) == cap)
@@ -134,6 +137,4 @@ def test_fused_scan_is_stored_and_replayed(curriculum_fusion):
     cfg, tr, ts, m = curriculum_fusion
     assert np.all(m["first_minibatch_ratio_max_dev"] < 1e-5), m["first_minibatch_ratio_max_dev"]
     assert np.isfinite(m["loss_total"]).all()
-    _, traj, _, _ = jax.jit(lambda p, r: ppo.rollout(p, r, cfg, tr.auto, tr.tables))(ts.params, ts.runner)
-    null_frac = float(np.mean(np.asarray(traj.obs)[..., :720] < 0))
-    assert null_frac < 0.05, null_frac
+    assert np.all(m["scan_null_rate"] < 0.05), m["scan_null_rate"]  # the stored observations' nulls
