@@ -114,7 +114,8 @@ def main():
         raise SystemExit(f"--curves-only: no results at {out_path}")
     if not args.curves_only:
         out.update(command="python experiments/learn_office.py " + " ".join(sys.argv[1:]),
-                   machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__),
+                   machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
+                                devices=len(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", "")),
                    protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)", seeds=seeds,
                                  trials=args.trials, trial_keys=f"{TRIAL_KEY_BASE} + i", policy="deterministic (mean)",
                                  unseen_world_seeds=f"{args.unseen_seed}.."))
