@@ -25,7 +25,6 @@ from qsne_jax.ablate.cells import eval_config
 from qsne_jax.ablate.spec import Cell
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.evaluate.run import evaluate_seeds
-from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import load_params
 
 
@@ -37,10 +36,7 @@ def _recorded(cdir: Path) -> dict[tuple, dict]:
 def reeval(cdir: Path) -> dict:
     """One cell: its trials now against its ``trials.csv``."""
     cell = Cell.from_json(json.loads((cdir / "cell.json").read_text()))
-    run = cdir / "run"
-    if checkpoint.latest(run) is None:
-        raise FileNotFoundError(f"{cdir}: no run folder with a checkpoint (trained on another machine?)")
-    _, seeds, params, update = load_params(run)
+    _, seeds, params, update = load_params(cdir / "run")  # raises, naming it, without a checkpoint
     cfg = cell.config()
     old = _recorded(cdir)
     t0 = time.perf_counter()

@@ -104,9 +104,9 @@ def advance(m: mjx.Model, data: mjx.Data, qvel: jax.Array) -> tuple[mjx.Data, ja
     ``mjx.step`` on this model: no gravity, damping or actuators, so the acceleration is zero
     and its Euler integrator gives qpos + qvel dt (``tests/sim/test_model.py`` checks a drive
     against it; ``mjx.step`` leaves a float32 residue of its Coriolis term on the yaw joint,
-    ~1e-6 N m where the true value is 0, which this step does not have). The constraint solver and the mass matrix are skipped: they only act on a
-    contact, and a contact ends the episode (the pose the episode ends at is then the
-    unresolved one). Skipping them cut the env step's compile from 11 s to 4 s and its physics
+    ~1e-6 N m where the true value is 0, which this step does not have). The constraint solver
+    and the mass matrix are skipped: they only act on a contact, and a contact ends the episode
+    (the pose the episode ends at is then the unresolved one). Skipping them cut the env step's compile from 11 s to 4 s and its physics
     from 2.7 to 1.7 ms (office, 32 envs, 2 substeps; a scratch A/B on the 2-core VM)."""
     data = mjx.collision(m, mjx.kinematics(m, data.replace(qvel=qvel)))
     dist = jnp.min(data._impl.contact.dist, initial=jnp.inf)
