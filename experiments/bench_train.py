@@ -129,7 +129,7 @@ def main():
         return bench_td3(args, cfg, load0)
     t0 = time.perf_counter()
     trainer = Trainer(cfg, list(range(args.seeds)))
-    ts = trainer.init()
+    ts = trainer.place(trainer.init())  # where the chunk program keeps it (split over devices)
     jax.block_until_ready(ts)
     init_s = time.perf_counter() - t0
     n_step = ppo.samples_per_update(cfg) * args.seeds

@@ -8,9 +8,10 @@ A run folder holds ``config.json`` (the resolved config), ``seeds.json``,
 the last finished state is checkpointed and the MCAP file finished.
 
 Devices: with several devices (``XLA_FLAGS=--xla_force_host_platform_device_count=2`` on a CPU,
-or GPUs) the env batch of every seed is split over them with ``shard_map`` (``chunk_fn``): each
-device steps its envs and replays its minibatch slices; gradients and metrics are averaged
-across devices (``pmean``), params stay replicated. A multi-host run is the same program after
+or GPUs) the env batch of every seed is split over them with ``shard_map``
+(``Trainer.state_spec``, ``train/program.py``): each device steps its envs and replays its
+minibatch slices; gradients and metrics are averaged across devices (``pmean``), params stay
+replicated. A multi-host run is the same program after
 ``jax.distributed.initialize()`` (see README).
 """
 
@@ -25,54 +26,38 @@ from pathlib import Path
 
 import jax
 import jax.numpy as jnp
-from jax.sharding import Mesh, PartitionSpec as P
+from jax.sharding import PartitionSpec as P
 import numpy as np
 
 from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
-from qsne_jax.compile_cache import jit_once
 from qsne_jax.config import Config, ConfigError, from_stored, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.logs.mcap_log import McapLogWriter
 from qsne_jax.train import checkpoint, ppo, td3_loop
+from qsne_jax.train.program import ChunkedTrainer
 
 
-class Trainer:
-    """Compiled PPO training program for one config and a list of seeds."""
-
-    keep_checkpoints = None  # all
+class Trainer(ChunkedTrainer):
+    """Compiled PPO training program for one config and a list of seeds (``train/program.py``)."""
 
     def __init__(self, cfg: Config, seeds: list[int]):
-        self.cfg = cfg
-        self.seeds = list(seeds)
+        super().__init__(cfg, seeds)
         self.env = NavEnv(cfg)
         self.auto = BatchedAutoReset(self.env, cfg.ppo.num_envs)
         self.tables = load_tables(cfg)
         self.n_updates = ppo.num_updates(cfg)
         self.samples_per_update = ppo.samples_per_update(cfg)
-        self._chunks: dict[int, object] = {}
 
-    def _init_one(self, seed_key, params):
+    def init_params_one(self, key) -> dict:
+        return ppo.init_params(key, self.cfg, self.tables)
+
+    def init_one(self, seed_key, params):
         return ppo.init_train_state(seed_key, params, self.cfg, self.auto)
 
-    def seed_keys(self) -> jax.Array:
-        return jnp.stack([jax.random.PRNGKey(s) for s in self.seeds])
-
-    def init_params(self) -> dict:
-        """Params stacked over seeds (S, ...), one seed at a time (see ``ppo.init_params``)."""
-        one = jit_once(lambda k: ppo.init_params(k, self.cfg, self.tables))
-        return jax.tree.map(lambda *xs: jnp.stack(xs), *[one(k) for k in self.seed_keys()])
-
-    def init(self) -> ppo.TrainState:
-        """(S, ...) train states, one per seed."""
-        return jit_once(jax.vmap(self._init_one))(self.seed_keys(), self.init_params())
-
-    def state_template(self):
-        """Shapes and dtypes of ``init()`` without running it (for loading checkpoints)."""
-        keys = self.seed_keys()
-        params = jax.eval_shape(jax.vmap(lambda k: ppo.init_params(k, self.cfg, self.tables)), keys)
-        return jax.eval_shape(jax.vmap(self._init_one), keys, params)
+    def update(self, ts: ppo.TrainState, axis):
+        return ppo.update(ts, self.cfg, self.auto, self.tables, axis)
 
     @property
     def n_devices(self) -> int:
@@ -86,44 +71,24 @@ class Trainer:
             )
         return n
 
-    def chunk_fn(self, n: int):
-        """Jitted ``f(states) -> (states, metrics of (S, n))`` running ``n`` updates of all seeds.
-
-        With several devices the program is a ``shard_map`` over the env axis (axis 1 of every
-        runner leaf): each device steps its envs and replays its minibatch slices; params,
-        optimizer state and metrics are replicated (gradients ``pmean``ed)."""
-        if n not in self._chunks:
-            cfg, auto, tables = self.cfg, self.auto, self.tables
-            axis = "dev" if self.n_devices > 1 else None
-
-            def chunk(ts):
-                ts, metrics = jax.lax.scan(lambda t, _: ppo.update(t, cfg, auto, tables, axis), ts, None, length=n)
-                return ts, jax.tree.map(lambda m: m.T, metrics)  # (n, S) -> (S, n)
-
-            if axis is not None:
-                mesh = Mesh(np.array(jax.devices()), (axis,))
-                template = self.state_template()
-                envs = P(None, axis)
-                spec = ppo.TrainState(
-                    params=jax.tree.map(lambda _: P(), template.params),
-                    opt=jax.tree.map(lambda _: P(), template.opt),
-                    runner=ppo.RunnerState(
-                        env=jax.tree.map(lambda _: envs, template.runner.env),
-                        agent=jax.tree.map(lambda _: envs, template.runner.agent),
-                        reset=envs,
-                        stats=jax.tree.map(lambda _: envs, template.runner.stats),
-                        key=P(),
-                        curriculum_counts=P(),
-                    ),
-                    update=P(),
-                    env_steps=P(),
-                )
-                chunk = jax.shard_map(chunk, mesh=mesh, in_specs=(spec,), out_specs=(spec, P()), check_vma=False)
-            self._chunks[n] = jax.jit(chunk)
-        return self._chunks[n]
-
-    def run_updates(self, ts: ppo.TrainState, n: int):
-        return self.chunk_fn(n)(ts)
+    def state_spec(self, template):
+        """The env axis (axis 1 of every runner leaf but the key and curriculum counts) split
+        over the devices; the rest replicated."""
+        envs = P(None, "dev")
+        return ppo.TrainState(
+            params=jax.tree.map(lambda _: P(), template.params),
+            opt=jax.tree.map(lambda _: P(), template.opt),
+            runner=ppo.RunnerState(
+                env=jax.tree.map(lambda _: envs, template.runner.env),
+                agent=jax.tree.map(lambda _: envs, template.runner.agent),
+                reset=envs,
+                stats=jax.tree.map(lambda _: envs, template.runner.stats),
+                key=P(),
+                curriculum_counts=P(),
+            ),
+            update=P(),
+            env_steps=P(),
+        )
 
 
 def make_trainer(cfg: Config, seeds: list[int]):

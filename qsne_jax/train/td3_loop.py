@@ -29,12 +29,12 @@ import jax.numpy as jnp
 
 from qsne_jax import obs_layout
 from qsne_jax.agent import lstm_td3, mlp_td3, td3_features
-from qsne_jax.compile_cache import jit_once
 from qsne_jax.config import Config
 from qsne_jax.env.episodes import Controller, command_box
 from qsne_jax.env.nav import NavEnv, State
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.train import checkpoint, replay, td3
+from qsne_jax.train.program import ChunkedTrainer
 from qsne_jax.train.ppo import (EpisodeStats, advance_curriculum, count_episodes, curriculum_start_m, episode_metrics,
                                 episode_sums)
 
@@ -280,49 +280,28 @@ def update(ts: TD3TrainState, cfg: Config, auto: BatchedAutoReset) -> tuple[TD3T
 # --- the trainer the run loop drives -------------------------------------------------------------
 
 
-class TD3Trainer:
-    """Compiled TD3 program for one config and a list of seeds: the interface of
-    ``train/loop.Trainer`` (``init``, ``state_template``, ``run_updates``, ``n_updates``,
-    ``samples_per_update``), one device."""
+class TD3Trainer(ChunkedTrainer):
+    """Compiled TD3 program for one config and a list of seeds (``train/program.py``), one
+    device."""
 
     # the replay dominates a checkpoint (hundreds of MB per seed): keep the newest two
     keep_checkpoints = 2
 
     def __init__(self, cfg: Config, seeds: list[int]):
-        self.cfg = cfg
-        self.seeds = list(seeds)
+        super().__init__(cfg, seeds)
         self.env = NavEnv(cfg)
         self.auto = BatchedAutoReset(self.env, cfg.td3.num_envs)
         self.n_updates = num_iterations(cfg)
         self.samples_per_update = steps_per_iteration(cfg)
-        self._chunks: dict[int, Any] = {}
 
-    def seed_keys(self) -> jax.Array:
-        return jnp.stack([jax.random.PRNGKey(s) for s in self.seeds])
+    def init_params_one(self, key):
+        return init_params(key, self.cfg)
 
-    def _init_one(self, key, params):
+    def init_one(self, key, params):
         return init_train_state(key, params, self.cfg, self.auto)
 
-    def init(self) -> TD3TrainState:
-        one = jit_once(lambda k: init_params(k, self.cfg))  # seed by seed: the orthogonal init's QR
-        params = jax.tree.map(lambda *xs: jnp.stack(xs), *[one(k) for k in self.seed_keys()])
-        return jit_once(jax.vmap(self._init_one))(self.seed_keys(), params)
-
-    def state_template(self):
-        keys = self.seed_keys()
-        params = jax.eval_shape(jax.vmap(lambda k: init_params(k, self.cfg)), keys)
-        return jax.eval_shape(jax.vmap(self._init_one), keys, params)
-
-    def run_updates(self, ts: TD3TrainState, n: int):
-        if n not in self._chunks:
-            cfg, auto = self.cfg, self.auto
-
-            def chunk(ts):
-                ts, m = jax.lax.scan(lambda t, _: update(t, cfg, auto), ts, None, length=n)
-                return ts, jax.tree.map(lambda x: x.T, m)  # (n, S) -> (S, n)
-
-            self._chunks[n] = jax.jit(chunk)
-        return self._chunks[n](ts)
+    def update(self, ts: TD3TrainState, axis):
+        return update(ts, self.cfg, self.auto)
 
 
 def load_actor(cfg: Config, seeds: list[int], ckpt) -> tuple[dict, dict]:

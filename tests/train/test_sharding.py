@@ -1,5 +1,6 @@
 """The env batch sharded over two (virtual CPU) devices with shard_map: the same program trains,
-the replay still reproduces the rollout, params stay replicated."""
+the replay still reproduces the rollout, params stay replicated, and the chunk compiles once
+although init leaves the state on one device."""
 
 import json
 import os
@@ -10,12 +11,19 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 SCRIPT = """
-import json, sys
+import json, logging, sys
 import jax, numpy as np
+compiles = []
+class Count(logging.Handler):
+    def emit(self, record):
+        compiles.append(record.getMessage().startswith("Compiling jit(chunk)"))
+logging.getLogger("jax._src.interpreters.pxla").addHandler(Count(logging.WARNING))
+jax.config.update("jax_log_compiles", True)
 from qsne_jax.config import load_config
 from qsne_jax.train.loop import Trainer
 tr = Trainer(load_config(None, json.loads(sys.argv[1])), [0, 1])
 ts, m = tr.run_updates(tr.init(), 2)
+ts2, _ = tr.run_updates(ts, 2)
 m = jax.tree.map(np.asarray, m)
 shards = [np.asarray(s.data) for s in jax.tree.leaves(ts.params)[0].addressable_shards]
 print(json.dumps(dict(
@@ -25,6 +33,8 @@ print(json.dumps(dict(
     finite=bool(all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(ts.params))),
     replicated=bool(all(np.array_equal(shards[0], s) for s in shards[1:])),
     steps=m["step"].tolist(),
+    chunk_compiles=sum(compiles),
+    steps_after=np.asarray(ts2.env_steps).tolist(),
 )))
 """
 
@@ -43,3 +53,5 @@ def test_two_devices(tiny_train):
     assert r["ratio_dev"] < 1e-5
     assert r["finite"] and r["replicated"]
     assert r["steps"] == [[32, 64], [32, 64]]
+    assert r["steps_after"] == [128, 128]
+    assert r["chunk_compiles"] == 1  # the second call takes the sharded state it returned
