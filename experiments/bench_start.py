@@ -1,0 +1,58 @@
+"""Start-up of a training run as `qsne train` meets it: wall seconds from ``train()`` to the end
+of its first and of its second chunk, cold (no persistent compilation cache), with the chunk
+times read from the run's MCAP stamps. The second chunk shows whether the chunk program was
+compiled again (on several devices it was, before e2288ef: the state came back split).
+
+    python experiments/bench_start.py [--config configs/qsne.toml] [--chunk 13] [--seeds 1] [--out PATH]
+    XLA_FLAGS=--xla_force_host_platform_device_count=2 python experiments/bench_start.py
+
+Writes experiments/results/bench_start.json (default), with machine, devices and load.
+"""
+
+import argparse
+import json
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+
+from qsne_jax.config import load_config
+from qsne_jax.logs.mcap_read import McapLogReader
+from qsne_jax.train import loop
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=str(ROOT / "configs" / "qsne.toml"))
+    ap.add_argument("--chunk", type=int, default=13, help="updates per chunk (the peer script's interval)")
+    ap.add_argument("--seeds", type=int, default=1)
+    ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_start.json"))
+    args = ap.parse_args()
+    load0 = os.getloadavg()[0]
+    cfg = load_config(args.config, [f"log.updates_per_chunk={args.chunk}"])
+    seeds = list(range(args.seeds))
+    run = Path(tempfile.mkdtemp()) / "run"
+    t0_ns = time.time_ns()
+    loop.train(cfg, seeds, run, quiet=True, max_updates=2 * args.chunk)
+    stamps = {int(m.data["update"]): m.log_time_ns for m in McapLogReader(run / "train.mcap").iter_messages("/train/seed0/metrics")}
+    first_s = (stamps[args.chunk] - t0_ns) / 1e9
+    second_s = (stamps[2 * args.chunk] - stamps[args.chunk]) / 1e9
+    result = dict(
+        machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
+                     devices=len(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", ""),
+                     load_avg_1min_start=load0, load_avg_1min_end=os.getloadavg()[0]),
+        config=Path(args.config).name, seeds=args.seeds, updates_per_chunk=args.chunk,
+        train_to_first_chunk_end_s=first_s, second_chunk_s=second_s, train_to_second_chunk_end_s=first_s + second_s,
+    )
+    print(json.dumps(result, indent=2))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()
