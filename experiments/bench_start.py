@@ -13,6 +13,7 @@ import argparse
 import json
 import os
 import platform
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -42,6 +43,7 @@ def main() -> None:
     stamps = {int(m.data["update"]): m.log_time_ns for m in McapLogReader(run / "train.mcap").iter_messages("/train/seed0/metrics")}
     first_s = (stamps[args.chunk] - t0_ns) / 1e9
     second_s = (stamps[2 * args.chunk] - stamps[args.chunk]) / 1e9
+    shutil.rmtree(run.parent, ignore_errors=True)
     result = dict(
         machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
                      devices=len(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", ""),

@@ -4,7 +4,8 @@ trainers: per-seed init, and chunks of ``n`` updates of all seeds as one jitted 
 Placement: the chunk program takes the train state where ``place`` puts it
 (``state_shardings``), which is where it returns it: on several devices the env axis split over
 them and the rest replicated. Fed an init state on one device, jit compiled the whole chunk a
-second time at the second call, when the state came back sharded (~30 s cold on qsne.toml).
+second time at the second call, when the state came back sharded (the second 13-update chunk
+of qsne.toml took 61.0 s instead of 12.9 s, cold; experiments/bench_start.py).
 """
 
 from __future__ import annotations

@@ -27,4 +27,3 @@ def test_a_loaded_state_is_placed_like_the_chunk_output(tmp_path, tiny_train):
     for a, b in zip(jax.tree.leaves(placed), jax.tree.leaves(ts)):
         assert a.sharding == b.sharding
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-
