@@ -34,15 +34,15 @@ def child(config: str) -> None:
     cfg = load_config(config, [])
     tr = Trainer(cfg, [0])
     ts = tr.place(tr.init())
-    f = tr.chunk_fn(1)
+    f, one = tr.chunk_fn(1), jax.numpy.int32(1)
     for _ in range(2):
-        ts, _ = f(tr.place(ts))
+        ts, _ = f(tr.place(ts), one)
     jax.block_until_ready(ts)
     reps = []
     for _ in range(3):
         t0 = time.perf_counter()
         for _ in range(4):
-            ts, _ = f(tr.place(ts))
+            ts, _ = f(tr.place(ts), one)
         jax.block_until_ready(ts)
         reps.append((time.perf_counter() - t0) / 4)
     print(json.dumps(dict(devices=tr.n_devices, update_s=min(reps), repeats_s=reps,

@@ -1,7 +1,9 @@
 """Start-up of a training run as `qsne train` meets it: wall seconds from ``train()`` to the end
-of its first and of its second chunk, cold (no persistent compilation cache), with the chunk
-times read from the run's MCAP stamps. The second chunk shows whether the chunk program was
-compiled again (on several devices it was, before e2288ef: the state came back split).
+of its first and of its second chunk, cold (no persistent compilation cache), then a third
+chunk of one update, with the chunk times read from the run's MCAP stamps. The second chunk
+shows whether the chunk program was compiled again (on several devices it was, before e2288ef:
+the state came back split); the third, whether a run's shorter last chunk compiles a program of
+its own (it did, before the chunk program took its update count as an argument).
 
     python experiments/bench_start.py [--config configs/qsne.toml] [--chunk 13] [--seeds 1] [--out PATH]
     XLA_FLAGS=--xla_force_host_platform_device_count=1 python experiments/bench_start.py  # one device (default: one per core)
@@ -39,10 +41,11 @@ def main() -> None:
     seeds = list(range(args.seeds))
     run = Path(tempfile.mkdtemp()) / "run"
     t0_ns = time.time_ns()
-    loop.train(cfg, seeds, run, quiet=True, max_updates=2 * args.chunk)
+    loop.train(cfg, seeds, run, quiet=True, max_updates=2 * args.chunk + 1)
     stamps = {int(m.data["update"]): m.log_time_ns for m in McapLogReader(run / "train.mcap").iter_messages("/train/seed0/metrics")}
     first_s = (stamps[args.chunk] - t0_ns) / 1e9
     second_s = (stamps[2 * args.chunk] - stamps[args.chunk]) / 1e9
+    short_s = (stamps[2 * args.chunk + 1] - stamps[2 * args.chunk]) / 1e9
     shutil.rmtree(run.parent, ignore_errors=True)
     result = dict(
         machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
@@ -50,6 +53,7 @@ def main() -> None:
                      load_avg_1min_start=load0, load_avg_1min_end=os.getloadavg()[0]),
         config=Path(args.config).name, seeds=args.seeds, updates_per_chunk=args.chunk,
         train_to_first_chunk_end_s=first_s, second_chunk_s=second_s, train_to_second_chunk_end_s=first_s + second_s,
+        short_third_chunk_s=short_s, short_third_chunk_updates=1,
     )
     print(json.dumps(result, indent=2))
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

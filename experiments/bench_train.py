@@ -135,23 +135,23 @@ def main():
     n_step = ppo.samples_per_update(cfg) * args.seeds
 
     # the whole update, as `qsne train` runs it (chunks of updates in one program)
-    chunk = trainer.chunk_fn(1)
+    chunk, one = trainer.chunk_fn(1), jnp.int32(1)  # the program of one update, run once
     t0 = time.perf_counter()
-    compiled = chunk.lower(ts).compile()
+    compiled = chunk.lower(ts, one).compile()
     compile_s = time.perf_counter() - t0
     # the same program again, as a second `qsne train` meets it: JAX's in-process caches
     # cleared, so it is read back from the persistent compilation cache
     jax.clear_caches()
     t0 = time.perf_counter()
-    chunk.lower(ts).compile()
+    chunk.lower(ts, one).compile()
     warm_compile_s = time.perf_counter() - t0
     # placed before each call, as `run_updates` does: on several devices the chunk returns
     # zero-size leaves (e.g. MJX's eq_active) replicated, not split as the program takes them
-    ts, _ = compiled(trainer.place(ts))
+    ts, _ = compiled(trainer.place(ts), one)
     jax.block_until_ready(ts)
     t0 = time.perf_counter()
     for _ in range(args.updates):
-        ts, _ = compiled(trainer.place(ts))
+        ts, _ = compiled(trainer.place(ts), one)
     jax.block_until_ready(ts)
     update_s = (time.perf_counter() - t0) / args.updates
 

@@ -41,9 +41,10 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
 # A training config small enough to compile and run in seconds-to-a-minute: 4 envs x 8 steps,
-# 2 epochs x 2 minibatches, 3 updates. Shared so the compiled program is reused (cache hits).
+# 2 epochs x 2 minibatches, 3 updates, in chunks of 2 (so a run ends with a shorter chunk, which
+# runs in the same program). Shared so the compiled program is reused (cache hits).
 TINY_TRAIN = ["world.name=lab", "ppo.num_envs=4", "ppo.rollout_steps=8", "ppo.epochs=2", "ppo.num_minibatches=2",
-              "ppo.total_steps=96", "log.updates_per_chunk=1", "log.checkpoint_every_updates=1"]
+              "ppo.total_steps=96", "log.updates_per_chunk=2", "log.checkpoint_every_updates=1"]
 
 
 @pytest.fixture(scope="session")

@@ -89,24 +89,46 @@ class ChunkedTrainer:
 
     # --- the chunk program --------------------------------------------------------------------
 
-    def chunk_fn(self, n: int):
-        """Jitted ``f(states) -> (states, metrics of (S, n))`` running ``n`` updates of all seeds.
+    def chunk_fn(self, k: int):
+        """Jitted ``f(states, n) -> (states, metrics of (S, k))`` running the first ``n`` <= ``k``
+        updates of all seeds (``n`` an int32 scalar; metric columns from ``n`` on are zeros).
 
-        With several devices the program is a ``shard_map`` over the env axis (``state_spec``):
-        params, optimizer state and metrics replicated, gradients ``pmean``ed by ``update``."""
-        if n not in self._chunks:
+        ``n`` is a value, not a shape, so a run whose update count is not a multiple of its
+        chunk size runs its last, shorter chunk in the same compiled program: with a static
+        count the last chunk compiled a second program (~40 s of a protocol run of qsne.toml,
+        391 updates in chunks of 5). With several devices the program is a ``shard_map`` over
+        the env axis (``state_spec``): params, optimizer state and metrics replicated, gradients
+        ``pmean``ed by ``update``."""
+        if k not in self._chunks:
             axis = "dev" if self.n_devices > 1 else None
+            # jitted so that it is traced once: the loop body below meets the trace that gave the
+            # metric buffers their shapes (a second trace of the update took 2.6-4.6 s)
+            update = jax.jit(self.update, static_argnums=1)
 
-            def chunk(ts):
-                ts, metrics = jax.lax.scan(lambda t, _: self.update(t, axis), ts, None, length=n)
-                return ts, jax.tree.map(lambda m: m.T, metrics)  # (n, S) -> (S, n)
+            def chunk(ts, n):
+                shapes = jax.eval_shape(lambda t: update(t, axis)[1], ts)
+
+                def body(carry):
+                    i, ts, rows = carry
+                    ts, m = update(ts, axis)
+                    rows = jax.tree.map(lambda r, x: jax.lax.dynamic_update_index_in_dim(r, x, i, 0), rows, m)
+                    return i + 1, ts, rows
+
+                rows = jax.tree.map(lambda s: jnp.zeros((k, *s.shape), s.dtype), shapes)
+                _, ts, rows = jax.lax.while_loop(lambda c: c[0] < n, body, (jnp.int32(0), ts, rows))
+                return ts, jax.tree.map(lambda m: m.T, rows)  # (k, S) -> (S, k)
 
             if axis is not None:
                 spec = self.state_spec(self.state_template())
-                chunk = jax.shard_map(chunk, mesh=self._mesh(), in_specs=(spec,), out_specs=(spec, P()), check_vma=False)
-            self._chunks[n] = jax.jit(chunk)
-        return self._chunks[n]
+                chunk = jax.shard_map(chunk, mesh=self._mesh(), in_specs=(spec, P()), out_specs=(spec, P()), check_vma=False)
+            self._chunks[k] = jax.jit(chunk)
+        return self._chunks[k]
 
-    def run_updates(self, ts, n: int):
-        """``n`` updates of ``ts`` (placed first): (states, metrics of (S, n))."""
-        return self.chunk_fn(n)(self.place(ts))
+    def run_updates(self, ts, n: int, k: int | None = None):
+        """``n`` updates of ``ts`` (placed first) in the chunk program of ``k`` >= ``n`` updates
+        (default: ``log.updates_per_chunk``, or ``n`` if more): (states, metrics of (S, n))."""
+        k = max(n, self.cfg.log.updates_per_chunk) if k is None else k
+        if not 1 <= n <= k:
+            raise ValueError(f"run_updates: n={n} must be in [1, k={k}]")
+        ts, metrics = self.chunk_fn(k)(self.place(ts), jnp.int32(n))
+        return ts, jax.tree.map(lambda m: m[:, :n], metrics)

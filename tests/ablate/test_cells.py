@@ -84,8 +84,10 @@ def test_rerun_skips_finished_cells_and_a_lost_result_resumes(study, monkeypatch
     cid = next(c.cell_id for c in spec.cells() if c.variant == "long")
     cdir = out / "cells" / cid
     before = _rows(cdir / "trials.csv")
-    # as if killed during update 2 of 4: the last checkpoint is update 1 and there is no result
-    for f in ("result.json", *(f"run/checkpoints/ckpt_{u}.npz" for u in (2, 3, 4))):
+    # as if killed during the second chunk of 2 updates: the last checkpoint is update 2 and
+    # there is no result (the resume below then runs update 3 alone, a short chunk, then 4)
+    assert sorted(p.name for p in (cdir / "run" / "checkpoints").iterdir()) == ["ckpt_2.npz", "ckpt_4.npz"]
+    for f in ("result.json", "run/checkpoints/ckpt_4.npz"):
         (cdir / f).unlink()
     # an interrupted training (train() returns after checkpointing) leaves the cell unfinished
     monkeypatch.setattr(loop, "train", lambda *a, **kw: counting(*a, **dict(kw, max_updates=1)))

@@ -81,8 +81,8 @@ def test_ctrl_c_while_logging_keeps_rows_and_checkpoint_in_step(tmp_path, tiny_t
     monkeypatch.setattr(McapLogWriter, "log_train_metrics_per_seed", interrupted_second)
     run = train(cfg, [0, 1], tmp_path / "run", quiet=True)
     monkeypatch.undo()
-    assert [p.name for p in (run / "checkpoints").iterdir()] == ["ckpt_1.npz"]
-    np.testing.assert_array_equal(McapLogReader(run / "train.mcap").train_metrics()["/train/seed0/metrics"]["step"], [32])
+    assert [p.name for p in (run / "checkpoints").iterdir()] == ["ckpt_2.npz"]  # the first chunk, of 2 updates
+    np.testing.assert_array_equal(McapLogReader(run / "train.mcap").train_metrics()["/train/seed0/metrics"]["step"], [32, 64])
     train(*load_run(run), run, resume=True, quiet=True)
     np.testing.assert_array_equal(run_train_metrics(run)["/train/seed0/metrics"]["step"], [32, 64, 96])
 

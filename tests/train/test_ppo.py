@@ -47,12 +47,19 @@ def trainer(tiny_train):
 
 def test_two_updates_finite_and_ratio_one_first(trainer):
     ts = trainer.init()
-    # two one-update chunks: the program the run loop compiles for TINY_TRAIN (updates_per_chunk
-    # 1), so test_loop, test_cells and test_cli find it in the compilation cache
+    # one update, twice, in the program the run loop compiles for TINY_TRAIN (chunks of 2,
+    # test_loop, test_cells and test_cli find it in the compilation cache), and a full chunk of 2
     ts1, m1 = trainer.run_updates(ts, 1)
     ts2, m2 = trainer.run_updates(ts1, 1)
-    m = jax.tree.map(lambda a, b: np.concatenate([np.asarray(a), np.asarray(b)], axis=1), m1, m2)
-    assert m["loss_total"].shape == (2, 2)  # (seeds, updates)
+    both, m = trainer.run_updates(ts, 2)
+    assert list(trainer._chunks) == [2]  # one program for a full and a short chunk
+    assert m1["loss_total"].shape == (2, 1) and m["loss_total"].shape == (2, 2)  # (seeds, updates)
+    # a short chunk runs exactly its updates: the same states and metrics as the full one
+    for a, b in zip(jax.tree.leaves(ts2), jax.tree.leaves(both)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    for k in m:
+        np.testing.assert_array_equal(np.concatenate([np.asarray(m1[k]), np.asarray(m2[k])], axis=1), np.asarray(m[k]), err_msg=k)
+    m = jax.tree.map(np.asarray, m)
     # every sample of the first minibatch of the first epoch, in both updates (the second
     # starts mid-episode from a non-zero LSTM carry): the replay reproduces the rollout
     assert np.all(m["first_minibatch_ratio_max_dev"] < 1e-5), m["first_minibatch_ratio_max_dev"]
