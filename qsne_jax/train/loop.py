@@ -170,6 +170,11 @@ def train(
             raise FileNotFoundError(f"{out_dir}: no checkpoint to resume from")
         ts, meta = checkpoint.load(last, trainer.state_template())
         ts = jax.tree.map(jnp.asarray, ts)
+        trained_on = meta.get("devices")  # not recorded before 2026-12-20
+        if not quiet and trained_on not in (None, trainer.n_devices):
+            # the env slices and their minibatches differ, and so does the rounding
+            print(f"resuming a run trained on {trained_on} device(s) on {trainer.n_devices}: "
+                  f"it continues correctly, but not bit for bit as it would have", flush=True)
         mcap_path = out_dir / f"train_resumed_{int(meta['update'])}.mcap"
     else:
         if checkpoint.latest(out_dir) is not None:
@@ -194,7 +199,8 @@ def train(
 
     def save(ts):
         u = int(np.asarray(ts.update)[0])
-        checkpoint.save(ckpt_dir / f"ckpt_{u}.npz", ts, meta=dict(update=u, seeds=seeds, env_steps=int(np.asarray(ts.env_steps)[0])))
+        checkpoint.save(ckpt_dir / f"ckpt_{u}.npz", ts, meta=dict(update=u, seeds=seeds, env_steps=int(np.asarray(ts.env_steps)[0]),
+                                                                   devices=trainer.n_devices))
         if trainer.keep_checkpoints:
             checkpoint.prune(out_dir, trainer.keep_checkpoints)
         return u

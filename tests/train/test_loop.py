@@ -19,6 +19,7 @@ def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
     full = train(cfg, [0, 1], tmp_path / "full", quiet=True)
     part = train(cfg, [0, 1], tmp_path / "part", max_updates=1, quiet=True)
     assert checkpoint.latest(part).name == "ckpt_1.npz"
+    assert checkpoint.read_meta(checkpoint.latest(part))["devices"] == 1
     # a fresh run into a folder with another run's checkpoints is refused (it would mix them)
     with pytest.raises(FileExistsError, match="--resume"):
         train(cfg, [0, 1], part, max_updates=1, quiet=True)
@@ -47,6 +48,22 @@ def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
     np.testing.assert_array_equal(merged["update"], [1, 2, 3])
     for k in ("step", "loss_total", "success_rate", "curriculum_goal_max_m"):
         np.testing.assert_array_equal(merged[k], whole[k])
+
+
+def test_resuming_on_another_device_count_says_so(tmp_path, tiny_train, capsys):
+    cfg = load_config(None, tiny_train)
+    run = train(cfg, [0, 1], tmp_path / "run", max_updates=1, quiet=True)
+    last = checkpoint.latest(run)
+    ts, meta = checkpoint.load(last, Trainer(cfg, [0, 1]).state_template())
+    checkpoint.save(last, ts, meta=dict(meta, devices=2))  # as if trained on two devices
+    train(cfg, [0, 1], run, resume=True, max_updates=1)
+    assert "resuming a run trained on 2 device(s) on 1: it continues correctly, but not bit for bit" in capsys.readouterr().out
+    # a checkpoint from before the count was recorded says nothing
+    last = checkpoint.latest(run)
+    ts, meta = checkpoint.load(last, Trainer(cfg, [0, 1]).state_template())
+    checkpoint.save(last, ts, meta={k: v for k, v in meta.items() if k != "devices"})
+    train(cfg, [0, 1], run, resume=True, max_updates=1)
+    assert "device(s)" not in capsys.readouterr().out
 
 
 def test_bad_checkpoints_fail_clearly(tmp_path, tiny_train):
