@@ -177,7 +177,8 @@ class NavEnv:
         # when the reward or the waypoint uses it (~0.7 s of one core per office layout; memoised per world
         # content in geodesic.goal_fields_cached). uint16 codes x geo_step_m (office: ~1.5 mm):
         # a jitted step closes over this array and XLA embeds it in the compiled program, so
-        # bytes cost compile time and cache size (office, 4 layouts: 39 MB, float32 would be 79).
+        # bytes cost cache size (office, 4 layouts: 39 MB, float32 would be 79); not compile time:
+        # passed as an argument instead, the training chunk compiled in the same 25-28 s (README).
         self.geo_fields, self.geo_step_m = None, 1.0
         if cfg.env.progress_distance == "geodesic" or cfg.env.goal_input == "waypoint":
             fields = np.stack([
