@@ -61,7 +61,7 @@ def measure(config: str) -> dict:
     try:  # since the chunk program takes its update count as an argument
         args = (jnp.int32(1),)
         lowered = trainer.chunk_fn(1).lower(ts, *args)
-    except TypeError:  # a base from before
+    except (TypeError, ValueError):  # a base from before (on several devices: a shard_map spec error)
         args = ()
         lowered = trainer.chunk_fn(1).lower(ts)
     t3 = time.perf_counter()
