@@ -124,11 +124,11 @@ class ChunkedTrainer:
             self._chunks[k] = jax.jit(chunk)
         return self._chunks[k]
 
-    def run_updates(self, ts, n: int, k: int | None = None):
-        """``n`` updates of ``ts`` (placed first) in the chunk program of ``k`` >= ``n`` updates
-        (default: ``log.updates_per_chunk``, or ``n`` if more): (states, metrics of (S, n))."""
-        k = max(n, self.cfg.log.updates_per_chunk) if k is None else k
-        if not 1 <= n <= k:
-            raise ValueError(f"run_updates: n={n} must be in [1, k={k}]")
+    def run_updates(self, ts, n: int):
+        """``n`` >= 1 updates of ``ts`` (placed first) in the chunk program of
+        ``log.updates_per_chunk`` updates (of ``n``, if more): (states, metrics of (S, n))."""
+        if n < 1:
+            raise ValueError(f"run_updates: n={n} must be >= 1")
+        k = max(n, self.cfg.log.updates_per_chunk)
         ts, metrics = self.chunk_fn(k)(self.place(ts), jnp.int32(n))
         return ts, jax.tree.map(lambda m: m[:, :n], metrics)

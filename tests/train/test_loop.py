@@ -11,7 +11,7 @@ from qsne_jax.logs import metrics as train_metrics
 from qsne_jax.logs.mcap_log import McapLogWriter
 from qsne_jax.logs.mcap_read import McapLogReader, run_train_metrics, train_log_parts
 from qsne_jax.train import checkpoint
-from qsne_jax.train.loop import Trainer, env_split, load_run, train
+from qsne_jax.train.loop import Trainer, env_split, load_run, make_trainer, train
 
 
 def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
@@ -53,14 +53,15 @@ def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
 def test_resuming_on_another_device_count_says_so(tmp_path, tiny_train, capsys):
     cfg = load_config(None, tiny_train)
     run = train(cfg, [0, 1], tmp_path / "run", max_updates=1, quiet=True)
+    template = make_trainer(cfg, [0, 1]).state_template()  # the trainer train() built
     last = checkpoint.latest(run)
-    ts, meta = checkpoint.load(last, Trainer(cfg, [0, 1]).state_template())
+    ts, meta = checkpoint.load(last, template)
     checkpoint.save(last, ts, meta=dict(meta, devices=2))  # as if trained on two devices
     train(cfg, [0, 1], run, resume=True, max_updates=1)
     assert "resuming a run trained on 2 device(s) on 1: it continues correctly, but not bit for bit" in capsys.readouterr().out
     # a checkpoint from before the count was recorded says nothing
     last = checkpoint.latest(run)
-    ts, meta = checkpoint.load(last, Trainer(cfg, [0, 1]).state_template())
+    ts, meta = checkpoint.load(last, template)
     checkpoint.save(last, ts, meta={k: v for k, v in meta.items() if k != "devices"})
     train(cfg, [0, 1], run, resume=True, max_updates=1)
     assert "device(s)" not in capsys.readouterr().out
