@@ -267,7 +267,8 @@ def test_shield_filters_the_executed_command_only():
     carry = policy.init_carry(cfg, (4,))
     _, off_out = policy.jit_act_batch(cfg, True)(params, tables, carry, obs, jnp.ones(4, bool), jax.random.key(0))
     _, on_out = policy.jit_act_batch(on, True)(params, tables, carry, obs, jnp.ones(4, bool), jax.random.key(0))
-    want = shield.filter_batch(obs_layout.scan(off_out.obs_net), off_out.action_exec, on.sim.max_v_mps, on.sim.max_w_radps)
+    want = jax.jit(shield.filter_batch, static_argnums=(2, 3))(obs_layout.scan(off_out.obs_net), off_out.action_exec,
+                                                               on.sim.max_v_mps, on.sim.max_w_radps)  # eager: ~100 compiles
     np.testing.assert_allclose(np.asarray(on_out.action_exec), np.asarray(want), atol=1e-6)
     # what PPO stores is the policy's own sample and its density
     np.testing.assert_array_equal(np.asarray(on_out.action), np.asarray(off_out.action))

@@ -64,22 +64,24 @@ def _wall_ahead(x_m):
 
 
 def test_command_choice():
+    # jitted: eagerly, each of the shield's ~100 ops compiles on its own (~7 s)
+    filter_command = jax.jit(shield.filter_command, static_argnums=(2, 3))
     wall = _wall_ahead(0.9)
     # a command that keeps clear passes unchanged
     safe = jnp.array([0.3, 0.2])
-    np.testing.assert_array_equal(shield.filter_command(_wall_ahead(5.0), safe, 2.0, 1.0), safe)
+    np.testing.assert_array_equal(filter_command(_wall_ahead(5.0), safe, 2.0, 1.0), safe)
     # full speed at a wall 0.9 m ahead: replaced by an admissible command near it
-    out = np.asarray(shield.filter_command(wall, jnp.array([1.5, 0.0]), 2.0, 1.0))
+    out = np.asarray(filter_command(wall, jnp.array([1.5, 0.0]), 2.0, 1.0))
     pts = shield.obstacle_points(wall)
     assert float(shield.arc_clearance_m(pts, jnp.asarray(out)[None])[0]) >= shield.MARGIN_M
     assert 0.0 < out[0] < 1.5
     # readings inside the chassis are artefacts, not obstacles: they block nothing
     ghost = _wall_ahead(5.0).at[100:110].set(0.0)
-    np.testing.assert_array_equal(shield.filter_command(ghost, safe, 2.0, 1.0), safe)
+    np.testing.assert_array_equal(filter_command(ghost, safe, 2.0, 1.0), safe)
     # already within the margin of the wall: standing still, or backing off the wall's way, is all
     # that is left; driving on into it is not
     close = _wall_ahead(model.HUSKY_LENGTH_M / 2 + 0.02)
-    out = np.asarray(shield.filter_command(close, jnp.array([1.0, 0.0]), 2.0, 1.0))
+    out = np.asarray(filter_command(close, jnp.array([1.0, 0.0]), 2.0, 1.0))
     assert out[0] == 0.0
     # blocked ahead, free to turn: it turns on the spot rather than stand (a deterministic policy
     # asking for the same blocked command would otherwise stand there for good)
@@ -100,12 +102,12 @@ def test_closed_loop_stops_short_of_a_wall():
 
     cfg = load_config(None, ["world.name=lab", "world.num_layouts=1", "degrade.condition=clean"])
     env = NavEnv(cfg)
-    s = env.reset(jax.random.PRNGKey(3))
+    s = jax.jit(env.reset)(jax.random.PRNGKey(3))  # eager, its hundreds of ops cost seconds
     # turn the start to face its nearest obstacle
     ray = int(jnp.argmin(s.info["clean_scan"]))
     pose = s.info["pose"]
     start = pose.at[2].add(2 * np.pi * ray / 720)
-    state0 = env.reset_to(jax.random.PRNGKey(0), start, s.info["goal"], 0)
+    state0 = jax.jit(env.reset_to)(jax.random.PRNGKey(0), start, s.info["goal"], 0)
     assert float(state0.info["clean_scan"][0]) < 4.0
     step = jax.jit(env.step)
     filt = jax.jit(lambda s, c: shield.filter_command(s, c, cfg.sim.max_v_mps, cfg.sim.max_w_radps))

@@ -19,7 +19,7 @@ def test_random_rollout_sums_match_a_step_by_step_rollout():
     auto = BatchedAutoReset(env, batch)
     lo, hi = command_box(cfg.sim)
     k_reset, k_act = jax.random.split(jax.random.PRNGKey(5))
-    state, step = auto.reset(k_reset), jax.jit(auto.step)
+    state, step = jax.jit(auto.reset)(k_reset), jax.jit(auto.step)  # eager vmap of reset: seconds
     ret = done = obs = 0.0
     for k in jax.random.split(k_act, steps):
         state = step(state, jax.random.uniform(k, (batch, 2), minval=lo, maxval=hi))

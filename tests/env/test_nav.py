@@ -321,9 +321,9 @@ def test_waypoint_goal_input_leads_along_the_path(geo_env):
     hopping from waypoint to waypoint reaches every goal of a few evaluation-like episodes."""
     cfg = dataclasses.replace(geo_env.cfg, env=dataclasses.replace(geo_env.cfg.env, goal_input="waypoint"))
     env = NavEnv(cfg)
-    target = jax.jit(env.target_xy)
+    target, reset, dist = jax.jit(env.target_xy), jax.jit(env.reset), jax.jit(env.progress_distance)  # eager: seconds
     for trial in range(6):
-        s = env.reset(jax.random.PRNGKey(10_000 + trial))
+        s = reset(jax.random.PRNGKey(10_000 + trial))
         ps = s.pipeline_state
         goal = np.asarray(ps.goal_xy)
         pose = np.asarray(s.info["pose"])
@@ -336,8 +336,8 @@ def test_waypoint_goal_input_leads_along_the_path(geo_env):
             way = np.asarray(target(ps.layout, ps.goal_index, ps.goal_xy, jnp.asarray(xy, jnp.float32)))
             if np.array_equal(way, goal):
                 break
-            gain = float(env.progress_distance(ps.layout, ps.goal_index, ps.goal_xy, jnp.asarray(xy, jnp.float32))
-                         - env.progress_distance(ps.layout, ps.goal_index, ps.goal_xy, jnp.asarray(way)))
+            gain = float(dist(ps.layout, ps.goal_index, ps.goal_xy, jnp.asarray(xy, jnp.float32))
+                         - dist(ps.layout, ps.goal_index, ps.goal_xy, jnp.asarray(way)))
             assert 1.5 < gain < 3.0  # 8 moves of 0.25-0.35 m down the field
             xy = way
         assert np.array_equal(way, goal), trial

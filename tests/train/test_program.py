@@ -19,7 +19,7 @@ def test_each_seed_inits_as_its_own_run(tiny_train):
 
 
 def test_a_loaded_state_is_placed_like_the_chunk_output(tmp_path, tiny_train):
-    tr = Trainer(load_config(None, tiny_train), [0])
+    tr = Trainer(load_config(None, tiny_train), [0, 1])  # the seeds of test_ppo / test_loop: their compiled chunk
     ts, _ = tr.run_updates(tr.init(), 1)
     checkpoint.save(tmp_path / "ckpt_1.npz", ts, meta=dict(update=1))
     loaded, _ = checkpoint.load(tmp_path / "ckpt_1.npz", tr.state_template())
