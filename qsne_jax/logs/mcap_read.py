@@ -417,6 +417,25 @@ def _fmt_num(x: float) -> str:
     return f"{x:.4g}"
 
 
+def episode_windows(cols: dict[str, np.ndarray], parts: int = 5) -> list[dict]:
+    """The training episodes of one seed's metric columns pooled over ``parts`` equal runs of
+    consecutive updates (fewer if there are fewer updates): per part the first and last update,
+    the episodes that ended, and the shares of them that reached the goal and that collided
+    (NaN when none ended). A rate per update weighs an update with one episode like one with
+    twenty; pooled by episode counts, the parts show whether the run learned."""
+    eps = np.nan_to_num(np.asarray(cols["episodes"], float))
+    upd = np.asarray(cols.get("update", np.arange(1, len(eps) + 1)))
+    out = []
+    for idx in np.array_split(np.arange(len(eps)), min(parts, len(eps))):
+        n = eps[idx].sum()
+        row = dict(first_update=int(upd[idx[0]]), last_update=int(upd[idx[-1]]), episodes=int(round(n)))
+        for rate in ("success_rate", "collision_rate"):
+            r = np.nan_to_num(np.asarray(cols[rate], float)[idx])  # NaN only where no episode ended
+            row[rate] = float((r * eps[idx]).sum() / n) if n > 0 else float("nan")
+        out.append(row)
+    return out
+
+
 def format_inspect(path: str | os.PathLike) -> str:
     """The text that ``qsne inspect FILE`` prints."""
     rd = McapLogReader(path)
@@ -469,6 +488,12 @@ def format_inspect(path: str | os.PathLike) -> str:
                 f"  {k:<{wm}}  {_fmt_num(vf[0]):>11}  {_fmt_num(vf[-1]):>11}  "
                 f"{_fmt_num(vf.min()):>11}  {_fmt_num(vf.max()):>11}  {best}"
             )
+        if {"episodes", "success_rate", "collision_rate"} <= set(cols):
+            lines.append("  training episodes, pooled over the run's fifths:")
+            for part in episode_windows(cols):
+                pct = lambda x: "-" if np.isnan(x) else f"{100 * x:.0f} %"
+                lines.append(f"    updates {part['first_update']}-{part['last_update']}: {part['episodes']} ended, "
+                             f"{pct(part['success_rate'])} reached the goal, {pct(part['collision_rate'])} collided")
     eps = s.message_counts.get("/eval/episode", 0)
     if eps:
         lines.append("")

@@ -498,6 +498,28 @@ def test_inspect_prints_counts_and_metrics(tmp_path, capsys):
     assert "evaluation episodes: 1" in out
 
 
+def test_episode_windows_pool_by_episode_counts(tmp_path, capsys):
+    """Five updates in two parts (3 + 2): rates weighted by the episodes that ended, an update
+    with none (NaN rates) adds nothing, a part with none reads NaN, and inspect prints them."""
+    from qsne_jax.cli import main
+    from qsne_jax.logs.mcap_read import episode_windows
+
+    cols = {"update": np.arange(1, 6), "episodes": np.array([1.0, 0.0, 3.0, 0.0, 0.0]),
+            "success_rate": np.array([0.0, np.nan, 1.0, np.nan, np.nan]),
+            "collision_rate": np.array([1.0, np.nan, 0.0, np.nan, np.nan])}
+    a, b = episode_windows(cols, parts=2)
+    assert (a["first_update"], a["last_update"], a["episodes"]) == (1, 3, 4)
+    assert a["success_rate"] == pytest.approx(0.75) and a["collision_rate"] == pytest.approx(0.25)  # not (0 + 1) / 2
+    assert (b["first_update"], b["last_update"], b["episodes"]) == (4, 5, 0) and np.isnan(b["success_rate"])
+    assert len(episode_windows(cols, parts=9)) == 5  # at most one part per update
+    with McapLogWriter(tmp_path / "train.mcap") as w:
+        w.log_train_metrics({k: v for k, v in cols.items()} | {"step": cols["update"] * 8})
+    assert main(["inspect", str(tmp_path / "train.mcap")]) == 0
+    out = capsys.readouterr().out
+    assert "    updates 3-3: 3 ended, 100 % reached the goal, 0 % collided" in out
+    assert "    updates 4-4: 0 ended, - reached the goal, - collided" in out
+
+
 def test_plot_writes_png(tmp_path):
     from qsne_jax.cli import main
 
