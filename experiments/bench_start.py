@@ -42,7 +42,7 @@ def main() -> None:
     run = Path(tempfile.mkdtemp()) / "run"
     t0_ns = time.time_ns()
     loop.train(cfg, seeds, run, quiet=True, max_updates=2 * args.chunk + 1)
-    stamps = {int(m.data["update"]): m.log_time_ns for m in McapLogReader(run / "train.mcap").iter_messages("/train/seed0/metrics")}
+    stamps = McapLogReader(run / "train.mcap").update_times_ns()
     first_s = (stamps[args.chunk] - t0_ns) / 1e9
     second_s = (stamps[2 * args.chunk] - stamps[args.chunk]) / 1e9
     short_s = (stamps[2 * args.chunk + 1] - stamps[2 * args.chunk]) / 1e9

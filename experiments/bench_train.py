@@ -179,7 +179,7 @@ def main():
     small = load_config(args.config, [*args.overrides, f"ppo.total_steps={n_host * ppo.samples_per_update(cfg)}",
                                       "log.updates_per_chunk=1", "log.checkpoint_every_updates=100"])
     train(small, list(range(args.seeds)), tmp / "run", quiet=True)
-    stamps = sorted(m.log_time_ns for m in McapLogReader(tmp / "run" / "train.mcap").iter_messages("/train/seed0/metrics"))
+    stamps = sorted(McapLogReader(tmp / "run" / "train.mcap").update_times_ns().values())
     train_update_s = float(np.median(np.diff(stamps))) / 1e9
     shutil.rmtree(tmp, ignore_errors=True)
 

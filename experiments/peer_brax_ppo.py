@@ -216,8 +216,7 @@ def train_ours(cfg: Config, seed: int, run_dir: Path, quiet: bool = False) -> li
     t0_ns = time.time_ns()
     train(cfg, [seed], run_dir, quiet=quiet)
     # the last update of a chunk is stamped when the chunk returned to the host
-    log = McapLogReader(run_dir / "train.mcap")
-    stamp = {int(m.data["update"]): m.log_time_ns for m in log.iter_messages(f"/train/seed{seed}/metrics")}
+    stamp = McapLogReader(run_dir / "train.mcap").update_times_ns(seed)
     points = []
     for path in sorted((run_dir / "checkpoints").glob("ckpt_*.npz"), key=lambda p: int(p.stem.split("_")[1])):
         meta = checkpoint.read_meta(path)

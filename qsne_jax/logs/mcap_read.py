@@ -264,6 +264,12 @@ class McapLogReader:
             }
         return out
 
+    def update_times_ns(self, seed: int = 0) -> dict[int, int]:
+        """``{update: log time in ns}`` of one seed's training rows. The host stamps all of a
+        chunk's rows when the chunk returns, so this is when each update's chunk finished (the
+        wall clock of the benchmarks and the Brax comparison)."""
+        return {int(m.data["update"]): m.log_time_ns for m in self.iter_messages(f"/train/seed{seed}/metrics")}
+
     def episodes(self) -> list[dict[str, Any]]:
         """Evaluation episodes back as arrays (the inverse of ``McapLogWriter.write_episode``).
 

@@ -264,6 +264,11 @@ def test_per_seed_topics(tmp_path):
     assert sorted(runs) == ["/train/seed3/metrics", "/train/seed7/metrics"]
     np.testing.assert_array_equal(runs["/train/seed7/metrics"]["episodic_return"], ret[1])
     np.testing.assert_array_equal(runs["/train/seed7/metrics"]["seed"], [7, 7, 7])
+    # a chunk's rows share the stamp of its return to the host
+    with McapLogWriter(tmp_path / "stamps.mcap") as w:
+        w.log_train_metrics_per_seed({"update": np.array([[1, 2]])}, [4], log_time_ns=1_000)
+        w.log_train_metrics_per_seed({"update": np.array([[3]])}, [4], log_time_ns=2_500)
+    assert McapLogReader(tmp_path / "stamps.mcap").update_times_ns(4) == {1: 1_000, 2: 1_000, 3: 2_500}
 
 
 def test_metrics_validation(tmp_path):
