@@ -4,12 +4,14 @@
 
 The VM this project runs on changes between sessions and drifts within one, so a speed-up is
 only shown by timing both builds back to back. ``--base`` is checked out into a temporary git
-worktree; each round times the base, then this checkout, each in a fresh process whose
+worktree; each round times the base and this checkout (the base first in odd rounds, this
+checkout first in even ones), each in a fresh process whose
 ``qsne_jax`` is that build's (PYTHONPATH), on the same config file (this checkout's):
 
-  cold      Trainer construction, init, and the update chunk's lower + compile, each in s, with
-            the persistent compilation cache at an empty folder (a first run's start)
-  update    the trainer's jitted one-update chunk (rollout + learner), best of 4
+  cold      Trainer construction, init, and the lower + compile of the chunk program a run
+            compiles (``log.updates_per_chunk`` updates), each in s, with the persistent
+            compilation cache at an empty folder (a first run's start)
+  update    that chunk's seconds per update (rollout + learner), best of 4 calls
   env       one rollout's env steps alone (random commands), best of 4
   rollout   the rollout alone, best of 4;   learner  the learner alone on its trajectory, best of 4
   fusion    ``scan_fusion.step`` for 32 envs (K = 3 history filled), ms per control step
@@ -58,12 +60,15 @@ def measure(config: str) -> dict:
     t1 = time.perf_counter()
     ts = jax.block_until_ready(trainer.init())
     t2 = time.perf_counter()
+    # the chunk a run compiles, of log.updates_per_chunk updates: a one-update scan compiled
+    # without its loop (XLA drops a loop of trip count 1), so it understated a loop's compile
+    per_chunk = cfg.log.updates_per_chunk
     try:  # since the chunk program takes its update count as an argument
-        args = (jnp.int32(1),)
-        lowered = trainer.chunk_fn(1).lower(ts, *args)
+        args = (jnp.int32(per_chunk),)
+        lowered = trainer.chunk_fn(per_chunk).lower(ts, *args)
     except (TypeError, ValueError):  # a base from before (on several devices: a shard_map spec error)
         args = ()
-        lowered = trainer.chunk_fn(1).lower(ts)
+        lowered = trainer.chunk_fn(per_chunk).lower(ts)
     t3 = time.perf_counter()
     chunk = lowered.compile()
     cold = dict(construct_s=t1 - t0, init_s=t2 - t1, lower_s=t3 - t2, compile_s=time.perf_counter() - t3)
@@ -74,7 +79,7 @@ def measure(config: str) -> dict:
         t0 = time.perf_counter()
         ts, _ = chunk(ts, *args)
         jax.block_until_ready(ts)
-        update_s = min(update_s, time.perf_counter() - t0)
+        update_s = min(update_s, (time.perf_counter() - t0) / per_chunk)
     rollout_s, learner_s, _, _ = rollout_and_learner(trainer, ts, cfg, seeds=1, repeats=4)
     env_s = env_stepping_s(trainer, ts, cfg, seeds=1, repeats=4)
 
@@ -88,7 +93,7 @@ def measure(config: str) -> dict:
     filt = jax.jit(lambda s, c: shield.filter_batch(s, c, cfg.sim.max_v_mps, cfg.sim.max_w_radps))
     shield_ms = 1e3 * per_call_s(filt, (jnp.abs(scan) + 0.3, cmd))
     n = ppo.samples_per_update(cfg)
-    return dict(build=str(Path(qsne_jax.__file__).parent.parent), update_s=update_s, steps_per_s=n / update_s,
+    return dict(build=str(Path(qsne_jax.__file__).parent.parent), chunk_updates=per_chunk, update_s=update_s, steps_per_s=n / update_s,
                 rollout_s=rollout_s, learner_s=learner_s, env_s=env_s, cold=cold, fusion_ms_per_step_32_envs=fusion_ms,
                 shield_ms_per_step_32_envs=shield_ms)
 
@@ -96,9 +101,11 @@ def measure(config: str) -> dict:
 def run_side(root: Path, config: str) -> dict:
     with tempfile.TemporaryDirectory() as cache:  # every side compiles cold
         env = dict(os.environ, PYTHONPATH=str(root), QSNE_JAX_CACHE=cache)
-        out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--measure", "--config", config],
-                             cwd=root, env=env, check=True, capture_output=True, text=True).stdout
-    return json.loads(out.strip().splitlines()[-1])
+        done = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--measure", "--config", config],
+                              cwd=root, env=env, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise RuntimeError(f"measuring {root} failed (exit {done.returncode}):\n{done.stderr[-4000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def main():
@@ -126,7 +133,11 @@ def main():
         subprocess.run(["git", "worktree", "add", "--detach", str(wt), base], cwd=ROOT, check=True, capture_output=True)
         try:
             for i in range(args.rounds):
-                row = {"base": run_side(wt, config), "this": run_side(ROOT, config)}
+                # the order alternates: a build timed second in every round met a VM that had
+                # drifted in the meantime (its cold compile was longer in 4 of 4 rounds)
+                sides = [("base", wt), ("this", ROOT)][:: 1 if i % 2 == 0 else -1]
+                row = {name: run_side(build, config) for name, build in sides}
+                row["first"] = sides[0][0]
                 rounds.append(row)
                 print(f"round {i + 1}: update {row['base']['update_s']:.3f} s -> {row['this']['update_s']:.3f} s "
                       f"({row['base']['steps_per_s']:,.0f} -> {row['this']['steps_per_s']:,.0f} env steps/s); "
