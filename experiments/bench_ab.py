@@ -60,8 +60,8 @@ def measure(config: str) -> dict:
     t1 = time.perf_counter()
     ts = jax.block_until_ready(trainer.init())
     t2 = time.perf_counter()
-    # the chunk a run compiles, of log.updates_per_chunk updates: a one-update scan compiled
-    # without its loop (XLA drops a loop of trip count 1), so it understated a loop's compile
+    # the chunk a run compiles, of log.updates_per_chunk updates: the one-update chunk timed
+    # before was, for a static scan, a loop of trip count 1, which XLA may inline
     per_chunk = cfg.log.updates_per_chunk
     try:  # since the chunk program takes its update count as an argument
         args = (jnp.int32(per_chunk),)
