@@ -496,8 +496,8 @@ def format_inspect(path: str | os.PathLike) -> str:
             )
         if {"episodes", "success_rate", "collision_rate"} <= set(cols):
             lines.append("  training episodes, pooled over the run's fifths:")
+            pct = lambda x: "-" if np.isnan(x) else f"{100 * x:.0f} %"
             for part in episode_windows(cols):
-                pct = lambda x: "-" if np.isnan(x) else f"{100 * x:.0f} %"
                 lines.append(f"    updates {part['first_update']}-{part['last_update']}: {part['episodes']} ended, "
                              f"{pct(part['success_rate'])} reached the goal, {pct(part['collision_rate'])} collided")
     eps = s.message_counts.get("/eval/episode", 0)

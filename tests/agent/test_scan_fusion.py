@@ -136,9 +136,8 @@ def test_policy_reads_the_fused_scan_and_off_is_the_raw_one():
     reset = jnp.array([True, True])
     carry = policy.init_carry(cfg, (2,))
     # jitted: run eagerly, the policy's hundreds of ops each compile on their own (~20 s)
-    params = jax.jit(lambda k: policy.init(k, cfg))(jax.random.key(0))
-    _, out = jax.jit(lambda p, c, o, r, k: policy.act_batch(p, None, c, o, r, k, cfg))(params, carry, obs, reset,
-                                                                                       jax.random.key(1))
+    params = jax.jit(policy.init, static_argnums=1)(jax.random.key(0), cfg)
+    _, out = policy.jit_act_batch(cfg)(params, None, carry, obs, reset, jax.random.key(1))
     want = jax.jit(jax.vmap(lambda o: scan_fusion.step(scan_fusion.init_state(3), o[:N], o[-2:], jnp.bool_(True), DT)[1]))(obs)
     np.testing.assert_array_equal(np.asarray(out.obs_net[:, :N]), np.asarray(want))
     np.testing.assert_array_equal(np.asarray(out.obs_net[:, N:]), np.asarray(obs[:, N:]))
