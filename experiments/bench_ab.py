@@ -1,12 +1,15 @@
 """A/B of training speed: a git commit against this checkout, on the same machine, alternating.
 
     python experiments/bench_ab.py --base 9b8f362 [--rounds 2] [--config configs/qsne.toml]
+        [--base-set key=value ...]
 
 The VM this project runs on changes between sessions and drifts within one, so a speed-up is
 only shown by timing both builds back to back. ``--base`` is checked out into a temporary git
 worktree; each round times the base and this checkout (the base first in odd rounds, this
 checkout first in even ones), each in a fresh process whose
-``qsne_jax`` is that build's (PYTHONPATH), on the same config file (this checkout's):
+``qsne_jax`` is that build's (PYTHONPATH), on the same config file (this checkout's), the
+base with ``--base-set`` overrides on top (``--base HEAD --base-set ...`` times one build under
+two settings):
 
   cold      Trainer construction, init, and the lower + compile of the chunk program a run
             compiles (``log.updates_per_chunk`` updates), each in s, with the persistent
@@ -41,7 +44,7 @@ def per_call_s(f, args, repeats=10, inner=20):
     return best_of(lambda *a: [f(*a) for _ in range(inner)][-1], args, repeats)[0] / inner
 
 
-def measure(config: str) -> dict:
+def measure(config: str, overrides: list[str]) -> dict:
     """Timings of the build on sys.path (run in a child process)."""
     import jax
     import jax.numpy as jnp
@@ -54,7 +57,7 @@ def measure(config: str) -> dict:
     from qsne_jax.train.loop import Trainer
 
     enable_compilation_cache()
-    cfg = load_config(config)
+    cfg = load_config(config, overrides)
     t0 = time.perf_counter()
     trainer = Trainer(cfg, [0])
     t1 = time.perf_counter()
@@ -93,15 +96,16 @@ def measure(config: str) -> dict:
     filt = jax.jit(lambda s, c: shield.filter_batch(s, c, cfg.sim.max_v_mps, cfg.sim.max_w_radps))
     shield_ms = 1e3 * per_call_s(filt, (jnp.abs(scan) + 0.3, cmd))
     n = ppo.samples_per_update(cfg)
-    return dict(build=str(Path(qsne_jax.__file__).parent.parent), chunk_updates=per_chunk, update_s=update_s, steps_per_s=n / update_s,
+    return dict(build=str(Path(qsne_jax.__file__).parent.parent), overrides=overrides, chunk_updates=per_chunk, update_s=update_s, steps_per_s=n / update_s,
                 rollout_s=rollout_s, learner_s=learner_s, env_s=env_s, cold=cold, fusion_ms_per_step_32_envs=fusion_ms,
                 shield_ms_per_step_32_envs=shield_ms)
 
 
-def run_side(root: Path, config: str) -> dict:
+def run_side(root: Path, config: str, overrides: list[str]) -> dict:
     with tempfile.TemporaryDirectory() as cache:  # every side compiles cold
         env = dict(os.environ, PYTHONPATH=str(root), QSNE_JAX_CACHE=cache)
-        done = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--measure", "--config", config],
+        done = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--measure", "--config", config,
+                               "--set", *overrides],
                               cwd=root, env=env, capture_output=True, text=True)
     if done.returncode != 0:
         raise RuntimeError(f"measuring {root} failed (exit {done.returncode}):\n{done.stderr[-4000:]}")
@@ -113,11 +117,13 @@ def main():
     ap.add_argument("--base", help="git commit to compare against")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--config", default=str(ROOT / "configs" / "qsne.toml"))
+    ap.add_argument("--base-set", nargs="*", default=[], help="config overrides for the base side only")
+    ap.add_argument("--set", nargs="*", default=[], help=argparse.SUPPRESS)  # the child's overrides
     ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)  # the child's entry
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_ab.json"))
     args = ap.parse_args()
     if args.measure:
-        print(json.dumps(measure(args.config)))
+        print(json.dumps(measure(args.config, args.set)))
         return
     if not args.base:
         ap.error("--base COMMIT is required")
@@ -136,7 +142,7 @@ def main():
                 # the order alternates: a build timed second in every round met a VM that had
                 # drifted in the meantime (its cold compile was longer in 4 of 4 rounds)
                 sides = [("base", wt), ("this", ROOT)][:: 1 if i % 2 == 0 else -1]
-                row = {name: run_side(build, config) for name, build in sides}
+                row = {name: run_side(build, config, args.base_set if name == "base" else []) for name, build in sides}
                 row["first"] = sides[0][0]
                 rounds.append(row)
                 print(f"round {i + 1}: update {row['base']['update_s']:.3f} s -> {row['this']['update_s']:.3f} s "
@@ -148,7 +154,7 @@ def main():
                       flush=True)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(wt)], cwd=ROOT, capture_output=True)
-    result = dict(base=base, this=head, this_has_uncommitted_changes=dirty, config=Path(args.config).name,
+    result = dict(base=base, this=head, this_has_uncommitted_changes=dirty, config=Path(args.config).name, base_set=args.base_set,
                   machine=dict(cpu_model=cpu_model(), cores=os.cpu_count(), load_avg_1min_start=load0,
                                load_avg_1min_end=os.getloadavg()[0]),
                   rounds=rounds)
