@@ -44,7 +44,7 @@ def test_bad_config_key_exits_2(capsys):
     (["train", "--set", "world.name=mars"], "world.name = 'mars': unknown world; valid worlds: office"),
     (["train", "--set", "ppo.total_steps=-5"], "ppo.total_steps = -5 is out of range"),
     (["train", "--set", "degrade.p_drop=1.5"], "degrade.p_drop = 1.5 is out of range"),
-    (["train", "--set", "ppo.num_envs=30"], "ppo.num_envs (30) must be divisible by ppo.num_minibatches (4)"),
+    (["train", "--set", "ppo.num_envs=30"], "ppo.num_envs (30) must be divisible by ppo.num_minibatches (8)"),
     (["inspect", "TEXT"], "not an MCAP file"),
     (["cache-info", "CORRUPT"], "cannot be read as an .npz"),
 ])

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from qsne_jax.ablate.spec import SpecError, _flatten, _override, load_spec
+from qsne_jax.ablate.spec import SpecError, _flatten, load_spec
 from qsne_jax.config import load_config, to_dict
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -138,9 +138,7 @@ def test_deviation_study_undoes_each_deviation_alone_and_all_of_them_is_paper_to
         if name not in ("full", "paper"):
             undone |= changed
     # the leave-one-outs together undo exactly what paper.toml undoes, and "paper" is paper.toml
-    # (the variant's keys after the study's set, which pins the batch shape the study ran at)
-    own = [_override(k, v) for k, v in spec.variants["paper"].items()]
-    paper = load_config(ROOT / "configs" / "paper.toml", [*spec.set, 'world.name="office"', *own])
+    paper = load_config(ROOT / "configs" / "paper.toml", [*spec.set, 'world.name="office"'])
     assert cells["paper"].config() == paper
     assert undone == set(spec.variants["paper"])
 
