@@ -172,6 +172,14 @@ def main():
     plot(out, RESULTS / f"learn_office{args.tag}.png")
 
 
+def seed_mean(rows: list[np.ndarray]) -> np.ndarray:
+    """Mean over seeds of equal-length rows, ignoring NaN (an update that ended no episode);
+    NaN where no seed has a value (np.nanmean warns there)."""
+    a = np.stack(rows)
+    n = np.sum(~np.isnan(a), axis=0)
+    return np.where(n > 0, np.nansum(a, axis=0) / np.maximum(n, 1), np.nan)
+
+
 def plot(out: dict, path: Path) -> None:
     import matplotlib
 
@@ -195,8 +203,7 @@ def plot(out: dict, path: Path) -> None:
                 if not xs or np.all(np.isnan(xs[0])):
                     continue
                 n = min(len(x) for x in xs)
-                x = np.nanmean([x[:n] for x in xs], 0)
-                y = np.nanmean([y[:n] for y in ys], 0)
+                x, y = seed_mean([x[:n] for x in xs]), seed_mean([y[:n] for y in ys])
                 ax.plot(x, y, label=f"{name} ({len(xs)} seeds)")
             for fname, f in out.get("floors", {}).items():
                 ax.axhline(f[label], ls="--", lw=1, color="grey" if fname == "random" else "black", label=fname)

@@ -43,3 +43,14 @@ def test_wall_seconds_continue_across_a_resume_and_redone_updates_win(tmp_path):
     # (5000.5 and 5001 s)
     np.testing.assert_allclose(s0["wall_s"], [2.0, 2.0, 8.0, 8.0, 8.5, 9.0])
     np.testing.assert_allclose(c["1"]["success_rate"], [0.05, 0.1, 0.15, 0.2, 0.25, 0.3])
+
+
+def test_seed_mean_skips_missing_values_and_leaves_an_all_missing_update_nan_without_a_warning():
+    import warnings
+
+    rows = [np.array([np.nan, 1.0, 2.0, np.nan]), np.array([np.nan, 3.0, np.nan, 0.5])]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # np.nanmean raised "Mean of empty slice" at index 0
+        m = learn.seed_mean(rows)
+    assert np.isnan(m[0])
+    np.testing.assert_allclose(m[1:], [2.0, 2.0, 0.5])
