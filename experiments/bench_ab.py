@@ -1,7 +1,7 @@
 """A/B of training speed: a git commit against this checkout, on the same machine, alternating.
 
     python experiments/bench_ab.py --base 9b8f362 [--rounds 2] [--config configs/qsne.toml]
-        [--base-set key=value ...]
+        [--base-set key=value ...] [--set key=value ...]
 
 The VM this project runs on changes between sessions and drifts within one, so a speed-up is
 only shown by timing both builds back to back. ``--base`` is checked out into a temporary git
@@ -118,7 +118,7 @@ def main():
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--config", default=str(ROOT / "configs" / "qsne.toml"))
     ap.add_argument("--base-set", nargs="*", default=[], help="config overrides for the base side only")
-    ap.add_argument("--set", nargs="*", default=[], help=argparse.SUPPRESS)  # the child's overrides
+    ap.add_argument("--set", nargs="*", default=[], help="config overrides for this checkout's side only")
     ap.add_argument("--measure", action="store_true", help=argparse.SUPPRESS)  # the child's entry
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_ab.json"))
     args = ap.parse_args()
@@ -142,7 +142,7 @@ def main():
                 # the order alternates: a build timed second in every round met a VM that had
                 # drifted in the meantime (its cold compile was longer in 4 of 4 rounds)
                 sides = [("base", wt), ("this", ROOT)][:: 1 if i % 2 == 0 else -1]
-                row = {name: run_side(build, config, args.base_set if name == "base" else []) for name, build in sides}
+                row = {name: run_side(build, config, args.base_set if name == "base" else args.set) for name, build in sides}
                 row["first"] = sides[0][0]
                 rounds.append(row)
                 print(f"round {i + 1}: update {row['base']['update_s']:.3f} s -> {row['this']['update_s']:.3f} s "
@@ -154,7 +154,7 @@ def main():
                       flush=True)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(wt)], cwd=ROOT, capture_output=True)
-    result = dict(base=base, this=head, this_has_uncommitted_changes=dirty, config=Path(args.config).name, base_set=args.base_set,
+    result = dict(base=base, this=head, this_has_uncommitted_changes=dirty, config=Path(args.config).name, base_set=args.base_set, set=args.set,
                   machine=dict(cpu_model=cpu_model(), cores=os.cpu_count(), load_avg_1min_start=load0,
                                load_avg_1min_end=os.getloadavg()[0]),
                   rounds=rounds)

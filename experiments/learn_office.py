@@ -208,6 +208,8 @@ def plot(out: dict, path: Path) -> None:
             for fname, f in out.get("floors", {}).items():
                 ax.axhline(f[label], ls="--", lw=1, color="grey" if fname == "random" else "black", label=fname)
             ax.set_xlabel("env steps per seed" if xkey == "step" else "wall seconds (all seeds together)")
+            if xkey == "step":  # plain labels of 6-7 digits ran into each other
+                ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
             ax.set_ylabel(f"{label} rate (training episodes)")
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
