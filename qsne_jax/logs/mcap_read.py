@@ -443,8 +443,9 @@ def episode_windows(cols: dict[str, np.ndarray], parts: int = 5) -> list[dict]:
 
 
 def format_inspect(path: str | os.PathLike) -> str:
-    """The text that ``qsne inspect FILE`` prints."""
-    rd = McapLogReader(path)
+    """The text that ``qsne inspect FILE`` prints; a run folder reads as its first log part."""
+    parts = train_log_parts(path)
+    rd = McapLogReader(parts[0] if Path(path).is_dir() else path)
     s = rd.summary()
     lines = [f"file      {s.path}  ({s.size_bytes / 1e6:.2f} MB)"]
     lines.append(
@@ -468,7 +469,6 @@ def format_inspect(path: str | os.PathLike) -> str:
     lines.append("schemas   " + ", ".join(f"{n} ({e})" for n, e in schemas))
     if s.metadata:
         lines.append("metadata  " + ", ".join(f"{k} ({len(v)} keys)" for k, v in s.metadata.items()))
-    parts = train_log_parts(path)
     merged = f" (merged from {len(parts)} parts: {', '.join(p.name for p in parts)})" if len(parts) > 1 else ""
     for topic, cols in (run_train_metrics(path) if merged else rd.train_metrics()).items():
         n = len(next(iter(cols.values())))

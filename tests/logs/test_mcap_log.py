@@ -523,6 +523,9 @@ def test_episode_windows_pool_by_episode_counts(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "    updates 3-3: 3 ended, 100 % reached the goal, 0 % collided" in out
     assert "    updates 4-4: 0 ended, - reached the goal, - collided" in out
+    # the run folder `qsne train` prints reads as its train.mcap (it raised IsADirectoryError)
+    assert main(["inspect", str(tmp_path)]) == 0
+    assert capsys.readouterr().out == out
 
 
 def test_plot_writes_png(tmp_path):
