@@ -9,6 +9,12 @@ from pathlib import Path
 # -> 17 s). Set before the first computation initialises the backend; subprocesses inherit it.
 if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+# XLA's older loop emitters for fused elementwise ops instead of its MLIR fusion emitters: they
+# compile faster (a cold test_loop resume test 23-31 s against 31-40 s, five alternating fresh
+# processes on 2 cores) and the suite's tiny programs do not notice that they run slower (the
+# full-QSNE update ran ~20 % slower with them, so training keeps the default).
+if "xla_cpu_use_fusion_emitters" not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] += " --xla_cpu_use_fusion_emitters=false"
 
 # One host device, not one per core (qsne_jax/devices.py): the suite's programs are tiny, and a
 # second device costs init and compile time in every test; the split is tested where it is the

@@ -94,8 +94,10 @@ def test_init_from_key_slices_one_draw_in_order():
 
     a, b = jax.jit(lambda k: nn.init_from_key(build, k))(jax.random.key(5))
     flat = np.asarray(jax.random.normal(jax.random.key(5), (10,)))
-    np.testing.assert_array_equal(np.asarray(a).ravel(), flat[:6])
-    np.testing.assert_array_equal(np.asarray(b), flat[6:])
+    # equal to rounding: the jitted draw fuses the normal's inverse-erf polynomial into other
+    # code, which may round one ulp away from the draw alone; a wrong slice is off by O(1)
+    np.testing.assert_allclose(np.asarray(a).ravel(), flat[:6], rtol=1e-6, atol=0)
+    np.testing.assert_allclose(np.asarray(b), flat[6:], rtol=1e-6, atol=0)
     # different keys vmap to different params
     a2, _ = jax.vmap(lambda k: nn.init_from_key(build, k))(jax.random.split(jax.random.key(0), 2))
     assert not np.allclose(np.asarray(a2[0]), np.asarray(a2[1]))
