@@ -20,7 +20,8 @@ two settings):
   fusion    ``scan_fusion.step`` for 32 envs (K = 3 history filled), ms per control step
   shield    ``shield.filter_batch`` for 32 envs, ms per control step
 
-Writes experiments/results/bench_ab.json (every round of both sides, the machine and the load).
+Writes experiments/results/bench_ab.json (every round of both sides, the machine and the load),
+rewritten after each round.
 Run it on a quiet machine.
 """
 
@@ -134,6 +135,16 @@ def main():
                                 capture_output=True, text=True).stdout.strip())
     load0 = os.getloadavg()[0]
     rounds = []
+
+    def write():  # after every round, so an interrupted A/B keeps the rounds it finished
+        result = dict(base=base, this=head, this_has_uncommitted_changes=dirty, config=Path(args.config).name,
+                      base_set=args.base_set, set=args.set,
+                      machine=dict(cpu_model=cpu_model(), cores=os.cpu_count(), load_avg_1min_start=load0,
+                                   load_avg_1min_end=os.getloadavg()[0]),
+                      rounds=rounds)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(result, indent=2))
+
     with tempfile.TemporaryDirectory() as tmp:
         wt = Path(tmp) / "base"
         subprocess.run(["git", "worktree", "add", "--detach", str(wt), base], cwd=ROOT, check=True, capture_output=True)
@@ -152,14 +163,9 @@ def main():
                       f"env {row['base']['env_s']:.3f} -> {row['this']['env_s']:.3f} s; cold compile "
                       f"{row['base']['cold']['compile_s']:.1f} -> {row['this']['cold']['compile_s']:.1f} s",
                       flush=True)
+                write()
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(wt)], cwd=ROOT, capture_output=True)
-    result = dict(base=base, this=head, this_has_uncommitted_changes=dirty, config=Path(args.config).name, base_set=args.base_set, set=args.set,
-                  machine=dict(cpu_model=cpu_model(), cores=os.cpu_count(), load_avg_1min_start=load0,
-                               load_avg_1min_end=os.getloadavg()[0]),
-                  rounds=rounds)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(result, indent=2))
 
 
 if __name__ == "__main__":

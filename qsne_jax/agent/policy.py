@@ -444,15 +444,12 @@ def act_batch(
     key: jax.Array,
     cfg: Config,
     deterministic: bool = False,
-    shielded: bool = True,
 ) -> tuple[AgentCarry, ActOut]:
-    """One control step of B envs: semantic step, network step, action, shield.
+    """One control step of B envs: semantic step, network step, action.
 
     Args:
       carry: AgentCarry of (B, ...); obs: (B, 725); reset: (B,) pre-step flags; key: PRNG key.
       deterministic: act with the mean (evaluation); log_prob is then that of the mean.
-      shielded: apply ``shield_batch`` here. False leaves it to the caller: under a vmap (the
-        trainer's over seeds) its batch-level switch would run every branch.
     Returns:
       new carry and ActOut of (B, ...). The rollout stores out.obs_net, reset, out.sem, out.action,
       out.log_prob, out.value; the env executes out.action_exec (and clips it).
@@ -472,18 +469,10 @@ def act_batch(
     lp = action_log_prob(net_out.mean, net_out.log_std, action, cfg)
     last = jnp.where(reset[:, None], 0.0, carry.last_action)
     action_exec = jnp.where(sem_out.held[:, None], last, command(action, cfg))
+    if cfg.agent.shield:
+        action_exec = shield.filter_batch(obs_layout.scan(obs_net), action_exec, cfg.sim.max_v_mps, cfg.sim.max_w_radps)
     out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out, obs_net)
-    carry = AgentCarry(net, sem, action_exec, fusion)
-    return shield_batch(carry, out, cfg) if shielded else (carry, out)
-
-
-def shield_batch(carry: AgentCarry, out: ActOut, cfg: Config) -> tuple[AgentCarry, ActOut]:
-    """The safety shield (``cfg.agent.shield``) on the commands of B envs, (B, ...) each:
-    ``out.action_exec`` and the carry's last executed action become the shield's output."""
-    if not cfg.agent.shield:
-        return carry, out
-    cmd = shield.filter_batch(obs_layout.scan(out.obs_net), out.action_exec, cfg.sim.max_v_mps, cfg.sim.max_w_radps)
-    return carry._replace(last_action=cmd), out._replace(action_exec=cmd)
+    return AgentCarry(net, sem, action_exec, fusion), out
 
 
 def act(params, tables, carry: AgentCarry, obs, reset, key, cfg: Config, deterministic: bool = False):

@@ -91,25 +91,19 @@ def bin_to_rays(points_xy: jnp.ndarray, valid: jnp.ndarray) -> jnp.ndarray:
 
 
 def stable_ranks(cols: list[jnp.ndarray]) -> list[jnp.ndarray]:
-    """n same-shape arrays, no NaN -> n int32 arrays: the rank of each value among the n at the
-    same index (0 = smallest; equal values ranked by list position), a permutation of 0 .. n-1.
+    """n same-shape arrays -> n int32 arrays: the rank of each value among the n at the same
+    index (0 = smallest; equal values ranked by list position), a permutation of 0 .. n-1.
 
-    By counting, not sorting: each pair i < j is compared once, b = (c_i <= c_j), which adds b
-    to j's rank and 1 - b to i's (without NaN, c_j < c_i is not b); XLA fuses the n (n - 1) / 2
-    comparisons into a few passes. A min/max sorting network of the 21 pool values became 21
+    By counting (n^2 elementwise comparisons, summed as n separate arrays), not sorting: XLA
+    fuses them into a few passes. A min/max sorting network of the 21 pool values became 21
     fusions that each recomputed most of the network, summing the comparisons over a stacked
     (n, n, ...) axis hit XLA's slow CPU reductions over a short axis, and its CPU sort of many
     short rows was slower still (experiments/bench_ab.py: the fusion step of 32 envs 4.1-4.3 ms
-    with the sorting network, 1.6-2.0 ms with both orders of every pair compared)."""
+    with the sorting network, 1.6-2.0 ms now)."""
     n = len(cols)
-    # rank_j = #{i < j: c_i <= c_j} + #{k > j: c_k < c_j} = (n - 1 - j) + sum_i b_ij - sum_k b_jk
-    ranks = [jnp.full(cols[j].shape, n - 1 - j, jnp.int32) for j in range(n)]
-    for i in range(n):
-        for j in range(i + 1, n):
-            b = (cols[i] <= cols[j]).astype(jnp.int32)
-            ranks[j] = ranks[j] + b
-            ranks[i] = ranks[i] - b
-    return ranks
+    below = lambda i, j: (cols[i] <= cols[j]) if i < j else (cols[i] < cols[j])  # i ranks below j
+    return [sum((below(i, j).astype(jnp.int32) for i in range(n) if i != j), jnp.zeros(cols[j].shape, jnp.int32))
+            for j in range(n)]
 
 
 def _count(masks) -> jnp.ndarray:

@@ -85,13 +85,8 @@ def candidates(max_v: float, max_w: float) -> jnp.ndarray:
 def filter_command(scan_m: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: float) -> jnp.ndarray:
     """One env: (720,) scan, (2,) the policy's command -> (2,) the command to execute (module
     docstring, steps 1-4)."""
-    return _choose(obstacle_points(scan_m), cmd, max_v, max_w)
-
-
-def _choose(points_xy: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: float) -> jnp.ndarray:
-    """Steps 2-4 for one env: (P, 2) obstacle points, (2,) command -> (2,)."""
     cands = jnp.concatenate([cmd[None], jnp.zeros((1, 2)), candidates(max_v, max_w)], axis=0)
-    clear = arc_clearance_m(points_xy, cands)
+    clear = arc_clearance_m(obstacle_points(scan_m), cands)
     # standing still is always admissible, and so is anything that keeps a robot already
     # within the margin at least as clear as standing
     ok = clear >= jnp.minimum(MARGIN_M, clear[1])
@@ -103,35 +98,5 @@ def _choose(points_xy: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: float
 
 
 def filter_batch(scan_m: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: float) -> jnp.ndarray:
-    """(B, 720) scans, (B, 2) commands -> (B, 2): ``filter_command`` of every env.
-
-    The grid (steps 2-4) is searched only for the envs whose own command is not admissible:
-    first each env's command and standing still are checked (2 of the 65 candidates), then a
-    batch-level switch runs no search when every command passes, the search on
-    ``search_slots(B)`` gathered envs when no more fail, else on all B. The grid was ~95 % of
-    the shield's arithmetic, and most commands pass. A ``lax.switch`` under ``jax.vmap``
-    becomes a select that runs every branch: call this outside any vmap (the trainer's rollout
-    flattens its seeds' envs first)."""
-    pts = jax.vmap(obstacle_points)(scan_m)  # (B, P, 2)
-    own = jnp.stack([cmd, jnp.zeros_like(cmd)], axis=1)  # (B, 2, 2): the command, standing still
-    clear = jax.vmap(arc_clearance_m)(pts, own)
-    ok = clear[:, 0] >= jnp.minimum(MARGIN_M, clear[:, 1])
-    search = jax.vmap(lambda p, c: _choose(p, c, max_v, max_w))
-    slots = search_slots(cmd.shape[0])
-
-    def few(_):
-        idx = jnp.nonzero(~ok, size=slots, fill_value=0)[0]  # padding repeats env 0: same value
-        got = jnp.where(ok[idx][:, None], cmd[idx], search(pts[idx], cmd[idx]))
-        return cmd.at[idx].set(got)
-
-    def every(_):
-        return jnp.where(ok[:, None], cmd, search(pts, cmd))
-
-    n_fail = jnp.sum(~ok)
-    branch = jnp.where(n_fail == 0, 0, jnp.where(n_fail <= slots, 1, 2))
-    return jax.lax.switch(branch, [lambda _: cmd, few, every], None)
-
-
-def search_slots(batch: int) -> int:
-    """Envs ``filter_batch`` searches the grid for in its gathered branch (a quarter of B)."""
-    return max(1, batch // 4)
+    """(B, 720) scans, (B, 2) commands -> (B, 2)."""
+    return jax.vmap(lambda s, c: filter_command(s, c, max_v, max_w))(scan_m, cmd)

@@ -28,7 +28,6 @@ clean scan is a target, "no return" (r_max) included, since a map needs free spa
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
@@ -176,7 +175,7 @@ def rollout(
     episode sums are added over devices.
     """
     n_seeds = runner.reset.shape[0]
-    act = jax.vmap(functools.partial(policy.act_batch, shielded=False), (0, None, 0, 0, 0, 0, None))
+    act = jax.vmap(policy.act_batch, (0, None, 0, 0, 0, 0, None))
     net_step = jax.vmap(policy.network_step_batch, (0, None, 0, 0, 0, 0, None))
 
     def step(carry, _):
@@ -187,8 +186,6 @@ def rollout(
         if axis_name is not None:
             k_act = jax.vmap(jax.random.fold_in, (0, None))(k_act, jax.lax.axis_index(axis_name))
         agent, out = act(params, tables, r.agent, obs, reset, k_act, cfg)
-        # the shield over all seeds' envs at once, outside the vmap: its switch skips the search
-        agent, out = _unflat(policy.shield_batch(*_flat((agent, out)), cfg), n_seeds)
         env = _unflat(auto.step(_flat(r.env), out.action_exec.reshape(-1, out.action_exec.shape[-1])), n_seeds)
         term = env.info["terminated"]
         trunc = env.info["truncated"]

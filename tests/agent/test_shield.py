@@ -90,26 +90,6 @@ def test_command_choice():
     assert float(shield.arc_clearance_m(pts, jnp.asarray(out)[None])[0]) >= float(shield.arc_clearance_m(pts, jnp.zeros((1, 2)))[0])
 
 
-def test_batch_matches_per_env_choice_in_every_branch():
-    """``filter_batch`` searches the grid only for failing envs (none, a gathered few, or all):
-    each branch must give exactly the per-env ``filter_command``."""
-    b = 8  # search_slots(8) = 2
-    assert shield.search_slots(b) == 2
-    rng = np.random.default_rng(1)
-    scans = jnp.stack([_wall_ahead(x) for x in rng.uniform(0.9, 1.4, b)])
-    slow = jnp.asarray(np.c_[rng.uniform(0.0, 0.05, b), rng.uniform(-0.3, 0.3, b)], jnp.float32)
-    fast = jnp.asarray(np.c_[rng.uniform(1.5, 2.0, b), rng.uniform(-0.2, 0.2, b)], jnp.float32)
-    per_env = jax.jit(jax.vmap(lambda s, c: shield.filter_command(s, c, 2.0, 1.0)))
-    batch = jax.jit(lambda s, c: shield.filter_batch(s, c, 2.0, 1.0))
-    for n_fast in (0, 1, 2, 5, b):
-        cmd = slow.at[:n_fast].set(fast[:n_fast])
-        want = np.asarray(per_env(scans, cmd))
-        np.testing.assert_array_equal(np.asarray(batch(scans, cmd)), want)
-        # the fast commands at walls 0.9-1.4 m are the ones replaced
-        changed = np.any(want != np.asarray(cmd), axis=1)
-        assert not changed[n_fast:].any() and changed[:n_fast].all()
-
-
 def test_shield_needs_fusion():
     with pytest.raises(ConfigError, match="scan_fusion"):
         load_config(None, ["agent.shield=true", "agent.scan_fusion_scans=0"])
