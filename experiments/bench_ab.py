@@ -28,6 +28,7 @@ Run it on a quiet machine.
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -133,6 +134,9 @@ def main():
     base = subprocess.run(["git", "rev-parse", args.base], cwd=ROOT, check=True, capture_output=True, text=True).stdout.strip()
     dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, check=True,
                                 capture_output=True, text=True).stdout.strip())
+    # a SIGTERM (kill, a timeout) unwinds like Ctrl-C, so the worktree below is removed and the
+    # running child killed
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     load0 = os.getloadavg()[0]
     rounds = []
 
