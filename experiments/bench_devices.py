@@ -1,8 +1,13 @@
 """One XLA CPU device against one per core (the default since qsne_jax/devices.py), as an A/B:
 the warm update program of ``qsne train`` timed in fresh processes, alternating the two
-device counts round by round, so that this VM's drift (up to 2x within an hour) falls on both.
+device counts round by round (the order reversed in odd rounds since 2026-12-22), so that this
+VM's drift (up to 2x within an hour) falls on both.
 
     python experiments/bench_devices.py [--config configs/qsne.toml] [--rounds 3]
+    python experiments/bench_devices.py --flags default= noynn=--xla_cpu_experimental_ynn_fusion_type=
+
+With ``--flags NAME=XLA_FLAGS ...`` the rounds alternate over those XLA flag sets instead (each
+on the default device count, one per core), the first set the baseline of the speed-ups.
 
 Each child builds the trainer, compiles the one-update chunk (from the persistent compilation
 cache after the first round), runs 2 updates to warm up, then 3 repeats of 4 updates; it reports
@@ -60,18 +65,31 @@ def main():
     ap.add_argument("--config", default=str(ROOT / "configs" / "qsne.toml"))
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results" / "bench_devices.json"))
+    ap.add_argument("--flags", nargs="+", metavar="NAME=XLA_FLAGS",
+                    help="A/B of XLA flag sets (the first the baseline) instead of device counts")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         return child(args.config)
     from qsne_jax.devices import cores, set_host_device_count
 
+    if args.flags:
+        sides = dict(f.split("=", 1) if "=" in f else (f, "") for f in args.flags)
+        if len(sides) < 2:
+            ap.error("--flags needs two or more NAME=XLA_FLAGS sets with distinct names")
+    else:
+        sides = {"1": 1, str(cores()): cores()}
+    names = list(sides)
     rounds = []
     for r in range(args.rounds):
         row = {}
-        for n in (1, cores()):
+        for name in (names if r % 2 == 0 else names[::-1]):
             env = dict(os.environ)
-            set_host_device_count(n, env)
+            if args.flags:
+                env["XLA_FLAGS"] = sides[name]
+                set_host_device_count(cores(), env)
+            else:
+                set_host_device_count(sides[name], env)
             t0, s0 = cpu_ticks()
             out = subprocess.run([sys.executable, __file__, "--child", "--config", args.config], env=env,
                                  capture_output=True, text=True, check=True)
@@ -79,18 +97,28 @@ def main():
             res = json.loads(out.stdout.strip().splitlines()[-1])
             res["steal_share"] = (s1 - s0) / max(1, t1 - t0)
             res["env_steps_per_s"] = res["env_steps_per_update"] / res["update_s"]
-            row[str(n)] = res
-            print(f"round {r}: {n} device(s) {res['update_s']:.3f} s per update "
+            res["xla_flags"] = env.get("XLA_FLAGS", "")
+            row[name] = res
+            print(f"round {r}: {name} {res['update_s']:.3f} s per update "
                   f"({res['env_steps_per_s']:,.0f} env steps/s), steal {res['steal_share']:.1%}", flush=True)
         rounds.append(row)
-    n = str(cores())
+        write(args, names, rounds)
+
+
+def write(args, names: list[str], rounds: list[dict]) -> None:
+    """The JSON of the rounds so far: each side's speed-up over the first per round."""
+    from qsne_jax.devices import cores
+
+    base = names[0]
+    speedup = {n: [r[base]["update_s"] / r[n]["update_s"] for r in rounds] for n in names[1:]}
     result = dict(config=Path(args.config).name, cores=cores(), load_avg_1min_end=os.getloadavg()[0],
-                  rounds=rounds,
-                  per_core_faster_in=sum(r[n]["update_s"] < r["1"]["update_s"] for r in rounds),
-                  speedup_per_round=[r["1"]["update_s"] / r[n]["update_s"] for r in rounds])
+                  baseline=base, rounds=rounds,
+                  faster_than_baseline_in={n: sum(s > 1 for s in v) for n, v in speedup.items()},
+                  speedup_per_round=speedup)
     Path(args.out).write_text(json.dumps(result, indent=2))
-    print(f"one device per core faster in {result['per_core_faster_in']} of {args.rounds} rounds; "
-          f"speed-up {', '.join(f'{s:.2f}x' for s in result['speedup_per_round'])} -> {args.out}")
+    for n, v in speedup.items():
+        print(f"{n} against {base}: faster in {result['faster_than_baseline_in'][n]} of {len(rounds)} rounds; "
+              f"speed-up {', '.join(f'{s:.2f}x' for s in v)} -> {args.out}", flush=True)
 
 
 if __name__ == "__main__":
