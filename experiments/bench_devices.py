@@ -73,23 +73,23 @@ def main():
         return child(args.config)
     from qsne_jax.devices import cores, set_host_device_count
 
+    # each side: (XLA_FLAGS to run with, or None for the caller's, device count)
     if args.flags:
-        sides = dict(f.split("=", 1) if "=" in f else (f, "") for f in args.flags)
-        if len(sides) < 2:
+        sides = {name: (flags, cores()) for name, _, flags in (f.partition("=") for f in args.flags)}
+        if len(sides) < 2 or len(sides) != len(args.flags):
             ap.error("--flags needs two or more NAME=XLA_FLAGS sets with distinct names")
     else:
-        sides = {"1": 1, str(cores()): cores()}
+        sides = {"1": (None, 1), str(cores()): (None, cores())}
     names = list(sides)
     rounds = []
     for r in range(args.rounds):
         row = {}
         for name in (names if r % 2 == 0 else names[::-1]):
             env = dict(os.environ)
-            if args.flags:
-                env["XLA_FLAGS"] = sides[name]
-                set_host_device_count(cores(), env)
-            else:
-                set_host_device_count(sides[name], env)
+            flags, n = sides[name]
+            if flags is not None:
+                env["XLA_FLAGS"] = flags
+            set_host_device_count(n, env)
             t0, s0 = cpu_ticks()
             out = subprocess.run([sys.executable, __file__, "--child", "--config", args.config], env=env,
                                  capture_output=True, text=True, check=True)
@@ -102,16 +102,14 @@ def main():
             print(f"round {r}: {name} {res['update_s']:.3f} s per update "
                   f"({res['env_steps_per_s']:,.0f} env steps/s), steal {res['steal_share']:.1%}", flush=True)
         rounds.append(row)
-        write(args, names, rounds)
+        write(args, names, rounds, cores())
 
 
-def write(args, names: list[str], rounds: list[dict]) -> None:
+def write(args, names: list[str], rounds: list[dict], cores: int) -> None:
     """The JSON of the rounds so far: each side's speed-up over the first per round."""
-    from qsne_jax.devices import cores
-
     base = names[0]
     speedup = {n: [r[base]["update_s"] / r[n]["update_s"] for r in rounds] for n in names[1:]}
-    result = dict(config=Path(args.config).name, cores=cores(), load_avg_1min_end=os.getloadavg()[0],
+    result = dict(config=Path(args.config).name, cores=cores, load_avg_1min_end=os.getloadavg()[0],
                   baseline=base, rounds=rounds,
                   faster_than_baseline_in={n: sum(s > 1 for s in v) for n, v in speedup.items()},
                   speedup_per_round=speedup)
