@@ -322,7 +322,8 @@ def plot_curves(spec: Spec, results: dict, curves: dict, out: Path) -> list[Path
             x = np.asarray(seeds[0]["step"][:n], float)
             for ax, (k, title, scale) in zip(axes, panels):
                 y = np.array([[np.nan if v is None else v for v in c[k][:n]] for c in seeds], float) * scale
-                with np.errstate(all="ignore"), _quiet():
+                # an all-NaN column (no seed ended an episode in that update) stays NaN, unwarned
+                with warnings.catch_warnings(action="ignore", category=RuntimeWarning):
                     m, lo, hi = np.nanmean(y, 0), np.nanmin(y, 0), np.nanmax(y, 0)
                 (line,) = ax.plot(x, m, label=f"{r['variant']} ({len(seeds)} seeds)", lw=1.5)
                 ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.15)
@@ -336,16 +337,6 @@ def plot_curves(spec: Spec, results: dict, curves: dict, out: Path) -> list[Path
         plt.close(fig)
         paths.append(p)
     return paths
-
-
-class _quiet:
-    def __enter__(self):
-        self._w = warnings.catch_warnings()
-        self._w.__enter__()
-        warnings.simplefilter("ignore", RuntimeWarning)
-
-    def __exit__(self, *a):
-        self._w.__exit__(*a)
 
 
 def write_report(spec: Spec, out: str | Path, failed: dict | None = None) -> dict:
