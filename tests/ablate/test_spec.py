@@ -1,6 +1,7 @@
 """Spec loading: validation messages, grids and named variants, budgets, stable cell ids, and
 every shipped experiments/ablate_*.toml (full size and each budget)."""
 
+import json
 import tomllib
 from pathlib import Path
 
@@ -137,8 +138,15 @@ def test_deviation_study_undoes_each_deviation_alone_and_all_of_them_is_paper_to
         assert changed == set(keys), name  # every key of a variant changes the config, nothing else does
         if name not in ("full", "paper"):
             undone |= changed
-    # the leave-one-outs together undo exactly what paper.toml undoes, and "paper" is paper.toml
-    paper = load_config(ROOT / "configs" / "paper.toml", [*spec.set, 'world.name="office"'])
+    # the leave-one-outs together undo exactly what paper.toml undoes, and "paper" is paper.toml:
+    # its values of those keys, and the study's overrides elsewhere (where the study pins a key
+    # paper.toml sets, such as ppo.epochs, paper.toml's value wins)
+    own = _flatten(to_dict(load_config(ROOT / "configs" / "paper.toml")))
+    got = _flatten(to_dict(cells["paper"].config()))
+    assert {k: got[k] for k in spec.variants["paper"]} == {k: own[k] for k in spec.variants["paper"]}
+    paper = load_config(ROOT / "configs" / "paper.toml",
+                        [*spec.set, *(f"{k}={json.dumps(v)}" for k, v in spec.variants["paper"].items()),
+                         'world.name="office"'])
     assert cells["paper"].config() == paper
     assert undone == set(spec.variants["paper"])
 
