@@ -1,7 +1,6 @@
 """Spec loading: validation messages, grids and named variants, budgets, stable cell ids, and
 every shipped experiments/ablate_*.toml (full size and each budget)."""
 
-import json
 import tomllib
 from pathlib import Path
 
@@ -142,12 +141,9 @@ def test_deviation_study_undoes_each_deviation_alone_and_all_of_them_is_paper_to
     # its values of those keys, and the study's overrides elsewhere (where the study pins a key
     # paper.toml sets, such as ppo.epochs, paper.toml's value wins)
     own = _flatten(to_dict(load_config(ROOT / "configs" / "paper.toml")))
-    got = _flatten(to_dict(cells["paper"].config()))
-    assert {k: got[k] for k in spec.variants["paper"]} == {k: own[k] for k in spec.variants["paper"]}
-    paper = load_config(ROOT / "configs" / "paper.toml",
-                        [*spec.set, *(f"{k}={json.dumps(v)}" for k, v in spec.variants["paper"].items()),
-                         'world.name="office"'])
-    assert cells["paper"].config() == paper
+    with_set = _flatten(to_dict(load_config(ROOT / "configs" / "paper.toml", [*spec.set, 'world.name="office"'])))
+    paper = {k: own[k] if k in spec.variants["paper"] else v for k, v in with_set.items()}
+    assert _flatten(to_dict(cells["paper"].config())) == paper
     assert undone == set(spec.variants["paper"])
 
 
