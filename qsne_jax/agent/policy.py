@@ -169,6 +169,10 @@ def init_carry(cfg: Config, batch_shape: tuple[int, ...] = ()) -> AgentCarry:
     return AgentCarry(init_net_carry(cfg, batch_shape), sem, jnp.zeros(batch_shape + (ACTION_DIM,), jnp.float32), fusion)
 
 
+# fuse_batch and network_step_batch are jitted (cfg static) so that a program calling them at
+# the same shapes more than once traces each once: the rollout does (acting, the truncated
+# episodes' final value, the bootstrap value after the last step).
+@functools.partial(jax.jit, static_argnames="cfg")
 def fuse_batch(fusion: scan_fusion.FusionState, obs: jnp.ndarray, reset: jnp.ndarray, cfg: Config
                ) -> tuple[scan_fusion.FusionState, jnp.ndarray]:
     """The observation the network reads: obs (B, 725) with its scan fused over the last
@@ -286,6 +290,7 @@ def network_step(
     return NetOut(mean, log_std, value, decoded), new
 
 
+@functools.partial(jax.jit, static_argnames="cfg")
 def network_step_batch(params, tables, obs, sem_out, reset, carry, cfg: Config):
     """``network_step`` over a leading env axis B: obs (B, 725), reset (B,), carry (B, ...)."""
     return jax.vmap(network_step, (None, None, 0, 0, 0, 0, None))(params, tables, obs, sem_out, reset, carry, cfg)

@@ -274,3 +274,29 @@ def test_shield_filters_the_executed_command_only():
     np.testing.assert_array_equal(np.asarray(on_out.action), np.asarray(off_out.action))
     np.testing.assert_array_equal(np.asarray(on_out.log_prob), np.asarray(off_out.log_prob))
     assert np.abs(np.asarray(on_out.action_exec) - np.asarray(off_out.action_exec)).max() > 1e-3
+
+
+def test_rollout_traces_fusion_and_network_step_once(tiny_train, monkeypatch):
+    """The rollout calls the fusion and the network step three times at the same shapes (acting,
+    the truncated episodes' final value, the bootstrap value): jitted, each is traced once
+    (unjitted, three times: ~2.5 s of the full-QSNE chunk's trace)."""
+    from qsne_jax.agent import scan_fusion
+    from qsne_jax.train import ppo
+    from qsne_jax.train.loop import Trainer
+
+    cfg = load_config(None, tiny_train + ["agent.scan_fusion_scans=3", "agent.shield=true"])
+    trainer = Trainer(cfg, [0])
+    ts = trainer.state_template()
+    calls = {"fusion": 0, "network": 0}
+
+    def counted(name, f):
+        def g(*a, **k):
+            calls[name] += 1
+            return f(*a, **k)
+        return g
+
+    monkeypatch.setattr(scan_fusion, "step", counted("fusion", scan_fusion.step))
+    monkeypatch.setattr(policy, "network_step", counted("network", policy.network_step))
+    jax.clear_caches()  # an earlier test may have traced them at these shapes
+    jax.jit(lambda ts: ppo.rollout(ts.params, ts.runner, cfg, trainer.auto, trainer.tables)).trace(ts)
+    assert calls == {"fusion": 1, "network": 1}

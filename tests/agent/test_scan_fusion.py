@@ -143,7 +143,7 @@ def test_policy_reads_the_fused_scan_and_off_is_the_raw_one():
     np.testing.assert_array_equal(np.asarray(out.obs_net[:, N:]), np.asarray(obs[:, N:]))
     off = load_config(None, ["agent.scan_fusion_scans=0", "semantic.mode=off"])
     _, same = policy.fuse_batch(policy.init_carry(off, (2,)).fusion, obs, reset, off)
-    assert same is obs
+    np.testing.assert_array_equal(np.asarray(same), np.asarray(obs))
 
 
 def test_scan_fusion_scans_is_range_checked():
