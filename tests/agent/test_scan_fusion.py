@@ -142,8 +142,12 @@ def test_policy_reads_the_fused_scan_and_off_is_the_raw_one():
     np.testing.assert_array_equal(np.asarray(out.obs_net[:, :N]), np.asarray(want))
     np.testing.assert_array_equal(np.asarray(out.obs_net[:, N:]), np.asarray(obs[:, N:]))
     off = load_config(None, ["agent.scan_fusion_scans=0", "semantic.mode=off"])
-    _, same = policy.fuse_batch(policy.init_carry(off, (2,)).fusion, obs, reset, off)
+    fusion_off = policy.init_carry(off, (2,)).fusion
+    _, same = policy.fuse_batch(fusion_off, obs, reset, off)
     np.testing.assert_array_equal(np.asarray(same), np.asarray(obs))
+    # K = 0 computes nothing: the jitted body hands obs through as it is
+    inner = jax.make_jaxpr(lambda f, o, r: policy.fuse_batch(f, o, r, off))(fusion_off, obs, reset).eqns[0].params["jaxpr"]
+    assert inner.eqns == [] and inner.jaxpr.outvars[-1] is inner.jaxpr.invars[-2]
 
 
 def test_scan_fusion_scans_is_range_checked():
