@@ -4,7 +4,8 @@ goes, compile times, and the learner's FLOPs per env step.
     python experiments/bench_train.py [--config configs/qsne.toml] [--updates 6] [--seeds 1]
     python experiments/bench_train.py --config configs/lstm_td3.toml --out experiments/results/bench_train_lstm_td3.json
 
-Parts, each jitted alone on the config's batch (best of ``--repeats``, wall clock):
+Parts, each jitted alone on the config's batch (best of ``--repeats``, wall clock), on the
+trainer's devices as the update program runs them (several: a ``shard_map`` over the env split):
   env      the batched env (physics, LiDAR, degradation, auto-reset) stepping random commands
            for one rollout's T steps
   rollout  the trainer's rollout: env stepping + acting (semantic step, network, sampling) +
@@ -37,11 +38,11 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.sharding import Mesh, PartitionSpec as P
 
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, with_overrides
 from qsne_jax.env.episodes import command_box
-from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.logs.mcap_read import McapLogReader
 from qsne_jax.train import ppo, td3_loop
 from qsne_jax.train.loop import Trainer, train
@@ -83,34 +84,63 @@ COMPONENTS = {
 }
 
 
+def trainer_mesh(trainer) -> Mesh:
+    """The mesh of the trainer's chunk program (``train/program.py``), built here so that
+    ``bench_ab.py`` can time older builds with this script."""
+    return Mesh(np.array(jax.devices()[: trainer.n_devices]), ("dev",))
+
+
 def rollout_and_learner(trainer, ts, cfg, seeds: int, repeats: int):
     """Best-of wall seconds of one rollout and of one learner call on its trajectory, each
-    jitted alone; also the jitted learner and its inputs (for XLA's cost analysis)."""
+    jitted alone as the update program runs it: on several devices a ``shard_map`` over the
+    trainer's env split (jitted plainly on the split state, XLA partitioned them itself, and the
+    learner took 0.52-0.62 s where it takes 0.31-0.34 s in the update; 2026-12-24). Also the
+    jitted learner and its inputs (for XLA's cost analysis)."""
     auto, tables = trainer.auto, trainer.tables
-    roll = jax.jit(lambda ts: ppo.rollout(ts.params, ts.runner, cfg, auto, tables))
-    rollout_s, (_, traj, last_value, _) = best_of(roll, (ts,), repeats)
-    learn = jax.jit(lambda ts, traj, lv: jax.vmap(ppo.learn, (0, 0, 0, 1, 0, 0, None, None, None))(
-        ts.params, ts.opt, ts.runner.agent.net, traj, lv, jax.random.split(jax.random.PRNGKey(0), seeds), cfg, tables, None))
+    axis = "dev" if trainer.n_devices > 1 else None
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+
+    def roll(ts):
+        _, traj, last_value, _ = ppo.rollout(ts.params, ts.runner, cfg, auto, tables, axis)
+        return traj, last_value
+
+    def learn(ts, traj, last_value):
+        return jax.vmap(ppo.learn, (0, 0, 0, 1, 0, 0, None, None, None))(
+            ts.params, ts.opt, ts.runner.agent.net, traj, last_value, keys, cfg, tables, axis)
+
+    if axis is not None:
+        spec, mesh = trainer.state_spec(trainer.state_template()), trainer_mesh(trainer)
+        traj_spec, value_spec = P(None, None, axis), P(None, axis)  # (T, S, B, ...), (S, B)
+        roll = jax.shard_map(roll, mesh=mesh, in_specs=(spec,), out_specs=(traj_spec, value_spec), check_vma=False)
+        learn = jax.shard_map(learn, mesh=mesh, in_specs=(spec, traj_spec, value_spec), out_specs=P(), check_vma=False)
+    roll, learn = jax.jit(roll), jax.jit(learn)
+    rollout_s, (traj, last_value) = best_of(roll, (ts,), repeats)
     learner_s, _ = best_of(learn, (ts, traj, last_value), repeats)
     return rollout_s, learner_s, learn, (traj, last_value)
 
 
 def env_stepping_s(trainer, ts, cfg, seeds: int, repeats: int) -> float:
     """Best-of seconds of one rollout's env steps alone (uniform random commands, auto-reset),
-    all seeds' envs as one batch."""
-    b = cfg.ppo.num_envs * seeds
+    all seeds' envs as one batch, split over the devices as in the update program."""
     lo, hi = command_box(cfg.sim)
-    env0 = jax.tree.map(lambda x: x.reshape((b,) + x.shape[2:]), ts.runner.env)
-    auto_all = BatchedAutoReset(trainer.env, b)
+    axis = "dev" if trainer.n_devices > 1 else None
 
-    @jax.jit
-    def env_only(state):
-        def body(s, k):
-            return auto_all.step(s, jax.random.uniform(k, (b, 2), minval=lo, maxval=hi)), None
+    def env_only(env):  # (S, B, ...) envs, B this device's slice
+        s, b = env.obs.shape[:2]
+        flat = jax.tree.map(lambda x: x.reshape((s * b,) + x.shape[2:]), env)
+        key = jax.random.PRNGKey(1)
+        if axis is not None:
+            key = jax.random.fold_in(key, jax.lax.axis_index(axis))
 
-        return jax.lax.scan(body, state, jax.random.split(jax.random.PRNGKey(1), cfg.ppo.rollout_steps))[0]
+        def body(state, k):
+            return trainer.auto.step(state, jax.random.uniform(k, (s * b, 2), minval=lo, maxval=hi)), None
 
-    return best_of(env_only, (env0,), repeats)[0]
+        return jax.lax.scan(body, flat, jax.random.split(key, cfg.ppo.rollout_steps))[0]
+
+    if axis is not None:
+        env_spec = trainer.state_spec(trainer.state_template()).runner.env
+        env_only = jax.shard_map(env_only, mesh=trainer_mesh(trainer), in_specs=(env_spec,), out_specs=P(axis), check_vma=False)
+    return best_of(jax.jit(env_only), (ts.runner.env,), repeats)[0]
 
 
 def main():
@@ -159,7 +189,8 @@ def main():
     rollout_s, learner_s, learn, (traj, last_value) = rollout_and_learner(trainer, ts, cfg, args.seeds, args.repeats)
     cost = learn.lower(ts, traj, last_value).compile().cost_analysis()
     cost = cost[0] if isinstance(cost, (list, tuple)) else cost
-    learner_flops = float(cost.get("flops", float("nan")))
+    # a shard_map program is one device's share: the learner's FLOPs are n_devices times it
+    learner_flops = float(cost.get("flops", float("nan"))) * trainer.n_devices
     env_s = env_stepping_s(trainer, ts, cfg, args.seeds, args.repeats)
 
     # what each optional component costs: the rollout and the learner with it removed
