@@ -96,6 +96,7 @@ class ActOut(NamedTuple):
     decoded_m: jnp.ndarray  # (720,)
     sem: SemanticOut  # store this too (the network replays on it)
     obs_net: jnp.ndarray  # (725,) the observation the network read (scan fused): store this
+    shielded: jnp.ndarray  # () bool: the shield replaced the command (always False without it)
 
 
 # --------------------------------------------------------------------------------------------
@@ -474,9 +475,12 @@ def act_batch(
     lp = action_log_prob(net_out.mean, net_out.log_std, action, cfg)
     last = jnp.where(reset[:, None], 0.0, carry.last_action)
     action_exec = jnp.where(sem_out.held[:, None], last, command(action, cfg))
+    shielded = jnp.zeros((batch,), bool)
     if cfg.agent.shield:
-        action_exec = shield.filter_batch(obs_layout.scan(obs_net), action_exec, cfg.sim.max_v_mps, cfg.sim.max_w_radps)
-    out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out, obs_net)
+        safe = shield.filter_batch(obs_layout.scan(obs_net), action_exec, cfg.sim.max_v_mps, cfg.sim.max_w_radps)
+        shielded = jnp.any(safe != action_exec, axis=-1)
+        action_exec = safe
+    out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out, obs_net, shielded)
     return AgentCarry(net, sem, action_exec, fusion), out
 
 

@@ -103,6 +103,7 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
     noisy, valid, clean = x["scans"] if record else (empty,) * 3
     ep = Episodes(active=r.active, noisy_m=noisy, valid=np.asarray(valid, bool), corrected_m=empty, clean_m=clean,
                   pose=x["pose"], cmd_vel=x["cmd"], triggered=np.zeros(r.active.shape, bool),
+                  shielded=np.zeros(r.active.shape, bool),
                   goal=np.asarray(r.final.info["goal"]), layout=np.asarray(r.final.pipeline_state.layout),
                   success=r.successes > 0, collision=r.collisions > 0, steps=r.steps,
                   path_length_m=np.asarray(r.final.info["path_length_m"]), staleness_s=np.full(trials, np.nan))

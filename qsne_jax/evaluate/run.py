@@ -117,4 +117,5 @@ def format_summary(result: dict) -> str:
         f"  time to goal     {pm('time_to_goal_s')} s (successful trials)",
         f"  collisions/trial {pm('collisions')} (episodes end at the first contact)",
         f"  trigger rate     {pm('trigger_rate')}; embedding staleness {pm('staleness_s')} s",
+        f"  shield rate      {pm('shield_rate')} (share of steps whose command the shield replaced)",
     ])

@@ -35,6 +35,7 @@ METRICS = {
     "collisions": (False, True, False),
     "timeout": (False, True, False),
     "trigger_rate": (None, False, False),
+    "shield_rate": (None, False, False),
     "staleness_s": (None, False, False),
 }
 

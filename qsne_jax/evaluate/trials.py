@@ -46,6 +46,7 @@ class Episodes(NamedTuple):
     pose: np.ndarray  # (T, N, 3)
     cmd_vel: np.ndarray  # (T, N, 2) executed (clipped) command
     triggered: np.ndarray  # (T, N)
+    shielded: np.ndarray  # (T, N) the safety shield replaced the policy's command
     goal: np.ndarray  # (N, 2)
     layout: np.ndarray  # (N,)
     success: np.ndarray  # (N,)
@@ -58,14 +59,16 @@ class Episodes(NamedTuple):
 def policy_controller(cfg: Config, params: dict, tables: SemanticTables, deterministic: bool = True) -> Controller:
     """The agent as an ``env.episodes`` controller: the paper's deterministic policy (the
     Gaussian's mean as the command) or, with ``deterministic=False``, the sampled policy it trains
-    with. aux: the decoder's corrected scan (N, 720), the semantic trigger (N,), and the age (s)
-    of the embedding in use with whether one is (N,) each."""
+    with. aux: the decoder's corrected scan (N, 720), the semantic trigger (N,), the age (s)
+    of the embedding in use with whether one is, and whether the shield replaced the command
+    (N,) each."""
 
     def act(params, carry, state, first, key):
         carry, out = policy.act_batch(params, tables, carry, state.obs, first, key, cfg, deterministic=deterministic)
         sem = carry.sem
         aux = dict(decoded_m=out.decoded_m, triggered=out.sem.triggered, emb_used=out.sem.emb_valid,
-                   emb_age_s=(sem.t_step - sem.last_issue_step).astype(jnp.float32) * cfg.sim.ctrl_dt_s)
+                   emb_age_s=(sem.t_step - sem.last_issue_step).astype(jnp.float32) * cfg.sim.ctrl_dt_s,
+                   shielded=out.shielded)
         return carry, out.action_exec, aux
 
     return Controller(lambda n: policy.init_carry(cfg, (n,)), act, params)
@@ -110,7 +113,7 @@ def trial_runner(
     def rec(state, cmd, aux, nxt):
         scans = (obs_layout.scan(state.obs), state.info["valid"], aux["decoded_m"], state.info["clean_scan"])
         return dict(scans=scans if record else (), pose=state.info["pose"], cmd=cmd, triggered=aux["triggered"],
-                    emb_used=aux["emb_used"], emb_age_s=aux["emb_age_s"])
+                    emb_used=aux["emb_used"], emb_age_s=aux["emb_age_s"], shielded=aux["shielded"])
 
     go = episodes.runner(env, trial_controller(cfg, None, tables, deterministic), trials, cfg.env.horizon, "freeze", rec)
     starts = episodes.trial_states(env, trials, key_base)
@@ -130,6 +133,7 @@ def trial_runner(
             pose=x["pose"],
             cmd_vel=x["cmd"],
             triggered=x["triggered"],
+            shielded=x["shielded"],
             goal=np.asarray(r.final.info["goal"]),
             layout=np.asarray(r.final.pipeline_state.layout),
             success=r.successes > 0,
@@ -174,6 +178,7 @@ def trial_metrics(ep: Episodes, ctrl_dt_s: float) -> list[dict]:
                 timeout=bool(not ep.success[i] and not ep.collision[i]),
                 steps=n,
                 trigger_rate=float(ep.triggered[:n, i].mean()) if n else 0.0,
+                shield_rate=float(ep.shielded[:n, i].mean()) if n else 0.0,
                 staleness_s=float(ep.staleness_s[i]),
                 layout=int(ep.layout[i]),
                 start_x_m=float(ep.pose[0, i, 0]),

@@ -56,6 +56,7 @@ class Transition(NamedTuple):
     truncated: jax.Array  # (B,) bool
     final_value: jax.Array  # (B,) V(final obs) where truncated, else 0
     clean_scan: jax.Array  # (B, 720) reconstruction target for obs
+    shielded: jax.Array  # (B,) bool, the shield replaced the policy's command (not replayed)
 
 
 class EpisodeStats(NamedTuple):
@@ -212,6 +213,7 @@ def rollout(
             truncated=trunc,
             final_value=v_final,
             clean_scan=r.env.info["clean_scan"],
+            shielded=out.shielded,
         )
         return (r._replace(env=env, agent=agent, reset=done, stats=stats, key=keys[:, 0]), sums), tr
 
@@ -429,6 +431,7 @@ def update(
     metrics.update(ep_metrics)
     rates = dict(
         semantic_trigger_rate=traj.sem.triggered.mean(axis=(0, 2)),
+        shield_rate=traj.shielded.mean(axis=(0, 2)),
         semantic_query_rate=traj.sem.issued.mean(axis=(0, 2)),
         reward_mean=traj.reward.mean(axis=(0, 2)),
         scan_null_rate=(obs_layout.scan(traj.obs) < 0).mean(axis=(0, 2, 3)),

@@ -128,7 +128,7 @@ def controller(cfg: Config, actor_params, deterministic: bool = True) -> Control
         carry = push(carry._replace(feat=fc), feat, a, jnp.zeros(n, bool))
         zeros = jnp.zeros(n)
         aux = dict(decoded_m=jnp.zeros((n, 0)), triggered=jnp.zeros(n, bool), emb_used=jnp.zeros(n, bool),
-                   emb_age_s=zeros)
+                   emb_age_s=zeros, shielded=jnp.zeros(n, bool))
         return carry, td3.to_command(a, lo, hi), aux
 
     return Controller(lambda n: init_act_carry(cfg, n), step, actor_params)

@@ -274,6 +274,16 @@ def test_shield_filters_the_executed_command_only():
     np.testing.assert_array_equal(np.asarray(on_out.action), np.asarray(off_out.action))
     np.testing.assert_array_equal(np.asarray(on_out.log_prob), np.asarray(off_out.log_prob))
     assert np.abs(np.asarray(on_out.action_exec) - np.asarray(off_out.action_exec)).max() > 1e-3
+    # the flag marks exactly the envs whose command the shield changed; without it, none
+    changed = np.any(np.asarray(on_out.action_exec) != np.asarray(off_out.action_exec), axis=-1)
+    np.testing.assert_array_equal(np.asarray(on_out.shielded), changed)
+    assert changed.any() and not np.asarray(off_out.shielded).any()
+    # nothing within reach (all rays at 20 m): the policy's own command passes, unflagged
+    far = obs.at[:, :720].set(20.0)
+    _, off_far = policy.jit_act_batch(cfg, True)(params, tables, carry, far, jnp.ones(4, bool), jax.random.key(0))
+    _, on_far = policy.jit_act_batch(on, True)(params, tables, carry, far, jnp.ones(4, bool), jax.random.key(0))
+    np.testing.assert_array_equal(np.asarray(on_far.action_exec), np.asarray(off_far.action_exec))
+    assert not np.asarray(on_far.shielded).any()
 
 
 def test_rollout_traces_fusion_and_network_step_once(tiny_train, monkeypatch):

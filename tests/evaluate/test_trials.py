@@ -31,6 +31,12 @@ def test_trials_are_paired_deterministic_and_scored():
         # an episode that neither reached the goal nor collided ran to the horizon
         if not r["success"] and not r["collisions"]:
             assert n == 30
+    # the shield's share of a trial's steps is that of its recorded flags (none without a shield)
+    assert a.shielded.shape == (30, 3)
+    if not cfg.agent.shield:
+        assert not a.shielded.any()
+    for i, (r, n) in enumerate(zip(rows, a.steps)):
+        assert r["shield_rate"] == float(a.shielded[:n, i].mean())
     # path length equals the summed displacement of the recorded poses
     i = 0
     n = int(a.steps[i])
