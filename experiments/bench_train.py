@@ -38,7 +38,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec as P
+from jax.sharding import PartitionSpec as P
 
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, with_overrides
@@ -84,12 +84,6 @@ COMPONENTS = {
 }
 
 
-def trainer_mesh(trainer) -> Mesh:
-    """The mesh of the trainer's chunk program (``train/program.py``), built here so that
-    ``bench_ab.py`` can time older builds with this script."""
-    return Mesh(np.array(jax.devices()[: trainer.n_devices]), ("dev",))
-
-
 def rollout_and_learner(trainer, ts, cfg, seeds: int, repeats: int):
     """Best-of wall seconds of one rollout and of one learner call on its trajectory, each
     jitted alone as the update program runs it: on several devices a ``shard_map`` over the
@@ -108,8 +102,8 @@ def rollout_and_learner(trainer, ts, cfg, seeds: int, repeats: int):
         return jax.vmap(ppo.learn, (0, 0, 0, 1, 0, 0, None, None, None))(
             ts.params, ts.opt, ts.runner.agent.net, traj, last_value, keys, cfg, tables, axis)
 
-    if axis is not None:
-        spec, mesh = trainer.state_spec(trainer.state_template()), trainer_mesh(trainer)
+    if axis is not None:  # the chunk program's own specs and mesh (train/program.py)
+        spec, mesh = trainer.state_spec(trainer.state_template()), trainer._mesh()
         traj_spec, value_spec = P(None, None, axis), P(None, axis)  # (T, S, B, ...), (S, B)
         roll = jax.shard_map(roll, mesh=mesh, in_specs=(spec,), out_specs=(traj_spec, value_spec), check_vma=False)
         learn = jax.shard_map(learn, mesh=mesh, in_specs=(spec, traj_spec, value_spec), out_specs=P(), check_vma=False)
@@ -139,7 +133,7 @@ def env_stepping_s(trainer, ts, cfg, seeds: int, repeats: int) -> float:
 
     if axis is not None:
         env_spec = trainer.state_spec(trainer.state_template()).runner.env
-        env_only = jax.shard_map(env_only, mesh=trainer_mesh(trainer), in_specs=(env_spec,), out_specs=P(axis), check_vma=False)
+        env_only = jax.shard_map(env_only, mesh=trainer._mesh(), in_specs=(env_spec,), out_specs=P(axis), check_vma=False)
     return best_of(jax.jit(env_only), (ts.runner.env,), repeats)[0]
 
 
