@@ -149,6 +149,10 @@ class AgentConfig:
     # chassis within 5 cm of the fused scan in the next 0.6 s, the nearest admissible one
     # (agent/shield.py). Needs scan fusion (the raw scan's noise would read as obstacles).
     shield: bool = False
+    # Not in the paper: the LSTM also reads the arc clearance of each of the shield's 7 x 9 grid
+    # commands held 0.6 s (agent/shield.py ``grid_clearance_m``, from the fused scan only: no
+    # pose, no map), clipped to [0, 1] m: what the shield knows, given to the network.
+    clearance_input: bool = False
 
 
 @dataclass(frozen=True)
@@ -188,6 +192,15 @@ class PPOConfig:
     # decoder's cost (its 256 x 720 output layer is the learner's largest matmul).
     recon_rays: int = NUM_RAYS
     max_grad_norm: float = 0.5
+    # Not in the paper: the shield as a teacher. Each rollout step the shield checks the policy's
+    # deterministic command (its mean) on the fused scan, whether or not the shield drives; where
+    # it would replace it, this times the squared distance between that command and the shield's
+    # replacement (each axis over the command box's width) is added to the loss, averaged over
+    # all steps (train/ppo.py ``shield_teacher_error``). Needs scan fusion.
+    shield_teacher_coef: float = 0.0
+    # The clearance (m) the teacher's admissible arcs keep (the shield's own: agent/shield.py
+    # MARGIN_M, 0.05 m).
+    shield_teacher_margin_m: float = 0.05
 
 
 @dataclass(frozen=True)
@@ -365,6 +378,7 @@ _BOUNDS: dict[str, tuple[float | None, float | None, bool]] = {
     "ppo.total_steps": _COUNT, "ppo.num_envs": _COUNT, "ppo.rollout_steps": _COUNT, "ppo.epochs": _COUNT,
     "ppo.num_minibatches": _COUNT, "ppo.lr": _POS, "ppo.gamma": _PROB, "ppo.gae_lambda": _PROB,
     "ppo.clip_eps": _POS, "ppo.vf_coef": _NONNEG, "ppo.ent_coef": _NONNEG, "ppo.recon_coef": _NONNEG,
+    "ppo.shield_teacher_coef": _NONNEG, "ppo.shield_teacher_margin_m": _NONNEG,
     "ppo.recon_rays": (1, NUM_RAYS, False), "ppo.max_grad_norm": _POS,
     "curriculum.start_max_m": _POS, "curriculum.step_m": _POS, "curriculum.advance_success": _PROB,
     "curriculum.min_episodes": (0, None, False),
@@ -468,6 +482,10 @@ def from_dict(data: dict[str, Any]) -> Config:
         raise ConfigError('env.goal_input = "waypoint" needs env.odom_frame = "body" (a world-frame d_t has no goal)')
     if cfg.agent.shield and cfg.agent.scan_fusion_scans == 0:
         raise ConfigError("agent.shield needs agent.scan_fusion_scans > 0 (on the raw scan its noise reads as obstacles)")
+    if cfg.ppo.shield_teacher_coef > 0 and cfg.agent.scan_fusion_scans == 0:
+        raise ConfigError("ppo.shield_teacher_coef > 0 needs agent.scan_fusion_scans > 0 (the shield reads the fused scan)")
+    if cfg.agent.clearance_input and cfg.agent.scan_fusion_scans == 0:
+        raise ConfigError("agent.clearance_input needs agent.scan_fusion_scans > 0 (on the raw scan its noise reads as obstacles)")
     t = cfg.td3
     if t.buffer_size <= t.batch_size:
         raise ConfigError(f"td3.buffer_size ({t.buffer_size}) must exceed td3.batch_size ({t.batch_size})")
@@ -523,6 +541,10 @@ def config_path(path: str | Path) -> Path:
 # so finished cells keep their ids. sim.solver_*: MJX's constraint solver, which the env's step
 # no longer runs (``sim/model.advance``: it acted only on a contact, which ends the episode).
 RETIRED = {"sim": {"solver_iterations": 1, "solver_ls_iterations": 4, "solver_tolerance": 1e-4}}
+# Keys added after study cells were stored, with the value under which the code behaves as it did
+# before the key existed: a cell's id leaves a key out while it holds that value
+# (``ablate/spec.Cell.key``), so adding a key does not orphan finished cells.
+ADDED = {"agent": {"clearance_input": False}, "ppo": {"shield_teacher_coef": 0.0, "shield_teacher_margin_m": 0.05}}
 
 
 def from_stored(data: dict[str, Any]) -> Config:

@@ -10,6 +10,9 @@ One observation is (OBS_SIZE,) = (725,) float32:
                    "world" [x_m, y_m, yaw_rad, v_mps, w_radps]
   VEL   [723:725]  the last two odometry channels in both frames: the body speeds achieved over
                    the control period that ended at this observation (wheel odometry)
+The observation the network reads (``policy.ActOut.obs_net``, what the rollout stores) is this
+layout with its scan fused, and with ``agent.clearance_input`` the sensor-only arc clearances of
+the shield's command grid appended after ODOM (``extra``).
 Shapes below: any leading axes (..., OBS_SIZE).
 """
 
@@ -47,3 +50,8 @@ def odometry(obs):
 def velocity(obs):
     """(..., OBS_SIZE) -> (..., 2) achieved (v_mps, w_radps)."""
     return obs[..., VEL]
+
+
+def extra(obs_net):
+    """(..., OBS_SIZE + E) network observation -> (..., E) what follows ODOM (E = 0: none)."""
+    return obs_net[..., OBS_SIZE:]

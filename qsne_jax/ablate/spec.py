@@ -59,6 +59,7 @@ from typing import Any
 
 from qsne_jax.config import (
     Config,
+    ADDED,
     RETIRED,
     ConfigError,
     from_stored,
@@ -128,6 +129,10 @@ class Cell:
         cfg = to_dict(self.config())
         for section, old in RETIRED.items():
             cfg[section].update(old)
+        for section, new in ADDED.items():
+            for k, v in new.items():
+                if cfg[section].get(k) == v:
+                    del cfg[section][k]
         blob = json.dumps({"cfg": cfg, "seeds": list(self.seeds), "eval": list(self.eval_worlds),
                                "eval_set": list(self.eval_set),
                                "trials": self.trials, "measure": list(self.measure), "early": self.early_steps,

@@ -21,6 +21,11 @@ for everything the network reads, by the robust median of the last K scans (``sc
 param-free, its history in ``AgentCarry.fusion``); ``ActOut.obs_net`` is that observation and is
 what the rollout stores, so the replay needs no fusion state.
 
+Clearance input ``cfg.agent.clearance_input`` (not in the paper): the fused observation also
+carries the arc clearance (m) of each command of the shield's grid (``shield.grid_clearance_m``,
+``CLEARANCE_DIM`` numbers after the odometry, ``obs_layout.extra``); the LSTM reads them clipped
+to [0, ``CLEARANCE_SCALE_M``] over that scale, and the shield reuses them.
+
 Scan switch ``cfg.agent.policy_scan``: "raw" feeds the degraded scan of obs to the encoder;
 "corrected" feeds the previous step's decoder output (stop-gradient, kept in the carry) instead,
 and the degraded scan on the first step of an episode (no previous output yet). The semantic
@@ -62,6 +67,8 @@ from qsne_jax.config import Config
 ACTION_DIM = 2
 ODOMETRY_FEATURES = 6  # encoders.odometry_features, with agent.odometry_input
 DEFAULT_EMBED_IN_DIM = 384  # a MiniLM-class sentence embedding
+CLEARANCE_DIM = shield.NV * shield.NW  # agent.clearance_input
+CLEARANCE_SCALE_M = 1.0  # clearances saturate here: beyond a metre in 0.6 s nothing is urgent
 
 
 class NetCarry(NamedTuple):
@@ -95,7 +102,8 @@ class ActOut(NamedTuple):
     value: jnp.ndarray  # ()
     decoded_m: jnp.ndarray  # (720,)
     sem: SemanticOut  # store this too (the network replays on it)
-    obs_net: jnp.ndarray  # (725,) the observation the network read (scan fused): store this
+    obs_net: jnp.ndarray  # (725 [+ 63],) the observation the network read (scan fused): store this
+    mean: jnp.ndarray  # (2,) the raw action mean (the deterministic policy's u)
     shielded: jnp.ndarray  # () bool: the shield replaced the command (always False without it)
 
 
@@ -110,7 +118,11 @@ def uses_semantic(cfg: Config) -> bool:
 def lstm_input_dim(cfg: Config) -> int:
     sem = cfg.semantic.embed_dim if uses_semantic(cfg) else 0
     odom = ODOMETRY_FEATURES if cfg.agent.odometry_input else 0
-    return encoders.feature_dim(cfg) + scan_conv.feature_dim(cfg) + odom + sem
+    return encoders.feature_dim(cfg) + scan_conv.feature_dim(cfg) + odom + clearance_dim(cfg) + sem
+
+
+def clearance_dim(cfg: Config) -> int:
+    return CLEARANCE_DIM if cfg.agent.clearance_input else 0
 
 
 # --------------------------------------------------------------------------------------------
@@ -176,17 +188,21 @@ def init_carry(cfg: Config, batch_shape: tuple[int, ...] = ()) -> AgentCarry:
 @functools.partial(jax.jit, static_argnames="cfg")
 def fuse_batch(fusion: scan_fusion.FusionState, obs: jnp.ndarray, reset: jnp.ndarray, cfg: Config
                ) -> tuple[scan_fusion.FusionState, jnp.ndarray]:
-    """The observation the network reads: obs (B, 725) with its scan fused over the last
-    ``agent.scan_fusion_scans`` scans (``scan_fusion``), obs itself when that is 0."""
+    """The observation the network reads (B, 725 + clearance_dim): obs (B, 725) with its scan
+    fused over the last ``agent.scan_fusion_scans`` scans (``scan_fusion``), obs itself when that
+    is 0; with ``agent.clearance_input`` the grid's arc clearances (m) of that scan appended."""
     if cfg.agent.scan_fusion_scans == 0:
         return fusion, obs
     step = lambda f, o, r: scan_fusion.step(f, obs_layout.scan(o), obs_layout.velocity(o), r, cfg.sim.ctrl_dt_s)
     fusion, scan = jax.vmap(step)(fusion, obs, reset)
+    parts = [scan, obs_layout.odometry(obs)]
+    if cfg.agent.clearance_input:
+        parts.append(jax.vmap(lambda s: shield.grid_clearance_m(s, cfg.sim.max_v_mps, cfg.sim.max_w_radps))(scan))
     # computed once: without the barrier XLA fused the fusion's elementwise median into each
     # consumer of the fused obs (network, shield) and recomputed it there; acting in an
     # evaluation scan took ~7x as long (the training rollout stores the fused obs, which
     # materialised it). A barrier on the scan alone, before the concatenation, did not help.
-    return fusion, jax.lax.optimization_barrier(jnp.concatenate([scan, obs_layout.odometry(obs)], axis=-1))
+    return fusion, jax.lax.optimization_barrier(jnp.concatenate(parts, axis=-1))
 
 
 # --------------------------------------------------------------------------------------------
@@ -219,24 +235,29 @@ def semantic_embedding(params: dict, tables: SemanticTables, sem_out: SemanticOu
 
 
 def lstm_input(params: dict, tables: SemanticTables, scan_m: jnp.ndarray, d: jnp.ndarray,
-               sem_out: SemanticOut, cfg: Config, table: jnp.ndarray | None = None) -> jnp.ndarray:
-    """i_t (lstm_input_dim,) for one sample: [f_t, scan features, odometry features, e_t] (the
-    middle two where configured). scan_m (720,), d (5,)."""
+               sem_out: SemanticOut, cfg: Config, table: jnp.ndarray | None = None,
+               clear_m: jnp.ndarray | None = None) -> jnp.ndarray:
+    """i_t (lstm_input_dim,) for one sample: [f_t, scan features, odometry features, clearance
+    features, e_t] (the middle three where configured). scan_m (720,), d (5,), clear_m
+    (clearance_dim,)."""
     one = jax.tree_util.tree_map(lambda x: x[None], sem_out)
-    return lstm_input_batch(params, tables, scan_m[None], d[None], one, cfg, table)[0]
+    return lstm_input_batch(params, tables, scan_m[None], d[None], one, cfg, table, clear_m=clear_m[None])[0]
 
 
 def lstm_input_batch(params: dict, tables: SemanticTables, scan_m: jnp.ndarray, d: jnp.ndarray,
                      sem_out: SemanticOut, cfg: Config, table: jnp.ndarray | None = None,
-                     u: jnp.ndarray | None = None) -> jnp.ndarray:
+                     u: jnp.ndarray | None = None, clear_m: jnp.ndarray | None = None) -> jnp.ndarray:
     """``lstm_input`` over a flat batch: scan_m (N, 720), d (N, 5), sem_out of (N,) arrays, u
-    (N, 6) the precomputed aggregate or None -> (N, lstm_input_dim). The encoder runs batch-wise
-    (``encoders.apply_batch``)."""
+    (N, 6) the precomputed aggregate or None, clear_m (N, clearance_dim) the grid's clearances
+    (``obs_layout.extra`` of the network observation) -> (N, lstm_input_dim). The encoder runs
+    batch-wise (``encoders.apply_batch``)."""
     parts = [encoders.apply_batch(params["encoder"], cfg, scan_m, d, u)]
     if cfg.agent.scan_features != "off":
         parts.append(jax.vmap(scan_conv.apply, (None, 0))(params["scan"], scan_m))
     if cfg.agent.odometry_input:
         parts.append(encoders.odometry_features(d, cfg))
+    if cfg.agent.clearance_input:
+        parts.append(jnp.clip(clear_m / CLEARANCE_SCALE_M, 0.0, 1.0))
     if uses_semantic(cfg):
         parts.append(jax.vmap(lambda s: semantic_embedding(params, tables, s, table))(sem_out))
     return jnp.concatenate(parts, axis=-1)
@@ -275,9 +296,11 @@ def network_step(
     carry: NetCarry,
     cfg: Config,
 ) -> tuple[NetOut, NetCarry]:
-    """One env, one step. obs (725,), reset () bool (pre-step: obs starts an episode)."""
+    """One env, one step. obs (725 + clearance_dim,) the network observation (``fuse_batch``),
+    reset () bool (pre-step: obs starts an episode)."""
     carry = _reset_carry(carry, reset, cfg)
-    x = lstm_input(params, tables, policy_scan_input(carry, obs, cfg), obs_layout.odometry(obs), sem_out, cfg)
+    x = lstm_input(params, tables, policy_scan_input(carry, obs, cfg), obs_layout.odometry(obs), sem_out, cfg,
+                   clear_m=obs_layout.extra(obs))
     lstm = nn.lstm_apply(params["lstm"], carry.lstm, x)
     mean, log_std, value = heads(params, lstm.h)
     decoded = decoder(params, lstm.h, cfg.lidar.range_max_m)
@@ -293,7 +316,7 @@ def network_step(
 
 @functools.partial(jax.jit, static_argnames="cfg")
 def network_step_batch(params, tables, obs, sem_out, reset, carry, cfg: Config):
-    """``network_step`` over a leading env axis B: obs (B, 725), reset (B,), carry (B, ...)."""
+    """``network_step`` over a leading env axis B: obs (B, 725 + clearance_dim), reset (B,), carry (B, ...)."""
     return jax.vmap(network_step, (None, None, 0, 0, 0, 0, None))(params, tables, obs, sem_out, reset, carry, cfg)
 
 
@@ -320,7 +343,7 @@ def network_unroll(
     """Replay T steps of B envs.
 
     Args:
-      obs: (T, B, 725); sem_out: SemanticOut of (T, B) arrays; resets: (T, B) bool pre-step
+      obs: (T, B, 725 + clearance_dim) network observations; sem_out: SemanticOut of (T, B) arrays; resets: (T, B) bool pre-step
         reset flags; carry0: NetCarry of (B, ...) saved before step 0; decode_rays: (n,) ray
         indices to decode (default all 720); agg_u: (T, B, 6) ``replay_aggregate(obs)`` when
         already computed (raw policy scan only).
@@ -352,7 +375,7 @@ def network_unroll(
     u = None if agg_u is None else flat(agg_u)
     o = flat(obs)
     x = lstm_input_batch(params, tables, obs_layout.scan(o), obs_layout.odometry(o), jax.tree_util.tree_map(flat, sem_out),
-                         cfg, table, u)
+                         cfg, table, u, obs_layout.extra(o))
     x = x.reshape(t, b, -1)
     xw = nn.lstm_input_projection(params["lstm"], x)  # (T, B, 4H)
     held = sem_out.held if cfg.semantic.mode == "sync" else jnp.zeros_like(resets)
@@ -477,10 +500,11 @@ def act_batch(
     action_exec = jnp.where(sem_out.held[:, None], last, command(action, cfg))
     shielded = jnp.zeros((batch,), bool)
     if cfg.agent.shield:
-        safe = shield.filter_batch(obs_layout.scan(obs_net), action_exec, cfg.sim.max_v_mps, cfg.sim.max_w_radps)
+        grid = obs_layout.extra(obs_net) if cfg.agent.clearance_input else None
+        safe = shield.filter_batch(obs_layout.scan(obs_net), action_exec, cfg.sim.max_v_mps, cfg.sim.max_w_radps, grid)
         shielded = jnp.any(safe != action_exec, axis=-1)
         action_exec = safe
-    out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out, obs_net, shielded)
+    out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out, obs_net, net_out.mean, shielded)
     return AgentCarry(net, sem, action_exec, fusion), out
 
 

@@ -4,7 +4,7 @@ arc keeps the chassis clear of the scan the network reads, when the policy's own
 Why: trained PPO-LSTM policies with the fused scan still end 20-29 % of the 3-15 m trials in a
 collision, nearly all with the chassis' front corner clipping an obstacle 50-70 deg to the side
 while turning towards it (clean range 0.36-0.48 m at contact; experiments/diagnose_office.py
-runs, README). A reactive check of the next second is what a local planner adds on top of a
+runs). A reactive check of the next second is what a local planner adds on top of a
 learned policy (DWA's admissible velocities).
 
 Per env and control step (``filter_command``):
@@ -82,14 +82,27 @@ def candidates(max_v: float, max_w: float) -> jnp.ndarray:
     return jnp.stack([v.ravel(), w.ravel()], axis=-1)
 
 
-def filter_command(scan_m: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: float) -> jnp.ndarray:
+def grid_clearance_m(scan_m: jnp.ndarray, max_v: float, max_w: float) -> jnp.ndarray:
+    """(720,) scan -> (NV * NW,) each grid command's arc clearance (m), ``candidates`` order.
+    Sensor-only (the scan, no pose, no map): with ``agent.clearance_input`` the network reads it."""
+    return arc_clearance_m(obstacle_points(scan_m), candidates(max_v, max_w))
+
+
+def filter_command(scan_m: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: float,
+                   grid_clear_m: jnp.ndarray | None = None, margin_m: float = MARGIN_M) -> jnp.ndarray:
     """One env: (720,) scan, (2,) the policy's command -> (2,) the command to execute (module
-    docstring, steps 1-4)."""
-    cands = jnp.concatenate([cmd[None], jnp.zeros((1, 2)), candidates(max_v, max_w)], axis=0)
-    clear = arc_clearance_m(obstacle_points(scan_m), cands)
+    docstring, steps 1-4). ``grid_clear_m`` (NV * NW,): the grid's clearances when already
+    computed (``grid_clearance_m``); only the policy's command and standing still are then new.
+    ``margin_m``: the clearance an admissible arc keeps (the shield's is MARGIN_M)."""
+    grid = candidates(max_v, max_w)
+    cands = jnp.concatenate([cmd[None], jnp.zeros((1, 2)), grid], axis=0)
+    if grid_clear_m is None:
+        clear = arc_clearance_m(obstacle_points(scan_m), cands)
+    else:
+        clear = jnp.concatenate([arc_clearance_m(obstacle_points(scan_m), cands[:2]), grid_clear_m])
     # standing still is always admissible, and so is anything that keeps a robot already
     # within the margin at least as clear as standing
-    ok = clear >= jnp.minimum(MARGIN_M, clear[1])
+    ok = clear >= jnp.minimum(margin_m, clear[1])
     dist = jnp.sum(((cands - cmd) / jnp.array([max_v, max_w])) ** 2, axis=-1)
     # standing still is the last resort: a deterministic policy that keeps asking for the same
     # blocked command would otherwise stand there for good
@@ -97,6 +110,9 @@ def filter_command(scan_m: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: f
     return cands[jnp.where(ok[0], 0, jnp.argmin(jnp.where(ok, dist, jnp.inf)))]
 
 
-def filter_batch(scan_m: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: float) -> jnp.ndarray:
-    """(B, 720) scans, (B, 2) commands -> (B, 2)."""
-    return jax.vmap(lambda s, c: filter_command(s, c, max_v, max_w))(scan_m, cmd)
+def filter_batch(scan_m: jnp.ndarray, cmd: jnp.ndarray, max_v: float, max_w: float,
+                 grid_clear_m: jnp.ndarray | None = None, margin_m: float = MARGIN_M) -> jnp.ndarray:
+    """(B, 720) scans, (B, 2) commands, optional (B, NV * NW) grid clearances -> (B, 2)."""
+    if grid_clear_m is None:
+        return jax.vmap(lambda s, c: filter_command(s, c, max_v, max_w, margin_m=margin_m))(scan_m, cmd)
+    return jax.vmap(lambda s, c, g: filter_command(s, c, max_v, max_w, g, margin_m))(scan_m, cmd, grid_clear_m)

@@ -48,6 +48,7 @@ TRAIN_METRICS: tuple[Metric, ...] = EPISODE_METRICS + (
     Metric("loss_policy", "", 0, "clipped surrogate (its sign carries no quality)"),
     Metric("loss_value", "reward^2", -1, "0.5 * squared value error"),
     Metric("loss_recon", "(m / r_max)^2", -1, "scan reconstruction mean squared error"),
+    Metric("loss_teacher", "(box widths)^2", -1, "shield teacher: shielded share x squared command gap (0 unless ppo.shield_teacher_coef)"),
     Metric("entropy", "nats", 0, "policy entropy of the raw Gaussian"),
     Metric("approx_kl", "nats", 0, "E[(r - 1) - log r], old to new policy"),
     Metric("clip_frac", "fraction", 0, "share of samples whose ratio left [1 - eps, 1 + eps]"),

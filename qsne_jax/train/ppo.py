@@ -18,6 +18,11 @@ the first gradient step the ratio is exactly 1. One composite objective and one 
 
     loss = clipped surrogate + vf_coef * 0.5 (V - R)^2 - ent_coef * entropy
            + recon_coef * mean(((scan_decoded - scan_clean) / r_max)^2)
+           + shield_teacher_coef * mean(teacher_mask * |(command(mean) - teacher_cmd) / (hi - lo)|^2)
+
+The teacher term (not in the paper): ``teacher_cmd`` is what the safety shield would execute in
+place of the deterministic command on the rollout's fused scan, ``teacher_mask`` where that
+differs from the command (``teacher_targets``); the env need not run the shield.
 
 The reconstruction term is in r_max units (the authors' m^2 MSE was ~100x the policy loss at
 init). Its mask, like the policy terms', drops steps where the network did not run (sync
@@ -34,7 +39,7 @@ import jax
 import jax.numpy as jnp
 
 from qsne_jax import obs_layout
-from qsne_jax.agent import policy
+from qsne_jax.agent import policy, shield
 from qsne_jax.agent.semantic import SemanticOut, SemanticTables, semantic_step
 from qsne_jax.config import Config
 from qsne_jax.env.nav import State
@@ -57,6 +62,10 @@ class Transition(NamedTuple):
     final_value: jax.Array  # (B,) V(final obs) where truncated, else 0
     clean_scan: jax.Array  # (B, 720) reconstruction target for obs
     shielded: jax.Array  # (B,) bool, the shield replaced the policy's command (not replayed)
+    # (B, 2) the shield's replacement for the deterministic command, and (B,) bool whether it
+    # replaced it (ppo.shield_teacher_coef > 0; zeros otherwise)
+    teacher_cmd: jax.Array
+    teacher_mask: jax.Array
 
 
 class EpisodeStats(NamedTuple):
@@ -214,6 +223,7 @@ def rollout(
             final_value=v_final,
             clean_scan=r.env.info["clean_scan"],
             shielded=out.shielded,
+            **teacher_targets(out, cfg),
         )
         return (r._replace(env=env, agent=agent, reset=done, stats=stats, key=keys[:, 0]), sums), tr
 
@@ -345,11 +355,16 @@ def loss_fn(
     err = (out.decoded_m - clean) / cfg.lidar.range_max_m
     recon = mmean(jnp.mean(err**2, axis=-1))
     total = pg + p.vf_coef * v_loss - p.ent_coef * ent + p.recon_coef * recon
+    teacher = jnp.float32(0.0)
+    if p.shield_teacher_coef > 0:
+        teacher = mmean(traj.teacher_mask * shield_teacher_error(out.mean, traj.teacher_cmd, cfg))
+        total = total + p.shield_teacher_coef * teacher
     stats = dict(
         loss_total=total,
         loss_policy=pg,
         loss_value=v_loss,
         loss_recon=recon,
+        loss_teacher=teacher,
         entropy=ent,
         approx_kl=mmean((ratio - 1.0) - log_ratio),
         clip_frac=mmean((jnp.abs(ratio - 1.0) > p.clip_eps).astype(jnp.float32)),
@@ -357,6 +372,29 @@ def loss_fn(
         ratio_max_dev=jnp.max(jnp.abs(ratio - 1.0) * mask),
     )
     return total, stats
+
+
+def teacher_targets(out: policy.ActOut, cfg: Config) -> dict:
+    """The shield's replacement for each env's deterministic command and whether it replaced it,
+    (S, B, 2) and (S, B), from one rollout step's ``out`` (S seeds); zeros without the teacher."""
+    if cfg.ppo.shield_teacher_coef == 0:
+        return dict(teacher_cmd=jnp.zeros_like(out.mean), teacher_mask=jnp.zeros(out.mean.shape[:-1], bool))
+    det = policy.command(out.mean, cfg)
+    grid = obs_layout.extra(out.obs_net) if cfg.agent.clearance_input else None
+    s = cfg.sim
+    flat = lambda x: None if x is None else x.reshape((-1,) + x.shape[2:])
+    safe = shield.filter_batch(flat(obs_layout.scan(out.obs_net)), flat(det), s.max_v_mps, s.max_w_radps, flat(grid),
+                               cfg.ppo.shield_teacher_margin_m)
+    safe = safe.reshape(det.shape)
+    return dict(teacher_cmd=safe, teacher_mask=jnp.any(safe != det, axis=-1))
+
+
+def shield_teacher_error(mean: jax.Array, target: jax.Array, cfg: Config) -> jax.Array:
+    """(..., 2) raw policy means, (..., 2) target commands -> (...) the squared distance
+    between the deterministic command ``policy.command(mean)`` and the target, each axis over
+    the command box's width (so v and w weigh alike)."""
+    lo, hi = policy.action_bounds(cfg)
+    return jnp.sum(((policy.command(mean, cfg) - target) / (hi - lo)) ** 2, axis=-1)
 
 
 def learn(

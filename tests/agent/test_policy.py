@@ -286,6 +286,42 @@ def test_shield_filters_the_executed_command_only():
     assert not np.asarray(on_far.shielded).any()
 
 
+def test_clearance_input_is_the_shields_grid_and_replays():
+    """agent.clearance_input: the network observation carries the grid's arc clearances of the
+    fused scan after the odometry, the LSTM reads 63 more inputs, the shield reusing them
+    executes what it computes alone, and the learner's replay of the stored observations
+    reproduces the rollout (ratio 1)."""
+    base = replace(SYNC_CFG, agent={"scan_fusion_scans": 2, "action_dist": "tanh", "init_action_mean": [1.5, 0.0],
+                                    "shield": True}, semantic={"mode": "off"})
+    cfg = replace(base, agent={"clearance_input": True})
+    assert policy.lstm_input_dim(cfg) == policy.lstm_input_dim(base) + shield.NV * shield.NW
+    params = init_j(jax.random.key(0), cfg, E_IN)
+    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=E_IN)
+    t_len, b = 6, 3
+    obs = np.array(random_obs(np.random.default_rng(2), t_len, b))
+    obs[:, :, :720] = np.where(obs[:, :, :720] > 0, 0.5 + obs[:, :, :720] / 10, obs[:, :, :720])  # obstacles near
+    obs = jnp.asarray(obs)
+    resets = jnp.zeros((t_len, b), bool).at[0].set(True)
+    carry0 = policy.init_carry(cfg, (b,))
+    _, out = jit_rollout(cfg)(params, tables, obs, resets, carry0, jax.random.key(1))
+    o = np.asarray(out.obs_net)
+    assert o.shape == (t_len, b, obs_layout.OBS_SIZE + shield.NV * shield.NW)
+    grid = jax.jit(jax.vmap(jax.vmap(lambda s: shield.grid_clearance_m(s, 2.0, 1.0))))(jnp.asarray(o[..., :720]))
+    np.testing.assert_allclose(o[..., obs_layout.OBS_SIZE:], np.asarray(grid), atol=1e-6)
+    assert (o[..., obs_layout.OBS_SIZE:] < policy.CLEARANCE_SCALE_M).any()  # something is near
+    # the shield with the stored clearances executes what the shield alone picks on the same scan
+    f = jax.jit(jax.vmap(jax.vmap(lambda s, c: shield.filter_command(s, c, 2.0, 1.0))))
+    want = f(jnp.asarray(o[..., :720]), policy.command(out.action, cfg))
+    np.testing.assert_allclose(np.asarray(out.action_exec), np.asarray(want), atol=1e-6)
+    assert np.asarray(out.shielded).any()
+    net, _, lp = jit_replay(cfg)(params, tables, out.obs_net, out.sem, resets, carry0.net, out.action)
+    np.testing.assert_allclose(np.asarray(lp), np.asarray(out.log_prob), atol=1e-5)
+    # the input matters: other clearances give other actions
+    moved = out.obs_net.at[..., obs_layout.OBS_SIZE:].set(0.0)
+    net2, _, _ = jit_replay(cfg)(params, tables, moved, out.sem, resets, carry0.net, out.action)
+    assert np.abs(np.asarray(net2.mean) - np.asarray(net.mean)).max() > 1e-6
+
+
 def test_rollout_traces_fusion_and_network_step_once(tiny_train, monkeypatch):
     """The rollout calls the fusion and the network step three times at the same shapes (acting,
     the truncated episodes' final value, the bootstrap value): jitted, each is traced once

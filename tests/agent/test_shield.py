@@ -90,6 +90,31 @@ def test_command_choice():
     assert float(shield.arc_clearance_m(pts, jnp.asarray(out)[None])[0]) >= float(shield.arc_clearance_m(pts, jnp.zeros((1, 2)))[0])
 
 
+def test_grid_clearance_closed_form_and_reuse_by_the_filter():
+    """The grid's clearances (the network's clearance input): straight ahead at a wall x = 2 m,
+    command (v, 0) held 0.6 s ends with the capsule's front at 0.6 v + half length + radius, so
+    its clearance is 2 - 0.6 v - (half length + radius) (the wall's nearest point is ray 0's, at
+    (2, 0)). And the filter given those clearances chooses as it does computing them itself."""
+    grid_fn = jax.jit(shield.grid_clearance_m, static_argnums=(1, 2))
+    filter_command = jax.jit(shield.filter_command, static_argnums=(2, 3))
+    front = model.CHASSIS_HALF_LEN_M + model.CHASSIS_RADIUS_M
+    clear = np.asarray(grid_fn(_wall_ahead(2.0), 2.0, 1.0)).reshape(shield.NV, shield.NW)
+    v = np.linspace(0.0, 2.0, shield.NV)
+    straight = clear[:, shield.NW // 2]  # w = 0
+    np.testing.assert_allclose(straight, 2.0 - 0.6 * v - front, atol=2e-3)
+    # turning towards the wall on an arc gets no closer than driving straight at it
+    assert np.all(clear[1:] >= straight[1:, None] - 2e-3)
+    # nothing in reach: every clearance is huge (the null rays' points are FAR_M away)
+    assert np.all(np.asarray(grid_fn(jnp.full((720,), -1.0), 2.0, 1.0)) > 100.0)
+    rng = np.random.default_rng(4)
+    for x_m in (0.6, 0.9, 1.4, 3.0):
+        scan = _wall_ahead(x_m)
+        g = grid_fn(scan, 2.0, 1.0)
+        for cmd in rng.uniform([0.0, -1.0], [2.0, 1.0], (6, 2)).astype(np.float32):
+            np.testing.assert_array_equal(np.asarray(filter_command(scan, jnp.asarray(cmd), 2.0, 1.0, g)),
+                                          np.asarray(filter_command(scan, jnp.asarray(cmd), 2.0, 1.0)))
+
+
 def test_shield_needs_fusion():
     with pytest.raises(ConfigError, match="scan_fusion"):
         load_config(None, ["agent.shield=true", "agent.scan_fusion_scans=0"])

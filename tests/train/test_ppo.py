@@ -6,7 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.config import ConfigError, load_config
+from qsne_jax.agent import policy, semantic
+from qsne_jax.config import Config, ConfigError, load_config, replace
 from qsne_jax.train import ppo
 from qsne_jax.train.loop import Trainer
 
@@ -145,3 +146,84 @@ def test_fused_scan_is_stored_and_replayed(curriculum_fusion):
     assert np.all(m["first_minibatch_ratio_max_dev"] < 1e-5), m["first_minibatch_ratio_max_dev"]
     assert np.isfinite(m["loss_total"]).all()
     assert np.all(m["scan_null_rate"] < 0.05), m["scan_null_rate"]  # the stored observations' nulls
+
+
+def test_shield_teacher_term_by_hand():
+    """loss_fn with ppo.shield_teacher_coef = c is the loss without it plus c times the mean over
+    all steps of mask * sum(((command(mean) - target) / (hi - lo))^2), computed here with numpy
+    from the replayed means; its gradient pulls the command towards the target."""
+    small = {"encoder": "mlp", "lstm_size": 16, "head_hidden": 8, "decoder_hidden": 16, "action_dist": "tanh",
+             "init_action_mean": (0.5, 0.0), "scan_fusion_scans": 2}
+    cfg0 = replace(Config(), agent=small, semantic={"mode": "off"})
+    cfg = replace(cfg0, ppo={"shield_teacher_coef": 0.7})
+    t_len, b = 5, 2
+    rng = np.random.default_rng(0)
+    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=12)
+    params = jax.jit(policy.init, static_argnums=(1, 2))(jax.random.key(0), cfg, 12)
+    obs = np.concatenate([rng.uniform(0.5, 10.0, (t_len, b, 720)), rng.normal(0, 3, (t_len, b, 5))], -1).astype(np.float32)
+    zeros = jnp.zeros((t_len, b), bool)
+    sem = semantic.SemanticOut(jnp.zeros((t_len, b), jnp.int32), zeros, zeros, zeros, zeros, zeros)
+    shielded = rng.uniform(size=(t_len, b)) < 0.5
+    shielded[0, 0], shielded[1, 0] = True, False
+    executed = rng.uniform([0.0, -1.0], [2.0, 1.0], (t_len, b, 2)).astype(np.float32)
+    traj = ppo.Transition(
+        obs=jnp.asarray(obs), reset=zeros.at[0].set(True), sem=sem,
+        action=jnp.asarray(rng.normal(0, 0.3, (t_len, b, 2)), jnp.float32),
+        log_prob=jnp.zeros((t_len, b)), value=jnp.zeros((t_len, b)), reward=jnp.zeros((t_len, b)),
+        terminated=zeros, truncated=zeros, final_value=jnp.zeros((t_len, b)),
+        clean_scan=jnp.asarray(rng.uniform(0.5, 10.0, (t_len, b, 720)), jnp.float32),
+        shielded=zeros, teacher_cmd=jnp.asarray(executed), teacher_mask=jnp.asarray(shielded))
+    adv = jnp.asarray(rng.normal(size=(t_len, b)), jnp.float32)
+    ret = jnp.asarray(rng.normal(size=(t_len, b)), jnp.float32)
+    carry0 = policy.init_net_carry(cfg, (b,))
+    loss = jax.jit(ppo.loss_fn, static_argnames="cfg")
+    total0, st0 = loss(params, tables, carry0, traj, adv, ret, cfg=cfg0)
+    total, st = loss(params, tables, carry0, traj, adv, ret, cfg=cfg)
+    out, _ = policy.network_unroll(params, tables, traj.obs, sem, traj.reset, carry0, cfg)
+    mu = np.asarray(out.mean, np.float64)
+    lo, hi = np.array([0.0, -1.0]), np.array([2.0, 1.0])
+    cmd = lo + (hi - lo) * (np.tanh(mu) + 1) / 2
+    want = np.mean(shielded * np.sum(((cmd - executed) / (hi - lo)) ** 2, -1))
+    assert want > 0
+    np.testing.assert_allclose(float(st["loss_teacher"]), want, rtol=1e-5)
+    np.testing.assert_allclose(float(total) - float(total0), 0.7 * want, rtol=1e-4, atol=1e-6)
+    assert float(st0["loss_teacher"]) == 0.0
+    # nothing shielded: no teacher term
+    _, st_none = loss(params, tables, carry0, traj._replace(teacher_mask=zeros), adv, ret, cfg=cfg)
+    assert float(st_none["loss_teacher"]) == 0.0
+    # a gradient step on the teacher term alone moves the shielded step's command towards the
+    # executed one (squared gap shrinks)
+    def teacher(p):
+        o, _ = policy.network_unroll(p, tables, traj.obs, sem, traj.reset, carry0, cfg)
+        return jnp.mean(traj.teacher_mask * ppo.shield_teacher_error(o.mean, traj.teacher_cmd, cfg))
+
+    g = jax.grad(teacher)(params)
+    stepped = jax.tree.map(lambda x, d: x - 0.05 * d, params, g)
+    assert float(teacher(stepped)) < float(teacher(params))
+
+
+def test_teacher_targets_are_the_shields_replacement_of_the_deterministic_command():
+    """Per rollout step, the teacher's target is shield.filter_command of the policy's
+    deterministic command on the stored fused scan (whether or not the shield drives), and the
+    mask marks where it differs; without the teacher, zeros."""
+    from qsne_jax import obs_layout
+    from qsne_jax.agent import shield
+
+    cfg = load_config(None, ["agent.scan_fusion_scans=2", "agent.action_dist=tanh", "ppo.shield_teacher_coef=1.0"])
+    rng = np.random.default_rng(3)
+    s, b = 2, 3
+    scan = rng.uniform(0.55, 0.9, (s, b, 720)).astype(np.float32)  # obstacles all round, close
+    scan[1, 2] = 20.0  # one env with nothing in reach
+    obs_net = jnp.asarray(np.concatenate([scan, np.zeros((s, b, 5), np.float32)], -1))
+    mean = jnp.asarray(rng.normal(0, 1.0, (s, b, 2)), jnp.float32).at[:, :, 0].set(1.5)  # fast: inadmissible
+    out = policy.ActOut(*([None] * 6), obs_net=obs_net, mean=mean, shielded=None)
+    t = jax.jit(ppo.teacher_targets, static_argnums=1)(out, cfg)
+    det = policy.command(mean, cfg)
+    f = jax.jit(jax.vmap(jax.vmap(lambda sc, c: shield.filter_command(sc, c, 2.0, 1.0))))
+    want = f(obs_layout.scan(obs_net), det)
+    np.testing.assert_allclose(np.asarray(t["teacher_cmd"]), np.asarray(want), atol=1e-6)
+    mask = np.asarray(t["teacher_mask"])
+    np.testing.assert_array_equal(mask, np.any(np.asarray(want) != np.asarray(det), axis=-1))
+    assert mask[0].all() and not mask[1, 2]
+    none = ppo.teacher_targets(out, load_config(None, ["agent.scan_fusion_scans=2"]))
+    assert not np.asarray(none["teacher_mask"]).any()
