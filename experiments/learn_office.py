@@ -1,18 +1,23 @@
 """Does it solve the task? The paper's protocol on office (standard degradation: p_drop 0.5,
-N(0, 2 m) on half the rest; the world's 3-15 m start-goal distances): each variant trained for
-its config's step budget on several seeds (all seeds in one vmapped program), then the
-deterministic policy on the fixed evaluation trials (keys 10000 + i, never used to choose a
-setting: experiments/tune_office.py chooses on keys 20000 + i) of the training layouts and of
-layouts never seen in training (world seeds from ``--unseen-seed``), beside a uniform random
-policy and the scripted reactive controller on the same trials.
+N(0, 2 m) on half the rest): each variant trained for its config's step budget on several seeds
+(all seeds in one vmapped program), then the deterministic policy on the fixed evaluation trials
+(keys 10000 + i, never used to choose a setting: experiments/tune_office.py chooses on keys
+20000 + i) of the training layouts, in the 3-15 m band and (``--long-trials``) the 15-40 m band,
+and of layouts never seen in training (world seeds from ``--unseen-seed``, 3-15 m), beside a
+uniform random policy and the scripted reactive controller on the same trials, and
+(``--oracle``) the classical stack given the same true pose (``qsne baseline oracle``), paired by
+trial. Every policy evaluation has two columns (evaluate/run.py): "alone", the network's command
+drives (the headline), and "shield", the safety shield between it and the wheels.
 
     python experiments/learn_office.py [--variants qsne ppo_lstm pqc llm paper lstm_td3 risk_td3] [--seeds 0-4]
-        [--trials 100] [--set k=v ...] [--tag _x] [--curves-only]
+        [--trials 100] [--long-trials 100] [--oracle] [--set k=v ...] [--tag _x] [--curves-only]
 
-Writes experiments/results/learn_office<tag>.json (per seed and pooled rates with Student-t 95 %
-CIs over seeds, training curves against env steps and wall seconds, wall times, machine,
-load) and learn_office<tag>.png (success / collision / timeout of the training episodes against
-env steps and against seconds, the floors as lines). Runs go to runs/learn_office<tag>/<variant>.
+Writes experiments/results/learn_office<tag>.json (per seed rates, the mean over seeds with its
+Student-t 95 % CI, the pooled trials' Wilson 95 % interval, every trial's outcome, McNemar's exact
+test against the stack per seed and pooled, training curves against env steps and wall seconds,
+wall times, machine, load) and learn_office<tag>.png (success / collision / timeout / shield
+rate of the training episodes against env steps and against seconds, the floors as lines). Runs
+go to runs/learn_office<tag>/<variant>.
 A variant whose run folder already holds a finished training is evaluated, not retrained;
 ``--curves-only`` re-reads the curves of finished runs into existing results and redraws.
 """
@@ -29,8 +34,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from qsne_jax.evaluate.run import evaluate_seeds
-from qsne_jax.evaluate.stats import describe, seed_rates
+from qsne_jax.evaluate.run import band_config, evaluate_columns
+from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_exact, seed_rates, wilson
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.nav import NavEnv
@@ -42,7 +47,8 @@ from qsne_jax.train.loop import load_params, load_run, schedule, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
-CURVE_KEYS = ("step", "success_rate", "collision_rate", "episode_length", "curriculum_goal_max_m")
+CURVE_KEYS = ("step", "success_rate", "collision_rate", "episode_length", "curriculum_goal_max_m", "shield_rate")
+TRIAL_KEYS = ("seed", "trial", "success", "collisions", "timeout", "steps", "shield_rate", "path_length_m")
 
 
 def scripted_command():
@@ -58,11 +64,51 @@ def rates(succ: np.ndarray, coll: np.ndarray) -> dict:
     return dict(success=float(succ.mean()), collision=float(coll.mean()), timeout=float((~succ & ~coll).mean()))
 
 
-def evaluate(cfg, seeds, params, trials: int) -> dict:
-    """Per-seed rates on the evaluation trials of ``cfg``'s layouts; pooled with t CIs over seeds."""
-    per_seed = seed_rates(evaluate_seeds(cfg, seeds, params, trials))
-    pooled = {k: describe([r[k] for r in per_seed]) for k in ("success", "collision", "timeout")}
-    return dict(per_seed=per_seed, over_seeds=pooled, world_seed=cfg.world.seed, layouts=cfg.world.num_layouts)
+def column_result(rows: list[dict]) -> dict:
+    """One column's trial rows -> per-seed rates (with the shield's replacement rate), their mean
+    over seeds with a Student-t CI, the pooled trials' Wilson intervals, and every trial."""
+    per_seed = seed_rates(rows)
+    for r in per_seed:
+        r["shield_rate"] = float(np.mean([x["shield_rate"] for x in rows if x["seed"] == r["seed"]]))
+    over = {k: describe([r[k] for r in per_seed]) for k in ("success", "collision", "timeout", "shield_rate")}
+    pooled = {k: wilson(sum(bool(r[c]) for r in rows), len(rows))
+              for k, c in (("success", "success"), ("collision", "collisions"), ("timeout", "timeout"))}
+    return dict(per_seed=per_seed, over_seeds=over, pooled_wilson=pooled,
+                trials=[{k: r[k] for k in TRIAL_KEYS} for r in rows])
+
+
+def evaluate(cfg, seeds, params, trials: int, band: str = "short") -> dict:
+    """Both columns (policy alone, policy + shield) on the evaluation trials of ``cfg``'s layouts
+    in ``band``."""
+    rows = evaluate_columns(band_config(cfg, band), seeds, params, trials)
+    cols = {name: column_result([r for r in rows if r["shield"] == on])
+            for name, on in (("alone", False), ("shield", True)) if any(r["shield"] == on for r in rows)}
+    return dict(cols, band=band, world_seed=cfg.world.seed, layouts=cfg.world.num_layouts)
+
+
+def against_stack(policy_trials: list[dict], stack_rows: list[dict]) -> dict:
+    """McNemar's exact test of the policy's success against the stack's on the same trials, per
+    seed and over all (seed, trial) pairs (the stack is deterministic: one run, paired with
+    every seed's)."""
+    stack = {r["trial"]: bool(r["success"]) for r in stack_rows}
+    out = {}
+    for seed in sorted({r["seed"] for r in policy_trials}):
+        rs = [r for r in policy_trials if r["seed"] == seed and r["trial"] in stack]
+        out[f"seed{seed}"] = mcnemar_exact([r["success"] for r in rs], [stack[r["trial"]] for r in rs])
+    rs = [r for r in policy_trials if r["trial"] in stack]
+    out["pooled"] = mcnemar_exact([r["success"] for r in rs], [stack[r["trial"]] for r in rs])
+    return out
+
+
+def oracle_stack(cfg, trials: int, band: str) -> dict:
+    """The classical stack (plan + costmap + DWA + recoveries) with the true pose on the same
+    trials of ``band`` (``qsne baseline oracle``)."""
+    from qsne_jax.baselines.run import run_baseline
+
+    rows = run_baseline(replace(band_config(cfg, band), baseline={"localisation": "oracle"}), trials).rows
+    return dict(rows=[{k: r[k] for k in TRIAL_KEYS if k in r} for r in rows],
+                success=wilson(sum(r["success"] for r in rows), len(rows)),
+                collision=wilson(sum(r["collisions"] > 0 for r in rows), len(rows)))
 
 
 def curves(run_dir: Path, seeds: list[int], steps_per_update: int) -> dict:
@@ -100,6 +146,9 @@ def main():
     ap.add_argument("--variants", nargs="+", default=["qsne", "ppo_lstm", "pqc", "llm", "paper"])
     ap.add_argument("--seeds", default="0-4")
     ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--long-trials", type=int, default=0, help="evaluation trials of the 15-40 m band (0: none)")
+    ap.add_argument("--oracle", action="store_true",
+                    help="also run the classical stack with the true pose on the same trials, paired by trial")
     ap.add_argument("--unseen-seed", type=int, default=100, help="first world seed of the unseen layouts")
     ap.add_argument("--set", nargs="*", default=[], dest="overrides", help="config overrides for every variant")
     ap.add_argument("--tag", default="")
@@ -117,7 +166,8 @@ def main():
                    machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
                                 devices=len(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", "")),
                    protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)", seeds=seeds,
-                                 trials=args.trials, trial_keys=f"{TRIAL_KEY_BASE} + i", policy="deterministic (mean)",
+                                 trials=args.trials, long_trials=args.long_trials, trial_keys=f"{TRIAL_KEY_BASE} + i",
+                                 policy="deterministic (mean)", columns="alone: shield off; shield: agent.shield on",
                                  unseen_world_seeds=f"{args.unseen_seed}.."))
     out.setdefault("variants", {})
     base_cfg = None
@@ -147,16 +197,22 @@ def main():
         v = out["variants"].setdefault(variant, {})
         v["config"] = to_dict(cfg)
         v["eval_training_layouts"] = evaluate(cfg, seeds_run, params, args.trials)
+        if args.long_trials:
+            v["eval_training_layouts_long"] = evaluate(cfg, seeds_run, params, args.long_trials, "long")
         v["eval_unseen_layouts"] = evaluate(replace(cfg, world={"seed": args.unseen_seed}), seeds_run, params, args.trials)
         v["curves"] = curves(run_dir, seeds_run, steps_per_update)
-        tr, un = v["eval_training_layouts"]["over_seeds"]["success"], v["eval_unseen_layouts"]["over_seeds"]["success"]
-        print(f"{variant}: success {tr['mean']:.0%} (+- {tr['ci_half']:.0%}) on training layouts, "
-              f"{un['mean']:.0%} on unseen; per seed {[r['success'] for r in v['eval_training_layouts']['per_seed']]}",
-              flush=True)
+        for key in ("eval_training_layouts", "eval_training_layouts_long", "eval_unseen_layouts"):
+            for col in ("alone", "shield"):
+                e = v.get(key, {}).get(col)
+                if e:
+                    print(f"{variant} {key} {col}: success {e['over_seeds']['success']['mean']:.1%} "
+                          f"collided {e['over_seeds']['collision']['mean']:.1%} "
+                          f"shield-replaced {e['over_seeds']['shield_rate']['mean']:.1%}; per seed "
+                          f"{[r['success'] for r in e['per_seed']]}", flush=True)
         RESULTS.mkdir(parents=True, exist_ok=True)
-        out_path.write_text(json.dumps(out, indent=1))
+        out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
     if args.curves_only:
-        out_path.write_text(json.dumps(out, indent=1))
+        out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
         plot(out, RESULTS / f"learn_office{args.tag}.png")
         return
     floors = {}
@@ -167,7 +223,17 @@ def main():
     r = run_commands(base_cfg, env, lambda s, _: jax.vmap(cmd)(s.obs, s.obs[:, :720]), args.trials)
     floors["scripted_degraded_scan"] = rates(r.success, r.collision)
     out["floors"] = floors
-    out_path.write_text(json.dumps(out, indent=1))
+    if args.oracle:
+        bands = [("short", args.trials)] + ([("long", args.long_trials)] if args.long_trials else [])
+        out["oracle_stack"] = {band: oracle_stack(base_cfg, n, band) for band, n in bands}
+        for variant, v in out["variants"].items():
+            for band, key in (("short", "eval_training_layouts"), ("long", "eval_training_layouts_long")):
+                if band in out["oracle_stack"] and key in v and "alone" in v[key]:
+                    v[key]["alone_vs_oracle_stack"] = against_stack(v[key]["alone"]["trials"],
+                                                                    out["oracle_stack"][band]["rows"])
+        print("oracle stack", {b: (o["success"]["rate"], o["collision"]["rate"]) for b, o in out["oracle_stack"].items()},
+              flush=True)
+    out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
     print("floors", floors, flush=True)
     plot(out, RESULTS / f"learn_office{args.tag}.png")
 
@@ -186,9 +252,9 @@ def plot(out: dict, path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(3, 2, figsize=(11, 9), sharey="row")
+    fig, axes = plt.subplots(4, 2, figsize=(11, 12), sharey="row")
     for row, (key, label) in enumerate([("success_rate", "success"), ("collision_rate", "collision"),
-                                        ("timeout", "timeout")]):
+                                        ("timeout", "timeout"), ("shield_rate", "shield-replaced")]):
         for col, xkey in enumerate(("step", "wall_s")):
             ax = axes[row, col]
             for name, v in out["variants"].items():
@@ -197,7 +263,10 @@ def plot(out: dict, path: Path) -> None:
                     x = np.array([np.nan if a is None else a for a in c[xkey]], float)
                     s = np.array([np.nan if a is None else a for a in c["success_rate"]], float)
                     k = np.array([np.nan if a is None else a for a in c["collision_rate"]], float)
-                    y = s if key == "success_rate" else k if key == "collision_rate" else 1 - s - k
+                    if key == "shield_rate":
+                        y = np.array([np.nan if a is None else a for a in c.get("shield_rate", [None] * len(x))], float)
+                    else:
+                        y = s if key == "success_rate" else k if key == "collision_rate" else 1 - s - k
                     xs.append(x)
                     ys.append(y)
                 if not xs or np.all(np.isnan(xs[0])):
@@ -206,11 +275,12 @@ def plot(out: dict, path: Path) -> None:
                 x, y = seed_mean([x[:n] for x in xs]), seed_mean([y[:n] for y in ys])
                 ax.plot(x, y, label=f"{name} ({len(xs)} seeds)")
             for fname, f in out.get("floors", {}).items():
-                ax.axhline(f[label], ls="--", lw=1, color="grey" if fname == "random" else "black", label=fname)
+                if label in f:
+                    ax.axhline(f[label], ls="--", lw=1, color="grey" if fname == "random" else "black", label=fname)
             ax.set_xlabel("env steps per seed" if xkey == "step" else "wall seconds (all seeds together)")
             if xkey == "step":  # plain labels of 6-7 digits ran into each other
                 ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-            ax.set_ylabel(f"{label} rate (training episodes)")
+            ax.set_ylabel(f"{label} rate (training {'steps' if key == 'shield_rate' else 'episodes'})")
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)

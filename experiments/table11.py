@@ -39,7 +39,7 @@ import numpy as np
 from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
-from qsne_jax.evaluate.run import evaluate_seeds
+from qsne_jax.evaluate.run import evaluate_columns
 from qsne_jax.evaluate.stats import describe, fmt_pm, paired_t, seed_rates, summarize, trial_means
 from qsne_jax.train.loop import load_params, schedule
 
@@ -106,10 +106,14 @@ def main():
                 cell[name] = prev  # this policy's cell from an earlier call (same run, update, trials)
                 continue
             t0 = time.time()
-            rows = evaluate_seeds(replace(cfg, world={"name": world}, degrade={"condition": "both"}), seeds, params,
-                                  args.trials)
+            both = evaluate_columns(replace(cfg, world={"name": world}, degrade={"condition": "both"}), seeds, params,
+                                    args.trials)
+            rows = [r for r in both if not r["shield"]]  # the policy alone: the headline
+            shielded = [r for r in both if r["shield"]]
             cell[name] = dict(summary=summarize(rows, METRICS), wall_s=round(time.time() - t0, 1), rows=rows,
-                              success_ci_over_seeds=describe(r["success"] for r in seed_rates(rows)))
+                              success_ci_over_seeds=describe(r["success"] for r in seed_rates(rows)),
+                              summary_shield=summarize(shielded, METRICS + ("shield_rate",)) if shielded else None,
+                              rows_shield=shielded)
         prev = old.get("cells", {}).get(world, {}).get("SLAM Toolbox") if same_protocol else None
         if prev is not None:
             cell["SLAM Toolbox"] = prev
@@ -161,8 +165,10 @@ def markdown(out: dict) -> str:
         extra = f" {run}, {m['algorithm']}, seeds {m['seeds']}, {m['env_steps_per_seed']:,} env steps per seed" \
             if m.get("status") == "trained" else ""
         lines.append(f"- {name}: {m['status']}{extra}")
-    lines += ["", "| world | method | success % | 95 % CI over seeds | path m | time s | collisions/trial | "
-              "paired p vs QSNE (success / collisions) |", "|---|---|---|---|---|---|---|---|"]
+    lines += ["", "The policy alone (its command drives) in every row; with the safety shield on the same trials in "
+              "the last column (success %, share of commands it replaced).", "",
+              "| world | method | success % | 95 % CI over seeds | path m | time s | collisions/trial | "
+              "paired p vs QSNE (success / collisions) | + shield |", "|---|---|---|---|---|---|---|---|---|"]
     for world, cell in out["cells"].items():
         for name, c in cell.items():
             s = c["summary"]
@@ -172,12 +178,15 @@ def markdown(out: dict) -> str:
             p = c.get("paired_vs_qsne")
             p_txt = "" if p is None else " / ".join("-" if not np.isfinite(p[k]["p"]) else f"{p[k]['p']:.3g}"
                                                      for k in ("success", "collisions"))
+            sh = c.get("summary_shield")
+            sh_txt = "-" if not sh else (f"{100 * sh['success']['mean']:.0f} % ({100 * sh['shield_rate']['mean']:.0f} % "
+                                         "replaced)")
             lines.append(f"| {world} | {name} | {fmt_pm(s, 'success', 100, '.0f')} | {ci_txt} | "
                          f"{fmt_pm(s, 'path_length_m')} | {fmt_pm(s, 'time_to_goal_s')} | "
-                         f"{fmt_pm(s, 'collisions', 1, '.2f')} | {p_txt} |")
+                         f"{fmt_pm(s, 'collisions', 1, '.2f')} | {p_txt} | {sh_txt} |")
         for name in ("SLAM Toolbox", "LIO-SAM"):
             if name not in cell:
-                lines.append(f"| {world} | {name} | {out['methods'][name]['status']} | | | | | |")
+                lines.append(f"| {world} | {name} | {out['methods'][name]['status']} | | | | | | |")
     lines += ["", "p '-': the paired differences do not vary (e.g. 100 % against 0 % on every trial) and the t statistic "
               "is undefined; the 95 % CI is Student-t over seeds, unclipped.", "",
               "The paper's Table 11 (real robot, mean over its three environments, 10 trials each):", "",

@@ -8,7 +8,8 @@ stack's sanity bound (the true pose and clean scans on office at 3-15 m).
         [--conditions both noise flicker] [--trials 10] [--amcl paper] [--sanity-trials 50] [--tag _x]
 
 The policy is the run's (every seed in it), trained on office only: on the other worlds it is a
-transfer. Per (world, condition): success, path length and time to goal (successful trials),
+transfer. The policy is scored alone (shield off: the network's command drives; the tests
+use this column) and with the safety shield, on the same trials. Per (world, condition): success, path length and time to goal (successful trials),
 collisions per trial, mean +- std over trials (the policy's over seeds x trials), and paired
 tests by trial (the policy's per-trial mean over seeds against the stack's trial): paired t on
 success and collisions. The stack's failure modes the paper describes, counted from its rows:
@@ -34,7 +35,7 @@ import numpy as np
 from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
-from qsne_jax.evaluate.run import evaluate_seeds
+from qsne_jax.evaluate.run import evaluate_columns
 from qsne_jax.evaluate.stats import fmt_pm, paired_t, summarize, trial_means
 from qsne_jax.train.loop import load_params
 
@@ -97,18 +98,22 @@ def main():
         for cond in args.conditions:
             t0 = time.time()
             cfg = replace(cfg_run, world={"name": world}, degrade={"condition": cond})
-            pol = evaluate_seeds(cfg, seeds, params, args.trials)
+            both = evaluate_columns(cfg, seeds, params, args.trials)
+            pol = [r for r in both if not r["shield"]]
+            pol_shield = [r for r in both if r["shield"]]
             t1 = time.time()
             amcl = run_baseline(with_overrides(cfg, ["baseline.localisation=amcl", f"baseline.amcl={args.amcl}"]),
                                 args.trials).rows
             tests = {k: paired_t(trial_means(pol, k, args.trials), trial_means(amcl, k, args.trials))
                      for k in ("success", "collisions")}
             out["cells"][f"{world}/{cond}"] = dict(
-                policy=summarize(pol, METRICS), amcl=baseline_summary(amcl), paired=tests,
+                policy=summarize(pol, METRICS), policy_shield=summarize(pol_shield, METRICS + ("shield_rate",)),
+                amcl=baseline_summary(amcl), paired=tests,
                 amcl_failure_modes=failure_modes(amcl), policy_wall_s=round(t1 - t0, 1),
-                amcl_wall_s=round(time.time() - t1, 1), policy_rows=pol, amcl_rows=amcl)
+                amcl_wall_s=round(time.time() - t1, 1), policy_rows=pol, policy_shield_rows=pol_shield, amcl_rows=amcl)
             ps, am = np.mean([r["success"] for r in pol]), np.mean([r["success"] for r in amcl])
-            print(f"{world}/{cond}: policy {ps:.0%}, AMCL stack {am:.0%}; AMCL failure modes "
+            pss = np.mean([r["success"] for r in pol_shield]) if pol_shield else float("nan")
+            print(f"{world}/{cond}: policy alone {ps:.0%}, policy + shield {pss:.0%}, AMCL stack {am:.0%}; AMCL failure modes "
                   f"{failure_modes(amcl)} ({time.time() - t0:.0f} s)", flush=True)
             out_path.write_text(json.dumps(out, indent=1))
     (RESULTS / f"table4{args.tag}.md").write_text(markdown(out))
@@ -128,7 +133,11 @@ def markdown(out: dict) -> str:
               "|---|---|---|---|---|---|---|"]
     for key, c in out["cells"].items():
         world, cond = key.split("/")
-        for name, s in (("policy (ours)", c["policy"]), ("AMCL stack (ours)", c["amcl"])):
+        methods = [("policy alone (ours)", c["policy"])]
+        if c.get("policy_shield"):
+            methods.append((f"policy + shield (ours; {100 * c['policy_shield']['shield_rate']['mean']:.0f} % of "
+                            "commands replaced)", c["policy_shield"]))
+        for name, s in methods + [("AMCL stack (ours)", c["amcl"])]:
             p = c["paired"]["success"]["p"] if name.startswith("AMCL") else ""
             p = "" if p == "" else ("-" if not np.isfinite(p) else f"{p:.3g}")
             lines.append(f"| {key} | {name} | {fmt_pm(s, 'success', 100, '.0f')} | {fmt_pm(s, 'path_length_m')} | "

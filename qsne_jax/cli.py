@@ -149,7 +149,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     enable_compilation_cache()
     from qsne_jax.evaluate.run import evaluate_run, format_summary
 
-    result = evaluate_run(args.run_dir, world=args.world, trials=args.trials, out=args.out)
+    result = evaluate_run(args.run_dir, world=args.world, trials=args.trials, out=args.out, band=args.band)
     print(format_summary(result))
     return 0
 
@@ -213,11 +213,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", metavar="RUN_DIR", default=None, help="continue a run from its latest checkpoint")
     p.set_defaults(func=_cmd_train)
 
-    p = sub.add_parser("eval", help="evaluate a run: success, path length, time to goal, collisions")
+    p = sub.add_parser("eval", help="evaluate a run: success, collisions, path, time; the policy alone and with the shield")
     p.add_argument("run_dir")
     p.add_argument("--world", default=None, help="default: the training world")
     p.add_argument("--trials", type=int, default=None, help="default: the run's log.eval_trials")
-    p.add_argument("--out", default=None, help="folder for eval_<world>.json/.mcap (default: the run)")
+    p.add_argument("--band", choices=["short", "long"], default="short",
+                   help="start-goal distances of the trials: short 3-15 m (the protocol), long 15-40 m")
+    p.add_argument("--out", default=None, help="folder for eval_<world>[_long].json/.mcap (default: the run)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("baseline", help="the classical stack (localisation + global plan + DWA) on the eval trials")

@@ -33,13 +33,13 @@ from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import with_overrides
-from qsne_jax.evaluate.run import evaluate_seeds
+from qsne_jax.evaluate.run import evaluate_columns
 from qsne_jax.logs.mcap_read import run_train_metrics
 from qsne_jax.train import checkpoint, loop, ppo
 
-TRIAL_FIELDS = ("variant", "train_world", "world", "seed", "trial", "success", "path_length_m", "time_to_goal_s",
-                "collisions", "steps", "trigger_rate", "staleness_s", "layout", "start_x_m", "start_y_m",
-                "goal_x_m", "goal_y_m")
+TRIAL_FIELDS = ("variant", "train_world", "world", "shield", "seed", "trial", "success", "path_length_m",
+                "time_to_goal_s", "collisions", "timeout", "steps", "trigger_rate", "shield_rate", "staleness_s", "layout",
+                "start_x_m", "start_y_m", "goal_x_m", "goal_y_m")
 CURVE_KEYS = ("step", "success_rate", "episodic_return", "entropy", "steps_to_goal", "steps_per_s")
 
 
@@ -152,7 +152,7 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
     rows = []
     for world in cell.eval_worlds:
         rows += [dict(variant=cell.variant, train_world=cell.world, **r)
-                 for r in evaluate_seeds(eval_config(cfg, cell.eval_set, world), seeds, params, cell.trials)]
+                 for r in evaluate_columns(eval_config(cfg, cell.eval_set, world), seeds, params, cell.trials)]
     eval_wall_s = time.perf_counter() - t1
     with open(cdir / ".trials.csv.tmp", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)

@@ -65,6 +65,10 @@ def collect(cells: list[Cell], out: Path) -> tuple[list[dict], dict[str, dict], 
         curves[c.cell_id] = json.loads((cdir / "curves.json").read_text()) if (cdir / "curves.json").is_file() else {}
     for r in rows:
         r["env"] = env_label(r["train_world"], r["world"])
+        # cells evaluated before the shield column existed: the policy as it was run
+        r.setdefault("shield", False)
+        r.setdefault("shield_rate", 0.0)
+        r.setdefault("timeout", not r["success"] and not r["collisions"])
     return rows, results, curves
 
 
@@ -77,6 +81,16 @@ def _groups(rows: list[dict], variants: list[str]) -> tuple[list[str], dict]:
 
 
 def summarize(spec: Spec, rows: list[dict]) -> dict:
+    """The headline (``describe``, ``tests``) is the policy alone (shield off); ``columns`` puts
+    it beside the policy + shield (Wilson intervals of the pooled trials, the replacement rate)."""
+    columns = {}
+    for r in rows:
+        columns.setdefault(f"{r['env']}|{r['variant']}", {}).setdefault("shield" if r["shield"] else "alone", []).append(r)
+    columns = {k: {col: dict(success=stats.wilson(sum(bool(r["success"]) for r in rs), len(rs)),
+                             collided=stats.wilson(sum(r["collisions"] > 0 for r in rs), len(rs)),
+                             shield_rate=stats.describe(r["shield_rate"] for r in rs))
+                   for col, rs in v.items()} for k, v in columns.items()}
+    rows = [r for r in rows if not r["shield"]]
     variants = list(spec.variants)
     envs, g = _groups(rows, variants)
     desc, tests = {}, []
@@ -101,7 +115,7 @@ def summarize(spec: Spec, rows: list[dict]) -> dict:
             for m in TESTED:
                 for t in stats.compare(g[(env, v)], base, m):
                     tests.append(dict(env=env, variant=v, baseline=spec.baseline, **t))
-    return {"describe": desc, "tests": tests, "envs": envs, "variants": variants}
+    return {"describe": desc, "tests": tests, "envs": envs, "variants": variants, "columns": columns}
 
 
 def _pm(d: dict, scale: float, dec: int) -> str:
@@ -182,7 +196,24 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
             + f"; seeds {list(spec.seeds)}; {spec.trials} trials per world per seed (trial i = the same "
             "start/goal/noise script for every variant and seed); deterministic policy; the config's degradation.",
             f"Overrides for every cell: `{' '.join(spec.set) or '(none)'}`.", ""]
-    out += ["## Navigation (paper layout: mean ± std over seeds × trials)", "",
+    out += ["## The policy alone and the policy + shield (pooled trials, Wilson 95 %)", "",
+            "The policy alone: the network's command drives (the headline, and every table below). With the "
+            "shield: the safety shield (agent/shield.py) between the network and the wheels, on the same trials.", "",
+            "| Environment | Variant | Success alone | Collided alone | Success + shield | Collided + shield | "
+            "Commands replaced |", "|---|---|---|---|---|---|---|"]
+
+    def wil(w):
+        return f"{100 * w['rate']:.1f} [{100 * w['low']:.1f}, {100 * w['high']:.1f}]"
+
+    for env in summ["envs"]:
+        for v in summ["variants"]:
+            c = summ.get("columns", {}).get(f"{env}|{v}", {})
+            if "alone" in c:
+                sh = c.get("shield")
+                out.append(f"| {env} | {v} | {wil(c['alone']['success'])} | {wil(c['alone']['collided'])} | "
+                           + (f"{wil(sh['success'])} | {wil(sh['collided'])} | {100 * sh['shield_rate']['mean']:.1f} % |"
+                              if sh else "n/a | n/a | n/a |"))
+    out += ["", "## Navigation, the policy alone (paper layout: mean ± std over seeds × trials)", "",
             "| Environment | Variant | " + " | ".join(c[1] for c in PAPER_COLUMNS) + " | Seeds × trials |",
             "|" + "---|" * (len(PAPER_COLUMNS) + 3)]
     for env in summ["envs"]:

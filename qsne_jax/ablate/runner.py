@@ -44,7 +44,7 @@ CELL_FILES = ("trials.csv", "curves.json", "result.json")
 
 def default_out(spec: Spec) -> Path:
     """experiments/results/ablate_<name> under the current directory (the repository's own
-    results when run from its root, as the README does)."""
+    results when run from its root, as the docs do)."""
     return Path("experiments") / "results" / f"ablate_{spec.name}"
 
 

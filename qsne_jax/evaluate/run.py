@@ -1,5 +1,11 @@
 """``qsne eval RUN_DIR``: the paper's metrics for a trained run, mean +- std over trials and
-seeds, plus an MCAP log of the evaluation episodes."""
+seeds, plus an MCAP log of the evaluation episodes.
+
+Every evaluation of a PPO policy reports two columns on the same trials: "policy alone" (the
+network's command drives, ``agent.shield`` off: the headline) and "policy + shield" (the safety
+shield of ``agent/shield.py`` between the network and the wheels, with the share of commands it
+replaced). Distance bands (``BANDS_M``): "short" is the protocol's 3-15 m, "long" 15-40 m (the
+paper's Gazebo episodes are 35-90 m of path)."""
 
 from __future__ import annotations
 
@@ -12,11 +18,56 @@ import numpy as np
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, replace
 from qsne_jax.env.nav import NavEnv, mover_poses
-from qsne_jax.evaluate.stats import summarize
+from qsne_jax.evaluate.stats import json_ready, summarize, wilson
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics, trial_runner
 from qsne_jax.logs.mcap_log import EpisodeScans, EpisodeScene, EpisodeSemantic, EpisodeStack, McapLogWriter, SceneGeometry
 from qsne_jax.sim import model
 from qsne_jax.train.loop import load_params
+
+
+BANDS_M = {"short": (3.0, 15.0), "long": (15.0, 40.0)}
+SHIELD_SETTINGS = {"alone": False, "shield": True}  # column -> agent.shield
+
+
+def band_config(cfg: Config, band: str) -> Config:
+    """``cfg`` with the evaluation trials' start-goal distances of ``band`` (``BANDS_M``)."""
+    if band not in BANDS_M:
+        raise ValueError(f"unknown band {band!r}: one of {', '.join(BANDS_M)}")
+    lo, hi = BANDS_M[band]
+    return replace(cfg, world={"start_goal_min_m": lo, "start_goal_max_m": hi})
+
+
+def shield_columns(cfg: Config) -> dict[str, Config]:
+    """column name -> the config it evaluates: "alone" and "shield" for the QSNE policy; only
+    "alone" for the TD3 baselines (their actor drives) and for policies without scan fusion
+    (the shield reads the fused scan)."""
+    if cfg.algorithm != "ppo" or cfg.agent.scan_fusion_scans == 0:
+        return {"alone": replace(cfg, agent={"shield": False})}
+    return {name: replace(cfg, agent={"shield": on}) for name, on in SHIELD_SETTINGS.items()}
+
+
+def evaluate_columns(cfg: Config, seeds: list[int], params: dict, trials: int, key_base: int = TRIAL_KEY_BASE,
+                     on_episodes=None) -> list[dict]:
+    """``evaluate_seeds`` once per ``shield_columns`` column on the same trials; every row gets
+    ``shield`` (bool). ``on_episodes`` receives the "alone" column's episodes."""
+    rows = []
+    for name, c in shield_columns(cfg).items():
+        rs = evaluate_seeds(c, seeds, params, trials, key_base, on_episodes=on_episodes if name == "alone" else None)
+        rows += [dict(r, shield=SHIELD_SETTINGS[name]) for r in rs]
+    return rows
+
+
+def column_summaries(rows: list[dict]) -> dict[str, dict]:
+    """"alone" / "shield" -> ``summarize`` of that column's rows plus Wilson 95 % intervals of
+    its success, collision and time-out rates (``rates``)."""
+    out = {}
+    for name, on in SHIELD_SETTINGS.items():
+        rs = [r for r in rows if r.get("shield", False) == on]
+        if rs:
+            s = summarize([{k: v for k, v in r.items() if k != "shield"} for r in rs])
+            s["rates"] = {k: wilson(sum(bool(r[k]) for r in rs), len(rs)) for k in ("success", "collisions", "timeout")}
+            out[name] = s
+    return out
 
 
 def evaluate_seeds(cfg: Config, seeds: list[int], params: dict, trials: int, key_base: int = TRIAL_KEY_BASE,
@@ -39,30 +90,34 @@ def evaluate_seeds(cfg: Config, seeds: list[int], params: dict, trials: int, key
 
 
 def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | None = None,
-                 out: str | Path | None = None, record_seeds: int = 1) -> dict:
-    """``qsne eval``: ``evaluate_seeds`` of a run's latest checkpoint on ``trials`` fixed trials
-    (default: the run's ``log.eval_trials``); writes ``eval_<world>.json`` (every trial and the
-    summary) and ``eval_<world>.mcap`` (episodes of the first ``record_seeds`` seeds) into
-    ``out`` (default: the run folder)."""
+                 out: str | Path | None = None, record_seeds: int = 1, band: str = "short") -> dict:
+    """``qsne eval``: ``evaluate_columns`` of a run's latest checkpoint on ``trials`` fixed trials
+    (default: the run's ``log.eval_trials``) of ``band``; writes ``eval_<world>[_<band>].json``
+    (every trial, ``summary`` of the policy alone and ``summary_shield`` with the shield) and
+    ``eval_<world>[_<band>].mcap`` (the policy alone's episodes of the first ``record_seeds``
+    seeds) into ``out`` (default: the run folder); the band is named unless it is "short"."""
     run_dir = Path(run_dir)
     cfg, seeds, params, update = load_params(run_dir)
     if world:
         cfg = replace(cfg, world={"name": world})
+    cfg = band_config(cfg, band)
     trials = cfg.log.eval_trials if trials is None else trials
     out = Path(out or run_dir)
     out.mkdir(parents=True, exist_ok=True)
     name = cfg.world.name
+    stem = f"eval_{name}" if band == "short" else f"eval_{name}_{band}"
     env = NavEnv(cfg)
-    with McapLogWriter(out / f"eval_{name}.mcap") as log:
+    with McapLogWriter(out / f"{stem}.mcap") as log:
         def write(i, seed, ep):
             if i < record_seeds:
                 for j in range(trials):
                     write_trial(log, cfg, env, ep, j, dict(seed=seed, trial=j, world=name))
 
-        rows = evaluate_seeds(cfg, seeds, params, trials, on_episodes=write if record_seeds > 0 else None)
-    result = dict(run=str(run_dir), update=update, world=name, trials=trials, seeds=seeds, summary=summarize(rows),
-                  rows=rows)
-    (out / f"eval_{name}.json").write_text(json.dumps(result, indent=2))
+        rows = evaluate_columns(cfg, seeds, params, trials, on_episodes=write if record_seeds > 0 else None)
+    cols = column_summaries(rows)
+    result = dict(run=str(run_dir), update=update, world=name, band=band, start_goal_m=list(BANDS_M[band]),
+                  trials=trials, seeds=seeds, summary=cols["alone"], summary_shield=cols.get("shield"), rows=rows)
+    (out / f"{stem}.json").write_text(json.dumps(json_ready(result), indent=2, allow_nan=False))
     return result
 
 
@@ -104,18 +159,30 @@ def episode_movers(env: NavEnv, layout: int, steps: int) -> dict:
 
 
 def format_summary(result: dict) -> str:
-    s = result["summary"]
+    """The two columns side by side: the policy alone, and the policy + shield where there is one."""
+    cols = [("policy alone", result["summary"])]
+    if result.get("summary_shield"):
+        cols.append(("policy + shield", result["summary_shield"]))
 
-    def pm(k, scale=1.0, spec=".2f"):
+    def rate(s, k):
+        r = s["rates"][k]
+        return f"{100 * r['rate']:.0f} % [{100 * r['low']:.0f}, {100 * r['high']:.0f}]"
+
+    def pm(s, k, spec=".2f"):
         m = s[k]
-        return f"{format(m['mean'] * scale, spec)} +- {format(m['std'] * scale, spec)} (n={m['n']})"
+        return f"{format(m['mean'], spec)} +- {format(m['std'], spec)}"
 
-    return "\n".join([
-        f"{result['world']}: {result['trials']} trials x {len(result['seeds'])} seeds, update {result['update']}",
-        f"  success rate     {pm('success', 100, '.0f')} %",
-        f"  path length      {pm('path_length_m')} m (successful trials)",
-        f"  time to goal     {pm('time_to_goal_s')} s (successful trials)",
-        f"  collisions/trial {pm('collisions')} (episodes end at the first contact)",
-        f"  trigger rate     {pm('trigger_rate')}; embedding staleness {pm('staleness_s')} s",
-        f"  shield rate      {pm('shield_rate')} (share of steps whose command the shield replaced)",
-    ])
+    rows = [("success (Wilson 95 %)", lambda s: rate(s, "success")),
+            ("collided", lambda s: rate(s, "collisions")),
+            ("timed out", lambda s: rate(s, "timeout")),
+            ("path length (m, successes)", lambda s: pm(s, "path_length_m")),
+            ("time to goal (s, successes)", lambda s: pm(s, "time_to_goal_s")),
+            ("trigger rate", lambda s: pm(s, "trigger_rate")),
+            ("commands shield-replaced", lambda s: pm(s, "shield_rate"))]
+    lo, hi = result.get("start_goal_m", BANDS_M["short"])
+    head = (f"{result['world']} {lo:g}-{hi:g} m: {result['trials']} trials x {len(result['seeds'])} seeds, "
+            f"update {result['update']}")
+    w = 28
+    lines = [head, " " * w + "".join(f"{name:>22}" for name, _ in cols)]
+    lines += [f"  {label:<{w - 2}}" + "".join(f"{fn(s):>22}" for _, s in cols) for label, fn in rows]
+    return "\n".join(lines)

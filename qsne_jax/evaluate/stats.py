@@ -54,6 +54,35 @@ def describe(values: Iterable[float], confidence: float = 0.95) -> dict:
     return {"mean": mean, "std": std, "n": n, "ci_low": mean - half, "ci_high": mean + half, "ci_half": half}
 
 
+def json_ready(obj):
+    """``obj`` (dicts, lists, tuples, numbers, numpy scalars) with every non-finite float as None,
+    so ``json.dumps(..., allow_nan=False)`` writes strict JSON (null, not the bare NaN that JSON
+    does not have)."""
+    if isinstance(obj, dict):
+        return {k: json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    return obj
+
+
+def wilson(k: int, n: int, confidence: float = 0.95) -> dict:
+    """Rate k / n with its Wilson score interval (stays inside [0, 1] and is not empty at 0 or
+    n, unlike a t interval on 0/1 outcomes). n = 0: NaN."""
+    if n == 0:
+        return {"rate": math.nan, "low": math.nan, "high": math.nan, "k": 0, "n": 0}
+    z = float(st.norm.ppf((1 + confidence) / 2))
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return {"rate": p, "low": max(0.0, centre - half), "high": min(1.0, centre + half), "k": int(k), "n": int(n)}
+
+
 def summarize(rows: list[dict], metrics: Iterable[str] = METRICS) -> dict:
     """The one summary of trial rows (evaluation, studies, mapping): ``describe`` of each metric a
     row has, over all rows, or over the successful ones for a success-only metric (``value``)."""

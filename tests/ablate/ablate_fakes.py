@@ -28,14 +28,17 @@ def fake_cell(cell_json: dict, study_dir: str) -> dict:
         w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
         w.writeheader()
         for world in cell.eval_worlds:
-            for seed in cell.seeds:
-                for t in range(cell.trials):
-                    s = ok(t)
-                    w.writerow({"variant": cell.variant, "train_world": cell.world, "world": world, "seed": seed, "trial": t,
+            for shield in (False, True):  # the policy alone, then with the shield: it never collides
+                for seed in cell.seeds:
+                    for t in range(cell.trials):
+                        s = ok(t)
+                        coll = int(not s and t % 3 == 0 and not shield)
+                        w.writerow({"variant": cell.variant, "train_world": cell.world, "world": world, "shield": shield,
+                                    "seed": seed, "trial": t,
                                     "success": s, "path_length_m": 5.0 + t if s else 1.0, "time_to_goal_s": 10.0 + t if s
-                                    else float("nan"), "collisions": int(not s and t % 3 == 0), "steps": 100,
-                                    "trigger_rate": 0.1, "staleness_s": 0.5, "layout": 0, "start_x_m": t, "start_y_m": 0.0,
-                                    "goal_x_m": t + 3.0, "goal_y_m": 1.0})
+                                    else float("nan"), "collisions": coll, "timeout": not s and not coll, "steps": 100,
+                                    "trigger_rate": 0.1, "shield_rate": 0.25 if shield else 0.0, "staleness_s": 0.5,
+                                    "layout": 0, "start_x_m": t, "start_y_m": 0.0, "goal_x_m": t + 3.0, "goal_y_m": 1.0})
     curves = {str(s): {"step": [32.0, 64.0, 96.0], "success_rate": [0.0, 0.5, 0.9], "episodic_return": [1, 2, 3],
                        "entropy": [1.0, 0.8, 0.6], "steps_to_goal": [None, None, None], "steps_per_s": [1, 1, 1]}
               for s in cell.seeds}

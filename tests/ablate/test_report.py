@@ -42,6 +42,12 @@ def test_report_files_tables_and_polar_normalisation(tmp_path):
     assert "| lab | good | success | McNemar exact |" in table and "| lab | good | success | paired t |" in table
     assert "| lab | good | path_length_m | Wilcoxon signed-rank |" in table
     assert "Seeds × trials" in table and "| 3 × 6 |" in table
+    # both columns on the same trials: "good" collides alone on trial 3 of each seed (3 of 18),
+    # never with the shield, which replaced a quarter of its commands
+    from qsne_jax.evaluate.stats import wilson
+
+    w = lambda k, n: f"{100 * wilson(k, n)['rate']:.1f} [{100 * wilson(k, n)['low']:.1f}, {100 * wilson(k, n)['high']:.1f}]"
+    assert f"| lab | good | {w(9, 18)} | {w(3, 18)} | {w(9, 18)} | {w(0, 18)} | 25.0 % |" in table
     import json
 
     summ = json.loads((out / "summary.json").read_text())

@@ -62,7 +62,8 @@ def test_failed_cell_is_reported_others_finish_and_rerun_skips_finished(tmp_path
     (out / "cells" / ids["good"] / "result.json").unlink()
     run_study(spec, out, cell_fn=fake_cell, log=lambda s: None)
     assert sorted(_calls(out)[4:]) == sorted([ids["good"], ids["broken"]])
-    assert (out / "trials.csv").read_text().count("\n") == 1 + 2 * 2 * 4  # header + 2 variants x 2 seeds x 4
+    # header + 2 variants x 2 columns (alone, + shield) x 2 seeds x 4 trials
+    assert (out / "trials.csv").read_text().count("\n") == 1 + 2 * 2 * 2 * 4
 
 
 def test_parallel_processes_fill_the_same_layout(tmp_path):

@@ -116,3 +116,34 @@ def test_trial_means_average_over_seeds_by_trial():
     np.testing.assert_allclose(stats.trial_means(rows, "success", 2), [2 / 3, 1 / 3])
     assert stats.fmt_pm(stats.summarize(rows, ["success"]), "success", 100, ".0f") == "50 ± 55"  # std (ddof 1) sqrt(0.3)
     assert stats.fmt_pm({}, "success") == "-"
+
+
+def test_wilson_interval_by_hand():
+    """Wilson score interval: (p + z^2 / 2n +- z sqrt(p (1 - p) / n + z^2 / 4n^2)) / (1 + z^2 / n);
+    1 of 10 gives [1.8, 40.4] % (a t interval on the 0/1 outcomes would reach below 0)."""
+    from qsne_jax.evaluate.stats import wilson
+
+    r = wilson(1, 10)
+    assert r["rate"] == 0.1 and (r["k"], r["n"]) == (1, 10)
+    assert r["low"] == pytest.approx(0.01787, abs=1e-4) and r["high"] == pytest.approx(0.40415, abs=1e-4)
+    z = 1.959963984540054
+    for k, n in ((0, 20), (20, 20), (37, 100)):
+        p = k / n
+        c = (p + z * z / (2 * n)) / (1 + z * z / n)
+        h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        got = wilson(k, n)
+        assert got["low"] == pytest.approx(max(0.0, c - h), abs=1e-12) and got["high"] == pytest.approx(min(1.0, c + h), abs=1e-12)
+        assert 0.0 <= got["low"] <= p <= got["high"] <= 1.0
+    assert wilson(0, 20)["high"] > 0.0 and wilson(20, 20)["low"] < 1.0  # never an empty interval
+    assert math.isnan(wilson(0, 0)["rate"])
+
+
+def test_json_ready_writes_strict_json():
+    import json
+
+    from qsne_jax.evaluate.stats import json_ready
+
+    obj = {"a": float("nan"), "b": [1.0, float("inf"), np.float32(2.5), np.int64(3)], "c": (np.bool_(True), "x"),
+           "d": {"e": -float("inf")}}
+    text = json.dumps(json_ready(obj), allow_nan=False)
+    assert json.loads(text) == {"a": None, "b": [1.0, None, 2.5, 3], "c": [True, "x"], "d": {"e": None}}
