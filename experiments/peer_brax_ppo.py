@@ -10,6 +10,9 @@ Brax side: ``brax.training.agents.ppo.train``, feed-forward, its default network
 (tanh-Gaussian policy MLP 4x32, value MLP 5x256), ``normalize_observations=True``.
   env stack   VmapWrapper > EpisodeWrapper (episode_length = env.horizon) > BraxAutoReset
               (env/wrappers.py: fresh start/goal per episode, horizon ends count as truncation)
+              > OurObservation (the observation our network reads: the fused scan, the config's
+              goal input (the waypoint), the clearance input where configured; and the safety
+              shield where ``agent.shield`` is on, so both sides drive under the same layer)
               > UnitActions (its [-1, 1]^2 actions mapped onto [0, v_max] x [-w_max, w_max]:
               raw, half its speed range would be clipped to standing still and it could never
               go faster than 1 m/s)
@@ -59,6 +62,8 @@ import numpy as np
 from brax.envs.wrappers import training as brax_wrappers
 from brax.training.agents.ppo import train as brax_ppo
 
+from qsne_jax import obs_layout
+from qsne_jax.agent import policy, scan_fusion, shield
 from qsne_jax.config import Config, SimConfig, load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.episodes import trial_keys
 from qsne_jax.env.nav import NavEnv
@@ -106,6 +111,47 @@ class UnitActions(brax_wrappers.Wrapper):
         return self.env.step(state, unit_to_command(action, self.sim))
 
 
+class OurObservation(brax_wrappers.Wrapper):
+    """Over a batch of B envs: the observation becomes ``policy.fuse_batch``'s network
+    observation (B, 725 + clearance inputs), with the fusion history in ``info["fusion"]``; a
+    state whose ``done`` is set holds a fresh episode's first observation (an auto-reset inside),
+    so the history restarts there. With ``agent.shield`` the executed command is the shield's
+    (``shield.filter_batch`` on the fused scan), as in our rollout; ``info["shielded"]`` (B,)
+    marks the steps it replaced. The same stack our agent acts on, as an env-side wrapper."""
+
+    def __init__(self, env, cfg: Config):
+        super().__init__(env)
+        self.cfg = cfg
+
+    @property
+    def observation_size(self) -> int:
+        return obs_layout.OBS_SIZE + policy.clearance_dim(self.cfg)
+
+    def _observe(self, state, fusion, reset):
+        fusion, obs = policy.fuse_batch(fusion, state.obs, reset, self.cfg)
+        return state.replace(obs=obs, info={**state.info, "fusion": fusion, "raw_obs": state.obs})
+
+    def reset(self, rng):
+        state = self.env.reset(rng)
+        b = state.obs.shape[0]
+        state.info["shielded"] = jnp.zeros((b,), bool)
+        return self._observe(state, scan_fusion.init_state(self.cfg.agent.scan_fusion_scans, (b,)), jnp.ones((b,), bool))
+
+    def step(self, state, action):
+        info = dict(state.info)
+        fusion, _ = info.pop("fusion"), info.pop("raw_obs")
+        shielded = jnp.zeros(action.shape[:1], bool)
+        if self.cfg.agent.shield:
+            grid = obs_layout.extra(state.obs) if self.cfg.agent.clearance_input else None
+            safe = shield.filter_batch(obs_layout.scan(state.obs), action, self.cfg.sim.max_v_mps,
+                                       self.cfg.sim.max_w_radps, grid)
+            shielded = jnp.any(safe != action, axis=-1)
+            action = safe
+        nxt = self.env.step(state.replace(obs=state.info["raw_obs"], info=info), action)
+        nxt.info["shielded"] = shielded
+        return self._observe(nxt, fusion, nxt.done > 0)
+
+
 def wrap_for_brax(cfg: Config):
     """The ``wrap_env_fn`` for ``ppo.train``: Brax's ``envs.training.wrap`` with our fresh
     auto-reset in the place of its ``AutoResetWrapper``, and ``UnitActions`` outside."""
@@ -114,7 +160,7 @@ def wrap_for_brax(cfg: Config):
         if randomization_fn is not None:
             raise ValueError("no domain randomization here: NavEnv draws its layouts itself")
         env = brax_wrappers.EpisodeWrapper(brax_wrappers.VmapWrapper(env), episode_length, action_repeat)
-        return UnitActions(BraxAutoReset(env), cfg.sim)
+        return UnitActions(OurObservation(BraxAutoReset(env), cfg), cfg.sim)
 
     return wrap
 
@@ -176,28 +222,31 @@ def train_brax(cfg: Config, kwargs: dict, quiet: bool = False) -> tuple:
 
 
 def brax_trials(cfg: Config, make_policy, trials: int):
-    """Jitted ``f(params) -> (success (N,), collision (N,))`` of Brax's deterministic policy on
-    the first ``trials`` evaluation trials (the masked rollout of evaluate/trials.py: counting
+    """Jitted ``f(params) -> (success (N,), collision (N,), shield rate (N,))`` of Brax's
+    deterministic policy on the first ``trials`` evaluation trials, through the observation
+    stack it trained on (``OurObservation``; the masked rollout of evaluate/trials.py: counting
     stops at each trial's first done)."""
-    env = NavEnv(cfg)
+    env = OurObservation(brax_wrappers.VmapWrapper(NavEnv(cfg)), cfg)
     keys = trial_keys(trials, TRIAL_KEY_BASE)
 
     @jax.jit
     def run(params):
-        policy = make_policy(params, deterministic=True)
-        s = jax.vmap(env.reset)(keys)
+        act = make_policy(params, deterministic=True)
+        s = env.reset(keys)
 
         def step(c, _):
-            s, active, succ, coll = c
-            action, _ = policy(s.obs, jax.random.PRNGKey(0))  # deterministic: the key is unused
-            n = jax.vmap(env.step)(s, unit_to_command(action, cfg.sim))
+            s, active, succ, coll, shielded, n_steps = c
+            action, _ = act(s.obs, jax.random.PRNGKey(0))  # deterministic: the key is unused
+            n = env.step(s, unit_to_command(action, cfg.sim))
             succ = succ | (active & n.info["success"])
             coll = coll | (active & n.info["collision"])
-            return (n, active & ~(n.done > 0), succ, coll), None
+            shielded = shielded + (active & n.info["shielded"])
+            return (n, active & ~(n.done > 0), succ, coll, shielded, n_steps + active), None
 
         z = jnp.zeros(trials, bool)
-        (_, _, succ, coll), _ = jax.lax.scan(step, (s, ~z, z, z), None, cfg.env.horizon)
-        return succ, coll
+        zi = jnp.zeros(trials, jnp.float32)
+        (_, _, succ, coll, shielded, n_steps), _ = jax.lax.scan(step, (s, ~z, z, z, zi, zi), None, cfg.env.horizon)
+        return succ, coll, shielded / jnp.maximum(n_steps, 1.0)
 
     return run
 
@@ -226,8 +275,8 @@ def train_ours(cfg: Config, seed: int, run_dir: Path, quiet: bool = False) -> li
 
 
 def our_trials(cfg: Config, seed: int, points: list[dict], trials: int) -> list[tuple]:
-    """(success (N,), collision (N,)) of our deterministic policy at the untrained params and at
-    each checkpoint of ``points``, through one traced ``trial_runner``."""
+    """(success (N,), collision (N,), shield rate (N,)) of our deterministic policy at the
+    untrained params and at each checkpoint of ``points``, through one traced ``trial_runner``."""
     from qsne_jax.evaluate.trials import trial_runner
     from qsne_jax.train import checkpoint
     from qsne_jax.train.loop import Trainer
@@ -239,17 +288,19 @@ def our_trials(cfg: Config, seed: int, points: list[dict], trials: int) -> list[
     out = []
     for p in params:
         ep = run(jax.tree.map(lambda x: jnp.asarray(x)[0], p))  # the one seed
-        out.append((np.asarray(ep.success), np.asarray(ep.collision)))
+        shield_rate = (ep.shielded & ep.active).sum(0) / np.maximum(ep.active.sum(0), 1)
+        out.append((np.asarray(ep.success), np.asarray(ep.collision), shield_rate))
     return out
 
 
 # --- both ------------------------------------------------------------------------------------
 
 
-def rates(success: np.ndarray, collision: np.ndarray) -> dict:
+def rates(success: np.ndarray, collision: np.ndarray, shield_rate: np.ndarray | None = None) -> dict:
     success, collision = np.asarray(success, bool), np.asarray(collision, bool)
     return dict(success_rate=float(success.mean()), collision_rate=float(collision.mean()),
-                timeout_rate=float((~success & ~collision).mean()), trials=int(success.size))
+                timeout_rate=float((~success & ~collision).mean()), trials=int(success.size),
+                shield_rate=0.0 if shield_rate is None else float(np.mean(shield_rate)))
 
 
 def budget(cfg: Config, steps: int, evals: int) -> dict:
@@ -377,8 +428,8 @@ def run_seed(cfg: Config, kwargs: dict, seed: int, trials: int, run_dir: Path, l
     run = brax_trials(cfg, make_policy, trials)
     brax_curve = [dict(env_steps=p["env_steps"], wall_s=p["wall_s"], **rates(*run(p["params"]))) for p in brax_points]
     ours = our_trials(cfg, seed, our_points, trials)  # the untrained params first
-    our_curve = [dict(env_steps=p["env_steps"], wall_s=p["wall_s"], **rates(s, c))
-                 for p, (s, c) in zip([dict(env_steps=0, wall_s=0.0)] + our_points, ours)]
+    our_curve = [dict(env_steps=p["env_steps"], wall_s=p["wall_s"], **rates(*r))
+                 for p, r in zip([dict(env_steps=0, wall_s=0.0)] + our_points, ours)]
     for name, c in (("brax_ppo", brax_curve), ("qsne", our_curve)):
         print(f"seed {seed}", name, [(p["env_steps"], round(p["wall_s"], 1), p["success_rate"]) for p in c], flush=True)
     return dict(
@@ -443,7 +494,9 @@ def main(argv: list[str] | None = None) -> dict:
         wall_s_meaning="since just before the trainer was built: env construction + cold compilation (no persistent "
                        "cache) + training; 0 at the untrained point; evaluation not counted",
         brax_ppo_setup=dict(network="brax default make_ppo_networks (policy 4x32, value 5x256, tanh-Gaussian)",
-                            action_map="[-1, 1]^2 -> [0, max_v] x [-max_w, max_w]"),
+                            action_map="[-1, 1]^2 -> [0, max_v] x [-max_w, max_w]",
+                            observation="ours (OurObservation): fused scan, goal input, clearance input as configured",
+                            shield=cfg.agent.shield),
         qsne_not_mapped_to_brax="agent.*, semantic.*, ppo.recon_coef, ppo.lr_decay",
         runs=[],
     )

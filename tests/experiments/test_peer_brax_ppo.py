@@ -1,5 +1,6 @@
 """experiments/peer_brax_ppo.py: Brax's own PPO trainer runs on our env through the script's
-functions, and the fresh auto-reset it trains with starts a new start/goal after an episode."""
+functions and our observation stack (fused scan, clearance input, optional shield), and the
+fresh auto-reset it trains with starts a new start/goal after an episode."""
 
 import importlib.util
 from pathlib import Path
@@ -8,6 +9,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qsne_jax import obs_layout
+from qsne_jax.agent import policy, scan_fusion, shield
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 
@@ -18,7 +21,7 @@ _spec.loader.exec_module(peer)
 
 # 4 envs x 4 steps per update (16 env steps), minibatches of 2 sequences, 6-step episodes
 TINY = ["world.name=lab", "env.horizon=6", "ppo.num_envs=4", "ppo.rollout_steps=4", "ppo.num_minibatches=2",
-        "ppo.epochs=1"]
+        "ppo.epochs=1", "agent.scan_fusion_scans=3", "agent.clearance_input=true"]
 
 
 def test_brax_ppo_two_iterations_on_our_env():
@@ -34,9 +37,36 @@ def test_brax_ppo_two_iterations_on_our_env():
     # trained params moved; the masked trial rollout scores them
     moved = jax.tree.map(lambda a, b: np.abs(np.asarray(a) - np.asarray(b)).max(), points[0]["params"][1], points[2]["params"][1])
     assert max(jax.tree.leaves(moved)) > 0
-    succ, coll = peer.brax_trials(cfg, make_policy, 3)(points[-1]["params"])
-    r = peer.rates(succ, coll)
+    # Brax's policy reads our network observation: 725 + 63 clearance inputs
+    assert points[0]["params"][0].mean.shape[-1] == obs_layout.OBS_SIZE + shield.NV * shield.NW
+    succ, coll, shield_rate = peer.brax_trials(cfg, make_policy, 3)(points[-1]["params"])
+    r = peer.rates(succ, coll, shield_rate)
     assert r["trials"] == 3 and abs(r["success_rate"] + r["collision_rate"] + r["timeout_rate"] - 1) < 1e-9
+    assert r["shield_rate"] == 0.0  # shield off
+
+
+def test_our_observation_stack_is_our_agents():
+    """The wrapper's observation is policy.fuse_batch of the env's raw observations, step by step
+    with the history carried (the same fused scan and clearances our agent reads), and with the
+    shield on the flag marks the steps whose command the shield changed."""
+    cfg = load_config(None, ["world.name=lab", "agent.scan_fusion_scans=3", "agent.clearance_input=true",
+                             "agent.shield=true", "sim.slip_std=0.0"])
+    env = peer.OurObservation(peer.brax_wrappers.VmapWrapper(NavEnv(cfg)), cfg)
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    fuse = jax.jit(policy.fuse_batch, static_argnames="cfg")
+    filt = jax.jit(shield.filter_batch, static_argnums=(2, 3))
+    s = reset(jax.random.split(jax.random.PRNGKey(1), 3))
+    fusion = scan_fusion.init_state(3, (3,))
+    fusion, want = fuse(fusion, s.info["raw_obs"], jnp.ones(3, bool), cfg=cfg)
+    np.testing.assert_allclose(np.asarray(s.obs), np.asarray(want), atol=1e-6)
+    assert s.obs.shape == (3, env.observation_size)
+    cmd = jnp.array([[2.0, 0.0], [0.3, 0.5], [1.0, -1.0]])
+    for _ in range(4):
+        safe = filt(obs_layout.scan(s.obs), cmd, cfg.sim.max_v_mps, cfg.sim.max_w_radps)
+        s = step(s, cmd)
+        np.testing.assert_array_equal(np.asarray(s.info["shielded"]), np.asarray(jnp.any(safe != cmd, axis=-1)))
+        fusion, want = fuse(fusion, s.info["raw_obs"], s.done > 0, cfg=cfg)
+        np.testing.assert_allclose(np.asarray(s.obs), np.asarray(want), atol=1e-5)
 
 
 def test_fresh_reset_after_an_episode_ends():
