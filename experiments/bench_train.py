@@ -19,8 +19,7 @@ trainer's devices as the update program runs them (several: a ``shard_map`` over
            with the shield, the shield, the conv scan features, the semantic module, the PQC
            encoder): what each costs, by difference
 FLOPs: XLA's cost analysis of the compiled learner (multiply-add = 2) counts each loop body
-once (not times its trip count: epochs x minibatches x T), so it is a lower bound; the README
-gives the count by hand. Compile: point QSNE_JAX_CACHE at an empty folder for the cold time; the
+once (not times its trip count: epochs x minibatches x T), so it is a lower bound. Compile: point QSNE_JAX_CACHE at an empty folder for the cold time; the
 warm time is the same program compiled again, read from that cache.
 Writes experiments/results/bench_train.json (``--out``); run it on a quiet machine (the JSON
 records the load average).

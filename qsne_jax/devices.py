@@ -5,7 +5,7 @@ thread. With one device per core, the trainer's ``shard_map`` (``train/program.p
 slice of the env batch, and replays its minibatches, on its own core. On this project's 2-core
 VM the full-QSNE update program was faster on two devices in 8 of 9 alternating A/Bs, by ~10 %
 (up to 37 %), and slower in one plain back-to-back pair, at the price of a few seconds more
-compile and init (README "Throughput", experiments/bench_devices.py).
+compile and init (docs/performance.md, experiments/bench_devices.py).
 
 XLA reads the device count once, when the backend starts, so this has to run before the first
 JAX computation: ``qsne_jax/__init__.py`` calls it. A count chosen already wins (one in

@@ -178,7 +178,7 @@ class NavEnv:
         # content in geodesic.goal_fields_cached). uint16 codes x geo_step_m (office: ~1.5 mm):
         # a jitted step closes over this array and XLA embeds it in the compiled program, so
         # bytes cost cache size (office, 4 layouts: 39 MB, float32 would be 79); not compile time:
-        # passed as an argument instead, the training chunk compiled in the same 25-28 s (README).
+        # passed as an argument instead, the training chunk compiled in the same 25-28 s.
         self.geo_fields, self.geo_step_m = None, 1.0
         if cfg.env.progress_distance == "geodesic" or cfg.env.goal_input == "waypoint":
             fields = np.stack([

@@ -11,8 +11,7 @@ Devices: with several devices (one per core on a CPU by default, ``qsne_jax/devi
 GPUs) the env batch of every seed is split over them with ``shard_map``
 (``Trainer.state_spec``, ``train/program.py``): each device steps its envs and replays its
 minibatch slices; gradients and metrics are averaged across devices (``pmean``), params stay
-replicated. A multi-host run is the same program after ``jax.distributed.initialize()`` (see
-README).
+replicated. A multi-host run is the same program after ``jax.distributed.initialize()``.
 """
 
 from __future__ import annotations
