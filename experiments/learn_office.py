@@ -141,9 +141,22 @@ def curves(run_dir: Path, seeds: list[int], steps_per_update: int) -> dict:
             for seed, by_step in rows.items()}
 
 
+def save(path: Path, out: dict) -> None:
+    """Write ``out`` into the result file, merged into what is there now: another call with the
+    same tag (a variant, the floors, the stack) may have written since this one read it."""
+    disk = json.loads(path.read_text()) if path.exists() else {}
+    variants = {**disk.get("variants", {}), **out.get("variants", {})}
+    disk.update(out)
+    disk["variants"] = variants
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(json_ready(disk), indent=1, allow_nan=False))
+    tmp.replace(path)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--variants", nargs="+", default=["qsne", "ppo_lstm", "pqc", "llm", "paper"])
+    ap.add_argument("--variants", nargs="*", default=["qsne", "ppo_lstm", "pqc", "llm", "paper"],
+                    help="none: only the floors (and --oracle) on the trials")
     ap.add_argument("--seeds", default="0-4")
     ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--long-trials", type=int, default=0, help="evaluation trials of the 15-40 m band (0: none)")
@@ -170,7 +183,7 @@ def main():
                                  policy="deterministic (mean)", columns="alone: shield off; shield: agent.shield on",
                                  unseen_world_seeds=f"{args.unseen_seed}.."))
     out.setdefault("variants", {})
-    base_cfg = None
+    base_cfg = load_config(ROOT / "configs" / "qsne.toml", args.overrides) if not args.variants else None
     for variant in args.variants:
         cfg = load_config(ROOT / "configs" / f"{variant}.toml", args.overrides)
         base_cfg = base_cfg or cfg
@@ -210,9 +223,9 @@ def main():
                           f"shield-replaced {e['over_seeds']['shield_rate']['mean']:.1%}; per seed "
                           f"{[r['success'] for r in e['per_seed']]}", flush=True)
         RESULTS.mkdir(parents=True, exist_ok=True)
-        out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
+        save(out_path, out)
     if args.curves_only:
-        out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
+        save(out_path, out)
         plot(out, RESULTS / f"learn_office{args.tag}.png")
         return
     floors = {}
@@ -224,8 +237,11 @@ def main():
     floors["scripted_degraded_scan"] = rates(r.success, r.collision)
     out["floors"] = floors
     if args.oracle:
+        # the stack does not learn: a run of the same trials (same tag) is reused
         bands = [("short", args.trials)] + ([("long", args.long_trials)] if args.long_trials else [])
-        out["oracle_stack"] = {band: oracle_stack(base_cfg, n, band) for band, n in bands}
+        have = out.get("oracle_stack", {})
+        out["oracle_stack"] = {band: have[band] if len(have.get(band, {}).get("rows", [])) == n
+                               else oracle_stack(base_cfg, n, band) for band, n in bands}
         for variant, v in out["variants"].items():
             for band, key in (("short", "eval_training_layouts"), ("long", "eval_training_layouts_long")):
                 if band in out["oracle_stack"] and key in v and "alone" in v[key]:
@@ -233,7 +249,7 @@ def main():
                                                                     out["oracle_stack"][band]["rows"])
         print("oracle stack", {b: (o["success"]["rate"], o["collision"]["rate"]) for b, o in out["oracle_stack"].items()},
               flush=True)
-    out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
+    save(out_path, out)
     print("floors", floors, flush=True)
     plot(out, RESULTS / f"learn_office{args.tag}.png")
 

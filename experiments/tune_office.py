@@ -95,6 +95,7 @@ def main():
                  long_trials=args.long_trials, validation=per_seed, bands=bands,
                  success_rate_mean=float(np.mean([r["success_rate"] for r in per_seed])),
                  resolved=to_dict(cfg), curves=curve)
+    data = json.loads(OUT.read_text()) if OUT.exists() else {"entries": []}  # another call may have written since
     data["entries"] = [e for e in data["entries"] if e["name"] != args.name] + [entry]
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(data, indent=1))

@@ -203,7 +203,14 @@ def _cmd_ablate(args: argparse.Namespace) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
+    from importlib.metadata import PackageNotFoundError, version
+
     ap = argparse.ArgumentParser(prog="qsne", description=__doc__)
+    try:
+        v = version("qsne_jax")
+    except PackageNotFoundError:  # run from a source tree that was never installed
+        v = "unknown (not installed)"
+    ap.add_argument("--version", action="version", version=f"qsne {v}")
     sub = ap.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("train", help="train a QSNE variant (default: full QSNE on office, CPU config)")

@@ -59,6 +59,14 @@ def test_bad_input_is_one_line_and_exit_2(argv, why, tmp_path, capsys, monkeypat
     assert not (tmp_path / "runs").exists()  # nothing written for a refused run
 
 
+def test_version_is_the_installed_package_version(capsys):
+    from importlib.metadata import version
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out.strip() == f"qsne {version('qsne_jax')}"
+
+
 def test_cache_info_without_a_path_describes_the_packaged_cache(capsys):
     assert main(["cache-info"]) == 0
     assert "qsne_jax/data/semantic_cache.npz" in capsys.readouterr().out
@@ -91,3 +99,9 @@ def test_ctrl_c_checkpoints_then_resume_eval_inspect(tmp_path, tiny_train):
     assert main(["inspect", str(run / "train.mcap")]) == 0
     assert main(["eval", str(run), "--trials", "2"]) == 0
     assert (run / "eval_lab.json").exists() and (run / "eval_lab.mcap").stat().st_size > 0
+    import json
+
+    ev = json.loads((run / "eval_lab.json").read_text())  # strict JSON: no bare NaN
+    # the tiny config fuses no scans, so there is no shield to evaluate: the policy alone only
+    assert ev["summary_shield"] is None and ev["band"] == "short" and ev["start_goal_m"] == [3.0, 15.0]
+    assert len(ev["rows"]) == 2 and not any(r["shield"] for r in ev["rows"])

@@ -141,7 +141,8 @@ def test_deviation_study_undoes_each_deviation_alone_and_all_of_them_is_paper_to
     # its values of those keys, and the study's overrides elsewhere (where the study pins a key
     # paper.toml sets, such as ppo.epochs, paper.toml's value wins)
     own = _flatten(to_dict(load_config(ROOT / "configs" / "paper.toml")))
-    with_set = _flatten(to_dict(load_config(ROOT / "configs" / "paper.toml", [*spec.set, 'world.name="office"'])))
+    pins = [kv for kv in spec.set if kv.split("=")[0] not in spec.variants["paper"]]  # paper.toml's own win
+    with_set = _flatten(to_dict(load_config(ROOT / "configs" / "paper.toml", [*pins, 'world.name="office"'])))
     paper = {k: own[k] if k in spec.variants["paper"] else v for k, v in with_set.items()}
     assert _flatten(to_dict(cells["paper"].config())) == paper
     assert undone == set(spec.variants["paper"])

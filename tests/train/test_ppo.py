@@ -227,3 +227,56 @@ def test_teacher_targets_are_the_shields_replacement_of_the_deterministic_comman
     assert mask[0].all() and not mask[1, 2]
     none = ppo.teacher_targets(out, load_config(None, ["agent.scan_fusion_scans=2"]))
     assert not np.asarray(none["teacher_mask"]).any()
+
+
+def test_loss_fn_against_a_hand_computation():
+    """The composite PPO loss on a tiny batch, term by term with numpy from the replayed network
+    outputs: clipped surrogate with normalised advantages (a max for the min, or a wrong clip,
+    would differ), 0.5 (V - R)^2, the Gaussian entropy, the reconstruction MSE in r_max units,
+    the coefficients of the config; steps held by a blocking semantic query are masked out."""
+    from scipy import stats as sst
+
+    cfg = replace(Config(), agent={"encoder": "mlp", "lstm_size": 16, "head_hidden": 8, "decoder_hidden": 16},
+                  semantic={"mode": "off"},
+                  ppo={"clip_eps": 0.2, "vf_coef": 0.7, "ent_coef": 0.03, "recon_coef": 0.4})
+    t_len, b = 6, 2
+    rng = np.random.default_rng(5)
+    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=12)
+    params = jax.jit(policy.init, static_argnums=(1, 2))(jax.random.key(1), cfg, 12)
+    obs = np.concatenate([rng.uniform(0.5, 10.0, (t_len, b, 720)), rng.normal(0, 3, (t_len, b, 5))], -1).astype(np.float32)
+    zeros = jnp.zeros((t_len, b), bool)
+    held = np.zeros((t_len, b), bool)
+    held[2, 1] = held[4, 0] = True
+    sem = semantic.SemanticOut(jnp.zeros((t_len, b), jnp.int32), zeros, jnp.asarray(held), zeros, zeros, zeros)
+    reset = zeros.at[0].set(True)
+    carry0 = policy.init_net_carry(cfg, (b,))
+    out, _ = policy.network_unroll(params, tables, jnp.asarray(obs), sem, reset, carry0, cfg)
+    mu, log_std = np.asarray(out.mean, np.float64), np.asarray(out.log_std, np.float64)
+    action = mu + rng.normal(0, 0.5, mu.shape)
+    # old log-probs: some ratios far outside [0.8, 1.2] on both sides, so the clip binds
+    lp_now = sst.norm.logpdf(action, mu, np.exp(log_std)).sum(-1)
+    old = lp_now + rng.choice([-0.6, -0.05, 0.0, 0.05, 0.6], (t_len, b))
+    adv = rng.normal(size=(t_len, b))
+    ret = rng.normal(size=(t_len, b))
+    clean = rng.uniform(0.0, 30.0, (t_len, b, 720))
+    traj = ppo.Transition(
+        obs=jnp.asarray(obs), reset=reset, sem=sem, action=jnp.asarray(action, jnp.float32),
+        log_prob=jnp.asarray(old, jnp.float32), value=jnp.zeros((t_len, b)), reward=jnp.zeros((t_len, b)),
+        terminated=zeros, truncated=zeros, final_value=jnp.zeros((t_len, b)), clean_scan=jnp.asarray(clean, jnp.float32),
+        shielded=zeros, teacher_cmd=jnp.zeros((t_len, b, 2)), teacher_mask=zeros)
+    total, st = jax.jit(ppo.loss_fn, static_argnames="cfg")(params, tables, carry0, traj, jnp.asarray(adv, jnp.float32),
+                                                           jnp.asarray(ret, jnp.float32), cfg=cfg)
+    m = ~held
+    ratio = np.exp(lp_now - old)
+    a = (adv - adv[m].mean()) / np.sqrt(adv[m].var() + 1e-8)
+    pg = -np.mean(np.minimum(ratio * a, np.clip(ratio, 0.8, 1.2) * a)[m])
+    v = 0.5 * np.mean(((np.asarray(out.value) - ret) ** 2)[m])
+    ent = np.sum(log_std + 0.5 * np.log(2 * np.pi * np.e))
+    recon = np.mean(np.mean(((np.asarray(out.decoded_m) - clean) / 30.0) ** 2, -1)[m])
+    assert np.mean(np.abs(ratio[m] - 1) > 0.2) > 0.2  # the clip is exercised
+    np.testing.assert_allclose(float(st["loss_policy"]), pg, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(float(st["loss_value"]), v, rtol=1e-4)
+    np.testing.assert_allclose(float(st["entropy"]), ent, rtol=1e-5)
+    np.testing.assert_allclose(float(st["loss_recon"]), recon, rtol=1e-4)
+    np.testing.assert_allclose(float(total), pg + 0.7 * v - 0.03 * ent + 0.4 * recon, rtol=1e-4, atol=1e-6)
+    np.testing.assert_allclose(float(st["clip_frac"]), np.mean((np.abs(ratio - 1) > 0.2)[m]), atol=1e-6)
