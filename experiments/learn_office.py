@@ -47,7 +47,8 @@ from qsne_jax.train.loop import load_params, load_run, schedule, train
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
-CURVE_KEYS = ("step", "success_rate", "collision_rate", "episode_length", "curriculum_goal_max_m", "shield_rate")
+CURVE_KEYS = ("step", "success_rate", "collision_rate", "episode_length", "curriculum_goal_max_m", "shield_rate",
+              "teacher_rate")
 TRIAL_KEYS = ("seed", "trial", "success", "collisions", "timeout", "steps", "shield_rate", "path_length_m")
 
 
@@ -279,8 +280,9 @@ def plot(out: dict, path: Path) -> None:
                     x = np.array([np.nan if a is None else a for a in c[xkey]], float)
                     s = np.array([np.nan if a is None else a for a in c["success_rate"]], float)
                     k = np.array([np.nan if a is None else a for a in c["collision_rate"]], float)
-                    if key == "shield_rate":
-                        y = np.array([np.nan if a is None else a for a in c.get("shield_rate", [None] * len(x))], float)
+                    if key == "shield_rate":  # the shield driving, else the share it would replace
+                        k2 = "shield_rate" if any(a for a in c.get("shield_rate", []) if a) else "teacher_rate"
+                        y = np.array([np.nan if a is None else a for a in c.get(k2, [None] * len(x))], float)
                     else:
                         y = s if key == "success_rate" else k if key == "collision_rate" else 1 - s - k
                     xs.append(x)
@@ -296,7 +298,8 @@ def plot(out: dict, path: Path) -> None:
             ax.set_xlabel("env steps per seed" if xkey == "step" else "wall seconds (all seeds together)")
             if xkey == "step":  # plain labels of 6-7 digits ran into each other
                 ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-            ax.set_ylabel(f"{label} rate (training {'steps' if key == 'shield_rate' else 'episodes'})")
+            ax.set_ylabel("shield-replaced (driving)\nor would-replace (teacher)" if key == "shield_rate"
+                          else f"{label} rate (training episodes)")
             ax.set_ylim(-0.02, 1.02)
             ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)

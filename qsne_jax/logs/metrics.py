@@ -43,6 +43,7 @@ TRAIN_METRICS: tuple[Metric, ...] = EPISODE_METRICS + (
     Metric("semantic_trigger_rate", "fraction", 0, "share of steps whose semantic gate fired"),
     Metric("semantic_query_rate", "fraction", 0, "share of steps that issued a (modelled) LLM query"),
     Metric("shield_rate", "fraction", 0, "share of steps whose command the safety shield replaced (0 without the shield)"),
+    Metric("teacher_rate", "fraction", 0, "share of steps whose deterministic command the shield would replace (the teacher's targets; 0 without ppo.shield_teacher_coef)"),
     Metric("scan_null_rate", "fraction", 0, "share of null rays in the scans the policy read and the learner replays (after scan fusion)"),
     Metric("loss_total", "", -1, "the composite loss, mean over epochs and minibatches"),
     Metric("loss_policy", "", 0, "clipped surrogate (its sign carries no quality)"),

@@ -470,6 +470,7 @@ def update(
     rates = dict(
         semantic_trigger_rate=traj.sem.triggered.mean(axis=(0, 2)),
         shield_rate=traj.shielded.mean(axis=(0, 2)),
+        teacher_rate=traj.teacher_mask.mean(axis=(0, 2)),
         semantic_query_rate=traj.sem.issued.mean(axis=(0, 2)),
         reward_mean=traj.reward.mean(axis=(0, 2)),
         scan_null_rate=(obs_layout.scan(traj.obs) < 0).mean(axis=(0, 2, 3)),

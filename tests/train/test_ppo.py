@@ -76,6 +76,8 @@ def test_two_updates_finite_and_ratio_one_first(trainer):
     assert not np.allclose(np.asarray(p2[0]), np.asarray(p2[1]))
     # the recon term is in r_max units: O(0.1) at init, not ~100x the policy loss
     assert m["loss_recon"][0, 0] < 1.0
+    # no teacher configured: nothing is marked for it, and no teacher term
+    assert np.all(m["teacher_rate"] == 0) and np.all(m["loss_teacher"] == 0)
     # without scan fusion the policy reads the degraded scan: about half its rays are null
     assert np.all((m["scan_null_rate"] > 0.4) & (m["scan_null_rate"] < 0.6)), m["scan_null_rate"]
 
