@@ -46,6 +46,7 @@ def test_bad_config_key_exits_2(capsys):
     (["train", "--set", "degrade.p_drop=1.5"], "degrade.p_drop = 1.5 is out of range"),
     (["train", "--set", "ppo.num_envs=30"], "ppo.num_envs (30) must be divisible by ppo.num_minibatches (8)"),
     (["inspect", "TEXT"], "not an MCAP file"),
+    (["inspect", "nosuch.mcap"], "nosuch.mcap: no such file"),
     (["inspect", "."], "no train.mcap or train_resumed_*.mcap in this folder"),
     (["cache-info", "CORRUPT"], "cannot be read as an .npz"),
 ])

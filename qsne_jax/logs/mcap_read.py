@@ -117,7 +117,7 @@ class McapLogReader:
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         if not self.path.exists():
-            raise FileNotFoundError(self.path)
+            raise FileNotFoundError(f"{self.path}: no such file")
         with open(self.path, "rb") as f:
             if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
                 raise LogError(f"{self.path}: not an MCAP file (it does not start with the MCAP magic bytes)")
