@@ -149,7 +149,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     enable_compilation_cache()
     from qsne_jax.evaluate.run import evaluate_run, format_summary
 
-    result = evaluate_run(args.run_dir, world=args.world, trials=args.trials, out=args.out, band=args.band)
+    result = evaluate_run(args.run_dir, world=args.world, trials=args.trials, out=args.out, band=args.band,
+                          record=args.record)
     print(format_summary(result))
     return 0
 
@@ -224,6 +225,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("run_dir")
     p.add_argument("--world", default=None, help="default: the training world")
     p.add_argument("--trials", type=int, default=None, help="default: the run's log.eval_trials")
+    p.add_argument("--record", type=int, default=3, metavar="N",
+                   help="trials of the first seed written to the MCAP log, the policy alone (0: none; default 3)")
     p.add_argument("--band", choices=["short", "long"], default="short",
                    help="start-goal distances of the trials: short 3-15 m (the protocol), long 15-40 m")
     p.add_argument("--out", default=None, help="folder for eval_<world>[_long].json/.mcap (default: the run)")

@@ -106,3 +106,9 @@ def test_ctrl_c_checkpoints_then_resume_eval_inspect(tmp_path, tiny_train):
     # the tiny config fuses no scans, so there is no shield to evaluate: the policy alone only
     assert ev["summary_shield"] is None and ev["band"] == "short" and ev["start_goal_m"] == [3.0, 15.0]
     assert len(ev["rows"]) == 2 and not any(r["shield"] for r in ev["rows"])
+    # --record N: the first N trials of the first seed go to the MCAP log, no more
+    from qsne_jax.logs.mcap_read import McapLogReader
+
+    assert main(["eval", str(run), "--trials", "2", "--record", "1", "--out", str(tmp_path / "ev1")]) == 0
+    assert len(list(McapLogReader(tmp_path / "ev1" / "eval_lab.mcap").iter_messages("/eval/episode"))) == 1
+    assert len(list(McapLogReader(run / "eval_lab.mcap").iter_messages("/eval/episode"))) == 2

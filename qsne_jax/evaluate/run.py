@@ -90,12 +90,13 @@ def evaluate_seeds(cfg: Config, seeds: list[int], params: dict, trials: int, key
 
 
 def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | None = None,
-                 out: str | Path | None = None, record_seeds: int = 1, band: str = "short") -> dict:
+                 out: str | Path | None = None, record: int = 3, band: str = "short") -> dict:
     """``qsne eval``: ``evaluate_columns`` of a run's latest checkpoint on ``trials`` fixed trials
     (default: the run's ``log.eval_trials``) of ``band``; writes ``eval_<world>[_<band>].json``
     (every trial, ``summary`` of the policy alone and ``summary_shield`` with the shield) and
-    ``eval_<world>[_<band>].mcap`` (the policy alone's episodes of the first ``record_seeds``
-    seeds) into ``out`` (default: the run folder); the band is named unless it is "short"."""
+    ``eval_<world>[_<band>].mcap`` (the policy alone's first ``record`` trials of the first
+    seed: every trial records ~12 MB of scans) into ``out`` (default: the run folder); the band is
+    named unless it is "short"."""
     run_dir = Path(run_dir)
     cfg, seeds, params, update = load_params(run_dir)
     if world:
@@ -109,11 +110,11 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
     env = NavEnv(cfg)
     with McapLogWriter(out / f"{stem}.mcap") as log:
         def write(i, seed, ep):
-            if i < record_seeds:
-                for j in range(trials):
+            if i == 0:
+                for j in range(min(record, trials)):
                     write_trial(log, cfg, env, ep, j, dict(seed=seed, trial=j, world=name))
 
-        rows = evaluate_columns(cfg, seeds, params, trials, on_episodes=write if record_seeds > 0 else None)
+        rows = evaluate_columns(cfg, seeds, params, trials, on_episodes=write if record > 0 else None)
     cols = column_summaries(rows)
     result = dict(run=str(run_dir), update=update, world=name, band=band, start_goal_m=list(BANDS_M[band]),
                   trials=trials, seeds=seeds, summary=cols["alone"], summary_shield=cols.get("shield"), rows=rows)

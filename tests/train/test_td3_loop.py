@@ -117,7 +117,7 @@ def test_tiny_lstm_td3_run_interrupted_resumes_exactly_and_evaluates(tmp_path, m
     assert np.isnan(m["critic_loss"][:1]).all() and np.isfinite(m["critic_loss"][1:]).all()
     assert np.isfinite(m["actor_loss"][1:]).all()
     # the one evaluation path: the trained actor on the fixed trials, rows like QSNE's
-    res = evaluate_run(full, trials=2, record_seeds=1)
+    res = evaluate_run(full, trials=2, record=2)
     assert [(r["seed"], r["trial"]) for r in res["rows"]] == [(0, 0), (0, 1), (1, 0), (1, 1)]
     assert all(isinstance(r["success"], bool) and r["steps"] <= 30 for r in res["rows"])
     assert (full / "eval_lab.mcap").stat().st_size > 0
