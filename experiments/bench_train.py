@@ -45,19 +45,9 @@ from qsne_jax.env.episodes import command_box
 from qsne_jax.logs.mcap_read import McapLogReader
 from qsne_jax.train import ppo, td3_loop
 from qsne_jax.train.loop import Trainer, train
+from provenance import cpu_model  # noqa: E402  (experiments/ is sys.path[0] when run as a script)
 
 ROOT = Path(__file__).resolve().parent.parent
-
-
-def cpu_model() -> str:
-    """The CPU's model name (/proc/cpuinfo): this project's VM is not always the same machine."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def best_of(f, args, repeats):

@@ -176,7 +176,10 @@ def main():
     if args.curves_only and not out:
         raise SystemExit(f"--curves-only: no results at {out_path}")
     if not args.curves_only:
+        import provenance  # experiments/ is sys.path[0] when this runs as a script
+
         out.update(command="python experiments/learn_office.py " + " ".join(sys.argv[1:]),
+                   provenance=provenance.provenance(),
                    machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
                                 devices=len(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", "")),
                    protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)", seeds=seeds,

@@ -471,7 +471,7 @@ def main(argv: list[str] | None = None) -> dict:
         plot(result, Path(args.report).with_suffix(".png"))
         return result
     import brax
-    from bench_train import cpu_model  # experiments/ is sys.path[0] when this runs as a script
+    from provenance import cpu_model  # experiments/ is sys.path[0] when this runs as a script
 
     seeds = parse_seeds(args.seeds)
     load = {"start": os.getloadavg()}
