@@ -150,6 +150,16 @@ def test_fused_scan_is_stored_and_replayed(curriculum_fusion):
     assert np.all(m["scan_null_rate"] < 0.05), m["scan_null_rate"]  # the stored observations' nulls
 
 
+def _tiny_inputs(cfg, t_len: int, b: int, seed: int):
+    """A numpy rng, synthetic semantic tables, params of ``cfg`` and (T, B, 725) observations
+    for the hand-computed loss checks."""
+    rng = np.random.default_rng(seed)
+    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=12)
+    params = jax.jit(policy.init, static_argnums=(1, 2))(jax.random.key(seed), cfg, 12)
+    obs = np.concatenate([rng.uniform(0.5, 10.0, (t_len, b, 720)), rng.normal(0, 3, (t_len, b, 5))], -1).astype(np.float32)
+    return rng, tables, params, obs
+
+
 def test_shield_teacher_term_by_hand():
     """loss_fn with ppo.shield_teacher_coef = c is the loss without it plus c times the mean over
     all steps of mask * sum(((command(mean) - target) / (hi - lo))^2), computed here with numpy
@@ -159,10 +169,7 @@ def test_shield_teacher_term_by_hand():
     cfg0 = replace(Config(), agent=small, semantic={"mode": "off"})
     cfg = replace(cfg0, ppo={"shield_teacher_coef": 0.7})
     t_len, b = 5, 2
-    rng = np.random.default_rng(0)
-    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=12)
-    params = jax.jit(policy.init, static_argnums=(1, 2))(jax.random.key(0), cfg, 12)
-    obs = np.concatenate([rng.uniform(0.5, 10.0, (t_len, b, 720)), rng.normal(0, 3, (t_len, b, 5))], -1).astype(np.float32)
+    rng, tables, params, obs = _tiny_inputs(cfg, t_len, b, 0)
     zeros = jnp.zeros((t_len, b), bool)
     sem = semantic.SemanticOut(jnp.zeros((t_len, b), jnp.int32), zeros, zeros, zeros, zeros, zeros)
     shielded = rng.uniform(size=(t_len, b)) < 0.5
@@ -242,10 +249,7 @@ def test_loss_fn_against_a_hand_computation():
                   semantic={"mode": "off"},
                   ppo={"clip_eps": 0.2, "vf_coef": 0.7, "ent_coef": 0.03, "recon_coef": 0.4})
     t_len, b = 6, 2
-    rng = np.random.default_rng(5)
-    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=12)
-    params = jax.jit(policy.init, static_argnums=(1, 2))(jax.random.key(1), cfg, 12)
-    obs = np.concatenate([rng.uniform(0.5, 10.0, (t_len, b, 720)), rng.normal(0, 3, (t_len, b, 5))], -1).astype(np.float32)
+    rng, tables, params, obs = _tiny_inputs(cfg, t_len, b, 5)
     zeros = jnp.zeros((t_len, b), bool)
     held = np.zeros((t_len, b), bool)
     held[2, 1] = held[4, 0] = True
