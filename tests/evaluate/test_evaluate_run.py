@@ -1,5 +1,6 @@
-"""The one evaluation path: the policy alone and the policy + shield on the same trials, the
-distance bands, and the two-column summary."""
+"""evaluate/run.py, the one evaluation path: the policy alone and the policy + shield on the
+same trials, the distance bands, and the two-column summary. (Not test_run.py: pytest needs
+unique basenames, and tests/baselines/test_run.py has it.)"""
 
 import jax
 import numpy as np
