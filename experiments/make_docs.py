@@ -851,15 +851,21 @@ def readme_block(today: Today) -> list[str]:
     if not current:
         return [README_BEGIN, "", "No protocol result was trained at the shipped configs yet: see "
                 "[docs/results.md](docs/results.md).", "", README_END]
-    head = ["variant", "band", "policy alone: success / collided / timed out", "policy + shield (commands replaced)",
-            "success per seed (%)", "unseen layouts: alone / + shield", "result file"]
-    rows = [[r[1], r[5], r[6], r[7], r[8], r[9], r[0]] for r, _ in current]
-    # the classical stack given the same true pose on the same trials, where a file has it
+    head = ["variant", "seeds x env steps", "band", "policy alone: success / collided / timed out",
+            "policy + shield (commands replaced)", "success per seed (%)", "unseen layouts: alone / + shield",
+            "result file"]
+    rows = [[r[1], r[2], r[5], r[6], r[7], r[8], r[9], r[0]] for r, _ in current]
+    # the classical stack given the same true pose on the same trials, where a file has it (once:
+    # the stack does not learn, so every file of the same trials holds the same rows)
+    seen = set()
     for f in sorted({r[0] for r, _ in current}):
         d = load(RESULTS / f.strip("`"))
         for band, o in (get(d, "oracle_stack") or {}).items():
+            if band in seen:
+                continue
+            seen.add(band)
             s_, c_ = o.get("success", {}), o.get("collision", {})
-            rows.append(["classical stack (true pose: plan + costmap + DWA)", BAND_LABEL.get(band, band),
+            rows.append(["classical stack (true pose: plan + costmap + DWA)", "-", BAND_LABEL.get(band, band),
                          f"{pct(num(s_.get('rate')))} / {pct(num(c_.get('rate')))} / "
                          f"{pct(1 - (num(s_.get('rate')) or 0) - (num(c_.get('rate')) or 0))}", "-", "-", "-", f])
     return [README_BEGIN, "", *table(head, rows), "", README_END]
