@@ -34,7 +34,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from qsne_jax.evaluate.run import band_config, evaluate_columns
+from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_exact, seed_rates, wilson
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, replace, to_dict
@@ -69,8 +69,6 @@ def column_result(rows: list[dict]) -> dict:
     """One column's trial rows -> per-seed rates (with the shield's replacement rate), their mean
     over seeds with a Student-t CI, the pooled trials' Wilson intervals, and every trial."""
     per_seed = seed_rates(rows)
-    for r in per_seed:
-        r["shield_rate"] = float(np.mean([x["shield_rate"] for x in rows if x["seed"] == r["seed"]]))
     over = {k: describe([r[k] for r in per_seed]) for k in ("success", "collision", "timeout", "shield_rate")}
     pooled = {k: wilson(sum(bool(r[c]) for r in rows), len(rows))
               for k, c in (("success", "success"), ("collision", "collisions"), ("timeout", "timeout"))}
@@ -82,8 +80,7 @@ def evaluate(cfg, seeds, params, trials: int, band: str = "short") -> dict:
     """Both columns (policy alone, policy + shield) on the evaluation trials of ``cfg``'s layouts
     in ``band``."""
     rows = evaluate_columns(band_config(cfg, band), seeds, params, trials)
-    cols = {name: column_result([r for r in rows if r["shield"] == on])
-            for name, on in (("alone", False), ("shield", True)) if any(r["shield"] == on for r in rows)}
+    cols = {name: column_result(rs) for name, rs in split_columns(rows).items()}
     return dict(cols, band=band, world_seed=cfg.world.seed, layouts=cfg.world.num_layouts)
 
 

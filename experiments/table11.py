@@ -39,7 +39,7 @@ import numpy as np
 from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
-from qsne_jax.evaluate.run import evaluate_columns
+from qsne_jax.evaluate.run import evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import describe, fmt_pm, paired_t, seed_rates, summarize, trial_means
 from qsne_jax.train.loop import load_params, schedule
 
@@ -106,10 +106,9 @@ def main():
                 cell[name] = prev  # this policy's cell from an earlier call (same run, update, trials)
                 continue
             t0 = time.time()
-            both = evaluate_columns(replace(cfg, world={"name": world}, degrade={"condition": "both"}), seeds, params,
-                                    args.trials)
-            rows = [r for r in both if not r["shield"]]  # the policy alone: the headline
-            shielded = [r for r in both if r["shield"]]
+            cols = split_columns(evaluate_columns(replace(cfg, world={"name": world}, degrade={"condition": "both"}),
+                                                  seeds, params, args.trials))
+            rows, shielded = cols["alone"], cols.get("shield", [])  # the policy alone: the headline
             cell[name] = dict(summary=summarize(rows, METRICS), wall_s=round(time.time() - t0, 1), rows=rows,
                               success_ci_over_seeds=describe(r["success"] for r in seed_rates(rows)),
                               summary_shield=summarize(shielded, METRICS + ("shield_rate",)) if shielded else None,

@@ -35,7 +35,7 @@ import numpy as np
 from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
-from qsne_jax.evaluate.run import evaluate_columns
+from qsne_jax.evaluate.run import evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import fmt_pm, paired_t, summarize, trial_means
 from qsne_jax.train.loop import load_params
 
@@ -98,9 +98,8 @@ def main():
         for cond in args.conditions:
             t0 = time.time()
             cfg = replace(cfg_run, world={"name": world}, degrade={"condition": cond})
-            both = evaluate_columns(cfg, seeds, params, args.trials)
-            pol = [r for r in both if not r["shield"]]
-            pol_shield = [r for r in both if r["shield"]]
+            cols = split_columns(evaluate_columns(cfg, seeds, params, args.trials))
+            pol, pol_shield = cols["alone"], cols.get("shield", [])
             t1 = time.time()
             amcl = run_baseline(with_overrides(cfg, ["baseline.localisation=amcl", f"baseline.amcl={args.amcl}"]),
                                 args.trials).rows

@@ -25,7 +25,7 @@ import numpy as np
 
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, to_dict
-from qsne_jax.evaluate.run import band_config, evaluate_columns
+from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import seed_rates
 from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE
 from qsne_jax.logs.mcap_read import run_train_metrics
@@ -70,15 +70,9 @@ def main():
 
     def rates(band, trials):
         rows = evaluate_columns(band_config(cfg, band), seeds, params, trials, key_base=VALIDATION_KEY_BASE)
-        out = {}
-        for col, on in (("alone", False), ("shield", True)):
-            rs = [r for r in rows if r["shield"] == on]
-            if rs:
-                out[col] = [dict(seed=r["seed"], success_rate=r["success"], collision_rate=r["collision"],
-                                 timeout_rate=r["timeout"],
-                                 shield_rate=float(np.mean([x["shield_rate"] for x in rs if x["seed"] == r["seed"]])))
-                            for r in seed_rates(rs)]
-        return out
+        return {col: [dict(seed=r["seed"], success_rate=r["success"], collision_rate=r["collision"],
+                           timeout_rate=r["timeout"], shield_rate=r["shield_rate"]) for r in seed_rates(rs)]
+                for col, rs in split_columns(rows).items()}
 
     bands = {"short": rates("short", args.trials)}
     if args.long_trials:

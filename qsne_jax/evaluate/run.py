@@ -57,16 +57,21 @@ def evaluate_columns(cfg: Config, seeds: list[int], params: dict, trials: int, k
     return rows
 
 
+def split_columns(rows: list[dict]) -> dict[str, list[dict]]:
+    """``evaluate_columns`` rows -> "alone" / "shield" -> that column's rows (columns with rows only;
+    a row without ``shield`` is the policy alone)."""
+    out = {name: [r for r in rows if r.get("shield", False) == on] for name, on in SHIELD_SETTINGS.items()}
+    return {name: rs for name, rs in out.items() if rs}
+
+
 def column_summaries(rows: list[dict]) -> dict[str, dict]:
     """"alone" / "shield" -> ``summarize`` of that column's rows plus Wilson 95 % intervals of
     its success, collision and time-out rates (``rates``)."""
     out = {}
-    for name, on in SHIELD_SETTINGS.items():
-        rs = [r for r in rows if r.get("shield", False) == on]
-        if rs:
-            s = summarize([{k: v for k, v in r.items() if k != "shield"} for r in rs])
-            s["rates"] = {k: wilson(sum(bool(r[k]) for r in rs), len(rs)) for k in ("success", "collisions", "timeout")}
-            out[name] = s
+    for name, rs in split_columns(rows).items():
+        s = summarize([{k: v for k, v in r.items() if k != "shield"} for r in rs])
+        s["rates"] = {k: wilson(sum(bool(r[k]) for r in rs), len(rs)) for k in ("success", "collisions", "timeout")}
+        out[name] = s
     return out
 
 

@@ -91,7 +91,8 @@ def summarize(rows: list[dict], metrics: Iterable[str] = METRICS) -> dict:
 
 def seed_rates(rows: list[dict]) -> list[dict]:
     """Per seed (in the order seeds first appear): success, collision and time-out rates over its
-    trials and the mean steps of its successful ones (None without any)."""
+    trials and the mean steps of its successful ones (None without any); where the rows carry
+    ``shield_rate``, its mean over the seed's trials too."""
     out = []
     for seed in dict.fromkeys(r["seed"] for r in rows):
         rs = [r for r in rows if r["seed"] == seed]
@@ -100,6 +101,8 @@ def seed_rates(rows: list[dict]) -> list[dict]:
                         collision=float(np.mean([r["collisions"] > 0 for r in rs])),
                         timeout=float(np.mean([r["timeout"] for r in rs])),
                         steps_success_mean=float(np.mean(succ)) if succ else None))
+        if "shield_rate" in rs[0]:
+            out[-1]["shield_rate"] = float(np.mean([r["shield_rate"] for r in rs]))
     return out
 
 

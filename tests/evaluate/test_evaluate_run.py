@@ -28,6 +28,7 @@ def test_both_columns_on_the_same_trials_and_the_summary():
     alone = [r for r in rows if not r["shield"]]
     shielded = [r for r in rows if r["shield"]]
     assert len(alone) == len(shielded) == 2 * 4
+    assert run.split_columns(rows) == {"alone": alone, "shield": shielded}
     # the same scripts in both columns: trial i starts from the same pose towards the same goal
     key = lambda r: (r["seed"], r["trial"])
     for a, s in zip(sorted(alone, key=key), sorted(shielded, key=key)):

@@ -109,6 +109,9 @@ def test_summarize_and_seed_rates_by_hand():
     assert stats.seed_rates(rows) == [
         dict(seed=3, success=0.5, collision=0.5, timeout=0.0, steps_success_mean=40.0),
         dict(seed=1, success=0.5, collision=0.0, timeout=0.5, steps_success_mean=60.0)]
+    # the shield's replacement rate, where the rows carry it, is averaged per seed too
+    with_rate = [dict(r, shield_rate=x) for r, x in zip(rows, (0.1, 0.3, 0.0, 0.5))]
+    np.testing.assert_allclose([r["shield_rate"] for r in stats.seed_rates(with_rate)], [0.2, 0.25])
 
 
 def test_trial_means_average_over_seeds_by_trial():
