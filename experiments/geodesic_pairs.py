@@ -38,7 +38,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=str(Path(__file__).resolve().parent / "results" / "geodesic_pairs.json"))
     args = ap.parse_args(argv)
 
-    base = [f"world.name={args.world}", f"world.num_layouts={args.layouts}"]
+    # the straight-line goal input, so only the progress distance decides whether fields are built
+    base = [f"world.name={args.world}", f"world.num_layouts={args.layouts}", "env.goal_input=goal"]
     geodesic._CACHE.clear()
     t_wall, t_cpu = time.perf_counter(), time.process_time()
     env = NavEnv(load_config(None, base + ["env.progress_distance=geodesic"]))
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> dict:
     NavEnv(load_config(None, base + ["env.progress_distance=geodesic"]))
     build["rebuild_memoised_wall_s"] = time.perf_counter() - t_wall
     t_wall = time.perf_counter()
-    NavEnv(load_config(None, base))
+    NavEnv(load_config(None, base + ["env.progress_distance=euclidean"]))
     build["euclidean_build_wall_s"] = time.perf_counter() - t_wall
     per_layout = []
     for wd, g in zip(env.worlds, env.arrays.goal_cells_np):

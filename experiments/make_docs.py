@@ -223,7 +223,10 @@ class Today:
             from qsne_jax import config as C  # light: no JAX
 
             self.C = C
-            self.defaults = flat(C.to_dict(C.load_config(None)))
+            # what a run ran with before a key existed: config.ADDED's value, or for the options
+            # older than that registry the paper's (each was off before it existed)
+            self.added = {f"{sec}.{k}": v for sec, keys in C.ADDED.items() for k, v in keys.items()}
+            self.paper = flat(C.to_dict(C.load_config("paper")))
         except Exception as e:  # a half-edited config.py must not stop the pages
             self.ok, self.error = False, f"{type(e).__name__}: {e}"
 
@@ -257,7 +260,7 @@ class Today:
                     a = [x for x in a]
                 if a != b and not (num(a) is not None and num(b) is not None and math.isclose(a, b)):
                     out.append(f"{k}={json.dumps(old[k])}")
-            elif now[k] != self.defaults.get(k):  # the option did not exist: it was off
+            elif now[k] != self.added.get(k, self.paper.get(k)):  # the option did not exist yet
                 out.append(f"{k} absent")
         return "yes" if not out else "no: " + ", ".join(out)
 

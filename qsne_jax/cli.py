@@ -18,7 +18,7 @@ def _load_cfg(args: argparse.Namespace):
 
 
 def _add_config_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", help="TOML config file (default: the dataclass defaults, see config.load_config)")
+    p.add_argument("--config", help="TOML file or shipped config name, e.g. qsne.toml (default: the defaults: full QSNE on office, a CPU-sized budget)")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. ppo.lr=1e-4"
     )
@@ -120,9 +120,6 @@ def _add_backend_args(p: argparse.ArgumentParser) -> None:
 
 # --- training and evaluation ----------------------------------------------------------------
 
-DEFAULT_TRAIN_CONFIG = "cpu_default.toml"  # a shipped config (config.CONFIG_DIR)
-
-
 def _cmd_train(args: argparse.Namespace) -> int:
     enable_compilation_cache()
     import time
@@ -134,12 +131,11 @@ def _cmd_train(args: argparse.Namespace) -> int:
         cfg, seeds = load_run(args.resume)
         train(cfg, seeds, args.resume, resume=True)
         return 0
-    if args.config is None:
-        args.config = DEFAULT_TRAIN_CONFIG
     cfg = _load_cfg(args)
     seeds = parse_seeds(args.seeds)
-    out = args.out or str(Path(cfg.log.out_dir) / f"{Path(args.config).stem}-{time.strftime('%Y%m%d-%H%M%S')}")
-    print(f"training {Path(args.config).name} ({cfg.algorithm}) on {cfg.world.name}, seeds {seeds}, "
+    name = Path(args.config).stem if args.config else "default"
+    out = args.out or str(Path(cfg.log.out_dir) / f"{name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    print(f"training {Path(args.config).name if args.config else 'the defaults'} ({cfg.algorithm}) on {cfg.world.name}, seeds {seeds}, "
           f"{cfg.train_steps} env steps per seed -> {out}", flush=True)
     train(cfg, seeds, out)
     return 0
@@ -150,7 +146,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from qsne_jax.evaluate.run import evaluate_run, format_summary
 
     result = evaluate_run(args.run_dir, world=args.world, trials=args.trials, out=args.out, band=args.band,
-                          record=args.record)
+                          record=args.record, overrides=args.set)
     print(format_summary(result))
     return 0
 
@@ -217,7 +213,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("train", help="train a QSNE variant (default: full QSNE on office, CPU config)")
     _add_config_args(p)
     p.add_argument("--seeds", default="0", help="e.g. 0-4: all seeds train in one vmapped program")
-    p.add_argument("--out", default=None, help="run folder (default runs/<config>-<time>)")
+    p.add_argument("--out", default=None, help="run folder (default runs/<config or default>-<time>)")
     p.add_argument("--resume", metavar="RUN_DIR", default=None, help="continue a run from its latest checkpoint")
     p.set_defaults(func=_cmd_train)
 
@@ -229,12 +225,15 @@ def _parser() -> argparse.ArgumentParser:
                    help="trials of the first seed written to the MCAP log, the policy alone (0: none; default 3)")
     p.add_argument("--band", choices=["short", "long"], default="short",
                    help="start-goal distances of the trials: short 3-15 m (the protocol), long 15-40 m")
-    p.add_argument("--out", default=None, help="folder for eval_<world>[_long].json/.mcap (default: the run)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="evaluation-only override of the world, degrade, env or sim settings, e.g. "
+                        "env.localisation=odometry (named in the output file)")
+    p.add_argument("--out", default=None, help="folder for eval_<world>[_long][_<set>].json/.mcap (default: the run)")
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("baseline", help="the classical stack (localisation + global plan + DWA) on the eval trials")
     p.add_argument("source", choices=["amcl", "slam", "oracle"], help="localisation: AMCL on the saved map, SLAM, true pose")
-    p.add_argument("--config", default="base.toml", help="the world, degradation and trial settings (default: base.toml)")
+    p.add_argument("--config", default=None, help="the world, degradation and trial settings (default: the defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. baseline.amcl=nav2")
     p.add_argument("--world", default=None, help="default: the config's world")
     p.add_argument("--trials", type=int, default=10)

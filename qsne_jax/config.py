@@ -1,8 +1,9 @@
 """Typed, frozen configuration loaded from ``configs/*.toml``.
 
 A config file is TOML with one table per section (``[world]``, ``[ppo]``, ...). A file may
-name ``extends = "base.toml"`` (relative to itself); its tables are merged over the base key
-by key. Dotted overrides (``ppo.lr=1e-4``) are applied last. Every key is checked: an unknown
+name ``extends = "qsne.toml"`` (relative to itself); its tables are merged over the base key
+by key. Keys a file does not give take the dataclass defaults, which are what ``qsne train`` runs
+with no config. Dotted overrides (``ppo.lr=1e-4``) are applied last. Every key is checked: an unknown
 section or key, a wrongly typed value or a value outside its choices raises ``ConfigError``
 naming the key and what is valid.
 
@@ -35,7 +36,7 @@ class WorldConfig:
     name: str = "office"
     seed: int = 0
     # Distinct layouts (per-env seeds seed, seed+1, ...) that share one MJX model structure.
-    num_layouts: int = 1
+    num_layouts: int = 4
     start_goal_min_m: float = 3.0
     start_goal_max_m: float = 15.0
     # Free radius around start and goal cells; the Husky's circumscribed radius is ~0.6 m.
@@ -82,9 +83,12 @@ class EnvConfig:
     reward_goal: float = 10.0
     reward_collision: float = -10.0
     reward_step: float = -0.01
-    reward_no_progress: float = -0.5
-    # Not in the paper (0 there): reward per metre of approach, (d_{t-1} - d_t) * this.
-    reward_progress_per_m: float = 0.0
+    # Not in the paper (-0.5 there, which charges turning on the spot more than a crash):
+    # docs/deviations.md 1.
+    reward_no_progress: float = 0.0
+    # Not in the paper (0 there): reward per metre of approach, (d_{t-1} - d_t) * this, a
+    # potential-based shaping that sums to d_0 - d_T (docs/deviations.md 1).
+    reward_progress_per_m: float = 1.0
     # Not in the paper (0 there): a per-step charge for driving close to obstacles, this times
     # max(0, 1 - c / CLEARANCE_SAFE_M) with c the chassis capsule's clearance (m) to the nearest
     # return of the clean scan (env/nav.py ``chassis_clearance_m``); a dense warning before the
@@ -100,7 +104,8 @@ class EnvConfig:
     # the shortest collision-free path on the world's static grid (sim/geodesic.py), so the
     # potential leads through doors instead of into the wall before a goal in the next room.
     # Reward only (privileged state, never observed); success and info distances stay Euclidean.
-    progress_distance: Literal["euclidean", "geodesic"] = "euclidean"
+    # docs/deviations.md 2.
+    progress_distance: Literal["euclidean", "geodesic"] = "geodesic"
     # "body": d_t = [dx_body, dy_body, dphi, v, w] (paper contribution 4); "world": [x, y, yaw, v, w].
     odom_frame: Literal["body", "world"] = "body"
     # What the goal offset and bearing of a body-frame d_t point at. "goal": the episode's goal
@@ -108,8 +113,21 @@ class EnvConfig:
     # collision-free path to the goal on the static map (geodesic.descend, 8 cells of 0.25 m),
     # the goal itself once it is that close: the paper's deployment (2.2), where QSNE is the
     # local planner following move_base's global path. Privileged like that planner with a
-    # perfect localiser: the static map and the true pose.
-    goal_input: Literal["goal", "waypoint"] = "goal"
+    # perfect localiser: the static map and the true pose. "waypoint" is not in the paper's
+    # network (docs/deviations.md 10).
+    goal_input: Literal["goal", "waypoint"] = "waypoint"
+    # The pose the goal offset and the waypoint are computed from (d_t's goal part; the reward,
+    # success and the simulator always use the true pose). "true": the simulator's pose (an
+    # oracle localiser). "odometry": wheel odometry integrated from the episode's start pose
+    # (the goal given once, in the start frame), drifting by sim/odometry.DEFAULT_DRIFT times
+    # odom_drift_scale; with goal_input "waypoint" the static map's path is read at that
+    # dead-reckoned pose, with "goal" nothing of the map is used. "amcl": a particle filter on
+    # the static map fed only that odometry and the degraded scan (sim/localiser.py), started
+    # around the true start pose, with the settings of ``amcl``: "paper" (100 particles, z_hit
+    # 0.05: the paper's reduced robustness, 3.1) or "nav2" (Nav2's defaults, 500 particles).
+    localisation: Literal["true", "odometry", "amcl"] = "true"
+    odom_drift_scale: float = 1.0
+    amcl: Literal["paper", "nav2"] = "paper"
 
 
 @dataclass(frozen=True)
@@ -120,7 +138,8 @@ class AgentConfig:
     lstm_size: int = 128
     head_hidden: int = 64
     decoder_hidden: int = 256
-    init_std: tuple[float, float] = (0.1, 0.05)
+    # Not in the paper ([0.1, 0.05] there): wider initial exploration (docs/deviations.md 8).
+    init_std: tuple[float, float] = (0.3, 0.3)
     # Which scan the policy input sees: the degraded one or the decoder's (stop-gradient) output.
     policy_scan: Literal["raw", "corrected"] = "raw"
     # encoder "none": width of the dense layer over the raw 725-d observation.
@@ -128,31 +147,38 @@ class AgentConfig:
     # encoder "fourier": fixed random features cos(u @ Omega + b), Omega ~ N(0, std^2), from seed.
     fourier_seed: int = 0
     fourier_std: float = 3.141592653589793
-    # Bias of the policy mean head at init, (v_mps, w_radps).
-    init_action_mean: tuple[float, float] = (0.0, 0.0)
+    # Bias of the policy mean head at init, (v_mps, w_radps). Not in the paper ((0, 0) there): the
+    # first samples are not half clipped to standing still (docs/deviations.md 8).
+    init_action_mean: tuple[float, float] = (0.5, 0.0)
     # "gaussian": the command is the raw sample, clipped by the env (the paper). "tanh" (not in
-    # the paper): squashed into [0, max_v] x [-max_w, max_w] (agent/policy.py, ``command``).
-    action_dist: Literal["gaussian", "tanh"] = "gaussian"
+    # the paper): squashed into [0, max_v] x [-max_w, max_w] (agent/policy.py, ``command``), so
+    # the deterministic mean cannot sit beyond a clip (docs/deviations.md 4).
+    action_dist: Literal["gaussian", "tanh"] = "tanh"
     # Not in the paper: a robust scan input to the LSTM beside f_t, a circular 1-D conv over
-    # (near-field range, validity mask) per ray (agent/scan_conv.py); "off" keeps the paper net.
-    scan_features: Literal["off", "conv"] = "off"
+    # (near-field range, validity mask) per ray (agent/scan_conv.py); "off" keeps the paper net
+    # (docs/deviations.md 5).
+    scan_features: Literal["off", "conv"] = "conv"
     scan_features_dim: int = 64
     # Not in the paper: the 6 normalised odometry numbers (goal offset, goal bearing as cos/sin,
     # speeds; ``encoders.odometry_features``) fed to the LSTM directly beside f_t. In the paper
-    # the goal reaches the LSTM only through the encoder (PQC angles, or 6 of 726 dense inputs).
-    odometry_input: bool = False
+    # the goal reaches the LSTM only through the encoder (PQC angles, or 6 of 726 dense inputs)
+    # (docs/deviations.md 12).
+    odometry_input: bool = True
     # Not in the paper: every scan input of the network reads the robust median of this many
     # consecutive degraded scans, moved into the current frame by wheel odometry
-    # (agent/scan_fusion.py); 0 feeds the raw degraded scan (the paper).
-    scan_fusion_scans: int = 0
+    # (agent/scan_fusion.py); 0 feeds the raw degraded scan (the paper; docs/deviations.md 9).
+    scan_fusion_scans: int = 3
     # Not in the paper: the executed command is the policy's, or where its arc would bring the
     # chassis within 5 cm of the fused scan in the next 0.6 s, the nearest admissible one
-    # (agent/shield.py). Needs scan fusion (the raw scan's noise would read as obstacles).
+    # (agent/shield.py). Needs scan fusion (the raw scan's noise would read as obstacles). Off:
+    # the network drives; the shield is an optional deployment layer that every evaluation
+    # reports as its second column (docs/deviations.md 11).
     shield: bool = False
     # Not in the paper: the LSTM also reads the arc clearance of each of the shield's 7 x 9 grid
     # commands held 0.6 s (agent/shield.py ``grid_clearance_m``, from the fused scan only: no
-    # pose, no map), clipped to [0, 1] m: what the shield knows, given to the network.
-    clearance_input: bool = False
+    # pose, no map), clipped to [0, 1] m: what the shield knows, given to the network
+    # (docs/deviations.md 13).
+    clearance_input: bool = True
 
 
 @dataclass(frozen=True)
@@ -172,32 +198,38 @@ class SemanticConfig:
 
 @dataclass(frozen=True)
 class PPOConfig:
-    """Paper Table 3 values where the paper gives them."""
+    """Paper Table 3 values except where marked."""
 
-    total_steps: int = 100_000
-    num_envs: int = 16
-    rollout_steps: int = 128
-    epochs: int = 4
-    num_minibatches: int = 4
+    # What ``qsne train`` runs with no config: a few minutes of a 2-core CPU. The protocol's
+    # budget is each variant's file's (configs/qsne.toml: 2e6).
+    total_steps: int = 102_400
+    # Not in the paper (16 x 128, 10 epochs x 4 minibatches there): 32 envs x 64 steps, 3 epochs
+    # x 8 minibatches of whole sequences (docs/deviations.md 6).
+    num_envs: int = 32
+    rollout_steps: int = 64
+    epochs: int = 3
+    num_minibatches: int = 8
     lr: float = 3e-4
     lr_decay: bool = False
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip_eps: float = 0.2
     vf_coef: float = 0.5
-    ent_coef: float = 0.01
+    # Not in the paper (0.01 there): no entropy bonus (docs/deviations.md 8).
+    ent_coef: float = 0.0
     recon_coef: float = 0.1
     # Not in the paper (all 720 there): the reconstruction loss of each minibatch on this many
     # rays drawn at random, an unbiased estimate of the all-ray mean at a fraction of the
-    # decoder's cost (its 256 x 720 output layer is the learner's largest matmul).
-    recon_rays: int = NUM_RAYS
+    # decoder's cost (its 256 x 720 output layer is the learner's largest matmul;
+    # docs/deviations.md 7).
+    recon_rays: int = 90
     max_grad_norm: float = 0.5
     # Not in the paper: the shield as a teacher. Each rollout step the shield checks the policy's
     # deterministic command (its mean) on the fused scan, whether or not the shield drives; where
     # it would replace it, this times the squared distance between that command and the shield's
     # replacement (each axis over the command box's width) is added to the loss, averaged over
-    # all steps (train/ppo.py ``shield_teacher_error``). Needs scan fusion.
-    shield_teacher_coef: float = 0.0
+    # all steps (train/ppo.py ``shield_teacher_error``). Needs scan fusion (docs/deviations.md 14).
+    shield_teacher_coef: float = 5.0
     # The clearance (m) the teacher's admissible arcs keep (the shield's own: agent/shield.py
     # MARGIN_M, 0.05 m).
     shield_teacher_margin_m: float = 0.05
@@ -211,9 +243,9 @@ class CurriculumConfig:
     episodes at the current cap (a sliding window, ``ppo.advance_curriculum``) succeeded at
     ``advance_success`` or more, the cap grows by ``step_m``, up to world.start_goal_max_m. Below the max, goals are
     drawn in [min(start_goal_min_m, cap / 2), cap] (``NavEnv.goal_range_m``). Evaluation always
-    uses the world's range."""
+    uses the world's range. docs/deviations.md 3."""
 
-    enabled: bool = False
+    enabled: bool = True
     start_max_m: float = 4.0
     step_m: float = 1.0
     advance_success: float = 0.5
@@ -224,7 +256,7 @@ class CurriculumConfig:
 class LogConfig:
     out_dir: str = "runs"
     updates_per_chunk: int = 5
-    checkpoint_every_updates: int = 10
+    checkpoint_every_updates: int = 5
     eval_trials: int = 10
 
 
@@ -480,6 +512,8 @@ def from_dict(data: dict[str, Any]) -> Config:
                           f"world.start_goal_max_m ({w.start_goal_max_m})")
     if cfg.env.goal_input == "waypoint" and cfg.env.odom_frame != "body":
         raise ConfigError('env.goal_input = "waypoint" needs env.odom_frame = "body" (a world-frame d_t has no goal)')
+    if not (cfg.env.odom_drift_scale >= 0.0 and math.isfinite(cfg.env.odom_drift_scale)):
+        raise ConfigError(f"env.odom_drift_scale ({cfg.env.odom_drift_scale}) must be a finite number >= 0")
     if cfg.agent.shield and cfg.agent.scan_fusion_scans == 0:
         raise ConfigError("agent.shield needs agent.scan_fusion_scans > 0 (on the raw scan its noise reads as obstacles)")
     if cfg.ppo.shield_teacher_coef > 0 and cfg.agent.scan_fusion_scans == 0:
@@ -544,16 +578,21 @@ RETIRED = {"sim": {"solver_iterations": 1, "solver_ls_iterations": 4, "solver_to
 # Keys added after study cells were stored, with the value under which the code behaves as it did
 # before the key existed: a cell's id leaves a key out while it holds that value
 # (``ablate/spec.Cell.key``), so adding a key does not orphan finished cells.
-ADDED = {"agent": {"clearance_input": False}, "ppo": {"shield_teacher_coef": 0.0, "shield_teacher_margin_m": 0.05}}
+ADDED = {"agent": {"clearance_input": False}, "ppo": {"shield_teacher_coef": 0.0, "shield_teacher_margin_m": 0.05},
+         "env": {"localisation": "true", "odom_drift_scale": 1.0, "amcl": "paper"}}
 
 
 def from_stored(data: dict[str, Any]) -> Config:
     """The config a stored ``to_dict`` describes (a run folder's ``config.json``, a study
     cell's resolved config), written by this version or an older one."""
-    data = dict(data)
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
     for section, keys in RETIRED.items():
         if isinstance(data.get(section), dict):
             data[section] = {k: v for k, v in data[section].items() if k not in keys}
+    # a key the stored config predates ran with its ADDED value, whatever today's default is
+    for section, keys in ADDED.items():
+        if isinstance(data.get(section), dict):
+            data[section] = {**keys, **data[section]}
     return from_dict(data)
 
 
@@ -561,9 +600,10 @@ def load_config(path: str | Path | None = None, overrides: typing.Sequence[str] 
     """Load ``path`` (``config_path``: a file, or a shipped config by name; with its
     ``extends`` chain) and apply dotted ``overrides``.
 
-    ``path=None`` gives the dataclass defaults: the paper's values where the paper gives one,
-    except ``ppo.epochs`` (4; 10 in the paper) and the fields whose comment says "not in the
-    paper" (all off or 0 by default); ``configs/paper.toml`` states the paper's values."""
+    ``path=None`` gives the dataclass defaults, which are what ``qsne train`` runs with no
+    config: the full QSNE on office at a CPU-sized budget, the paper's values except the fields
+    whose comment says "not in the paper" (docs/deviations.md); ``configs/paper.toml`` lists
+    the paper's values of those."""
     data = _read_toml(config_path(path)) if path is not None else {}
     return from_dict(_apply_overrides(data, overrides))
 

@@ -56,3 +56,15 @@ TINY_TRAIN = ["world.name=lab", "ppo.num_envs=4", "ppo.rollout_steps=8", "ppo.ep
 @pytest.fixture(scope="session")
 def tiny_train():
     return list(TINY_TRAIN)
+
+
+# The paper's network and learner (configs/paper.toml) on one layout at a small budget: what most
+# component tests run on, so each component is checked without the deviations switched on around
+# it; the shipped defaults (what `qsne train` runs) are tested through the CLI and their own tests.
+PAPER_SMALL = ("world.num_layouts=1", "ppo.epochs=4", "ppo.total_steps=100000")
+
+
+def paper_config(overrides=()):
+    from qsne_jax.config import load_config
+
+    return load_config("paper", list(PAPER_SMALL) + list(overrides))

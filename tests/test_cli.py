@@ -103,9 +103,9 @@ def test_ctrl_c_checkpoints_then_resume_eval_inspect(tmp_path, tiny_train):
     import json
 
     ev = json.loads((run / "eval_lab.json").read_text())  # strict JSON: no bare NaN
-    # the tiny config fuses no scans, so there is no shield to evaluate: the policy alone only
-    assert ev["summary_shield"] is None and ev["band"] == "short" and ev["start_goal_m"] == [3.0, 15.0]
-    assert len(ev["rows"]) == 2 and not any(r["shield"] for r in ev["rows"])
+    # the defaults fuse scans, so both columns: the policy alone and the policy + shield
+    assert ev["summary_shield"] is not None and ev["band"] == "short" and ev["start_goal_m"] == [3.0, 15.0]
+    assert len(ev["rows"]) == 4 and sorted(r["shield"] for r in ev["rows"]) == [False, False, True, True]
     # --record N: the first N trials of the first seed go to the MCAP log, no more
     from qsne_jax.logs.mcap_read import McapLogReader
 

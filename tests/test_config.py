@@ -1,4 +1,5 @@
-"""Config loading: defaults are the paper's, extends/overrides merge, bad input names the key."""
+"""Config loading: one source of defaults (what `qsne train` runs), the paper's values in paper.toml,
+extends/overrides merge, bad input names the key."""
 
 import dataclasses
 
@@ -8,18 +9,25 @@ from qsne_jax.config import (Config, ConfigError, from_stored, load_config, pars
                              with_overrides)
 
 
-def test_defaults_are_paper_values():
+def test_defaults_are_what_qsne_train_runs_and_keep_the_papers_unchanged_values():
+    from qsne_jax import cli
+
+    args = cli._parser().parse_args(["train"])
+    assert cli._load_cfg(args) == load_config() == Config()
     cfg = load_config()
+    # Table 3 / section 3.1 values nothing deviates from
     assert cfg.ppo.lr == 3e-4 and cfg.ppo.gamma == 0.99 and cfg.ppo.gae_lambda == 0.95
-    assert cfg.ppo.clip_eps == 0.2 and cfg.ppo.ent_coef == 0.01 and cfg.ppo.total_steps == 100_000
+    assert cfg.ppo.clip_eps == 0.2 and cfg.ppo.vf_coef == 0.5 and cfg.ppo.recon_coef == 0.1
     assert cfg.degrade.p_drop == 0.5 and cfg.degrade.p_noise == 0.5 and cfg.degrade.noise_std_m == 2.0
     assert cfg.env.horizon == 1500 and cfg.lidar.num_rays == 720 and cfg.lidar.range_max_m == 30.0
+    assert cfg.agent.encoder == "pqc" and cfg.semantic.mode == "async" and not cfg.agent.shield
+    assert cfg.ppo.total_steps == 102_400  # the CPU-sized default run
     hash(cfg)  # static argument of jit
 
 
 def test_extends_and_overrides(tmp_path):
     (tmp_path / "base.toml").write_text('[ppo]\nlr = 1e-3\nnum_envs = 8\n[world]\nname = "lab"\n')
-    (tmp_path / "v.toml").write_text('extends = "base.toml"\n[ppo]\nnum_envs = 4\n')
+    (tmp_path / "v.toml").write_text('extends = "base.toml"\n[ppo]\nnum_envs = 4\nnum_minibatches = 2\n')
     cfg = load_config(tmp_path / "v.toml", ["ppo.lr=2e-4", "world.name=parking", "agent.init_std=[0.2, 0.1]"])
     assert cfg.ppo.num_envs == 4 and cfg.ppo.lr == 2e-4 and cfg.world.name == "parking"
     assert cfg.agent.init_std == (0.2, 0.1)
@@ -116,16 +124,59 @@ def test_shipped_configs_by_name_from_any_folder(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     assert config_path("qsne.toml") == CONFIG_DIR / "qsne.toml" == config_path("qsne")
     assert load_config("ppo_lstm").agent.encoder == "none"
-    (tmp_path / "qsne.toml").write_text('extends = "' + str(CONFIG_DIR / "base.toml") + '"\n[agent]\nencoder = "mlp"\n')
+    (tmp_path / "qsne.toml").write_text('[agent]\nencoder = "mlp"\n')
     assert load_config("qsne.toml").agent.encoder == "mlp"  # a file in the folder wins
-    with pytest.raises(ConfigError, match="config file not found.*shipped configs: base, cpu_default, llm, lstm_td3, paper"):
+    with pytest.raises(ConfigError, match="config file not found.*shipped configs: llm, lstm_td3, paper"):
         load_config("nope.toml")
 
 
-def test_paper_config_differs_from_the_defaults_only_in_budget_and_epochs():
-    """configs/paper.toml undoes every "not in the paper" deviation of base.toml and its variant
-    files (the defaults are off / 0); what is left is the batch of layouts, the step budget and
-    the paper's 10 epochs (the default is 4)."""
-    a, b = to_dict(load_config("paper.toml")), to_dict(Config())
+def test_paper_config_holds_the_papers_values_and_only_the_deviations():
+    """configs/paper.toml sets back exactly the settings the defaults change, to the paper's
+    values (Table 3, sections 2.1 and 3.1, written out here from the paper)."""
+    import tomllib
+
+    from qsne_jax.config import CONFIG_DIR
+
+    paper = load_config("paper.toml")
+    assert (paper.env.reward_no_progress, paper.env.reward_progress_per_m) == (-0.5, 0.0)
+    assert paper.env.progress_distance == "euclidean" and paper.env.goal_input == "goal"
+    assert paper.agent.init_std == (0.1, 0.05) and paper.ppo.ent_coef == 0.01
+    assert (paper.ppo.num_envs, paper.ppo.rollout_steps, paper.ppo.epochs, paper.ppo.num_minibatches) == (16, 128, 10, 4)
+    assert paper.ppo.recon_rays == 720 and paper.agent.action_dist == "gaussian"
+    assert paper.agent.scan_fusion_scans == 0 and paper.agent.scan_features == "off"
+    assert not (paper.agent.shield or paper.agent.clearance_input or paper.agent.odometry_input or paper.curriculum.enabled)
+    assert paper.ppo.shield_teacher_coef == 0.0
+    # every key the file gives differs from what it extends, and what it does not give is the same
+    raw = tomllib.loads((CONFIG_DIR / "paper.toml").read_text())
+    given = {(s, k) for s, t in raw.items() if isinstance(t, dict) for k in t}
+    a, b = to_dict(paper), to_dict(load_config("qsne.toml"))
     diff = {(s, k) for s in a if isinstance(a[s], dict) for k in a[s] if a[s][k] != b[s][k]}
-    assert diff == {("world", "num_layouts"), ("ppo", "total_steps"), ("ppo", "epochs")}
+    assert diff == given
+
+
+@pytest.mark.parametrize("name", ["qsne", "ppo_lstm", "pqc", "llm", "paper", "lstm_td3", "risk_td3"])
+def test_no_shipped_config_restates_a_value_it_would_inherit(name):
+    """One source of defaults: a shipped file gives a key only to change it."""
+    import tomllib
+
+    from qsne_jax.config import CONFIG_DIR
+
+    raw = tomllib.loads((CONFIG_DIR / f"{name}.toml").read_text())
+    parent = load_config(raw["extends"]) if "extends" in raw else Config()
+    a, b = to_dict(load_config(name)), to_dict(parent)
+    given = {(s, k) for s, t in raw.items() if isinstance(t, dict) for k in t}
+    assert {(s, k) for s, k in given if a[s][k] == b[s][k]} == set()
+
+
+def test_stored_config_without_a_later_key_loads_with_the_value_it_ran_with():
+    from qsne_jax.config import ADDED
+
+    old = to_dict(Config())
+    for section, keys in ADDED.items():
+        for k in keys:
+            del old[section][k]
+    cfg = from_stored(old)
+    assert cfg.agent.clearance_input is False and cfg.ppo.shield_teacher_coef == 0.0
+    assert Config().agent.clearance_input is True  # today's default differs
+
+

@@ -9,14 +9,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax import obs_layout as ol
-from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv, goal_in_body
+from conftest import paper_config
 
 PKG = Path(__file__).resolve().parent.parent / "qsne_jax"
 
 
 def test_env_observation_has_the_declared_layout():
-    cfg = load_config(None, ["world.name=lab", "sim.slip_std=0.0"])
+    cfg = paper_config(["world.name=lab", "sim.slip_std=0.0"])
     env = NavEnv(cfg)
     st = jax.jit(env.reset)(jax.random.key(0))
     st = jax.jit(env.step)(st, jnp.array([0.4, 0.3]))

@@ -16,7 +16,7 @@ import qsne_jax, qsne_jax.config as c
 from qsne_jax.agent.semantic_cache import default_cache_path
 assert not qsne_jax.__file__.startswith(ROOT), qsne_jax.__file__
 cfg = c.load_config("qsne.toml")
-assert cfg.agent.encoder == "pqc" and c.load_config("cpu_default").ppo.total_steps == 102_400
+assert cfg.agent.encoder == "pqc" and c.load_config("qsne").ppo.total_steps == 2_000_000 and c.load_config("paper").ppo.epochs == 10
 assert default_cache_path().is_file()
 print("ok")
 """
@@ -50,7 +50,7 @@ def test_wheel_and_install_from_a_folder_outside_the_checkout(tmp_path):
                     str(src)], check=True, capture_output=True, text=True)
     (wheel,) = wheels.glob("qsne_jax-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
-    assert "qsne_jax/configs/qsne.toml" in names and "qsne_jax/configs/base.toml" in names
+    assert "qsne_jax/configs/qsne.toml" in names and "qsne_jax/configs/paper.toml" in names
     assert "qsne_jax/data/semantic_cache.npz" in names
     # the wheel, installed
     site = tmp_path / "site"

@@ -4,7 +4,7 @@ variants), the worlds, the seeds and the evaluation trials of one ablation study
     [study]
     name = "ablation"                 # results go to experiments/results/ablate_<name>/
     paper = "Table 6, Figure 12"      # free text, copied into the report
-    base = "../configs/base.toml"     # relative to the spec file; "" = dataclass defaults
+    base = "../configs/qsne.toml"     # relative to the spec file; "" = the dataclass defaults
     set = ["ppo.total_steps=100000"]  # config overrides applied to every cell
     eval_set = []                     # overrides of the evaluation env only (default: none,
                                       # evaluation meets the training config's degradation)

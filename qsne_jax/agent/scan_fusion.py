@@ -26,7 +26,7 @@ An episode start (``reset``) clears the history, so the first step fuses one sca
 Measured on 64 office robots driven by random commands (``experiments/fusion_quality.py``):
 mean |error| of min(r, 8 m), a null read as 8 m, 2.19 m raw, 0.38 m from 1 scan (spatial only),
 0.11 m from 3 scans (0.08 m on rays with an obstacle within 2 m; missed obstacles 60 % -> 4 %
-of those rays), 0.09 m from 4. K = 3 in base.toml; it costs 1.6-2.0 ms per control step of 32
+of those rays), 0.09 m from 4. K = 3 by default; it costs 1.6-2.0 ms per control step of 32
 envs (4.1-4.3 ms with the sorting network the ranking replaced; experiments/bench_ab.py, a
 2-core AMD EPYC VM).
 

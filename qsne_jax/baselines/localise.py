@@ -9,7 +9,8 @@ odometry has moved ``update_min_d`` (0.25 m) or turned ``update_min_a`` (0.2 rad
 one (and at the first scan). Between updates the estimate is the last AMCL pose moved by the
 odometry since (what the map -> odom transform does on the robot). The scan goes in as
 (range, bearing) pairs of its valid rays (nulls dropped; noisy ranges kept: AMCL does not know
-which are noisy), max readings at the LiDAR's range. Settings (``AMCL_SETTINGS``):
+which are noisy), max readings at the LiDAR's range. Settings (``AMCL_SETTINGS``, shared with
+the jitted filter of sim/localiser.py):
   nav2   Nav2's defaults: 500-2000 particles, z_hit 0.5, z_short 0.05, z_max 0.05,
          z_rand 0.5, sigma_hit 0.2, lambda_short 0.1, 60 beams, alpha1-5 0.2, recovery
          alphas 0 (off, in Nav2 and in ROS 1's AMCL alike);
@@ -21,40 +22,15 @@ standard deviations), as an operator's "2D pose estimate" would set it.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-
 import numpy as np
 
 from qsne_jax.errors import import_extra
+from qsne_jax.sim.localiser import AMCL_SETTINGS, AmclSettings
 from qsne_jax.sim.odometry import compose, relative, wrap
 
 
 def import_amcl():
     return import_extra("amcl", "baselines", "the amcl localisation")
-
-
-@dataclass(frozen=True)
-class AmclSettings:
-    min_particles: int = 500
-    max_particles: int = 2000
-    alpha_slow: float = 0.0
-    alpha_fast: float = 0.0
-    alphas: tuple[float, float, float, float, float] = (0.2, 0.2, 0.2, 0.2, 0.2)
-    z_hit: float = 0.5
-    z_short: float = 0.05
-    z_max: float = 0.05
-    z_rand: float = 0.5
-    sigma_hit: float = 0.2
-    lambda_short: float = 0.1
-    chi_outlier: float = 0.05
-    max_beams: int = 60
-    update_min_d: float = 0.25
-    update_min_a: float = 0.2
-    init_std_xy_m: float = 0.5
-    init_std_yaw_rad: float = 0.26
-
-
-AMCL_SETTINGS = {"nav2": AmclSettings(), "paper": replace(AmclSettings(), min_particles=100, max_particles=100, z_hit=0.05)}
 
 
 class Oracle:

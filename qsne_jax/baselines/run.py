@@ -102,7 +102,7 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
     empty = np.zeros(r.active.shape + (0,), np.float32)
     noisy, valid, clean = x["scans"] if record else (empty,) * 3
     ep = Episodes(active=r.active, noisy_m=noisy, valid=np.asarray(valid, bool), corrected_m=empty, clean_m=clean,
-                  pose=x["pose"], cmd_vel=x["cmd"], triggered=np.zeros(r.active.shape, bool),
+                  pose=x["pose"], pose_estimate=x["estimate"], cmd_vel=x["cmd"], triggered=np.zeros(r.active.shape, bool),
                   shielded=np.zeros(r.active.shape, bool),
                   goal=np.asarray(r.final.info["goal"]), layout=np.asarray(r.final.pipeline_state.layout),
                   success=r.successes > 0, collision=r.collisions > 0, steps=r.steps,
@@ -120,9 +120,8 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
         loop_ms = 1e3 * x["loop_s"][:n, i]
         rows.append(dict(row, world=cfg.world.name, condition=cfg.degrade.condition,
                          localisation=cfg.baseline.localisation,
-                         loc_error_mean_m=float(err[:, 0].mean()), loc_error_max_m=float(err[:, 0].max()),
                          loc_error_mean_rad=float(err[:, 1].mean()), loc_error_max_rad=float(err[:, 1].max()),
-                         loc_error_final_m=float(err[-1, 0]), loc_jump_max_m=jump,
+                         loc_jump_max_m=jump,
                          loop_ms_median=float(np.median(loop_ms)), loop_ms_p95=float(np.percentile(loop_ms, 95)),
                          final_mode=MODES[int(x["mode"][n - 1, i])], unreachable=stack.mode == "unreachable",
                          recoveries=stack.failures, amcl_updates=getattr(stack.localiser, "updates", 0),

@@ -17,6 +17,10 @@ Observation (725,) float32:
            achieved body velocities of the last step. ``"world"``: [x, y, yaw, v, w].
            With ``env.goal_input = "waypoint"`` the displacement and bearing are those of a
            waypoint ~2 m ahead on the shortest path to the goal (``target_xy``), not the goal's.
+           Both are computed from the pose estimate of ``env.localisation`` (``estimate``): the
+           true pose, wheel odometry dead-reckoned from the start ("odometry",
+           ``SimState.odom_pose``), or a particle filter on the static map fed that odometry and
+           the degraded scan ("amcl", ``SimState.filter``, sim/localiser.py).
 
 Reward (``step_reward``): +10 within 0.5 m of the goal; else -10 on collision; else -0.01 - 0.5 * 1[d_t >= d_{t-1}]
 (the paper) + env.reward_progress_per_m * (d_{t-1} - d_t) (0 in the paper, see below).
@@ -50,7 +54,7 @@ import numpy as np
 
 from qsne_jax.config import Config, EnvConfig
 from qsne_jax.obs_layout import OBS_SIZE
-from qsne_jax.sim import geodesic, lidar, model, worlds
+from qsne_jax.sim import geodesic, lidar, localiser, model, odometry, worlds
 from qsne_jax.sim.mjx_quiet import mjx
 from qsne_jax.sim.degrade import degrade
 
@@ -82,6 +86,11 @@ class SimState:
     # () int32 step at which this episode truncates: env.horizon, or in training episodes (those
     # reset under a cap) with env.train_horizon_per_m > 0 the shorter ``train_horizon`` limit
     t_limit: jax.Array
+    # (3,) wheel odometry dead-reckoned from the start pose (env.localisation "odometry" and
+    # "amcl"), and the particle filter ("amcl"); None otherwise (no leaves, so the states and
+    # checkpoints of true-pose runs keep their structure)
+    odom_pose: jax.Array | None = None
+    filter: localiser.FilterState | None = None
 
     def replace(self, **kw: Any) -> "SimState":
         return dataclasses.replace(self, **kw)
@@ -180,6 +189,11 @@ class NavEnv:
         # bytes cost cache size (office, 4 layouts: 39 MB, float32 would be 79); not compile time:
         # passed as an argument instead, the training chunk compiled in the same 25-28 s.
         self.geo_fields, self.geo_step_m = None, 1.0
+        # (L, H, W) the particle filter's likelihood field per layout (its static map)
+        self.loc_fields = None
+        if cfg.env.localisation == "amcl":
+            self.loc_fields = jnp.asarray(np.stack([localiser.distance_field(wd.occupancy, wd.cell_m) for wd in self.worlds]))
+            self.amcl = localiser.AMCL_SETTINGS[cfg.env.amcl]
         if cfg.env.progress_distance == "geodesic" or cfg.env.goal_input == "waypoint":
             fields = np.stack([
                 geodesic.goal_fields_cached(wd.occupancy, wd.cell_m, g)
@@ -274,18 +288,43 @@ class NavEnv:
         i = jnp.argmin(d).astype(jnp.int32)
         return jnp.where(d[i] <= GOAL_SNAP_M, i, jnp.int32(-1))
 
-    def _observe(self, sim: SimState, vel_body: jax.Array, key: jax.Array):
+    def _observe(self, sim: SimState, vel_body: jax.Array, key: jax.Array, key_filter: jax.Array):
+        """The observation of ``sim``'s pose, and ``sim`` with its particle filter updated by the
+        new scan (``env.localisation`` "amcl")."""
         cfg = self.cfg
         pose = robot_pose(sim.data)
         time_s = sim.t * cfg.sim.ctrl_dt_s
         clean = self.scan(pose, sim.layout, time_s)
         ranges, valid = degrade(key, clean, cfg.degrade, cfg.lidar.range_max_m)
+        if sim.filter is not None:
+            sim = sim.replace(filter=localiser.update(key_filter, sim.filter, sim.odom_pose, ranges,
+                                                      self.loc_fields[sim.layout], self.worlds[0].cell_m, self.amcl,
+                                                      cfg.lidar.range_max_m, cfg.lidar.num_rays))
+        est = self.estimate(sim, pose)
         if cfg.env.odom_frame == "body":
-            target = self.target_xy(sim.layout, sim.goal_index, sim.goal_xy, pose[:2])
-            odom = jnp.concatenate([goal_in_body(pose, target), vel_body])
+            target = self.target_xy(sim.layout, sim.goal_index, sim.goal_xy, est[:2])
+            odom = jnp.concatenate([goal_in_body(est, target), vel_body])
         else:
-            odom = jnp.concatenate([pose[:2], wrap_angle(pose[2:3]), vel_body])
-        return jnp.concatenate([ranges, odom]), clean, valid, pose
+            odom = jnp.concatenate([est[:2], wrap_angle(est[2:3]), vel_body])
+        return jnp.concatenate([ranges, odom]), clean, valid, pose, sim
+
+    def estimate(self, sim: SimState, pose: jax.Array) -> jax.Array:
+        """(3,) the pose d_t's goal part is computed from (``env.localisation``); ``pose`` (3,)
+        the true one."""
+        if sim.filter is not None:
+            return sim.filter.estimate
+        return pose if sim.odom_pose is None else sim.odom_pose
+
+    def dead_reckon(self, sim: SimState, pose0: jax.Array, pose1: jax.Array) -> jax.Array | None:
+        """(3,) the odometry pose after the true motion ``pose0`` -> ``pose1`` (3,) each, the
+        drift model of sim/odometry.py at ``env.odom_drift_scale``; None with the true pose."""
+        if sim.odom_pose is None:
+            return None
+        drift = odometry.scaled(odometry.DEFAULT_DRIFT, self.cfg.env.odom_drift_scale)
+        # a key of its own, folded from this step's: the other draws stay those of a true-pose run
+        z = jax.random.normal(jax.random.fold_in(sim.rng, 1), (4,))
+        d = odometry.measured_motion(odometry.relative(pose0, pose1, jnp), drift, z, jnp)
+        return odometry.compose(sim.odom_pose, d, jnp)
 
     # --- reset / step ------------------------------------------------------------------------
 
@@ -363,8 +402,10 @@ class NavEnv:
             t=jnp.int32(0),
             goal_max_m=jnp.asarray(self.cfg.world.start_goal_max_m if goal_max_m is None else goal_max_m, jnp.float32),
             t_limit=jnp.int32(self.cfg.env.horizon) if goal_max_m is None else self.train_horizon(progress0_m),
+            odom_pose=None if self.cfg.env.localisation == "true" else start,
+            filter=localiser.init(jax.random.fold_in(rng, 2), start, self.amcl) if self.loc_fields is not None else None,
         )
-        obs, clean, valid, pose = self._observe(sim, jnp.zeros(2), k_obs)
+        obs, clean, valid, pose, sim = self._observe(sim, jnp.zeros(2), k_obs, jax.random.fold_in(rng, 3))
         false = jnp.bool_(False)
         info = dict(
             clean_scan=clean,
@@ -378,6 +419,8 @@ class NavEnv:
             path_length_m=zero,
             episode_steps=jnp.int32(0),
         )
+        if sim.odom_pose is not None:
+            info["pose_estimate"] = self.estimate(sim, pose)
         metrics = dict(success=zero, collision=zero)
         return State(sim, obs, zero, zero, metrics, info)
 
@@ -415,8 +458,9 @@ class NavEnv:
             prev_progress_m=progress_m,
             path_length_m=sim.path_length_m + step_len,
             t=sim.t + 1,
+            odom_pose=self.dead_reckon(sim, robot_pose(sim.data), pose),
         )
-        obs, clean, valid, pose = self._observe(new_sim, vel_body, k_obs)
+        obs, clean, valid, pose, new_sim = self._observe(new_sim, vel_body, k_obs, jax.random.fold_in(sim.rng, 2))
         if e.reward_clearance:
             near = jnp.maximum(0.0, 1.0 - chassis_clearance_m(clean) / CLEARANCE_SAFE_M)
             reward = reward + jnp.where(success | collision, 0.0, e.reward_clearance * near)
@@ -435,6 +479,8 @@ class NavEnv:
             path_length_m=new_sim.path_length_m,
             episode_steps=new_sim.t,
         )
+        if new_sim.odom_pose is not None:
+            info["pose_estimate"] = self.estimate(new_sim, pose)
         # keep keys a wrapper added (Brax's EpisodeWrapper adds "reward" and expects it back)
         metrics = dict(state.metrics, success=success.astype(jnp.float32), collision=collision.astype(jnp.float32))
         done = (terminated | truncated).astype(jnp.float32)

@@ -10,13 +10,15 @@ paper's Gazebo episodes are 35-90 m of path)."""
 from __future__ import annotations
 
 import json
+import re
+import typing
 from pathlib import Path
 
 import jax
 import numpy as np
 
 from qsne_jax.agent.semantic_cache import load_tables
-from qsne_jax.config import Config, replace
+from qsne_jax.config import Config, ConfigError, replace, with_overrides
 from qsne_jax.env.nav import NavEnv, mover_poses
 from qsne_jax.evaluate.stats import json_ready, summarize, wilson
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics, trial_runner
@@ -94,24 +96,44 @@ def evaluate_seeds(cfg: Config, seeds: list[int], params: dict, trials: int, key
     return rows
 
 
+# What an evaluation may change of a trained run: where and how it is tested, not the network
+EVAL_SECTIONS = ("world", "degrade", "env", "sim")
+
+
+def evaluation_config(cfg: Config, overrides: typing.Sequence[str]) -> Config:
+    """``cfg`` with evaluation-only ``overrides`` (``qsne eval --set``: the pose source, the
+    degradation, the world...); a key outside ``EVAL_SECTIONS`` would not match the trained
+    network and is refused, naming it."""
+    for text in overrides:
+        section = text.split("=", 1)[0].strip().split(".")[0]
+        if section not in EVAL_SECTIONS:
+            raise ConfigError(f"--set {text!r}: an evaluation may only change {', '.join(EVAL_SECTIONS)} "
+                              f"(the network was trained with the run's {section!r} settings)")
+    return with_overrides(cfg, overrides)
+
+
 def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | None = None,
-                 out: str | Path | None = None, record: int = 3, band: str = "short") -> dict:
+                 out: str | Path | None = None, record: int = 3, band: str = "short",
+                 overrides: typing.Sequence[str] = ()) -> dict:
     """``qsne eval``: ``evaluate_columns`` of a run's latest checkpoint on ``trials`` fixed trials
     (default: the run's ``log.eval_trials``) of ``band``; writes ``eval_<world>[_<band>].json``
     (every trial, ``summary`` of the policy alone and ``summary_shield`` with the shield) and
     ``eval_<world>[_<band>].mcap`` (the policy alone's first ``record`` trials of the first
     seed: every trial records ~12 MB of scans) into ``out`` (default: the run folder); the band is
-    named unless it is "short"."""
+    named unless it is "short". ``overrides``: ``evaluation_config``'s, named in the file name and
+    recorded."""
     run_dir = Path(run_dir)
     cfg, seeds, params, update = load_params(run_dir)
     if world:
         cfg = replace(cfg, world={"name": world})
-    cfg = band_config(cfg, band)
+    cfg = evaluation_config(band_config(cfg, band), overrides)
     trials = cfg.log.eval_trials if trials is None else trials
     out = Path(out or run_dir)
     out.mkdir(parents=True, exist_ok=True)
     name = cfg.world.name
     stem = f"eval_{name}" if band == "short" else f"eval_{name}_{band}"
+    if overrides:
+        stem += "_" + "_".join(re.sub(r"[^A-Za-z0-9.=-]+", "-", o) for o in overrides)
     env = NavEnv(cfg)
     with McapLogWriter(out / f"{stem}.mcap") as log:
         def write(i, seed, ep):
@@ -122,7 +144,7 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
         rows = evaluate_columns(cfg, seeds, params, trials, on_episodes=write if record > 0 else None)
     cols = column_summaries(rows)
     result = dict(run=str(run_dir), update=update, world=name, band=band, start_goal_m=list(BANDS_M[band]),
-                  trials=trials, seeds=seeds, summary=cols["alone"], summary_shield=cols.get("shield"), rows=rows)
+                  trials=trials, seeds=seeds, overrides=list(overrides), localisation=cfg.env.localisation, summary=cols["alone"], summary_shield=cols.get("shield"), rows=rows)
     (out / f"{stem}.json").write_text(json.dumps(json_ready(result), indent=2, allow_nan=False))
     return result
 
@@ -175,7 +197,9 @@ def format_summary(result: dict) -> str:
         return f"{100 * r['rate']:.0f} % [{100 * r['low']:.0f}, {100 * r['high']:.0f}]"
 
     def pm(s, k, spec=".2f"):
-        m = s[k]
+        m = s.get(k) or {}
+        if m.get("mean") is None or not np.isfinite(m["mean"]):
+            return "-"  # no trial to average (e.g. path length without a success)
         return f"{format(m['mean'], spec)} +- {format(m['std'], spec)}"
 
     rows = [("success (Wilson 95 %)", lambda s: rate(s, "success")),
@@ -185,6 +209,8 @@ def format_summary(result: dict) -> str:
             ("time to goal (s, successes)", lambda s: pm(s, "time_to_goal_s")),
             ("trigger rate", lambda s: pm(s, "trigger_rate")),
             ("commands shield-replaced", lambda s: pm(s, "shield_rate"))]
+    if result.get("localisation", "true") != "true":
+        rows.append(("pose error (m, mean per trial)", lambda s: pm(s, "loc_error_mean_m")))
     lo, hi = result.get("start_goal_m", BANDS_M["short"])
     head = (f"{result['world']} {lo:g}-{hi:g} m: {result['trials']} trials x {len(result['seeds'])} seeds, "
             f"update {result['update']}")

@@ -44,6 +44,7 @@ class Episodes(NamedTuple):
     corrected_m: np.ndarray  # (T, N, 720)
     clean_m: np.ndarray  # (T, N, 720)
     pose: np.ndarray  # (T, N, 3)
+    pose_estimate: np.ndarray  # (T, N, 3) the pose the goal input came from (the true one under env.localisation "true")
     cmd_vel: np.ndarray  # (T, N, 2) executed (clipped) command
     triggered: np.ndarray  # (T, N)
     shielded: np.ndarray  # (T, N) the safety shield replaced the policy's command
@@ -112,7 +113,8 @@ def trial_runner(
 
     def rec(state, cmd, aux, nxt):
         scans = (obs_layout.scan(state.obs), state.info["valid"], aux["decoded_m"], state.info["clean_scan"])
-        return dict(scans=scans if record else (), pose=state.info["pose"], cmd=cmd, triggered=aux["triggered"],
+        return dict(scans=scans if record else (), pose=state.info["pose"],
+                    pose_estimate=state.info.get("pose_estimate", state.info["pose"]), cmd=cmd, triggered=aux["triggered"],
                     emb_used=aux["emb_used"], emb_age_s=aux["emb_age_s"], shielded=aux["shielded"])
 
     go = episodes.runner(env, trial_controller(cfg, None, tables, deterministic), trials, cfg.env.horizon, "freeze", rec)
@@ -131,6 +133,7 @@ def trial_runner(
             corrected_m=dec,
             clean_m=clean,
             pose=x["pose"],
+            pose_estimate=x["pose_estimate"],
             cmd_vel=x["cmd"],
             triggered=x["triggered"],
             shielded=x["shielded"],
@@ -164,10 +167,13 @@ def run_commands(cfg: Config, env: NavEnv, command_fn, trials: int, key_base: in
 
 def trial_metrics(ep: Episodes, ctrl_dt_s: float) -> list[dict]:
     """One dict per trial: the paper's metrics, whether it timed out (neither goal nor
-    collision), and its script (layout, start, goal), so anyone can check the pairing."""
+    collision), the pose estimate's position error (m: mean and max over the trial's steps, and
+    at its last; 0 with the true pose), and its script (layout, start, goal), so anyone can check
+    the pairing."""
     rows = []
     for i in range(len(ep.steps)):
         n = int(ep.steps[i])
+        err = np.hypot(*(ep.pose_estimate[:max(n, 1), i, :2] - ep.pose[:max(n, 1), i, :2]).T)
         rows.append(
             dict(
                 trial=i,
@@ -180,6 +186,9 @@ def trial_metrics(ep: Episodes, ctrl_dt_s: float) -> list[dict]:
                 trigger_rate=float(ep.triggered[:n, i].mean()) if n else 0.0,
                 shield_rate=float(ep.shielded[:n, i].mean()) if n else 0.0,
                 staleness_s=float(ep.staleness_s[i]),
+                loc_error_mean_m=float(err.mean()),
+                loc_error_max_m=float(err.max()),
+                loc_error_final_m=float(err[-1]),
                 layout=int(ep.layout[i]),
                 start_x_m=float(ep.pose[0, i, 0]),
                 start_y_m=float(ep.pose[0, i, 1]),

@@ -62,7 +62,9 @@ def rollout_world(
     """Drive ``batch`` envs in ``world`` and record every ``stride`` steps.
 
     Returns clean scans (n, 720), odometry (n, 5) and counters (episodes ended, collisions)."""
-    cfg = load_config(None, [f"world.name={world}", f"world.seed={seed}", f"world.num_layouts={num_layouts}"])
+    # the goal itself in the odometry (the situations' goal features), no path fields to build
+    cfg = load_config(None, [f"world.name={world}", f"world.seed={seed}", f"world.num_layouts={num_layouts}",
+                             "env.goal_input=goal", "env.progress_distance=euclidean"])
     env = NavEnv(cfg)
     act = {"scripted": scripted_action, "random": random_action}[policy]
     max_v, max_w = cfg.sim.max_v_mps, cfg.sim.max_w_radps

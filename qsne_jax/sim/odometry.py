@@ -36,34 +36,49 @@ DEFAULT_DRIFT = OdomDrift(scale_error=0.01, trans_std_frac=0.01, rot_std_frac=0.
                           yaw_bias_rad_per_m=0.003, rot_per_m_std_rad=0.005)
 
 
-def wrap(a):
-    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+def wrap(a, xp=np):
+    return (xp.asarray(a) + xp.pi) % (2 * xp.pi) - xp.pi
 
 
-def relative(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
-    """(..., 3) motion from pose p0 to p1 in p0's body frame: (d_fwd, d_lat, d_yaw)."""
+def relative(p0, p1, xp=np):
+    """(..., 3) motion from pose p0 to p1 in p0's body frame: (d_fwd, d_lat, d_yaw). ``xp``: numpy
+    or jax.numpy (the env integrates odometry inside its jitted step)."""
     dx, dy = p1[..., 0] - p0[..., 0], p1[..., 1] - p0[..., 1]
-    c, s = np.cos(p0[..., 2]), np.sin(p0[..., 2])
-    return np.stack([c * dx + s * dy, -s * dx + c * dy, wrap(p1[..., 2] - p0[..., 2])], -1)
+    c, s = xp.cos(p0[..., 2]), xp.sin(p0[..., 2])
+    return xp.stack([c * dx + s * dy, -s * dx + c * dy, wrap(p1[..., 2] - p0[..., 2], xp)], -1)
 
 
-def compose(p: np.ndarray, d: np.ndarray) -> np.ndarray:
+def compose(p, d, xp=np):
     """(..., 3) pose p moved by body-frame motion d."""
-    c, s = np.cos(p[..., 2]), np.sin(p[..., 2])
-    return np.stack([p[..., 0] + c * d[..., 0] - s * d[..., 1],
+    c, s = xp.cos(p[..., 2]), xp.sin(p[..., 2])
+    return xp.stack([p[..., 0] + c * d[..., 0] - s * d[..., 1],
                      p[..., 1] + s * d[..., 0] + c * d[..., 1],
-                     wrap(p[..., 2] + d[..., 2])], -1)
+                     wrap(p[..., 2] + d[..., 2], xp)], -1)
+
+
+def measured_motion(d, drift: OdomDrift, z, xp=np):
+    """(..., 3) true body-frame motions and (..., 4) standard normals -> (..., 3) what the
+    odometry measures (the model of the module docstring)."""
+    dist = xp.hypot(d[..., 0], d[..., 1])
+    k_fwd = 1.0 + drift.scale_error + drift.trans_std_frac * z[..., 0]
+    k_lat = 1.0 + drift.scale_error + drift.trans_std_frac * z[..., 1]
+    yaw = (d[..., 2] * (1.0 + drift.rot_std_frac * z[..., 2])
+           + drift.yaw_bias_rad_per_m * dist + drift.rot_per_m_std_rad * dist * z[..., 3])
+    return xp.stack([d[..., 0] * k_fwd, d[..., 1] * k_lat, yaw], -1)
+
+
+def scaled(drift: OdomDrift, factor: float) -> OdomDrift:
+    """Every term of ``drift`` times ``factor`` (0: exact odometry)."""
+    return OdomDrift(**{f: getattr(drift, f) * factor for f in OdomDrift.__dataclass_fields__})
 
 
 def odometry_motion(d: np.ndarray, drift: OdomDrift, rng: np.random.Generator) -> np.ndarray:
-    """(n, 3) true body-frame motions -> (n, 3) what the odometry measures (the model of the
-    module docstring; draws 4 normals per motion from ``rng``)."""
-    dist = np.hypot(d[:, 0], d[:, 1])
+    """(n, 3) true body-frame motions -> (n, 3) what the odometry measures (draws 4 normals per
+    motion from ``rng``)."""
     n = len(d)
-    k_t = 1.0 + drift.scale_error + drift.trans_std_frac * rng.standard_normal((n, 2))
-    yaw = (d[:, 2] * (1.0 + drift.rot_std_frac * rng.standard_normal(n))
-           + drift.yaw_bias_rad_per_m * dist + drift.rot_per_m_std_rad * dist * rng.standard_normal(n))
-    return np.stack([d[:, 0] * k_t[:, 0], d[:, 1] * k_t[:, 1], yaw], 1)
+    z_t = rng.standard_normal((n, 2))
+    z = np.concatenate([z_t, rng.standard_normal(n)[:, None], rng.standard_normal(n)[:, None]], 1)
+    return measured_motion(d, drift, z)
 
 
 def drift_odometry(true_poses: np.ndarray, drift: OdomDrift, seed: int) -> np.ndarray:

@@ -1,5 +1,5 @@
 """The runner end to end on a tiny spec with real training (2 variants x the lab world x 2 seeds
-x 2 trials of the tests' TINY_TRAIN shape): the trials are paired by index, the report is
+x 2 trials of the tests' TINY_TRAIN shape, on the defaults): the trials are paired by index, the report is
 written, a rerun trains nothing, and a cell whose result was lost resumes from its checkpoint and
 reproduces its trials exactly. The second variant changes only the step budget (3 -> 4 PPO
 updates), so both cells run one compiled program: compiling is what this test would otherwise
@@ -46,7 +46,9 @@ def test_tiny_study_trials_are_paired_and_reported(study):
     _, out, done = study
     assert len(done["ok"]) == 2 and not done["failed"]
     rows = _rows(out / "trials.csv")
-    assert len(rows) == 2 * 2 * 2
+    # 2 variants x 2 seeds x 2 trials, each in both columns (the defaults fuse scans: the policy
+    # alone and the policy + shield)
+    assert len(rows) == 2 * 2 * 2 * 2 and sorted({r["shield"] for r in rows}) == ["False", "True"]
     script = {}
     for r in rows:
         s = (r["layout"], r["start_x_m"], r["start_y_m"], r["goal_x_m"], r["goal_y_m"])

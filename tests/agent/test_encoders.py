@@ -9,12 +9,13 @@ import pytest
 
 from qsne_jax.agent import aggregate as agg
 from qsne_jax.agent import encoders, nn, pqc
-from qsne_jax.config import Config, replace
+from qsne_jax.config import replace
 from qsne_jax.sim.degrade import NULL_RANGE_M
+from conftest import paper_config
 
 
 def cfg_for(encoder, **agent):
-    return replace(Config(), agent={"encoder": encoder, **agent})
+    return replace(paper_config(), agent={"encoder": encoder, **agent})
 
 
 def sample_obs():

@@ -13,15 +13,17 @@ from qsne_jax import obs_layout
 from qsne_jax.agent import policy, semantic, shield
 from qsne_jax.config import Config, load_config, replace
 from qsne_jax.sim.degrade import NULL_RANGE_M
+from conftest import paper_config
 
 E_IN = 12  # small synthetic embedding width keeps the test fast
 
 
 def variant_on_defaults(name: str) -> Config:
-    """The dataclass defaults with the variant's defining keys (encoder, semantic mode) read
-    from its config file: the counts below are for the paper's network without base.toml's extras."""
+    """The paper's network (configs/paper.toml) with the variant's defining keys (encoder,
+    semantic mode) read from its config file: the counts below are for the paper's network
+    without the deviations' extra inputs."""
     v = load_config(name)
-    return replace(Config(), agent={"encoder": v.agent.encoder}, semantic={"mode": v.semantic.mode})
+    return replace(load_config("paper"), agent={"encoder": v.agent.encoder}, semantic={"mode": v.semantic.mode})
 
 
 def lstm_block(n_in, h=128):
@@ -75,7 +77,7 @@ def test_tanh_log_prob_is_the_density_of_the_command():
     """The squashed policy's log-prob is a density over the command box: it integrates to 1
     over [0, v_max] x [-w_max, w_max] and equals N(u) / |d command / du| with the Jacobian
     taken by finite differences of ``command``."""
-    cfg = replace(Config(), agent={"action_dist": "tanh"})
+    cfg = replace(paper_config(), agent={"action_dist": "tanh"})
     mean = jnp.array([-0.4, 0.3])
     log_std = jnp.log(jnp.array([0.5, 0.8]))
     # density on a midpoint grid of the box, through the inverse squash
@@ -147,7 +149,7 @@ def jit_replay(cfg):
 SMALL = {"lstm_size": 16, "head_hidden": 8, "decoder_hidden": 16, "none_features": 8}
 # One small config shared by several tests (one compile of each function).
 SYNC_AGENT = {"encoder": "mlp", "init_action_mean": (0.5, 0.0), **SMALL}
-SYNC_CFG = replace(Config(), agent=SYNC_AGENT, semantic={"mode": "sync"})
+SYNC_CFG = replace(paper_config(), agent=SYNC_AGENT, semantic={"mode": "sync"})
 init_j = jax.jit(policy.init, static_argnums=(1, 2))
 
 
@@ -163,7 +165,7 @@ init_j = jax.jit(policy.init, static_argnums=(1, 2))
     ],
 )
 def test_replay_reproduces_rollout(agent, sem_mode):
-    cfg = replace(Config(), agent=agent, semantic={"mode": sem_mode})
+    cfg = replace(paper_config(), agent=agent, semantic={"mode": sem_mode})
     t_len, b = 12, 3
     rng = np.random.default_rng(0)
     tables = semantic.synthetic_tables(7, k=8, embed_in_dim=E_IN)
@@ -330,7 +332,7 @@ def test_rollout_traces_fusion_and_network_step_once(tiny_train, monkeypatch):
     from qsne_jax.train import ppo
     from qsne_jax.train.loop import Trainer
 
-    cfg = load_config(None, tiny_train + ["agent.scan_fusion_scans=3", "agent.shield=true"])
+    cfg = paper_config(tiny_train + ["agent.scan_fusion_scans=3", "agent.shield=true"])
     trainer = Trainer(cfg, [0])
     ts = trainer.state_template()
     calls = {"fusion": 0, "network": 0}

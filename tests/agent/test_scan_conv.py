@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from qsne_jax.agent import nn, scan_conv
-from qsne_jax.config import Config, replace
+from qsne_jax.config import replace
 from qsne_jax.sim.degrade import NULL_RANGE_M
+from conftest import paper_config
 
 F = 16  # small head keeps the compiles short; the trunk is the same at any F
-CFG = replace(Config(), agent={"scan_features": "conv", "scan_features_dim": F})
+CFG = replace(paper_config(), agent={"scan_features": "conv", "scan_features_dim": F})
 
 init = jax.jit(lambda key: nn.init_from_key(lambda normal: scan_conv.init(normal, CFG), key))
 apply = jax.jit(scan_conv.apply)
@@ -33,13 +34,13 @@ def degraded_scan(seed, n=None):
 
 
 def test_shapes_parameter_count_and_flops():
-    cfg64 = replace(Config(), agent={"scan_features": "conv"})
+    cfg64 = replace(paper_config(), agent={"scan_features": "conv"})
     p = jax.eval_shape(lambda k: nn.init_from_key(lambda n: scan_conv.init(n, cfg64), k), jax.random.key(0))
     assert nn.count_params(p) == (2 * 8 * 16 + 16) + (16 * 4 * 32 + 32) + (45 * 32 * 64 + 64) == 94_576
     out = jax.eval_shape(scan_conv.apply, p, jnp.zeros(720, jnp.float32))
     assert out.shape == (64,) and out.dtype == jnp.float32
     assert scan_conv.forward_flops(64) == 460_800 < 1_000_000
-    assert scan_conv.feature_dim(cfg64) == 64 and scan_conv.feature_dim(Config()) == 0
+    assert scan_conv.feature_dim(cfg64) == 64 and scan_conv.feature_dim(paper_config()) == 0
     assert jax.eval_shape(scan_conv.trunk, p, jnp.zeros(720)).shape == (45, 32)
 
 

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from qsne_jax.agent import policy, scan_fusion
-from qsne_jax.config import ConfigError, load_config
+from qsne_jax.config import ConfigError
 from qsne_jax.sim.degrade import NULL_RANGE_M, degrade
 from qsne_jax.sim.lidar import ray_angles_rad
+from conftest import paper_config
 
 N = scan_fusion.NUM_RAYS
 DT = 0.1
@@ -115,7 +116,7 @@ def test_reset_drops_the_history():
 
 
 def test_fusion_beats_the_raw_degraded_scan():
-    cfg = load_config(None)
+    cfg = paper_config()
     clean = jnp.asarray(wall_scan(2.0, r_max=cfg.lidar.range_max_m))
     state = scan_fusion.init_state(3)
     for t in range(3):
@@ -130,7 +131,7 @@ def test_fusion_beats_the_raw_degraded_scan():
 
 
 def test_policy_reads_the_fused_scan_and_off_is_the_raw_one():
-    cfg = load_config(None, ["agent.scan_fusion_scans=3", "semantic.mode=off"])
+    cfg = paper_config(["agent.scan_fusion_scans=3", "semantic.mode=off"])
     obs = jnp.concatenate([jnp.asarray(wall_scan(2.0))[None].repeat(2, 0), jnp.zeros((2, 5))], axis=1)
     obs = obs.at[1, :300].set(NULL_RANGE_M)
     reset = jnp.array([True, True])
@@ -141,7 +142,7 @@ def test_policy_reads_the_fused_scan_and_off_is_the_raw_one():
     want = jax.jit(jax.vmap(lambda o: scan_fusion.step(scan_fusion.init_state(3), o[:N], o[-2:], jnp.bool_(True), DT)[1]))(obs)
     np.testing.assert_array_equal(np.asarray(out.obs_net[:, :N]), np.asarray(want))
     np.testing.assert_array_equal(np.asarray(out.obs_net[:, N:]), np.asarray(obs[:, N:]))
-    off = load_config(None, ["agent.scan_fusion_scans=0", "semantic.mode=off"])
+    off = paper_config(["agent.scan_fusion_scans=0", "semantic.mode=off"])
     fusion_off = policy.init_carry(off, (2,)).fusion
     _, same = policy.fuse_batch(fusion_off, obs, reset, off)
     np.testing.assert_array_equal(np.asarray(same), np.asarray(obs))
@@ -152,7 +153,7 @@ def test_policy_reads_the_fused_scan_and_off_is_the_raw_one():
 
 def test_scan_fusion_scans_is_range_checked():
     with pytest.raises(ConfigError, match="agent.scan_fusion_scans"):
-        load_config(None, ["agent.scan_fusion_scans=-1"])
+        paper_config(["agent.scan_fusion_scans=-1"])
 
 
 @pytest.mark.parametrize("n", [1, 2, 7, 21])

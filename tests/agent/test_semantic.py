@@ -9,8 +9,9 @@ import pytest
 
 from qsne_jax.agent import aggregate as agg
 from qsne_jax.agent import semantic as sem
-from qsne_jax.config import Config, replace
+from qsne_jax.config import replace
 from qsne_jax.sim.degrade import NULL_RANGE_M
+from conftest import paper_config
 
 R_MAX = 30.0
 ANG = np.arange(720) * 2 * np.pi / 720
@@ -63,7 +64,7 @@ def test_nearest_prototype_matches_numpy():
 
 
 def test_latency_model_fits_median_and_p95():
-    sc = Config().semantic
+    sc = paper_config().semantic
     mu, sigma = sem.latency_lognormal(sc)
     assert math.isclose(math.exp(mu), 0.619) and math.isclose(math.exp(mu + 1.6448536 * sigma), 1.41, rel_tol=1e-6)
     x = np.asarray(jax.jit(lambda k: sem.sample_latency_s(k, sc, (200_000,)))(jax.random.key(0)))
@@ -72,7 +73,7 @@ def test_latency_model_fits_median_and_p95():
 
 
 def test_gate_periodic_and_variance():
-    sc = Config().semantic
+    sc = paper_config().semantic
     clean = summary_j(jnp.asarray(ROOM), R_MAX)
     assert float(jnp.max(sem.split_summary(clean)[1])) < 2.0
     fired = np.asarray(jax.vmap(lambda t: sem.gate(clean, t, sc)[0])(jnp.arange(25))).tolist()
@@ -90,7 +91,7 @@ def test_gate_periodic_and_variance():
 def fixed_latency_cfg(mode, latency_s, **sem_kw):
     # A log-normal with p95 a hair above the median: every draw is latency_s (to ~1e-6).
     return replace(
-        Config(), semantic=dict(mode=mode, latency_median_s=latency_s, latency_p95_s=latency_s * (1 + 1e-6), **sem_kw)
+        paper_config(), semantic=dict(mode=mode, latency_median_s=latency_s, latency_p95_s=latency_s * (1 + 1e-6), **sem_kw)
     )
 
 
@@ -166,7 +167,7 @@ def test_timeout_gives_zero_embedding():
     )
     obs = jnp.concatenate([jnp.asarray(ROOM), jnp.zeros(5)])
     step = jax.jit(sem.semantic_step, static_argnums=5)
-    new, o = step(state, obs, jnp.array(False), jax.random.key(0), two_protos(), Config())
+    new, o = step(state, obs, jnp.array(False), jax.random.key(0), two_protos(), paper_config())
     assert bool(o.delivered) and not bool(o.emb_valid) and not bool(new.emb_valid)
 
 
@@ -214,13 +215,13 @@ def test_throttled_one_query_per_5_s():
 
 
 def test_off_never_queries():
-    out = run(replace(Config(), semantic={"mode": "off"}), clean_scans(12))
+    out = run(replace(paper_config(), semantic={"mode": "off"}), clean_scans(12))
     assert not (out.issued.any() or out.emb_valid.any() or out.held.any())
 
 
 def test_trigger_rate_clean_vs_paper_degradation():
     scans = jnp.broadcast_to(jnp.asarray(ROOM), (40, 4, 720))
-    clean = sem.measure_trigger_rate(jax.random.key(0), scans, replace(Config(), degrade={"condition": "clean"}))
+    clean = sem.measure_trigger_rate(jax.random.key(0), scans, replace(paper_config(), degrade={"condition": "clean"}))
     assert clean["gate_rate"] == pytest.approx(0.1) and clean["variance_rate"] == 0.0
-    noisy = sem.measure_trigger_rate(jax.random.key(0), scans, Config())  # sigma = 2 m, 50 % / 50 %
+    noisy = sem.measure_trigger_rate(jax.random.key(0), scans, paper_config())  # sigma = 2 m, 50 % / 50 %
     assert noisy["variance_rate"] > 0.95 and noisy["gate_rate"] > 0.95

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from qsne_jax.agent import shield
-from qsne_jax.config import ConfigError, load_config
+from qsne_jax.config import ConfigError
 from qsne_jax.sim import model
+from conftest import paper_config
 
 ANG = np.arange(720) * 2 * np.pi / 720
 
@@ -117,7 +118,7 @@ def test_grid_clearance_closed_form_and_reuse_by_the_filter():
 
 def test_shield_needs_fusion():
     with pytest.raises(ConfigError, match="scan_fusion"):
-        load_config(None, ["agent.shield=true", "agent.scan_fusion_scans=0"])
+        paper_config(["agent.shield=true", "agent.scan_fusion_scans=0"])
 
 
 def test_closed_loop_stops_short_of_a_wall():
@@ -125,7 +126,7 @@ def test_closed_loop_stops_short_of_a_wall():
     reports a collision, with it none, and the robot ends close to the obstacle."""
     from qsne_jax.env.nav import NavEnv
 
-    cfg = load_config(None, ["world.name=lab", "world.num_layouts=1", "degrade.condition=clean"])
+    cfg = paper_config(["world.name=lab", "world.num_layouts=1", "degrade.condition=clean"])
     env = NavEnv(cfg)
     s = jax.jit(env.reset)(jax.random.PRNGKey(3))  # eager, its hundreds of ops cost seconds
     # turn the start to face its nearest obstacle

@@ -5,14 +5,14 @@ import numpy as np
 from baseline_helpers import C, cast, room
 from qsne_jax.baselines import nav_stack
 from qsne_jax.baselines.nav_stack import NavStack, StackMap
-from qsne_jax.config import load_config
 from qsne_jax.sim import lidar
+from conftest import paper_config
 
 ANG = np.asarray(lidar.ray_angles_rad(), np.float64)
 
 
 def _stack(occ, start, goal, **sets):
-    cfg = load_config("base.toml", ["baseline.localisation=oracle"] + [f"{k}={v}" for k, v in sets.items()])
+    cfg = paper_config(["baseline.localisation=oracle"] + [f"{k}={v}" for k, v in sets.items()])
     m = StackMap(occ, C, (occ.shape[1] * C, occ.shape[0] * C))
     return NavStack(cfg, m, np.asarray(start, float), np.asarray(goal, float), ANG, odom_seed=0)
 

@@ -7,16 +7,17 @@ import pytest
 
 from qsne_jax.baselines.run import run_baseline
 from qsne_jax.cli import main
-from qsne_jax.config import ConfigError, load_config
+from qsne_jax.config import ConfigError
 from qsne_jax.env import episodes
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+from conftest import paper_config
 
 SHORT = ["world.num_layouts=1", "world.start_goal_min_m=3.0", "world.start_goal_max_m=4.0", "env.horizon=120"]
 
 
 def test_oracle_trials_are_the_eval_trials_and_drive(tmp_path):
-    cfg = load_config("base.toml", SHORT + ["baseline.localisation=oracle", "degrade.condition=clean"])
+    cfg = paper_config(SHORT + ["baseline.localisation=oracle", "degrade.condition=clean"])
     run = run_baseline(cfg, 2)
     start = np.asarray(episodes.trial_states(NavEnv(cfg), 2, TRIAL_KEY_BASE).info["pose"])
     for i, r in enumerate(run.rows):
@@ -54,4 +55,4 @@ def test_slam_through_the_cli(tmp_path):
 
 def test_bad_source_key():
     with pytest.raises(ConfigError):
-        load_config("base.toml", ["baseline.localisation=gps"])
+        paper_config(["baseline.localisation=gps"])

@@ -4,15 +4,15 @@ observation included (without it XLA drops the LiDAR and the timing overstates t
 import jax
 import numpy as np
 
-from qsne_jax.config import load_config
 from qsne_jax.env.bench import random_rollout_fn
 from qsne_jax.env.episodes import command_box
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
+from conftest import paper_config
 
 
 def test_random_rollout_sums_match_a_step_by_step_rollout():
-    cfg = load_config(None, ["world.name=lab", "env.horizon=4"])  # episodes end inside the run
+    cfg = paper_config(["world.name=lab", "env.horizon=4"])  # episodes end inside the run
     env, batch, steps = NavEnv(cfg), 3, 6
     got = random_rollout_fn(env, batch, steps)(jax.random.PRNGKey(5))
 

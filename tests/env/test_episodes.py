@@ -5,16 +5,16 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.config import load_config
 from qsne_jax.env import episodes
 from qsne_jax.env.nav import NavEnv
+from conftest import paper_config
 
 T = 24
 
 
 @pytest.fixture(scope="module")
 def env():
-    return NavEnv(load_config(None, ["world.name=lab", "world.num_layouts=1", "env.horizon=12"]))
+    return NavEnv(paper_config(["world.name=lab", "world.num_layouts=1", "env.horizon=12"]))
 
 
 def drive(state, key):

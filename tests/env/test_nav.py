@@ -8,19 +8,20 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.config import ConfigError, load_config
+from qsne_jax.config import ConfigError
 from qsne_jax.env.nav import NavEnv, goal_in_body, step_reward
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.sim import geodesic
 from qsne_jax.sim.degrade import NULL_RANGE_M
 from qsne_jax.sim.model import HUSKY_LENGTH_M
+from conftest import paper_config
 
 HORIZON = 20
 
 
 @pytest.fixture(scope="module")
 def env():
-    cfg = load_config(None, ["world.name=lab", f"env.horizon={HORIZON}", "sim.slip_std=0.0"])
+    cfg = paper_config(["world.name=lab", f"env.horizon={HORIZON}", "sim.slip_std=0.0"])
     return NavEnv(cfg)
 
 
@@ -110,8 +111,8 @@ def test_drive_to_goal_gives_plus_10(env, fns):
 
 
 def test_step_reward_hand_values():
-    paper = load_config(None).env
-    shaped = load_config(None, ["env.reward_no_progress=0.0", "env.reward_progress_per_m=2.0"]).env
+    paper = paper_config().env
+    shaped = paper_config(["env.reward_no_progress=0.0", "env.reward_progress_per_m=2.0"]).env
     f = jnp.bool_(False)
     t = jnp.bool_(True)
     # paper: approach -0.01, no approach (equal counts) -0.51, goal beats collision
@@ -174,7 +175,7 @@ def test_start_goal_sampling(env):
 
 @pytest.fixture(scope="module")
 def geo_env():
-    cfg = load_config(None, ["world.name=office", "env.progress_distance=geodesic", "env.reward_no_progress=0.0",
+    cfg = paper_config(["world.name=office", "env.progress_distance=geodesic", "env.reward_no_progress=0.0",
                              "env.reward_progress_per_m=1.0", f"env.horizon={HORIZON}", "sim.slip_std=0.0"])
     return NavEnv(cfg)
 
@@ -185,7 +186,7 @@ def test_geodesic_progress_pays_for_the_door_not_the_wall(geo_env):
     one along the route pays; the straight-line potential would pay for the wall."""
     env = geo_env
     with pytest.raises(ConfigError, match="env.progress_distance = 'manhattan'.*'euclidean', 'geodesic'"):
-        load_config(None, ["env.progress_distance=manhattan"])
+        paper_config(["env.progress_distance=manhattan"])
     goals = env.arrays.goal_cells_np[0]
     step_m = 0.1  # 1 m/s for one 0.1 s control step
 
@@ -267,7 +268,7 @@ def test_batched_auto_reset_draws_fresh_episodes(env):
 
 
 def test_no_nan_when_every_ray_drops():
-    cfg = load_config(None, ["world.name=lab", "degrade.p_drop=1.0", "env.horizon=5"])
+    cfg = paper_config(["world.name=lab", "degrade.p_drop=1.0", "env.horizon=5"])
     env = NavEnv(cfg)
     s = jax.jit(env.reset)(jax.random.PRNGKey(0))
     s = jax.jit(env.step)(s, jnp.array([1.0, 0.2]))
@@ -276,7 +277,7 @@ def test_no_nan_when_every_ray_drops():
 
 
 def test_world_frame_odometry_variant():
-    cfg = load_config(None, ["world.name=lab", "env.odom_frame=world"])
+    cfg = paper_config(["world.name=lab", "env.odom_frame=world"])
     env = NavEnv(cfg)
     s = jax.jit(env.reset)(jax.random.PRNGKey(5))
     np.testing.assert_allclose(np.asarray(s.obs[720:723]), np.asarray(s.info["pose"]), atol=1e-6)
@@ -285,7 +286,7 @@ def test_world_frame_odometry_variant():
 def test_brax_training_wrappers():
     from brax.envs.wrappers import training
 
-    cfg = load_config(None, ["world.name=lab", "env.horizon=1500"])
+    cfg = paper_config(["world.name=lab", "env.horizon=1500"])
     env = training.wrap(NavEnv(cfg), episode_length=3, action_repeat=1)
     s = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
     step = jax.jit(env.step)
@@ -308,11 +309,11 @@ def test_step_keeps_metrics_a_wrapper_added(env, fns):
 
 def test_bad_config_value_is_a_clear_error():
     with pytest.raises(ConfigError, match="degrade.condition = 'fog'.*'both'"):
-        load_config(None, ["degrade.condition=fog"])
+        paper_config(["degrade.condition=fog"])
     with pytest.raises(ValueError, match="unknown world"):
-        NavEnv(load_config(None, ["world.name=moon"]))
+        NavEnv(paper_config(["world.name=moon"]))
     with pytest.raises(ValueError, match="whole multiple"):
-        NavEnv(load_config(None, ["sim.sim_dt_s=0.03"]))
+        NavEnv(paper_config(["sim.sim_dt_s=0.03"]))
 
 
 def test_waypoint_goal_input_leads_along_the_path(geo_env):
@@ -342,7 +343,7 @@ def test_waypoint_goal_input_leads_along_the_path(geo_env):
             xy = way
         assert np.array_equal(way, goal), trial
     with pytest.raises(ConfigError, match='goal_input = "waypoint" needs env.odom_frame = "body"'):
-        load_config(None, ["env.goal_input=waypoint", "env.odom_frame=world"])
+        paper_config(["env.goal_input=waypoint", "env.odom_frame=world"])
 
 
 def test_chassis_clearance_hand_values():
@@ -402,3 +403,67 @@ def test_training_time_limit_scales_with_the_start_distance(env):
         assert bool(nxt.info["truncated"]) is want and bool(nxt.done) is want
     # off (0): the horizon for every episode
     assert int(jax.jit(env.reset)(key, jnp.float32(4.0)).pipeline_state.t_limit) == env.cfg.env.horizon
+
+
+def _drive(env, steps, key=3):
+    """A reset and ``steps`` steps of a fixed arc: (states) with slip noise on."""
+    reset, step = jax.jit(env.reset), jax.jit(env.step)
+    s = reset(jax.random.PRNGKey(key))
+    out = [s]
+    for _ in range(steps):
+        s = step(s, jnp.array([0.6, 0.3]))
+        out.append(s)
+    return out
+
+
+def test_odometry_localisation_without_drift_is_the_true_pose():
+    base = ["world.name=lab", "env.horizon=50", "env.goal_input=goal"]
+    true_run = _drive(NavEnv(paper_config(base)), 12)
+    odo_run = _drive(NavEnv(paper_config(base + ["env.localisation=odometry", "env.odom_drift_scale=0"])), 12)
+    for a, b in zip(true_run, odo_run):
+        # the same physics, scans and noise: only the pose source differs, and here it is exact
+        np.testing.assert_array_equal(np.asarray(a.info["pose"]), np.asarray(b.info["pose"]))
+        np.testing.assert_array_equal(np.asarray(a.obs[:720]), np.asarray(b.obs[:720]))
+        np.testing.assert_allclose(np.asarray(b.info["pose_estimate"]), np.asarray(a.info["pose"]), atol=1e-4)
+        np.testing.assert_allclose(np.asarray(b.obs[720:]), np.asarray(a.obs[720:]), atol=1e-3)
+    assert "pose_estimate" not in true_run[0].info and true_run[0].pipeline_state.odom_pose is None
+
+
+def test_goal_input_comes_from_the_estimate_not_the_true_pose(geo_env):
+    """With drift, d_t's goal part is the hand-computed offset of the waypoint read at the
+    dead-reckoned pose, seen from it; the true pose would give something else."""
+    cfg = dataclasses.replace(geo_env.cfg, env=dataclasses.replace(geo_env.cfg.env, goal_input="waypoint",
+                                                                    localisation="odometry", odom_drift_scale=30.0))
+    env = NavEnv(cfg)
+    s = _drive(env, 15, key=10_000)[-1]
+    ps, est, pose = s.pipeline_state, s.info["pose_estimate"], s.info["pose"]
+    assert float(jnp.linalg.norm(est[:2] - pose[:2])) > 0.05  # it has drifted
+    want = goal_in_body(est, env.target_xy(ps.layout, ps.goal_index, ps.goal_xy, est[:2]))
+    leak = goal_in_body(pose, env.target_xy(ps.layout, ps.goal_index, ps.goal_xy, pose[:2]))
+    np.testing.assert_allclose(np.asarray(s.obs[720:723]), np.asarray(want), atol=1e-5)
+    assert np.abs(np.asarray(s.obs[720:722]) - np.asarray(leak[:2])).max() > 0.02
+
+
+def test_dead_reckoning_matches_the_numpy_odometry_model():
+    """The env's jitted step against sim/odometry.py on the same true motions and normals: the
+    estimate is the start composed with each measured motion."""
+    from qsne_jax.sim import odometry
+
+    env = NavEnv(paper_config(["world.name=lab", "env.horizon=50", "env.goal_input=goal", "env.localisation=odometry",
+                               "env.odom_drift_scale=5"]))
+    run = _drive(env, 10)
+    drift = odometry.scaled(odometry.DEFAULT_DRIFT, 5.0)
+    est = np.asarray(run[0].info["pose"], np.float64)
+    for a, b in zip(run[:-1], run[1:]):
+        z = np.asarray(jax.random.normal(jax.random.fold_in(a.pipeline_state.rng, 1), (4,)), np.float64)
+        d = odometry.relative(np.asarray(a.info["pose"], np.float64), np.asarray(b.info["pose"], np.float64))
+        est = odometry.compose(est, odometry.measured_motion(d, drift, z))
+        np.testing.assert_allclose(np.asarray(b.info["pose_estimate"]), est, atol=2e-4)
+    assert np.abs(est - np.asarray(run[-1].info["pose"])).max() > 1e-3  # and it is not the truth
+
+
+def test_bad_localisation_settings_name_the_key():
+    with pytest.raises(ConfigError, match="env.localisation = 'gps' is not valid"):
+        paper_config(["env.localisation=gps"])
+    with pytest.raises(ConfigError, match=r"env.odom_drift_scale \(-1.0\) must be"):
+        paper_config(["env.odom_drift_scale=-1.0"])

@@ -8,8 +8,8 @@ import pytest
 
 from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
-from qsne_jax.config import load_config
 from qsne_jax.evaluate import run
+from conftest import paper_config
 
 
 def _params(cfg, seeds):
@@ -20,7 +20,7 @@ def _params(cfg, seeds):
 
 def test_both_columns_on_the_same_trials_and_the_summary():
     # obstacles close all round in the small lab, a fast initial command: the shield has work
-    cfg = load_config(None, ["world.name=lab", "env.horizon=25", "semantic.mode=off", "agent.encoder=mlp",
+    cfg = paper_config(["world.name=lab", "env.horizon=25", "semantic.mode=off", "agent.encoder=mlp",
                              "agent.scan_fusion_scans=3", "agent.action_dist=tanh", "agent.init_action_mean=[1.8, 0.0]",
                              "agent.clearance_input=true"])
     assert not cfg.agent.shield  # the shield column comes from the evaluation, not the config
@@ -46,17 +46,47 @@ def test_both_columns_on_the_same_trials_and_the_summary():
     text = run.format_summary(dict(world="lab", trials=4, seeds=[0, 1], update=0, start_goal_m=[3.0, 15.0],
                                    summary=cols["alone"], summary_shield=cols["shield"]))
     assert "policy alone" in text and "policy + shield" in text and "lab 3-15 m" in text
+    assert "nan" not in text.lower()  # an average over no trial prints "-"
 
 
 def test_columns_and_bands():
-    cfg = load_config(None, ["world.name=lab", "agent.scan_fusion_scans=3"])
+    cfg = paper_config(["world.name=lab", "agent.scan_fusion_scans=3"])
     assert set(run.shield_columns(cfg)) == {"alone", "shield"}
     assert [c.agent.shield for c in run.shield_columns(cfg).values()] == [False, True]
     # without scan fusion there is no shield to evaluate (it reads the fused scan): one column
-    assert set(run.shield_columns(load_config(None, ["world.name=lab"]))) == {"alone"}
+    assert set(run.shield_columns(paper_config(["world.name=lab"]))) == {"alone"}
     long = run.band_config(cfg, "long")
     assert (long.world.start_goal_min_m, long.world.start_goal_max_m) == (15.0, 40.0)
     short = run.band_config(long, "short")
     assert (short.world.start_goal_min_m, short.world.start_goal_max_m) == (3.0, 15.0)
     with pytest.raises(ValueError, match="band"):
         run.band_config(cfg, "medium")
+
+
+def test_evaluation_overrides_change_the_test_not_the_network():
+    from qsne_jax.config import ConfigError
+
+    cfg = paper_config(["world.name=lab"])
+    c = run.evaluation_config(cfg, ["env.localisation=odometry", "env.odom_drift_scale=2", "degrade.condition=clean"])
+    assert (c.env.localisation, c.env.odom_drift_scale, c.degrade.condition) == ("odometry", 2.0, "clean")
+    assert c.agent == cfg.agent and c.ppo == cfg.ppo
+    with pytest.raises(ConfigError, match="an evaluation may only change world, degrade, env, sim.*'agent'"):
+        run.evaluation_config(cfg, ["agent.encoder=mlp"])
+    with pytest.raises(ConfigError, match="env.localisation = 'gps' is not valid"):
+        run.evaluation_config(cfg, ["env.localisation=gps"])
+
+
+def test_odometry_pose_source_records_its_error_and_the_true_pose_none():
+    """The same trials under the true pose and under heavy odometry drift: the true pose's
+    estimate error is 0 in every trial, the drifting one's grows to its end (the trial script,
+    starts and goals, is the same)."""
+    cfg = paper_config(["world.name=lab", "env.horizon=30", "semantic.mode=off", "agent.encoder=mlp",
+                        "agent.init_action_mean=[1.0, 0.2]"])  # untrained, but it drives
+    params = _params(cfg, [0])
+    true_rows = run.evaluate_seeds(cfg, [0], params, trials=3)
+    odo = run.evaluation_config(cfg, ["env.localisation=odometry", "env.odom_drift_scale=20"])
+    odo_rows = run.evaluate_seeds(odo, [0], params, trials=3)
+    assert all(r["loc_error_mean_m"] == r["loc_error_final_m"] == 0.0 for r in true_rows)
+    assert [(r["start_x_m"], r["goal_x_m"]) for r in true_rows] == [(r["start_x_m"], r["goal_x_m"]) for r in odo_rows]
+    moved = [r for r in odo_rows if r["path_length_m"] > 0.5]
+    assert moved and all(r["loc_error_final_m"] > 0.0 and r["loc_error_max_m"] >= r["loc_error_final_m"] for r in moved)

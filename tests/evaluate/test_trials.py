@@ -5,14 +5,14 @@ import numpy as np
 
 from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
-from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.stats import summarize
 from qsne_jax.evaluate.trials import run_trials, trial_metrics, trial_runner
+from conftest import paper_config
 
 
 def test_trials_are_paired_deterministic_and_scored():
-    cfg = load_config(None, ["world.name=lab", "env.horizon=30", "semantic.mode=off", "agent.encoder=mlp"])
+    cfg = paper_config(["world.name=lab", "env.horizon=30", "semantic.mode=off", "agent.encoder=mlp"])
     env = NavEnv(cfg)
     tables = load_tables(cfg)
     p1 = policy.init(jax.random.PRNGKey(1), cfg, tables.embeddings.shape[1])
@@ -61,7 +61,7 @@ def test_episode_movers_follow_the_simulators_lanes():
     from qsne_jax.env.nav import NavEnv, mover_poses
     from qsne_jax.evaluate.run import episode_movers
 
-    env = NavEnv(load_config(None, ["world.name=parking", "world.num_layouts=1"]))
+    env = NavEnv(paper_config(["world.name=parking", "world.num_layouts=1"]))
     m = episode_movers(env, 0, 12)
     world = env.worlds[0].movers
     assert m["movers_xy"].shape == (12, len(world), 2)
@@ -71,4 +71,4 @@ def test_episode_movers_follow_the_simulators_lanes():
     assert np.ptp(m["movers_xy"][:, world.kind == 1, 0], axis=0).max() > 1.0  # cars drive 5-10 m/s
     car = world.kind == 1
     np.testing.assert_allclose(m["mover_radius_m"][car], np.hypot(world.size_m[car, 0], world.size_m[car, 1]))
-    assert episode_movers(NavEnv(load_config(None, ["world.name=lab"])), 0, 5) == {}
+    assert episode_movers(NavEnv(paper_config(["world.name=lab"])), 0, 5) == {}

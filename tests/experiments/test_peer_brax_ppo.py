@@ -11,8 +11,8 @@ import numpy as np
 
 from qsne_jax import obs_layout
 from qsne_jax.agent import policy, scan_fusion, shield
-from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
+from conftest import paper_config
 
 _SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "peer_brax_ppo.py"
 _spec = importlib.util.spec_from_file_location("peer_brax_ppo", _SCRIPT)
@@ -25,7 +25,7 @@ TINY = ["world.name=lab", "env.horizon=6", "ppo.num_envs=4", "ppo.rollout_steps=
 
 
 def test_brax_ppo_two_iterations_on_our_env():
-    cfg = load_config(None, TINY)
+    cfg = paper_config(TINY)
     b = peer.budget(cfg, steps=32, evals=2)
     assert (b["updates"], b["intervals"], b["env_steps"]) == (2, 2, 32)
     kwargs = peer.brax_kwargs(cfg, b["env_steps"], b["intervals"], seed=0)
@@ -49,7 +49,7 @@ def test_our_observation_stack_is_our_agents():
     """The wrapper's observation is policy.fuse_batch of the env's raw observations, step by step
     with the history carried (the same fused scan and clearances our agent reads), and with the
     shield on the flag marks the steps whose command the shield changed."""
-    cfg = load_config(None, ["world.name=lab", "agent.scan_fusion_scans=3", "agent.clearance_input=true",
+    cfg = paper_config(["world.name=lab", "agent.scan_fusion_scans=3", "agent.clearance_input=true",
                              "agent.shield=true", "sim.slip_std=0.0"])
     env = peer.OurObservation(peer.brax_wrappers.VmapWrapper(NavEnv(cfg)), cfg)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
@@ -70,7 +70,7 @@ def test_our_observation_stack_is_our_agents():
 
 
 def test_fresh_reset_after_an_episode_ends():
-    cfg = load_config(None, ["world.name=lab", "env.horizon=3", "sim.slip_std=0.0"])
+    cfg = paper_config(["world.name=lab", "env.horizon=3", "sim.slip_std=0.0"])
     env = peer.wrap_for_brax(cfg)(NavEnv(cfg), episode_length=cfg.env.horizon)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
     s = reset(jax.random.split(jax.random.PRNGKey(3), 4))

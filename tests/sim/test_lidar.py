@@ -6,9 +6,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv, mover_poses
 from qsne_jax.sim import lidar, model
+from conftest import paper_config
 
 
 def _mj_ray_scan(m, d, pose, robot_body, range_max_m=30.0):
@@ -24,7 +24,7 @@ def _mj_ray_scan(m, d, pose, robot_body, range_max_m=30.0):
 
 @pytest.mark.parametrize("name", ["office", "construction", "parking"])
 def test_agrees_with_mj_ray(name):
-    cfg = load_config(None, [f"world.name={name}", "world.seed=3"])
+    cfg = paper_config([f"world.name={name}", "world.seed=3"])
     env = NavEnv(cfg)
     m = model.build_mj_model(env.worlds[0], cfg.sim)
     d = mujoco.MjData(m)

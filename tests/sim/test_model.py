@@ -5,14 +5,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.sim import model
 from qsne_jax.sim.mjx_quiet import mjx
+from conftest import paper_config
 
 
 def test_advance_is_mjx_step_until_a_contact():
-    env = NavEnv(load_config(None, ["world.name=parking", "world.num_layouts=1"]))  # cars and pedestrians
+    env = NavEnv(paper_config(["world.name=parking", "world.num_layouts=1"]))  # cars and pedestrians
     m = model.with_layout(env.mx, env.layouts, jnp.int32(0))
     start = np.asarray(env.arrays.free_cells[0][0])
     data0 = env.data0.replace(qpos=jnp.array([start[0], start[1], 0.3]))

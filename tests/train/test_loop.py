@@ -6,16 +6,17 @@ import jax
 import numpy as np
 import pytest
 
-from qsne_jax.config import ConfigError, load_config
+from qsne_jax.config import ConfigError
 from qsne_jax.logs import metrics as train_metrics
 from qsne_jax.logs.mcap_log import McapLogWriter
 from qsne_jax.logs.mcap_read import McapLogReader, run_train_metrics, train_log_parts
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import Trainer, env_split, load_run, make_trainer, train
+from conftest import paper_config
 
 
 def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
-    cfg = load_config(None, tiny_train)
+    cfg = paper_config(tiny_train)
     full = train(cfg, [0, 1], tmp_path / "full", quiet=True)
     part = train(cfg, [0, 1], tmp_path / "part", max_updates=1, quiet=True)
     assert checkpoint.latest(part).name == "ckpt_1.npz"
@@ -51,7 +52,7 @@ def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
 
 
 def test_resuming_on_another_device_count_says_so(tmp_path, tiny_train, capsys):
-    cfg = load_config(None, tiny_train)
+    cfg = paper_config(tiny_train)
     run = train(cfg, [0, 1], tmp_path / "run", max_updates=1, quiet=True)
     template = make_trainer(cfg, [0, 1]).state_template()  # the trainer train() built
     last = checkpoint.latest(run)
@@ -68,7 +69,7 @@ def test_resuming_on_another_device_count_says_so(tmp_path, tiny_train, capsys):
 
 
 def test_bad_checkpoints_fail_clearly(tmp_path, tiny_train):
-    cfg = load_config(None, tiny_train)
+    cfg = paper_config(tiny_train)
     tr = Trainer(cfg, [0])
     template = tr.state_template()
     params = jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), template)
@@ -77,7 +78,7 @@ def test_bad_checkpoints_fail_clearly(tmp_path, tiny_train):
     (tmp_path / "cut.npz").write_bytes(data[: len(data) // 2])
     with pytest.raises(checkpoint.CheckpointError, match="truncated or corrupt"):
         checkpoint.load(tmp_path / "cut.npz", template)
-    other = Trainer(load_config(None, tiny_train + ["agent.lstm_size=64"]), [0]).state_template()
+    other = Trainer(paper_config(tiny_train + ["agent.lstm_size=64"]), [0]).state_template()
     with pytest.raises(checkpoint.CheckpointError, match=r"has shape \(1, 128, 256\).*this config needs \(1, 64, 256\)"):
         checkpoint.load(path, other)
     with pytest.raises(checkpoint.CheckpointError, match="not found"):
@@ -87,7 +88,7 @@ def test_bad_checkpoints_fail_clearly(tmp_path, tiny_train):
 def test_ctrl_c_while_logging_keeps_rows_and_checkpoint_in_step(tmp_path, tiny_train, monkeypatch):
     """Ctrl-C after a chunk ran but before its rows were written: the checkpoint is the state
     before that chunk, so the log and the checkpoint agree and a resume redoes the chunk."""
-    cfg = load_config(None, tiny_train)
+    cfg = paper_config(tiny_train)
     real, calls = McapLogWriter.log_train_metrics_per_seed, []
 
     def interrupted_second(self, *a, **kw):
@@ -109,7 +110,7 @@ def test_ctrl_c_while_logging_keeps_rows_and_checkpoint_in_step(tmp_path, tiny_t
                                                             (4, 12, 2, 3), (1, 32, 8, 1)])
 def test_the_env_batch_splits_over_the_most_devices_that_divide_it(monkeypatch, devices, envs, minibatches, split):
     # every seed's envs in equal slices, each slice a whole number of minibatches
-    cfg = load_config(None, [f"ppo.num_envs={envs}", f"ppo.num_minibatches={minibatches}"])
+    cfg = paper_config([f"ppo.num_envs={envs}", f"ppo.num_minibatches={minibatches}"])
     assert env_split(cfg, devices) == split
     monkeypatch.setattr(jax, "devices", lambda: [object()] * devices)
     trainer = type("T", (), {"cfg": cfg})()

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from qsne_jax.agent import policy, semantic
-from qsne_jax.config import Config, ConfigError, load_config, replace
+from qsne_jax.config import ConfigError, replace
 from qsne_jax.train import ppo
 from qsne_jax.train.loop import Trainer
+from conftest import paper_config
 
 
 
@@ -43,7 +44,7 @@ def test_gae_hand_computed():
 
 @pytest.fixture(scope="module")
 def trainer(tiny_train):
-    return Trainer(load_config(None, tiny_train), [0, 1])
+    return Trainer(paper_config(tiny_train), [0, 1])
 
 
 def test_two_updates_finite_and_ratio_one_first(trainer):
@@ -84,14 +85,14 @@ def test_two_updates_finite_and_ratio_one_first(trainer):
 
 def test_minibatches_must_divide_envs():
     with pytest.raises(ConfigError, match="divisible"):
-        load_config(None, ["ppo.num_envs=6", "ppo.num_minibatches=4"])
+        paper_config(["ppo.num_envs=6", "ppo.num_minibatches=4"])
 
 
 @pytest.fixture(scope="module")
 def curriculum_fusion(tiny_train):
     """One 4-seed trainer with a curriculum and scan fusion, and two updates of it: the two tests
     below read different parts of it (one compiled program instead of two)."""
-    cfg = load_config(None, tiny_train + ["curriculum.enabled=true", "curriculum.start_max_m=4.0",
+    cfg = paper_config(tiny_train + ["curriculum.enabled=true", "curriculum.start_max_m=4.0",
                                           "curriculum.step_m=2.5", "curriculum.advance_success=0.5",
                                           "curriculum.min_episodes=3", "world.start_goal_max_m=8.0",
                                           "agent.scan_fusion_scans=3", "ppo.epochs=1", "ppo.num_minibatches=1"])
@@ -166,7 +167,7 @@ def test_shield_teacher_term_by_hand():
     from the replayed means; its gradient pulls the command towards the target."""
     small = {"encoder": "mlp", "lstm_size": 16, "head_hidden": 8, "decoder_hidden": 16, "action_dist": "tanh",
              "init_action_mean": (0.5, 0.0), "scan_fusion_scans": 2}
-    cfg0 = replace(Config(), agent=small, semantic={"mode": "off"})
+    cfg0 = replace(paper_config(), agent=small, semantic={"mode": "off"})
     cfg = replace(cfg0, ppo={"shield_teacher_coef": 0.7})
     t_len, b = 5, 2
     rng, tables, params, obs = _tiny_inputs(cfg, t_len, b, 0)
@@ -218,7 +219,7 @@ def test_teacher_targets_are_the_shields_replacement_of_the_deterministic_comman
     from qsne_jax import obs_layout
     from qsne_jax.agent import shield
 
-    cfg = load_config(None, ["agent.scan_fusion_scans=2", "agent.action_dist=tanh", "ppo.shield_teacher_coef=1.0"])
+    cfg = paper_config(["agent.scan_fusion_scans=2", "agent.action_dist=tanh", "ppo.shield_teacher_coef=1.0"])
     rng = np.random.default_rng(3)
     s, b = 2, 3
     scan = rng.uniform(0.55, 0.9, (s, b, 720)).astype(np.float32)  # obstacles all round, close
@@ -234,7 +235,7 @@ def test_teacher_targets_are_the_shields_replacement_of_the_deterministic_comman
     mask = np.asarray(t["teacher_mask"])
     np.testing.assert_array_equal(mask, np.any(np.asarray(want) != np.asarray(det), axis=-1))
     assert mask[0].all() and not mask[1, 2]
-    none = ppo.teacher_targets(out, load_config(None, ["agent.scan_fusion_scans=2"]))
+    none = ppo.teacher_targets(out, paper_config(["agent.scan_fusion_scans=2"]))
     assert not np.asarray(none["teacher_mask"]).any()
 
 
@@ -245,7 +246,7 @@ def test_loss_fn_against_a_hand_computation():
     the coefficients of the config; steps held by a blocking semantic query are masked out."""
     from scipy import stats as sst
 
-    cfg = replace(Config(), agent={"encoder": "mlp", "lstm_size": 16, "head_hidden": 8, "decoder_hidden": 16},
+    cfg = replace(paper_config(), agent={"encoder": "mlp", "lstm_size": 16, "head_hidden": 8, "decoder_hidden": 16},
                   semantic={"mode": "off"},
                   ppo={"clip_eps": 0.2, "vf_coef": 0.7, "ent_coef": 0.03, "recon_coef": 0.4})
     t_len, b = 6, 2

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 from qsne_jax.devices import set_host_device_count
+from conftest import PAPER_SMALL
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -23,7 +24,7 @@ logging.getLogger("jax._src.interpreters.pxla").addHandler(Count(logging.WARNING
 jax.config.update("jax_log_compiles", True)
 from qsne_jax.config import load_config
 from qsne_jax.train.loop import Trainer
-tr = Trainer(load_config(None, json.loads(sys.argv[1])), [0, 1])
+tr = Trainer(load_config("paper", json.loads(sys.argv[1])), [0, 1])
 ts, m = tr.run_updates(tr.init(), 2)
 ts2, _ = tr.run_updates(ts, 2)
 m = jax.tree.map(np.asarray, m)
@@ -45,7 +46,7 @@ def test_two_devices(tiny_train):
     env = dict(os.environ, QSNE_JAX_CACHE=str(ROOT / ".jax_cache"))
     set_host_device_count(2, env)  # keeps conftest's -O0
     code = "import jax; jax.config.update('jax_compilation_cache_dir', %r)\n" % str(ROOT / ".jax_cache") + SCRIPT
-    out = subprocess.run([sys.executable, "-c", code, json.dumps(tiny_train)], cwd=ROOT, env=env,
+    out = subprocess.run([sys.executable, "-c", code, json.dumps(list(PAPER_SMALL) + tiny_train)], cwd=ROOT, env=env,
                          capture_output=True, text=True, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     r = json.loads(out.stdout.strip().splitlines()[-1])

@@ -17,6 +17,7 @@ from qsne_jax.train import checkpoint, replay, td3_loop
 from qsne_jax.train.loop import load_run, train
 
 from test_replay import ENDED, ENVS, FIRST, H, STEPS, _obs  # same folder: pytest puts it on sys.path
+from conftest import paper_config
 
 TINY = ["world.name=lab", "td3.num_envs=2", "td3.update_every=4", "td3.batch_size=8", "td3.buffer_size=64",
         "td3.start_steps=8", "td3.update_after=9", "td3.updates_per_step=0.5", "td3.total_steps=32",
@@ -27,7 +28,7 @@ TINY = ["world.name=lab", "td3.num_envs=2", "td3.update_every=4", "td3.batch_siz
 def test_acting_windows_are_the_replays():
     """The window the actor reads at step t (push/clear as the trainer calls them) equals the
     history the replay rebuilds for o_t, episode starts included."""
-    cfg = load_config(None, ["algorithm=lstm_td3", f"td3.hist_len={H}"])
+    cfg = paper_config(["algorithm=lstm_td3", f"td3.hist_len={H}"])
     carry = td3_loop.init_act_carry(cfg, ENVS)._replace(hist_obs=jnp.zeros((ENVS, H, 1)), hist_act=jnp.zeros((ENVS, H, 1)))
     buf = replay.init(16, ENVS, 1, 1)
     acting = []
@@ -61,7 +62,7 @@ def _state(progress_m, bearing_rad, success=False, collision=False, done=False):
     (5.1, 0.3, 0.0, dict(collision=True, done=True), -10.0),
 ])
 def test_risk_reward_by_hand(progress, bearing, cp, flags, want):
-    cfg = load_config(None, ["algorithm=risk_td3"])
+    cfg = paper_config(["algorithm=risk_td3"])
     prev = _state(5.0, 0.2)
     nxt = _state(progress, bearing, **flags)
     r = td3_loop.risk_reward(cfg, prev, nxt.obs, nxt, jnp.array([cp]))

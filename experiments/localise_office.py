@@ -1,0 +1,138 @@
+"""How much of the protocol's success rests on the true pose? The trained protocol runs
+(experiments/learn_office.py's run folders, trained with the simulator's pose) evaluated on the
+same fixed trials (keys 10000 + i, office, standard degradation, deterministic policy, both
+columns) with the goal offset and the waypoint computed from a pose estimate instead
+(``env.localisation``), each of ``--sources``:
+  odometry_x<k>  wheel odometry dead-reckoned from the start pose with the drift model of
+                 sim/odometry.py (``DEFAULT_DRIFT``, "broadly reliable") times k;
+  amcl_<s>       the jitted particle filter on the static map (sim/localiser.py) fed that
+                 odometry (x1) and the degraded scan, with settings s: paper or nav2.
+Only the pose source differs from the true-pose evaluation: same physics, scans and noise
+draws, so the trials pair exactly (McNemar's exact test per seed and pooled).
+
+    python experiments/localise_office.py [--tag _drive2e6] [--variants qsne]
+        [--sources odometry_x1 odometry_x3 amcl_paper amcl_nav2] [--trials 100] [--long-trials 100]
+
+The true-pose rows are read from experiments/results/learn_office<tag>.json where it holds the
+same trials, else evaluated here. Writes experiments/results/localise_office<tag>.json (per
+column, band and pose source: per-seed rates, the pooled Wilson intervals, every trial, the paired
+tests against the true pose, and the estimate's position error: mean over each trial and at its end).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from qsne_jax.compile_cache import enable_compilation_cache
+from qsne_jax.config import replace
+from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
+from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_exact, seed_rates, wilson
+from qsne_jax.train.loop import load_params
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from provenance import provenance  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+RESULTS = ROOT / "experiments" / "results"
+TRIAL_KEYS = ("seed", "trial", "success", "collisions", "timeout", "steps", "shield_rate", "path_length_m",
+              "loc_error_mean_m", "loc_error_final_m")
+BAND_KEYS = {"short": "eval_training_layouts", "long": "eval_training_layouts_long"}
+
+
+def column(rows: list[dict]) -> dict:
+    per_seed = seed_rates(rows)
+    loc = {k: describe([r[k] for r in rows]) for k in ("loc_error_mean_m", "loc_error_final_m") if rows[0].get(k) is not None}
+    return dict(per_seed=per_seed, loc_error_over_trials=loc,
+                over_seeds={k: describe([r[k] for r in per_seed]) for k in ("success", "collision", "timeout", "shield_rate")},
+                pooled_wilson={k: wilson(sum(bool(r[c]) for r in rows), len(rows))
+                               for k, c in (("success", "success"), ("collision", "collisions"), ("timeout", "timeout"))},
+                trials=[{k: r.get(k) for k in TRIAL_KEYS} for r in rows])
+
+
+def paired(a: list[dict], b: list[dict]) -> dict:
+    """McNemar's exact test of ``a``'s success against ``b``'s, matched by (seed, trial)."""
+    ref = {(r["seed"], r["trial"]): bool(r["success"]) for r in b}
+    out = {}
+    for seed in sorted({r["seed"] for r in a}):
+        rs = [r for r in a if r["seed"] == seed and (seed, r["trial"]) in ref]
+        out[f"seed{seed}"] = mcnemar_exact([r["success"] for r in rs], [ref[(seed, r["trial"])] for r in rs])
+    rs = [r for r in a if (r["seed"], r["trial"]) in ref]
+    out["pooled"] = mcnemar_exact([r["success"] for r in rs], [ref[(r["seed"], r["trial"])] for r in rs])
+    return out
+
+
+def source_settings(name: str) -> dict:
+    """``--sources`` name -> the env settings it evaluates under."""
+    kind, _, arg = name.partition("_")
+    if kind == "odometry" and arg.startswith("x"):
+        return {"localisation": "odometry", "odom_drift_scale": float(arg[1:])}
+    if kind == "amcl" and arg in ("paper", "nav2"):
+        return {"localisation": "amcl", "amcl": arg, "odom_drift_scale": 1.0}
+    raise SystemExit(f"unknown pose source {name!r}: odometry_x<k> or amcl_paper / amcl_nav2")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--tag", default="_drive2e6", help="which learn_office<tag> runs and results")
+    ap.add_argument("--variants", nargs="+", default=["qsne"])
+    ap.add_argument("--sources", nargs="+", default=["odometry_x1", "odometry_x3", "amcl_paper", "amcl_nav2"])
+    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--long-trials", type=int, default=100, help="15-40 m trials (0: none)")
+    args = ap.parse_args()
+    for name in args.sources:  # a bad name fails before any evaluation
+        source_settings(name)
+    enable_compilation_cache()
+    out_path = RESULTS / f"localise_office{args.tag}.json"
+    out = json.loads(out_path.read_text()) if out_path.exists() else {}
+    out.update(command=" ".join(["python", "experiments/localise_office.py"] + sys.argv[1:]),
+               protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)",
+                             trials=args.trials, long_trials=args.long_trials, trial_keys="10000 + i",
+                             policy="deterministic (mean)", trained_with="the true pose",
+                             pose_sources={"true": "the simulator's pose",
+                                           "odometry_x<k>": "DEFAULT_DRIFT x k, dead-reckoned from the start pose",
+                                           "amcl_<s>": "particle filter on the static map, odometry x1 + degraded scan, "
+                                                       "settings s (sim/localiser.py)"}),
+               provenance=provenance())
+    learn = RESULTS / f"learn_office{args.tag}.json"
+    learned = json.loads(learn.read_text()).get("variants", {}) if learn.exists() else {}
+    bands = [("short", args.trials)] + ([("long", args.long_trials)] if args.long_trials else [])
+    for variant in args.variants:
+        run_dir = ROOT / "runs" / f"learn_office{args.tag}" / variant
+        cfg, seeds, params, update = load_params(run_dir)
+        v = out.setdefault("variants", {}).setdefault(variant, {})
+        v.update(run=str(run_dir.relative_to(ROOT)), update=update, seeds=seeds)
+        for band, trials in bands:
+            b = v.setdefault(band, {})
+            stored = learned.get(variant, {}).get(BAND_KEYS[band], {})
+            true_cols = {c: stored[c]["trials"] for c in ("alone", "shield") if c in stored}
+            if not true_cols or any(len(t) != trials * len(seeds) for t in true_cols.values()):
+                t0 = time.time()
+                true_cols = split_columns(evaluate_columns(band_config(cfg, band), seeds, params, trials))
+                print(f"{variant} {band} true pose evaluated in {time.time() - t0:.0f} s", flush=True)
+            b["true"] = {c: column(rs) for c, rs in true_cols.items()}
+            for name in args.sources:
+                t0 = time.time()
+                c = replace(band_config(cfg, band), env=source_settings(name))
+                cols = split_columns(evaluate_columns(c, seeds, params, trials))
+                b[name] = {col: dict(column(rs), against_true_pose=paired(rs, true_cols[col])) for col, rs in cols.items()}
+                b[name]["wall_s"] = round(time.time() - t0, 1)
+                for col, r in b[name].items():
+                    if col == "wall_s":
+                        continue
+                    print(f"{variant} {band} {name} {col}: success {r['over_seeds']['success']['mean']:.1%} "
+                          f"(true pose {b['true'][col]['over_seeds']['success']['mean']:.1%}), collided "
+                          f"{r['over_seeds']['collision']['mean']:.1%}; per seed {[s['success'] for s in r['per_seed']]}; "
+                          f"pooled McNemar p {r['against_true_pose']['pooled']['p_value']:.3g}", flush=True)
+                RESULTS.mkdir(parents=True, exist_ok=True)
+                out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
+    print(f"wrote {out_path}")
+
+
+if __name__ == "__main__":
+    main()
