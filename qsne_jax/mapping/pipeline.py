@@ -244,7 +244,7 @@ def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | 
                                                        "tol_window_cells": s.tol_window_cells, "every": s.every},
                "collisions_per_trial": rec.collision.sum(1).tolist(), "summary": summary,
                "driver": "scripted exploration route (pure pursuit on the true pose)"}
-    (out / f"map_{world}.json").write_text(json.dumps(doc, indent=1, default=float))
+    (out / f"map_{world}.json").write_text(json.dumps(stats.json_ready(doc), indent=1, default=float, allow_nan=False))
     np.savez_compressed(out / f"map_{world}.npz", gt=res["gt"], path=rec.paths[0],
                         **{f"{sn}|{m}": p for (sn, m, _), p in res["maps"].items()})
     return doc

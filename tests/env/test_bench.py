@@ -27,3 +27,17 @@ def test_random_rollout_sums_match_a_step_by_step_rollout():
     assert done >= batch  # every env reached the horizon once
     np.testing.assert_allclose([float(x) for x in got], [ret, done, obs], rtol=1e-4)
     assert abs(obs) > 1.0  # the scans are in it, not a zero placeholder
+
+
+def test_bench_env_command_writes_its_rows(tmp_path):
+    import json
+
+    from qsne_jax.cli import main
+
+    out = tmp_path / "bench.json"
+    assert main(["bench-env", "--worlds", "lab", "--batches", "2", "--steps", "3", "--out", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    (row,) = doc["rows"]
+    assert (row["world"], row["batch"], row["steps"]) == ("lab", 2, 3) and row["steps_per_s"] > 0
+    assert doc["breakdown"]["world"] == "lab" and all(v >= 0 for k, v in doc["breakdown"].items() if k.endswith("_ms"))
+    assert doc["machine"]["cores"] >= 1

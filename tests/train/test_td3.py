@@ -77,7 +77,16 @@ def test_update_matches_a_hand_reference_and_delays_the_actor():
         np.testing.assert_allclose(st1.params.critic[q]["w"], want, rtol=1e-4, atol=1e-6)
     # step 2: the actor moves along -dQ1/da and the targets take 0.5 % of the new nets
     st2, m2 = td3.update(st1, batch, key, actor, critic, h, with_actor=True)
-    assert not np.allclose(st2.params.actor["w"], a0["w"]) and np.isfinite(float(m2["actor_loss"]))
+    assert np.isfinite(float(m2["actor_loss"]))
+    # the actor step by hand: loss -mean Q1(s, tanh(s W)) under the critic just stepped, so
+    # dL/dW = -mean_i s_i^T (w_q1[3:] * (1 - tanh^2(s_i W))), and Adam's first step is lr * sign
+    s_np, w_a = np.asarray(batch.s, np.float64), np.asarray(a0["w"], np.float64)
+    wq = np.asarray(st2.params.critic["q1"]["w"], np.float64)[3:]
+    g_a = -(s_np[:, :, None] * (wq * (1 - np.tanh(s_np @ w_a) ** 2))[:, None, :]).mean(0)
+    np.testing.assert_allclose(st2.params.actor["w"], w_a - 1e-3 * np.sign(g_a), rtol=1e-5, atol=1e-7)
+    # and it raises Q1 of the actor's own action on the batch (a sign error in the loss would lower it)
+    q1 = lambda a: float(critic(st2.params.critic["q1"], batch, "obs", actor(a, batch, "obs")).mean())  # noqa: E731
+    assert q1(st2.params.actor) > q1(a0)
     np.testing.assert_allclose(st2.params.critic_targ["q1"]["w"],
                                0.995 * c0["q1"]["w"] + 0.005 * st2.params.critic["q1"]["w"], rtol=1e-6)
     np.testing.assert_allclose(st2.params.actor_targ["w"], 0.995 * a0["w"] + 0.005 * st2.params.actor["w"], rtol=1e-6)

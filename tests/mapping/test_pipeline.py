@@ -1,0 +1,27 @@
+"""qsne map end to end (mapping/pipeline.py and mapping/record.py, the paper's mapping
+experiment) on one scripted lab route: the clean stream maps better than the degraded one, the
+true poses better than drifting odometry, the pose errors are what the pose modes are, and the
+outputs are strict JSON plus the maps."""
+
+import json
+
+import numpy as np
+
+from qsne_jax.cli import main
+
+
+def test_map_command_on_one_lab_route(tmp_path):
+    assert main(["map", "--world", "lab", "--trials", "1", "--pose-modes", "gt", "odom", "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "map_lab.json").read_text()
+    doc = json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"bare {c} in the JSON")))
+    s = {k: v["summary"] for k, v in doc["summary"].items()}
+    acc = {k: v["accuracy"]["mean"] for k, v in s.items()}
+    assert set(acc) == {"raw|gt", "raw|odom", "clean|gt", "clean|odom"}
+    # the clean stream is near perfect on the true poses; degradation and drift each cost
+    assert acc["clean|gt"] > 0.9 and acc["clean|gt"] > acc["raw|gt"] + 0.1
+    assert acc["raw|gt"] > acc["raw|odom"] and acc["clean|gt"] > acc["clean|odom"]
+    pe = {k: v["pose_error"] for k, v in doc["summary"].items()}
+    assert pe["raw|gt"]["trans_m"] == 0.0 and pe["raw|odom"]["final_trans_m"] > 0.05
+    assert doc["collisions_per_trial"] == [0]  # the scripted route keeps clear
+    maps = np.load(tmp_path / "map_lab.npz")
+    assert maps["gt"].shape == maps["clean|gt"].shape and maps["path"].shape[1] >= 2
