@@ -122,15 +122,15 @@ def main() -> None:
                 cols = split_columns(evaluate_columns(c, seeds, params, trials))
                 b[name] = {col: dict(column(rs), against_true_pose=paired(rs, true_cols[col])) for col, rs in cols.items()}
                 b[name]["wall_s"] = round(time.time() - t0, 1)
+                RESULTS.mkdir(parents=True, exist_ok=True)
+                out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
                 for col, r in b[name].items():
                     if col == "wall_s":
                         continue
                     print(f"{variant} {band} {name} {col}: success {r['over_seeds']['success']['mean']:.1%} "
                           f"(true pose {b['true'][col]['over_seeds']['success']['mean']:.1%}), collided "
                           f"{r['over_seeds']['collision']['mean']:.1%}; per seed {[s['success'] for s in r['per_seed']]}; "
-                          f"pooled McNemar p {r['against_true_pose']['pooled']['p_value']:.3g}", flush=True)
-                RESULTS.mkdir(parents=True, exist_ok=True)
-                out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
+                          f"pooled McNemar p {r['against_true_pose']['pooled']['p']:.3g}", flush=True)
     print(f"wrote {out_path}")
 
 

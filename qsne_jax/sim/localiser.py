@@ -38,6 +38,10 @@ from scipy import ndimage
 from qsne_jax.sim import odometry
 
 DIST_MAX_M = 2.0  # distance field clip (Nav2's laser_likelihood_max_dist)
+# Readings closer than this are dropped, as a LaserScan's range_min drops them: they lie inside
+# the chassis, so no obstacle returned them (the N(0, 2 m) noise clipped at 0 m piles readings
+# there, and each would read as a wall at the particle's own position).
+RANGE_MIN_M = 0.3
 
 
 @dataclass(frozen=True)
@@ -104,7 +108,7 @@ def sensor_weights(field: jax.Array, cell_m: float, particles: jax.Array, ranges
                    angles_rad: jax.Array, s: AmclSettings, range_max_m: float) -> jax.Array:
     """(P, 3) particles, (B,) ranges (null < 0) at (B,) body-frame angles -> (P,) the likelihood
     field's factor 1 + sum over used beams of pz^3 (module docstring)."""
-    used = (ranges_m >= 0.0) & (ranges_m < range_max_m)
+    used = (ranges_m >= RANGE_MIN_M) & (ranges_m < range_max_m)
     r = jnp.where(used, ranges_m, 0.0)
     ang = particles[:, 2:3] + angles_rad  # (P, B)
     ends = particles[:, None, :2] + r[None, :, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
