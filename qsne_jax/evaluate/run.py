@@ -156,6 +156,8 @@ def write_trial(log: McapLogWriter, cfg: Config, env: NavEnv, ep: Episodes, j: i
     get no corrected scan."""
     n = int(ep.steps[j])
     corrected = ep.corrected_m[:n, j] if ep.corrected_m.shape[-1] else None
+    if stack is None and cfg.env.localisation != "true":
+        stack = EpisodeStack(estimate=ep.pose_estimate[:n, j])  # the pose the policy's goal input came from
     world = env.worlds[int(ep.layout[j])]
     log.write_episode(
         scans=EpisodeScans(ep.noisy_m[:n, j], ep.valid[:n, j], corrected, ep.clean_m[:n, j]),

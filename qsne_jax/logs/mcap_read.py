@@ -442,6 +442,18 @@ def episode_windows(cols: dict[str, np.ndarray], parts: int = 5) -> list[dict]:
     return out
 
 
+def localisation_errors_m(rd: "McapLogReader") -> np.ndarray:
+    """Position error (m) of every /stack/estimate message against the /pose of the same stamp."""
+    true, est = {}, {}
+    for m in rd.iter_messages(["/pose", "/stack/estimate"]):
+        p = m.data["pose"]["position"]
+        (true if m.topic == "/pose" else est)[m.log_time_ns] = (p["x"], p["y"])
+    both = sorted(set(true) & set(est))
+    if not both:
+        return np.zeros(0)
+    return np.hypot(*(np.array([est[t] for t in both]) - np.array([true[t] for t in both])).T)
+
+
 def format_inspect(path: str | os.PathLike) -> str:
     """The text that ``qsne inspect FILE`` prints; a run folder reads as its first log part."""
     parts = train_log_parts(path)
@@ -500,6 +512,13 @@ def format_inspect(path: str | os.PathLike) -> str:
             for part in episode_windows(cols):
                 lines.append(f"    updates {part['first_update']}-{part['last_update']}: {part['episodes']} ended, "
                              f"{pct(part['success_rate'])} reached the goal, {pct(part['collision_rate'])} collided")
+    if s.message_counts.get("/stack/estimate", 0):
+        err = localisation_errors_m(rd)
+        if len(err):
+            lines.append("")
+            lines.append(f"localisation (/stack/estimate against the true /pose): {len(err)} steps, position error "
+                         f"mean {err.mean():.2f} m, p95 {np.percentile(err, 95):.2f} m, max {err.max():.2f} m, "
+                         f"{100 * (err > 0.5).mean():.0f} % of steps > 0.5 m")
     eps = s.message_counts.get("/eval/episode", 0)
     if eps:
         lines.append("")

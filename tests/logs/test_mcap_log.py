@@ -586,3 +586,17 @@ def test_stack_part_estimate_plan_and_costmap_window(tmp_path):
     assert grid["pose"]["position"]["x"] == 2.0 and grid["pose"]["position"]["y"] == -1.5
     cells = np.frombuffer(base64.b64decode(grid["data"]), np.uint8).reshape(3, 5)
     assert cells[1, 4] == 100 and cells.sum() == 100
+
+
+def test_inspect_reports_the_estimates_error_against_the_true_pose(tmp_path):
+    from qsne_jax.logs.mcap_read import McapLogReader, format_inspect, localisation_errors_m
+
+    path = tmp_path / "est.mcap"
+    ep = _episode_arrays(T=5)
+    est = ep["pose"].copy()
+    est[:, 0] += np.array([0.0, 0.3, 0.4, 0.0, 1.2])  # x off by these, y exact
+    with McapLogWriter(path) as w:
+        _write(w, ep, stack=EpisodeStack(estimate=est))
+    np.testing.assert_allclose(localisation_errors_m(McapLogReader(path)), [0.0, 0.3, 0.4, 0.0, 1.2], atol=1e-5)
+    text = format_inspect(path)
+    assert "5 steps, position error mean 0.38 m" in text and "max 1.20 m, 20 % of steps > 0.5 m" in text
