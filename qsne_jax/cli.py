@@ -232,7 +232,9 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_eval)
 
     p = sub.add_parser("baseline", help="the classical stack (localisation + global plan + DWA) on the eval trials")
-    p.add_argument("source", choices=["amcl", "slam", "oracle"], help="localisation: AMCL on the saved map, SLAM, true pose")
+    p.add_argument("source", choices=["amcl", "slam", "oracle", "env"],
+                   help="localisation: AMCL on the saved map, SLAM, the true pose, or the env's own pose source "
+                        "(env.localisation, e.g. --set env.localisation=amcl: the filter the policy reads)")
     p.add_argument("--config", default=None, help="the world, degradation and trial settings (default: the defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. baseline.amcl=nav2")
     p.add_argument("--world", default=None, help="default: the config's world")

@@ -265,8 +265,11 @@ class BaselineConfig:
     """The classical navigation stack (``qsne_jax/baselines``, ``qsne baseline``)."""
 
     # where the stack's pose comes from: Nav2's AMCL on the saved map, online pose-graph SLAM
-    # (Karto + gtsam, no prior map: slam/online.py), or the true pose (an upper bound)
-    localisation: Literal["amcl", "slam", "oracle"] = "amcl"
+    # (Karto + gtsam, no prior map: slam/online.py), the true pose (an upper bound), or "env":
+    # the env's own pose source (env.localisation: the same odometry draws and particle filter
+    # the policy reads under that setting), so the stack and the policy can be paired on one
+    # localiser
+    localisation: Literal["amcl", "slam", "oracle", "env"] = "amcl"
     # AMCL's settings: the paper's reduced robustness (max particles 100, laser z_hit 0.05)
     # or Nav2's defaults (baselines/localise.py)
     amcl: Literal["paper", "nav2"] = "paper"

@@ -102,7 +102,7 @@ class NavStack:
     def __post_init__(self):
         b = self.cfg.baseline
         check_source(self.cfg)
-        if b.localisation == "oracle":
+        if b.localisation in ("oracle", "env"):  # "env": step() is handed the env's estimate
             self.localiser = Oracle()
         elif b.localisation == "amcl":
             self.localiser = Amcl(self.map.occupancy, self.map.cell_m, self.angles_rad, self.cfg.lidar.range_max_m,
@@ -141,13 +141,15 @@ class NavStack:
         else:
             self.recovery_until = self.t + int(round(WAIT_S / dt))
 
-    def step(self, ranges_m: np.ndarray, vel: np.ndarray, true_pose: np.ndarray) -> tuple[np.ndarray, StepInfo]:
+    def step(self, ranges_m: np.ndarray, vel: np.ndarray, true_pose: np.ndarray,
+             env_estimate: np.ndarray | None = None) -> tuple[np.ndarray, StepInfo]:
         """One control step: (720,) degraded ranges (null < 0), (2,) measured (v, w), (3,) the
-        true pose (the odometry is derived from it; the oracle reads it) -> (2,) command."""
+        true pose (the odometry is derived from it; the oracle reads it), (3,) the env's pose
+        estimate (read with baseline.localisation "env") -> (2,) command."""
         t0 = time.perf_counter()
         cfg = self.cfg
         odom = self.odometry.step(true_pose)
-        est = self.localiser.update(true_pose, odom, ranges_m)
+        est = self.localiser.update(env_estimate if cfg.baseline.localisation == "env" else true_pose, odom, ranges_m)
         self.costmap.update(est, ranges_m, self.angles_rad)
         if self.log_costmaps and self.t % COSTMAP_LOG_EVERY == 0:
             self.costmaps[self.t] = self.costmap.window(est[:2]) + (self.costmap.cell_m,)

@@ -45,18 +45,19 @@ class StackHost:
         self.angles = np.asarray(lidar.ray_angles_rad(), np.float64)
         self.stacks: dict[int, NavStack] = {}
 
-    def __call__(self, obs, pose, goal, layout, first, done):
+    def __call__(self, obs, pose, goal, layout, first, done, env_estimate):
         n = len(obs)
         cmd, est = np.zeros((n, 2), np.float32), np.zeros((n, 3), np.float32)
         loop_s, mode = np.zeros(n, np.float32), np.zeros(n, np.int32)
         obs, pose = np.asarray(obs, np.float64), np.asarray(pose, np.float64)
+        env_estimate = np.asarray(env_estimate, np.float64)
         for i in range(n):
             if first[i]:
                 self.stacks[i] = NavStack(self.cfg, self.maps[int(layout[i])], pose[i], np.asarray(goal[i], np.float64),
                                           self.angles, self.key_base + i, log_costmaps=self.log_costmaps)
             if done[i]:  # the runner froze this env: its episode is over
                 continue
-            c, info = self.stacks[i].step(obs[i, obs_layout.SCAN], obs[i, obs_layout.VEL], pose[i])
+            c, info = self.stacks[i].step(obs[i, obs_layout.SCAN], obs[i, obs_layout.VEL], pose[i], env_estimate[i])
             cmd[i], est[i], loop_s[i], mode[i] = c, info.estimate, info.loop_s, MODES.index(info.mode)
         return cmd, est, loop_s, mode
 
@@ -73,7 +74,8 @@ def stack_controller(cfg: Config, env: NavEnv, key_base: int, log_costmaps: bool
         shapes = (jax.ShapeDtypeStruct((n, 2), jnp.float32), jax.ShapeDtypeStruct((n, 3), jnp.float32),
                   jax.ShapeDtypeStruct((n,), jnp.float32), jax.ShapeDtypeStruct((n,), jnp.int32))
         cmd, est, loop_s, mode = io_callback(host, shapes, state.obs, state.info["pose"], state.info["goal"],
-                                             state.pipeline_state.layout, first, state.done > 0, ordered=True)
+                                             state.pipeline_state.layout, first, state.done > 0,
+                                             state.info.get("pose_estimate", state.info["pose"]), ordered=True)
         return carry, cmd, dict(estimate=est, loop_s=loop_s, mode=mode)
 
     return Controller(lambda n: (), act), host

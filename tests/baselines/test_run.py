@@ -30,6 +30,21 @@ def test_oracle_trials_are_the_eval_trials_and_drive(tmp_path):
     assert any(r["success"] for r in run.rows)  # 3-4 m on clean scans with the true pose
 
 
+def test_env_source_is_the_envs_estimate_and_pairs_with_the_oracle():
+    """baseline.localisation "env": the stack drives on the env's own pose source. Under the
+    true pose that is the oracle, trial for trial; under heavy odometry drift the stack's
+    estimate is the env's dead-reckoned pose, off the truth."""
+    base = SHORT + ["degrade.condition=clean"]
+    oracle = run_baseline(paper_config(base + ["baseline.localisation=oracle"]), 2)
+    same = run_baseline(paper_config(base + ["baseline.localisation=env"]), 2)
+    for a, b in zip(oracle.rows, same.rows):
+        assert (a["success"], a["steps"], a["path_length_m"]) == (b["success"], b["steps"], b["path_length_m"])
+    drift = run_baseline(paper_config(base + ["baseline.localisation=env", "env.localisation=odometry",
+                                              "env.odom_drift_scale=30"]), 2)
+    assert all(r["loc_error_final_m"] > 0.0 for r in drift.rows if r["path_length_m"] > 0.5)
+    assert any(r["path_length_m"] > 0.5 for r in drift.rows)
+
+
 def test_amcl_through_the_cli(tmp_path):
     pytest.importorskip("amcl", reason="optional extra 'baselines' (Nav2's AMCL bindings) not installed")
     sets = sum((["--set", s] for s in SHORT), [])
