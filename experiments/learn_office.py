@@ -35,7 +35,7 @@ import jax
 import numpy as np
 
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
-from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_exact, seed_rates, wilson
+from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_by_trial, seed_rates, wilson
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.nav import NavEnv
@@ -82,20 +82,6 @@ def evaluate(cfg, seeds, params, trials: int, band: str = "short") -> dict:
     rows = evaluate_columns(band_config(cfg, band), seeds, params, trials)
     cols = {name: column_result(rs) for name, rs in split_columns(rows).items()}
     return dict(cols, band=band, world_seed=cfg.world.seed, layouts=cfg.world.num_layouts)
-
-
-def against_stack(policy_trials: list[dict], stack_rows: list[dict]) -> dict:
-    """McNemar's exact test of the policy's success against the stack's on the same trials, per
-    seed and over all (seed, trial) pairs (the stack is deterministic: one run, paired with
-    every seed's)."""
-    stack = {r["trial"]: bool(r["success"]) for r in stack_rows}
-    out = {}
-    for seed in sorted({r["seed"] for r in policy_trials}):
-        rs = [r for r in policy_trials if r["seed"] == seed and r["trial"] in stack]
-        out[f"seed{seed}"] = mcnemar_exact([r["success"] for r in rs], [stack[r["trial"]] for r in rs])
-    rs = [r for r in policy_trials if r["trial"] in stack]
-    out["pooled"] = mcnemar_exact([r["success"] for r in rs], [stack[r["trial"]] for r in rs])
-    return out
 
 
 def oracle_stack(cfg, trials: int, band: str) -> dict:
@@ -247,7 +233,7 @@ def main():
         for variant, v in out["variants"].items():
             for band, key in (("short", "eval_training_layouts"), ("long", "eval_training_layouts_long")):
                 if band in out["oracle_stack"] and key in v and "alone" in v[key]:
-                    v[key]["alone_vs_oracle_stack"] = against_stack(v[key]["alone"]["trials"],
+                    v[key]["alone_vs_oracle_stack"] = mcnemar_by_trial(v[key]["alone"]["trials"],
                                                                     out["oracle_stack"][band]["rows"])
         print("oracle stack", {b: (o["success"]["rate"], o["collision"]["rate"]) for b, o in out["oracle_stack"].items()},
               flush=True)

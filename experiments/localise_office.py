@@ -32,7 +32,7 @@ import numpy as np
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
-from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_exact, seed_rates, wilson
+from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_by_trial, seed_rates, wilson
 from qsne_jax.train.loop import load_params
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -53,18 +53,6 @@ def column(rows: list[dict]) -> dict:
                 pooled_wilson={k: wilson(sum(bool(r[c]) for r in rows), len(rows))
                                for k, c in (("success", "success"), ("collision", "collisions"), ("timeout", "timeout"))},
                 trials=[{k: r.get(k) for k in TRIAL_KEYS} for r in rows])
-
-
-def paired(a: list[dict], b: list[dict]) -> dict:
-    """McNemar's exact test of ``a``'s success against ``b``'s, matched by (seed, trial)."""
-    ref = {(r["seed"], r["trial"]): bool(r["success"]) for r in b}
-    out = {}
-    for seed in sorted({r["seed"] for r in a}):
-        rs = [r for r in a if r["seed"] == seed and (seed, r["trial"]) in ref]
-        out[f"seed{seed}"] = mcnemar_exact([r["success"] for r in rs], [ref[(seed, r["trial"])] for r in rs])
-    rs = [r for r in a if (r["seed"], r["trial"]) in ref]
-    out["pooled"] = mcnemar_exact([r["success"] for r in rs], [ref[(r["seed"], r["trial"])] for r in rs])
-    return out
 
 
 def source_settings(name: str) -> dict:
@@ -120,7 +108,7 @@ def main() -> None:
                 t0 = time.time()
                 c = replace(band_config(cfg, band), env=source_settings(name))
                 cols = split_columns(evaluate_columns(c, seeds, params, trials))
-                b[name] = {col: dict(column(rs), against_true_pose=paired(rs, true_cols[col])) for col, rs in cols.items()}
+                b[name] = {col: dict(column(rs), against_true_pose=mcnemar_by_trial(rs, true_cols[col])) for col, rs in cols.items()}
                 b[name]["wall_s"] = round(time.time() - t0, 1)
                 RESULTS.mkdir(parents=True, exist_ok=True)
                 out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))

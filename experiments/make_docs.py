@@ -533,6 +533,14 @@ def baselines_section() -> list[str]:
             world = name.split("/")[0]
             paper = get(d, f"paper.{world}") or {}
             pp = lambda k: (f"{paper[k][0][0]} %" if isinstance(paper.get(k), list) and paper[k] else "-")
+            if "stack" in c:  # like for like: both planners on the cell's pose source
+                pol = (f"{pct(get(c, 'policy.success.rate'), 0)} / {fmt(get(c, 'policy.summary.collisions.mean'), '.2f')}"
+                       if "policy" in c else "not run (host-only localiser)")
+                rows.append([f"`{fname(path)}`", name, f"both planners on `{c.get('source', NR)}`", pol,
+                             f"{pct(get(c, 'stack.success.rate'), 0)} / {fmt(get(c, 'stack.summary.collisions.mean'), '.2f')}",
+                             fmt(get(c, "policy_vs_stack.pooled.p"), ".1e"), f"{pp('AMCL')} / {pp('QSNE')}",
+                             f"`{rel(get(d, 'policy.run', NR))}` ({shield_of(cfg)}, goal: {goal_of(cfg)})", *prov])
+                continue
             rows.append([f"`{fname(path)}`", name, get(d, "protocol.amcl_settings", NR),
                          f"{pct(get(c, 'policy.success.mean'), 0)} / {fmt(get(c, 'policy.collisions.mean'), '.2f')}",
                          f"{pct(get(c, 'amcl.success.mean'), 0)} / {fmt(get(c, 'amcl.collisions.mean'), '.2f')}",
@@ -547,7 +555,7 @@ def baselines_section() -> list[str]:
         out += ["### Table 4: the classical stack (AMCL + global plan + DWA) against the policy", "",
                 "`python experiments/table4.py`: paired trials per world and LiDAR condition. Success is over all "
                 "seeds x trials of a cell; collisions per trial are 0 or 1 (an episode ends at its first contact).", "",
-                *table(["result file", "world / condition", "AMCL settings", "policy: success / collisions per trial",
+                *table(["result file", "world / condition or pose source", "localiser", "policy: success / collisions per trial",
                         "stack: success / collisions per trial", "paired p (success)", "paper: AMCL / QSNE success",
                         "policy run (shield, goal)", "commit", "machine", "date"], rows), ""]
     rows = []

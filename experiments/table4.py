@@ -1,43 +1,53 @@
-"""Table 4 regenerated: the classical stack (AMCL on the saved map + global plan + DWA,
-``qsne baseline amcl``) against the best learned policy, on the paired evaluation trials (keys
-10000 + i: the same layouts, start/goal and degradation stream for both) of office, indoor,
-outdoor and parking, per degradation condition, with the paper's numbers beside ours; and the
-stack's sanity bound (the true pose and clean scans on office at 3-15 m).
+"""Table 4 regenerated, like for like: the QSNE policy and the classical stack (global plan +
+costmap + DWA + recoveries, ``qsne baseline``) as two local planners on the SAME pose source and
+the same paired evaluation trials (keys 10000 + i: the same layouts, start/goal, degradation and
+odometry streams for both), office, indoor, outdoor and parking, standard degradation.
 
-    python experiments/table4.py [--run runs/learn_office_shield/ppo_lstm] [--worlds office indoor outdoor parking]
-        [--conditions both noise flicker] [--trials 10] [--amcl paper] [--sanity-trials 50] [--tag _x]
+Pose sources (``--sources``), each one row per world with both planners on it:
+  true         the simulator's pose (policy: env.localisation "true"; stack: the same, through
+               baseline.localisation "env", which is the oracle);
+  amcl_<s>     the jitted particle filter on the static map fed the drifting wheel odometry and
+               the degraded scan (sim/localiser.py), settings s = paper (100 particles, z_hit
+               0.05) or nav2 (Nav2's defaults): env.localisation "amcl" for the policy, and the
+               stack reads that same filter of the same env (baseline.localisation "env").
+And (``--bindings``) the stack alone on Nav2's own AMCL (the ``amcl`` bindings, host C++, paper
+or nav2 settings): the policy's rollout is one jitted program and cannot call them, so these
+rows have no policy column.
 
-The policy is the run's (every seed in it), trained on office only: on the other worlds it is a
-transfer. The policy is scored alone (shield off: the network's command drives; the tests
-use this column) and with the safety shield, on the same trials. Per (world, condition): success, path length and time to goal (successful trials),
-collisions per trial, mean +- std over trials (the policy's over seeds x trials), and paired
-tests by trial (the policy's per-trial mean over seeds against the stack's trial): paired t on
-success and collisions. The stack's failure modes the paper describes, counted from its rows:
-  halted     timed out with the estimate within 0.3 m of the truth at the end (phantom marks
-             in the costmap stopping a well-localised robot; aborted or stuck);
-  pose_jump  the estimate jumped > 0.5 m more than the robot moved in one step;
-  shifted    collided with the estimate > 0.3 m off at the end.
-Writes experiments/results/table4<tag>.json (cells of earlier calls with the same policy and protocol
-kept) and table4<tag>.md.
+The policy is the run's (every seed in it), trained on office only: elsewhere it is a transfer.
+It is scored alone (shield off: the headline) and with the safety shield, on the same trials.
+Per cell: success with its Wilson 95 % interval, path length and time to goal (successful
+trials), collisions per trial; McNemar's exact test of the policy's success against the stack's,
+paired by trial, per seed and pooled (``stats.mcnemar_by_trial``); the stack's failure modes
+(halted: timed out with the estimate within 0.3 m of the truth at the end; pose_jump: the
+estimate jumped > 0.5 m more than the robot moved in one step; shifted: collided with the
+estimate > 0.3 m off at the end); the paper's numbers beside (its Table 4 is the real robot,
+10 trials, AMCL with the paper's settings: compare with the amcl_paper rows).
+
+    python experiments/table4.py [--run runs/learn_office_drive2e6/qsne] [--worlds office indoor outdoor parking]
+        [--sources true amcl_paper amcl_nav2] [--bindings paper nav2] [--trials 100] [--tag _x]
+
+Writes experiments/results/table4<tag>.json (cells of earlier calls with the same policy and
+protocol kept, so worlds and sources can be added one call at a time) and table4<tag>.md.
 """
 
 import argparse
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
 from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
-from qsne_jax.config import replace, with_overrides
+from qsne_jax.config import replace
 from qsne_jax.evaluate.run import evaluate_columns, split_columns
-from qsne_jax.evaluate.stats import fmt_pm, paired_t, summarize, trial_means
+from qsne_jax.evaluate.stats import fmt_pm, json_ready, mcnemar_by_trial, summarize, wilson
 from qsne_jax.train.loop import load_params
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from provenance import provenance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
@@ -51,6 +61,16 @@ PAPER = {
 METRICS = ("success", "path_length_m", "time_to_goal_s", "collisions")
 
 
+def source_env(name: str) -> dict:
+    """``--sources`` name -> the env settings of that pose source."""
+    if name == "true":
+        return {"localisation": "true"}
+    kind, _, s = name.partition("_")
+    if kind == "amcl" and s in ("paper", "nav2"):
+        return {"localisation": "amcl", "amcl": s}
+    raise SystemExit(f"unknown pose source {name!r}: true, amcl_paper or amcl_nav2")
+
+
 def failure_modes(rows: list[dict]) -> dict:
     return dict(
         halted=sum(r["timeout"] and r["loc_error_final_m"] < 0.3 for r in rows),
@@ -59,97 +79,113 @@ def failure_modes(rows: list[dict]) -> dict:
     )
 
 
+def column(rows: list[dict], extra=()) -> dict:
+    return dict(summary=summarize(rows, METRICS + tuple(extra)), success=wilson(sum(r["success"] for r in rows), len(rows)))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", default=str(ROOT / "runs" / "learn_office_shield" / "ppo_lstm"))
+    ap.add_argument("--run", default=str(ROOT / "runs" / "learn_office_drive2e6" / "qsne"))
     ap.add_argument("--worlds", nargs="+", default=["office", "indoor", "outdoor", "parking"])
-    ap.add_argument("--conditions", nargs="+", default=["both", "noise", "flicker"])
-    ap.add_argument("--trials", type=int, default=10)
-    ap.add_argument("--amcl", default="paper", choices=["paper", "nav2"])
-    ap.add_argument("--sanity-trials", type=int, default=50)
+    ap.add_argument("--sources", nargs="+", default=["true", "amcl_paper", "amcl_nav2"])
+    ap.add_argument("--bindings", nargs="*", default=["paper", "nav2"], choices=["paper", "nav2"],
+                    help="settings of the stack-only rows on Nav2's AMCL bindings (none: skip them)")
+    ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--tag", default="", help="results go to table4<tag>.json / .md")
     args = ap.parse_args()
+    for name in args.sources:  # a bad name fails before anything runs
+        source_env(name)
     enable_compilation_cache()
     cfg_run, seeds, params, update = load_params(args.run)
+    run = Path(args.run).absolute()
     out = dict(command="python experiments/table4.py " + " ".join(sys.argv[1:]),
-               machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
-                            load_avg_1min_at_start=os.getloadavg()[0]),
-               policy=dict(run=str(Path(args.run).relative_to(ROOT)) if Path(args.run).is_relative_to(ROOT) else args.run,
-                           seeds=seeds, update=update),
-               protocol=dict(trials=args.trials, trial_keys="10000 + i", amcl_settings=args.amcl, goals_m="world's 3-15 m"),
-               paper=PAPER)
+               policy=dict(run=str(run.relative_to(ROOT)) if run.is_relative_to(ROOT) else str(run), seeds=seeds,
+                           update=update),
+               protocol=dict(trials=args.trials, trial_keys="10000 + i", condition="both", goals_m="the world's 3-15 m"),
+               paper=PAPER, provenance=provenance())
     out_path = RESULTS / f"table4{args.tag}.json"
-    # cells of earlier calls with the same policy and protocol are kept (one call per condition
-    # set, e.g. every world at "both", then office at "noise" and "flicker")
     old = json.loads(out_path.read_text()) if out_path.exists() else {}
     same = old.get("policy") == out["policy"] and old.get("protocol") == out["protocol"]
     out["cells"] = old.get("cells", {}) if same else {}
-    if same and "sanity_oracle_clean_office" in old:
-        out["sanity_oracle_clean_office"] = old["sanity_oracle_clean_office"]
-    if args.sanity_trials and "sanity_oracle_clean_office" not in out:
-        t0 = time.time()
-        c = with_overrides(cfg_run, ["baseline.localisation=oracle", "degrade.condition=clean"])
-        rows = run_baseline(c, args.sanity_trials).rows
-        out["sanity_oracle_clean_office"] = dict(summary=baseline_summary(rows), wall_s=round(time.time() - t0, 1))
-        print(f"sanity (oracle, clean, office): success {np.mean([r['success'] for r in rows]):.0%} "
-              f"of {len(rows)}", flush=True)
-        out_path.write_text(json.dumps(out, indent=1))
+
+    def save():
+        out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
+
     for world in args.worlds:
-        for cond in args.conditions:
+        wcfg = replace(cfg_run, world={"name": world}, degrade={"condition": "both"})
+        for name in args.sources:
             t0 = time.time()
-            cfg = replace(cfg_run, world={"name": world}, degrade={"condition": cond})
+            cfg = replace(wcfg, env=source_env(name))
             cols = split_columns(evaluate_columns(cfg, seeds, params, args.trials))
-            pol, pol_shield = cols["alone"], cols.get("shield", [])
             t1 = time.time()
-            amcl = run_baseline(with_overrides(cfg, ["baseline.localisation=amcl", f"baseline.amcl={args.amcl}"]),
-                                args.trials).rows
-            tests = {k: paired_t(trial_means(pol, k, args.trials), trial_means(amcl, k, args.trials))
-                     for k in ("success", "collisions")}
-            out["cells"][f"{world}/{cond}"] = dict(
-                policy=summarize(pol, METRICS), policy_shield=summarize(pol_shield, METRICS + ("shield_rate",)),
-                amcl=baseline_summary(amcl), paired=tests,
-                amcl_failure_modes=failure_modes(amcl), policy_wall_s=round(t1 - t0, 1),
-                amcl_wall_s=round(time.time() - t1, 1), policy_rows=pol, policy_shield_rows=pol_shield, amcl_rows=amcl)
-            ps, am = np.mean([r["success"] for r in pol]), np.mean([r["success"] for r in amcl])
-            pss = np.mean([r["success"] for r in pol_shield]) if pol_shield else float("nan")
-            print(f"{world}/{cond}: policy alone {ps:.0%}, policy + shield {pss:.0%}, AMCL stack {am:.0%}; AMCL failure modes "
-                  f"{failure_modes(amcl)} ({time.time() - t0:.0f} s)", flush=True)
-            out_path.write_text(json.dumps(out, indent=1))
+            stack = run_baseline(replace(cfg, baseline={"localisation": "env"}), args.trials).rows
+            cell = dict(source=name, policy=column(cols["alone"], ("loc_error_mean_m",)),
+                        stack=dict(column(stack, ("loc_error_mean_m",)), failure_modes=failure_modes(stack)),
+                        policy_vs_stack=mcnemar_by_trial(cols["alone"], stack),
+                        policy_wall_s=round(t1 - t0, 1), stack_wall_s=round(time.time() - t1, 1),
+                        policy_rows=cols["alone"], stack_rows=stack)
+            if "shield" in cols:
+                cell["policy_shield"] = column(cols["shield"], ("shield_rate",))
+                cell["policy_shield_vs_stack"] = mcnemar_by_trial(cols["shield"], stack)
+                cell["policy_shield_rows"] = cols["shield"]
+            out["cells"][f"{world}/{name}"] = cell
+            save()
+            print(f"{world}/{name}: policy alone {cell['policy']['success']['rate']:.0%}, stack "
+                  f"{cell['stack']['success']['rate']:.0%}, pooled McNemar p {cell['policy_vs_stack']['pooled']['p']:.3g} "
+                  f"({time.time() - t0:.0f} s)", flush=True)
+        for s in args.bindings:
+            t0 = time.time()
+            stack = run_baseline(replace(wcfg, baseline={"localisation": "amcl", "amcl": s}), args.trials).rows
+            out["cells"][f"{world}/nav2_bindings_{s}"] = dict(
+                source=f"nav2_bindings_{s}", stack=dict(column(stack, ("loc_error_mean_m",)), failure_modes=failure_modes(stack)),
+                stack_wall_s=round(time.time() - t0, 1), stack_rows=stack)
+            save()
+            print(f"{world}/nav2_bindings_{s}: stack {np.mean([r['success'] for r in stack]):.0%} "
+                  f"({time.time() - t0:.0f} s)", flush=True)
     (RESULTS / f"table4{args.tag}.md").write_text(markdown(out))
 
 
 def markdown(out: dict) -> str:
-    lines = ["# Table 4 regenerated (experiments/table4.py)", "",
-             f"Policy: `{out['policy']['run']}` (seeds {out['policy']['seeds']}, trained on office); stack: AMCL "
-             f"({out['protocol']['amcl_settings']} settings) + global plan + DWA. {out['protocol']['trials']} paired "
-             "trials per cell (keys 10000 + i), goals at the world's 3-15 m. Machine: "
-             f"{out['machine']['cores']}-core {out['machine']['cpu']}, JAX {out['machine']['jax']}.", ""]
-    if "sanity_oracle_clean_office" in out:
-        s = out["sanity_oracle_clean_office"]["summary"]
-        lines += [f"Sanity bound (true pose, clean scans, office): success {fmt_pm(s, 'success', 100, '.0f')} % over "
-                  f"{s['success']['n']} trials.", ""]
-    lines += ["| world / condition | method | success % | path m | time s | collisions/trial | paired p (success) |",
-              "|---|---|---|---|---|---|---|"]
+    lines = ["# Table 4 regenerated, like for like (experiments/table4.py)", "",
+             f"Policy: `{out['policy']['run']}` (seeds {out['policy']['seeds']}, trained on office). "
+             f"{out['protocol']['trials']} paired trials per cell (keys 10000 + i), goals at the world's 3-15 m, "
+             "standard degradation. Each row runs both local planners on the same pose source. "
+             f"Commit {out['provenance']['commit']}, {out['provenance']['machine']['cores']}-core "
+             f"{out['provenance']['machine']['cpu']}, {out['provenance']['date_utc']}.", "",
+             "| world | pose source | planner | success % [Wilson 95 %] | path m | time s | collisions/trial | "
+             "pose error m | McNemar p vs stack (pooled; per seed) |", "|---|---|---|---|---|---|---|---|---|"]
+
+    def rate(c):
+        w = c["success"]
+        return f"{100 * w['rate']:.0f} [{100 * w['low']:.0f}, {100 * w['high']:.0f}]"
+
     for key, c in out["cells"].items():
-        world, cond = key.split("/")
-        methods = [("policy alone (ours)", c["policy"])]
-        if c.get("policy_shield"):
-            methods.append((f"policy + shield (ours; {100 * c['policy_shield']['shield_rate']['mean']:.0f} % of "
-                            "commands replaced)", c["policy_shield"]))
-        for name, s in methods + [("AMCL stack (ours)", c["amcl"])]:
-            p = c["paired"]["success"]["p"] if name.startswith("AMCL") else ""
-            p = "" if p == "" else ("-" if not np.isfinite(p) else f"{p:.3g}")
-            lines.append(f"| {key} | {name} | {fmt_pm(s, 'success', 100, '.0f')} | {fmt_pm(s, 'path_length_m')} | "
-                         f"{fmt_pm(s, 'time_to_goal_s')} | {fmt_pm(s, 'collisions', 1, '.2f')} | {p} |")
-        if cond == "both" and world in PAPER:
+        world, src = key.split("/")
+        planners = []
+        if "policy" in c:
+            planners.append(("QSNE policy alone", c["policy"], c["policy_vs_stack"]))
+        if "policy_shield" in c:
+            share = 100 * c["policy_shield"]["summary"]["shield_rate"]["mean"]
+            planners.append((f"QSNE policy + shield ({share:.0f} % replaced)", c["policy_shield"], c["policy_shield_vs_stack"]))
+        planners.append(("DWA stack", c["stack"], None))
+        for name, col, test in planners:
+            s = col["summary"]
+            p = ""
+            if test:
+                seeds = "; ".join(f"{v['p']:.2g}" for k, v in test.items() if k != "pooled")
+                p = f"{test['pooled']['p']:.3g}; {seeds}"
+            loc = fmt_pm(s, "loc_error_mean_m") if "loc_error_mean_m" in s else "-"
+            lines.append(f"| {world} | {src} | {name} | {rate(col)} | {fmt_pm(s, 'path_length_m')} | "
+                         f"{fmt_pm(s, 'time_to_goal_s')} | {fmt_pm(s, 'collisions', 1, '.2f')} | {loc} | {p} |")
+        if src == "amcl_paper" and world in PAPER:
             for name in ("AMCL", "QSNE"):
                 v = PAPER[world][name]
-                lines.append(f"| {key} | paper {name} | {v[0][0]} ± {v[0][1]} | {v[1][0]} ± {v[1][1]} | "
-                             f"{v[2][0]} ± {v[2][1]} | {v[3][0]} ± {v[3][1]} | |")
-    lines += ["", "AMCL failure modes counted from the rows (halted / pose jump / collided after a shifted pose):", ""]
+                lines.append(f"| {world} | paper (real robot) | {name} | {v[0][0]} ± {v[0][1]} | {v[1][0]} ± {v[1][1]} | "
+                             f"{v[2][0]} ± {v[2][1]} | {v[3][0]} ± {v[3][1]} | | |")
+    lines += ["", "The stack's failure modes (halted / pose jump / collided after a shifted pose):", ""]
     for key, c in out["cells"].items():
-        f = c["amcl_failure_modes"]
-        lines.append(f"- {key}: {f['halted']} / {f['pose_jump']} / {f['shifted']} of {c['amcl']['success']['n']}")
+        f = c["stack"]["failure_modes"]
+        lines.append(f"- {key}: {f['halted']} / {f['pose_jump']} / {f['shifted']} of {c['stack']['success']['n']}")
     return "\n".join(lines) + "\n"
 
 

@@ -150,6 +150,27 @@ def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> dict:
                 "note": f"discordant {n10} vs {n01}"}
 
 
+def mcnemar_by_trial(a: list[dict], b: list[dict]) -> dict:
+    """McNemar's exact test of rows ``a``'s success against rows ``b``'s on the same trials, per
+    seed of ``a`` ("seed<s>") and over all its pairs ("pooled"). Rows pair by (seed, trial) where
+    ``b`` has ``a``'s seeds, else by trial alone (``b`` one deterministic run, such as a classical
+    stack, paired with every seed's trial). The pooled test treats the pairs as independent;
+    read it beside the per-seed ones."""
+    by_seed = {r["seed"] for r in a} <= {r.get("seed") for r in b}
+    ref = {(r["seed"] if by_seed else None, r["trial"]): bool(r["success"]) for r in b}
+
+    def key(r):
+        return (r["seed"] if by_seed else None, r["trial"])
+
+    out = {}
+    for seed in sorted({r["seed"] for r in a}):
+        rs = [r for r in a if r["seed"] == seed and key(r) in ref]
+        out[f"seed{seed}"] = mcnemar_exact([r["success"] for r in rs], [ref[key(r)] for r in rs])
+    rs = [r for r in a if key(r) in ref]
+    out["pooled"] = mcnemar_exact([r["success"] for r in rs], [ref[key(r)] for r in rs])
+    return out
+
+
 def value(row: dict, metric: str) -> float:
     """The trial's value of ``metric``; NaN for a success-only metric of a failed trial."""
     if METRICS.get(metric, (None, False, False))[2] and not row["success"]:

@@ -60,6 +60,19 @@ def test_mcnemar_exact_on_discordant_pairs():
     assert stats.mcnemar_exact([1, 0], [1, 0])["p"] == 1.0
 
 
+def test_mcnemar_by_trial_pairs_by_seed_and_trial_or_by_trial_alone():
+    pol = [dict(seed=s, trial=t, success=ok) for s, oks in ((0, [1, 1, 0, 1]), (1, [0, 1, 0, 0])) for t, ok in enumerate(oks)]
+    stack = [dict(trial=t, success=ok) for t, ok in enumerate([0, 1, 1, 0])]  # one run, no seeds
+    r = stats.mcnemar_by_trial(pol, stack)
+    # seed 0 vs the stack: trials 0 and 3 only the policy, trial 2 only the stack -> 2 vs 1
+    assert r["seed0"]["note"] == "discordant 2 vs 1" and r["seed0"]["n_pairs"] == 4
+    assert r["seed1"]["note"] == "discordant 0 vs 1"
+    assert r["pooled"]["note"] == "discordant 2 vs 2" and r["pooled"]["n_pairs"] == 8
+    # against rows with the same seeds, (seed, trial) pairs: here identical outcomes
+    same = stats.mcnemar_by_trial(pol, [dict(r) for r in pol])
+    assert same["pooled"]["note"] == "discordant 0 vs 0" and same["pooled"]["p"] == 1.0
+
+
 def _rows(variant, values, success=None, drop=()):
     rows = []
     for i, v in enumerate(values):
