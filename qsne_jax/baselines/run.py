@@ -32,6 +32,7 @@ from qsne_jax.evaluate.run import write_trial
 from qsne_jax.evaluate.stats import summarize
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics
 from qsne_jax.logs.mcap_log import EpisodeStack, McapLogWriter
+from qsne_jax.logs.progress import Progress
 from qsne_jax.sim import lidar
 
 
@@ -44,6 +45,7 @@ class StackHost:
         self.maps = [StackMap.of(w, cfg.baseline.map_cell_m) for w in env.worlds]
         self.angles = np.asarray(lidar.ray_angles_rad(), np.float64)
         self.stacks: dict[int, NavStack] = {}
+        self.progress: Progress | None = None  # advanced once per control step of the batch
 
     def __call__(self, obs, pose, goal, layout, first, done, env_estimate):
         n = len(obs)
@@ -51,6 +53,8 @@ class StackHost:
         loop_s, mode = np.zeros(n, np.float32), np.zeros(n, np.int32)
         obs, pose = np.asarray(obs, np.float64), np.asarray(pose, np.float64)
         env_estimate = np.asarray(env_estimate, np.float64)
+        if self.progress is not None:
+            self.progress.update(1, f"{int(np.sum(np.asarray(done)))}/{n} trials ended")
         for i in range(n):
             if first[i]:
                 self.stacks[i] = NavStack(self.cfg, self.maps[int(layout[i])], pose[i], np.asarray(goal[i], np.float64),
@@ -98,8 +102,11 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
         scans = (obs_layout.scan(state.obs), state.info["valid"], state.info["clean_scan"]) if record else ()
         return dict(scans=scans, pose=state.info["pose"], cmd=cmd, **aux)
 
+    host.progress = Progress(cfg.env.horizon, desc=f"baseline {cfg.baseline.localisation} {cfg.world.name}: "
+                                                  f"{trials} trials, control steps")
     r = episodes.run(env, controller, episodes.trial_states(env, trials, key_base), cfg.env.horizon,
                      jax.random.PRNGKey(0), "freeze", rec)
+    host.progress.close()
     x = r.records
     empty = np.zeros(r.active.shape + (0,), np.float32)
     noisy, valid, clean = x["scans"] if record else (empty,) * 3

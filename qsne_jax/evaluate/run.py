@@ -22,6 +22,7 @@ from qsne_jax.config import Config, ConfigError, replace, with_overrides
 from qsne_jax.env.nav import NavEnv, mover_poses
 from qsne_jax.evaluate.stats import json_ready, summarize, wilson
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics, trial_runner
+from qsne_jax.logs.progress import Progress
 from qsne_jax.logs.mcap_log import EpisodeScans, EpisodeScene, EpisodeSemantic, EpisodeStack, McapLogWriter, SceneGeometry
 from qsne_jax.sim import model
 from qsne_jax.train.loop import load_params
@@ -49,12 +50,14 @@ def shield_columns(cfg: Config) -> dict[str, Config]:
 
 
 def evaluate_columns(cfg: Config, seeds: list[int], params: dict, trials: int, key_base: int = TRIAL_KEY_BASE,
-                     on_episodes=None) -> list[dict]:
+                     on_episodes=None, progress: Progress | None = None) -> list[dict]:
     """``evaluate_seeds`` once per ``shield_columns`` column on the same trials; every row gets
-    ``shield`` (bool). ``on_episodes`` receives the "alone" column's episodes."""
+    ``shield`` (bool). ``on_episodes`` receives the "alone" column's episodes; ``progress``
+    advances by one per (column, seed)."""
     rows = []
     for name, c in shield_columns(cfg).items():
-        rs = evaluate_seeds(c, seeds, params, trials, key_base, on_episodes=on_episodes if name == "alone" else None)
+        rs = evaluate_seeds(c, seeds, params, trials, key_base, on_episodes=on_episodes if name == "alone" else None,
+                            progress=progress, note=name)
         rows += [dict(r, shield=SHIELD_SETTINGS[name]) for r in rs]
     return rows
 
@@ -78,12 +81,13 @@ def column_summaries(rows: list[dict]) -> dict[str, dict]:
 
 
 def evaluate_seeds(cfg: Config, seeds: list[int], params: dict, trials: int, key_base: int = TRIAL_KEY_BASE,
-                   deterministic: bool = True, on_episodes=None) -> list[dict]:
+                   deterministic: bool = True, on_episodes=None, progress: Progress | None = None,
+                   note: str = "") -> list[dict]:
     """The one evaluation path: every seed of ``params`` (stacked over ``seeds``) on ``trials``
     fixed trials of ``cfg``'s world (``trial_runner``, one traced program for all seeds), one row
     per (seed, trial): seed, world, the paper's metrics (``trial_metrics``) and the trial's
     script. ``on_episodes(i, seed, ep)``, when given, also receives seed i's recorded
-    ``Episodes`` (scans kept only then)."""
+    ``Episodes`` (scans kept only then). ``progress`` advances by one per seed."""
     env, tables = NavEnv(cfg), load_tables(cfg)
     go = trial_runner(cfg, env, tables, trials, record=on_episodes is not None, deterministic=deterministic,
                       key_base=key_base)
@@ -93,6 +97,8 @@ def evaluate_seeds(cfg: Config, seeds: list[int], params: dict, trials: int, key
         rows += [dict(seed=seed, world=cfg.world.name, **r) for r in trial_metrics(ep, cfg.sim.ctrl_dt_s)]
         if on_episodes is not None:
             on_episodes(i, seed, ep)
+        if progress is not None:
+            progress.update(1, f"{note} seed {seed}".strip())
     return rows
 
 
@@ -141,7 +147,9 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
                 for j in range(min(record, trials)):
                     write_trial(log, cfg, env, ep, j, dict(seed=seed, trial=j, world=name))
 
-        rows = evaluate_columns(cfg, seeds, params, trials, on_episodes=write if record > 0 else None)
+        bar = Progress(len(shield_columns(cfg)) * len(seeds), desc=f"eval {name} {band}: {trials} trials per seed")
+        rows = evaluate_columns(cfg, seeds, params, trials, on_episodes=write if record > 0 else None, progress=bar)
+        bar.close()
     cols = column_summaries(rows)
     result = dict(run=str(run_dir), update=update, world=name, band=band, start_goal_m=list(BANDS_M[band]),
                   trials=trials, seeds=seeds, overrides=list(overrides), localisation=cfg.env.localisation, summary=cols["alone"], summary_shield=cols.get("shield"), rows=rows)

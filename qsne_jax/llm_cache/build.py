@@ -33,7 +33,7 @@ from qsne_jax.llm_cache import kmeans as km
 from qsne_jax.llm_cache.backends import Answer, Backend
 from qsne_jax.llm_cache.sentence_encoders import Encoder
 from qsne_jax.llm_cache.parse import FIELD_NAMES, UNKNOWN, parse_response
-from qsne_jax.llm_cache.progress import Progress
+from qsne_jax.logs.progress import Progress
 from qsne_jax.llm_cache.prompt import PROMPT_TEMPLATE, make_query, prompt_hash
 from qsne_jax.llm_cache.situations import Situations
 

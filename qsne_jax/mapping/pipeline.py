@@ -33,6 +33,7 @@ from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, load_config, replace
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate import stats
+from qsne_jax.logs.progress import Progress
 from qsne_jax.mapping import grid, metrics, record, route
 from qsne_jax.slam import online, scanmatch
 from qsne_jax.sim import lidar, odometry
@@ -166,7 +167,9 @@ def map_world(rec: record.Recording, w, s: MappingSettings, keep_maps: int = 1) 
     active = np.ones((n, len(sel)), bool)
     dt_map_s = rec.dt_s * s.every
     results, maps = {}, {}
-    for sname, stream in streams_of(rec).items():
+    streams = streams_of(rec)
+    bar = Progress(len(streams) * len(s.pose_modes), desc=f"map {w.name}: {n} trials, stream x pose mode")
+    for sname, stream in streams.items():
         for mode in s.pose_modes:
             t0 = time.time()
             poses, sm_stats = poses_for(mode, stream, rec, odom, s, w)
@@ -197,6 +200,8 @@ def map_world(rec: record.Recording, w, s: MappingSettings, keep_maps: int = 1) 
             results[f"{sname}|{mode}"] = {
                 "stream": sname, "pose_mode": mode, "trials": trials, "pose_error": pose_error(poses, rec.pose),
                 "wall_s": {"poses": t_sm, "grid": t_map, "score": time.time() - t0 - t_sm - t_map}}
+            bar.update(1, f"{sname}|{mode} done")
+    bar.close()
     return {"results": results, "maps": maps, "gt": gt, "odom_error": pose_error(odom, rec.pose)}
 
 
