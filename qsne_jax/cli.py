@@ -115,7 +115,7 @@ def _add_backend_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rate-limit", type=float, default=None, help="openai: requests/s (default 5)")
     p.add_argument("--encoder", choices=["minilm", "hashing"], default="minilm",
                    help="minilm: all-MiniLM-L6-v2 (needs the 'semantic' extra); hashing: TESTS ONLY")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="seed of the situations and the hashing encoder")
 
 
 # --- training and evaluation ----------------------------------------------------------------
@@ -218,7 +218,7 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_train)
 
     p = sub.add_parser("eval", help="evaluate a run: success, collisions, path, time; the policy alone and with the shield")
-    p.add_argument("run_dir")
+    p.add_argument("run_dir", help="a run folder (qsne train --out)")
     p.add_argument("--world", default=None, help="default: the training world")
     p.add_argument("--trials", type=int, default=None, help="default: the run's log.eval_trials")
     p.add_argument("--record", type=int, default=3, metavar="N",
@@ -238,7 +238,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=None, help="the world, degradation and trial settings (default: the defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override, e.g. baseline.amcl=nav2")
     p.add_argument("--world", default=None, help="default: the config's world")
-    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--trials", type=int, default=10, help="fixed trials (keys 10000 + i, as qsne eval's)")
     p.add_argument("--condition", default=None, choices=["both", "noise", "flicker", "clean"],
                    help="LiDAR degradation (default: the config's, both)")
     p.add_argument("--record", type=int, default=3, help="trials written to the MCAP log (0: none)")
@@ -247,10 +247,11 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("map", help="map a world from raw / corrected / clean scans on a scripted route; map metrics")
     p.add_argument("--run", dest="run_dir", default=None, help="run folder whose decoder gives the corrected stream")
-    p.add_argument("--world", default="lab")
-    p.add_argument("--trials", type=int, default=10)
+    p.add_argument("--world", default="lab", help="world to map")
+    p.add_argument("--trials", type=int, default=10, help="scripted exploration routes")
     p.add_argument("--pose-modes", nargs="+", default=["gt", "odom", "scanmatch"],
-                   choices=["gt", "odom", "scanmatch", "posegraph"])
+                   choices=["gt", "odom", "scanmatch", "posegraph"],
+                   help="the poses each stream is mapped at: true, drifting odometry, scan-matched, pose graph")
     p.add_argument("--out", default="map_out", help="folder for map_<world>.json/.npz")
     p.set_defaults(func=_cmd_map)
 
@@ -261,25 +262,26 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--budget", default=None, help="a [budgets.<name>] table of the spec (default: full size)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config override for every cell (after the spec's)")
-    p.add_argument("--backend", choices=["local", "ray"], default="local")
+    p.add_argument("--backend", choices=["local", "ray"], default="local",
+                   help="local processes, or tasks on a Ray cluster (the 'ray' extra)")
     p.add_argument("--address", default=None, help="ray: cluster address (default: auto)")
     p.add_argument("--dry-run", action="store_true", help="list the cells and exit")
     p.set_defaults(func=_cmd_ablate)
 
     p = sub.add_parser("worlds", help="list the named worlds")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="layout seed of the listed worlds")
     p.set_defaults(func=_cmd_worlds)
 
     p = sub.add_parser("render-world", help="draw a world, a start/goal, the robot and a scan")
-    p.add_argument("name")
-    p.add_argument("--out", default="world.png")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("name", help="a world (qsne worlds lists them)")
+    p.add_argument("--out", default="world.png", help="PNG to write")
+    p.add_argument("--seed", type=int, default=0, help="key of the drawn start/goal and scan")
     _add_config_args(p)
     p.set_defaults(func=_cmd_render_world)
 
     p = sub.add_parser("bench-env", help="env steps/s per world and batch size")
     p.add_argument("--worlds", nargs="+", default=None, help="default: all")
-    p.add_argument("--batches", nargs="+", type=int, default=[1, 16, 64, 256])
+    p.add_argument("--batches", nargs="+", type=int, default=[1, 16, 64, 256], help="env batch sizes timed")
     p.add_argument("--steps", type=int, default=200, help="control steps per timing")
     p.add_argument("--out", default=None, help="JSON file for the results")
     _add_config_args(p)
@@ -291,7 +293,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("plot", help="training curves (return, success, steps to goal) from an MCAP log")
     p.add_argument("file", help="an .mcap file with /train/metrics")
-    p.add_argument("--out", default="curves.png")
+    p.add_argument("--out", default="curves.png", help="PNG to write")
     p.add_argument("--smoothing", type=float, default=None, help="EMA weight in [0, 1)")
     p.set_defaults(func=_cmd_plot)
 
@@ -306,13 +308,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", choices=["random", "scripted"], default="scripted", help="env: collection policy")
     p.add_argument("--workers", type=int, default=1, help="concurrent queries")
     p.add_argument("--answers", default=None, help="resume sidecar (default <out>.answers.jsonl)")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress lines")
     p.set_defaults(func=_cmd_build_cache)
 
     p = sub.add_parser("cache-info", help="a semantic cache: manifest, counts, failures, examples")
     p.add_argument("path", nargs="?", default=None, help="cache file (default: the packaged cache)")
-    p.add_argument("--examples", type=int, default=5)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--examples", type=int, default=5, help="prototype descriptions printed")
+    p.add_argument("--seed", type=int, default=0, help="which examples")
     p.set_defaults(func=_cmd_cache_info)
 
     p = sub.add_parser("profile-llm", help="per-stage latency of the semantic module (paper Table 2)")
@@ -323,7 +325,39 @@ def _parser() -> argparse.ArgumentParser:
                    help="set [semantic] latency_median_s / latency_p95_s in this config")
     p.set_defaults(func=_cmd_profile_llm)
 
+    sub_help = {a.dest: a.help for a in sub._choices_actions}  # the one-line help of each subcommand
+    for name, p in sub.choices.items():
+        p.description = p.description or sub_help[name]
+        p.epilog = "examples:\n" + "\n".join(f"  {e}" for e in EXAMPLES[name])
+        p.formatter_class = argparse.RawDescriptionHelpFormatter
     return ap
+
+
+EXAMPLES = {
+    "train": ["qsne train                                   # the defaults: full QSNE, office, 102,400 env steps",
+              "qsne train --config qsne.toml --seeds 0-4    # the protocol: 2e6 steps per seed",
+              "qsne train --config ppo_lstm.toml --set ppo.total_steps=200000",
+              "qsne train --resume runs/default-20261224-070000"],
+    "eval": ["qsne eval runs/default-20261224-070000 --trials 100",
+             "qsne eval RUN --trials 50 --band long",
+             "qsne eval RUN --set env.localisation=odometry     # the goal input from dead reckoning"],
+    "baseline": ["qsne baseline oracle --condition clean --trials 50",
+                 "qsne baseline amcl --world indoor --set baseline.amcl=nav2",
+                 "qsne baseline env --set env.localisation=amcl   # the policy's own particle filter"],
+    "map": ["qsne map --world lab --trials 2 --pose-modes gt odom",
+            "qsne map --run RUN --world indoor               # with the run's decoder as the corrected stream"],
+    "ablate": ["qsne ablate experiments/ablate_drive.toml --dry-run",
+               "qsne ablate experiments/ablate_drive.toml --budget cpu --jobs 2"],
+    "worlds": ["qsne worlds"],
+    "render-world": ["qsne render-world parking --out parking.png"],
+    "bench-env": ["qsne bench-env --worlds office --batches 32 --steps 100",
+                  "qsne bench-env --worlds office --set env.localisation=amcl"],
+    "inspect": ["qsne inspect runs/default-20261224-070000", "qsne inspect RUN/eval_office.mcap"],
+    "plot": ["qsne plot RUN/train.mcap --out curves.png --smoothing 0.9"],
+    "build-cache": ["qsne build-cache --backend rules --encoder hashing --situations synthetic --k 64 --out /tmp/c.npz"],
+    "cache-info": ["qsne cache-info", "qsne cache-info my_cache.npz --examples 10"],
+    "profile-llm": ["qsne profile-llm --backend rules --n 50"],
+}
 
 
 def main(argv: list[str] | None = None) -> int:

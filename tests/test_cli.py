@@ -112,3 +112,22 @@ def test_ctrl_c_checkpoints_then_resume_eval_inspect(tmp_path, tiny_train):
     assert main(["eval", str(run), "--trials", "2", "--record", "1", "--out", str(tmp_path / "ev1")]) == 0
     assert len(list(McapLogReader(tmp_path / "ev1" / "eval_lab.mcap").iter_messages("/eval/episode"))) == 1
     assert len(list(McapLogReader(run / "eval_lab.mcap").iter_messages("/eval/episode"))) == 2
+
+
+def test_every_subcommand_has_a_description_examples_and_help_on_every_argument():
+    import argparse
+
+    from qsne_jax import cli
+
+    ap = cli._parser()
+    (sub,) = [a for a in ap._actions if isinstance(a, argparse._SubParsersAction)]
+    assert set(sub.choices) == set(cli.EXAMPLES)
+    for name, p in sub.choices.items():
+        assert p.description and f"qsne {name}" in p.epilog, name
+        for a in p._actions:
+            if not isinstance(a, argparse._HelpAction):
+                assert a.help, f"qsne {name}: {a.option_strings or a.dest} has no help"
+        for example in cli.EXAMPLES[name]:  # every example parses
+            argv = example.split("#")[0].split()[1:]
+            argv = [x if x not in ("RUN", "RUN/train.mcap", "RUN/eval_office.mcap") else "runs/x" for x in argv]
+            assert ap.parse_args(argv).command == name, example
