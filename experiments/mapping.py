@@ -2,8 +2,8 @@
 
 For each world: plan ``--trials`` scripted exploration routes (``qsne_jax/mapping/route.py``),
 drive them through NavEnv with the agents' networks running along on the degraded scans
-(``mapping/record.py``: the script drives, never the policy), then map the raw, corrected and
-clean streams with true poses (gt), with drifting odometry alone (odom) and with
+(``mapping/record.py``: the script drives, never the policy), then map the raw, fused (the
+policy's scan fusion, no learning), corrected and clean streams with true poses (gt), with drifting odometry alone (odom) and with
 Karto-scan-matched drifting odometry (scanmatch), and score every map (``mapping/metrics.py``,
 paper 3.2). Mapping time is given by the paper's literal rule and with a stated tolerance
 (``mapping/pipeline.py``).
@@ -144,7 +144,7 @@ def main() -> int:
         entry["wall_s"] = time.time() - t0
         result["worlds"][world] = entry
         t7_only = [v for v in t7_stream.values() if v != "corrected:qsne"]  # the Table 5 stream is drawn already
-        streams = ["raw", "corrected:qsne", "clean"] + (t7_only if world == "lab" else [])
+        streams = ["raw", "fused", "corrected:qsne", "clean"] + (t7_only if world == "lab" else [])
         for mode in s.pose_modes:
             figure(world, out_dir / f"{stem}_{world}_{mode}.png", res, res["gt"], rec.paths[0], streams, mode)
         print(f"{world}: {entry['wall_s']:.0f} s", flush=True)
@@ -195,7 +195,8 @@ def markdown(result) -> str:
                   + "The paper's claim is corrected close to clean and far above raw.", ""]
     lines += [f"Table 5 decoder: {_ckpt(result['decoder_table5'])}.", "",
               f"Driver: {result['driver']}. Machine: {result['machine']}. Wall {result.get('wall_s', float('nan')):.0f} s.", "",
-              ("Definitions. Streams: raw = degraded scan, null rays skipped; corrected = the decoder's output, every ray "
+              ("Definitions. Streams: raw = degraded scan, null rays skipped; fused = the policy's scan fusion of it "
+              "(the robust median of the last 3 scans moved by odometry: no learning); corrected = the decoder's output, every ray "
               "used; clean = the simulator's exact scan. Poses: gt = true; odom = drifting odometry alone "
               f"(drift {st['drift']}); scanmatch = that odometry corrected by Karto scan matching on the stream being mapped; "
               "posegraph = the same front end plus loop closures in a gtsam pose graph (qsne_jax/slam/online.py), "
@@ -212,7 +213,7 @@ def markdown(result) -> str:
                   "completeness (%) | accuracy F1 (%) | pose error (m) |"),
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for world, e in worlds.items():
-            for stn in ("raw", "corrected:qsne", "clean"):
+            for stn in ("raw", "fused", "corrected:qsne", "clean"):
                 r = e["rows"].get(f"{stn}|{mode}")
                 if r is None:
                     continue

@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from qsne_jax.agent import scan_fusion
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, load_config, replace
 from qsne_jax.env.nav import NavEnv
@@ -121,8 +122,29 @@ def lane_exposure_m(path: np.ndarray, coverage: np.ndarray, cell_m: float, thres
     return float(seg[coverage[ij[1:, 0], ij[1:, 1]] > thresh].sum())
 
 
+FUSED_SCANS = 3  # the policy's scan fusion (agent.scan_fusion_scans by default)
+
+
+def fused_stream(rec: record.Recording, num_scans: int = FUSED_SCANS) -> np.ndarray:
+    """(N, T, 720) the recording's degraded scans through the policy's scan fusion
+    (agent/scan_fusion.py: the robust median of the last ``num_scans`` scans, moved by the
+    executed command's odometry): the corrected scan that needs no learning."""
+
+    def one(scans, cmd):
+        def body(state, x):
+            scan, vel, first = x
+            return scan_fusion.step(state, scan, vel, first, rec.dt_s)
+
+        first = jnp.arange(scans.shape[0]) == 0
+        return jax.lax.scan(body, scan_fusion.init_state(num_scans), (scans, cmd, first))[1]
+
+    return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(rec.noisy_m), jnp.asarray(rec.cmd_vel, jnp.float32)))
+
+
 def streams_of(rec: record.Recording) -> dict[str, np.ndarray]:
-    out = {"raw": rec.noisy_m, "clean": rec.clean_m}
+    """The scan streams mapped: the degraded one, the fused one (no learning), each agent's
+    decoder output, and the clean one (the bound)."""
+    out = {"raw": rec.noisy_m, "fused": fused_stream(rec), "clean": rec.clean_m}
     for name, d in rec.corrected_m.items():
         out[f"corrected:{name}"] = d
     return out

@@ -16,9 +16,13 @@ def test_map_command_on_one_lab_route(tmp_path):
     doc = json.loads(text, parse_constant=lambda c: (_ for _ in ()).throw(ValueError(f"bare {c} in the JSON")))
     s = {k: v["summary"] for k, v in doc["summary"].items()}
     acc = {k: v["accuracy"]["mean"] for k, v in s.items()}
-    assert set(acc) == {"raw|gt", "raw|odom", "clean|gt", "clean|odom"}
-    # the clean stream is near perfect on the true poses; degradation and drift each cost
+    assert set(acc) == {f"{s}|{m}" for s in ("raw", "fused", "clean") for m in ("gt", "odom")}
+    # the clean stream is near perfect on the true poses; degradation and drift each cost; the
+    # fused scan (no learning) fills the dropped rays, so it maps more of the surface than the
+    # raw one (its F1 is not higher: its outliers mark cells too)
     assert acc["clean|gt"] > 0.9 and acc["clean|gt"] > acc["raw|gt"] + 0.1
+    comp = {k: v["completeness"]["mean"] for k, v in s.items()}
+    assert comp["clean|gt"] > comp["fused|gt"] > comp["raw|gt"] + 0.1
     assert acc["raw|gt"] > acc["raw|odom"] and acc["clean|gt"] > acc["clean|odom"]
     pe = {k: v["pose_error"] for k, v in doc["summary"].items()}
     assert pe["raw|gt"]["trans_m"] == 0.0 and pe["raw|odom"]["final_trans_m"] > 0.05
