@@ -30,6 +30,7 @@ import numpy as np
 from qsne_jax import obs_layout
 from qsne_jax.ablate.spec import Cell
 from qsne_jax.agent import policy
+from qsne_jax.logs.metrics import EVAL_NAMES
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import with_overrides
@@ -37,9 +38,8 @@ from qsne_jax.evaluate.run import evaluate_columns
 from qsne_jax.logs.mcap_read import run_train_metrics
 from qsne_jax.train import checkpoint, loop, ppo
 
-TRIAL_FIELDS = ("variant", "train_world", "world", "shield", "seed", "trial", "success", "path_length_m",
-                "time_to_goal_s", "collisions", "timeout", "steps", "trigger_rate", "shield_rate", "staleness_s", "layout",
-                "start_x_m", "start_y_m", "goal_x_m", "goal_y_m")
+TRIAL_FIELDS = (("variant", "train_world", "world", "shield", "seed", "trial") + EVAL_NAMES
+                + ("layout", "start_x_m", "start_y_m", "goal_x_m", "goal_y_m"))
 CURVE_KEYS = ("step", "success_rate", "episodic_return", "entropy", "steps_to_goal", "steps_per_s")
 
 

@@ -36,6 +36,8 @@ POLAR_AXES = (("success", "Success ↑", True), ("path_length_m", "Length ↓", 
 def _num(v: str):
     if v in ("True", "False"):
         return v == "True"
+    if v == "":  # a metric the cell's rows did not have
+        return float("nan")
     try:
         f = float(v)
     except ValueError:
@@ -386,7 +388,7 @@ def write_report(spec: Spec, out: str | Path, failed: dict | None = None) -> dic
         w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
         w.writeheader()
         for r in rows:
-            w.writerow({k: r[k] for k in TRIAL_FIELDS})
+            w.writerow({k: r.get(k, "") for k in TRIAL_FIELDS})  # a cell stored before a metric existed: blank
     tmp.replace(out / "trials.csv")
     summ = summarize(spec, rows)
     summ.update(cells=results, missing=[c.cell_id for c in missing], failed=failed, spec=spec.summary())

@@ -27,17 +27,11 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 from scipy import stats as st
 
-# metric -> (higher is better, binary, only over successful trials)
-METRICS = {
-    "success": (True, True, False),
-    "path_length_m": (False, False, True),
-    "time_to_goal_s": (False, False, True),
-    "collisions": (False, True, False),
-    "timeout": (False, True, False),
-    "trigger_rate": (None, False, False),
-    "shield_rate": (None, False, False),
-    "staleness_s": (None, False, False),
-}
+from qsne_jax.logs.metrics import EVAL_METRICS
+
+# metric -> (higher is better (None: neither), binary, only over successful trials), from the
+# evaluation-metrics contract
+METRICS = {m.name: ({1: True, -1: False}.get(m.better), m.binary, m.successes_only) for m in EVAL_METRICS}
 
 
 def describe(values: Iterable[float], confidence: float = 0.95) -> dict:

@@ -68,6 +68,34 @@ TD3_METRICS: tuple[Metric, ...] = EPISODE_METRICS + (
     Metric("explore_random", "fraction", 0, "1 while the iteration acted uniformly at random (start_steps)"),
 )
 
+class EvalMetric(NamedTuple):
+    name: str
+    unit: str
+    better: int  # +1 higher is better, -1 lower is better, 0 neither
+    binary: bool  # a 0/1 outcome per trial (rates: Wilson intervals, McNemar's test)
+    successes_only: bool  # defined only for trials that reached the goal
+    doc: str
+
+
+# The evaluation-metrics contract: every number a trial row carries (``evaluate/trials.py``
+# ``trial_metrics``; the classical stack's rows add their own), read by the summaries and tests
+# (``evaluate/stats.py``), the study tables and trials.csv (``ablate/``).
+EVAL_METRICS: tuple[EvalMetric, ...] = (
+    EvalMetric("success", "0/1", +1, True, False, "reached within env.goal_radius_m of the goal before a contact or the horizon"),
+    EvalMetric("collisions", "0/1", -1, True, False, "ended at a contact (an episode ends at its first, so 0 or 1)"),
+    EvalMetric("timeout", "0/1", -1, True, False, "neither: the horizon ran out"),
+    EvalMetric("path_length_m", "m", -1, False, True, "distance driven to the goal"),
+    EvalMetric("time_to_goal_s", "s", -1, False, True, "time to the goal"),
+    EvalMetric("steps", "steps", 0, False, False, "control steps of the trial"),
+    EvalMetric("trigger_rate", "fraction", 0, False, False, "share of steps whose semantic gate fired"),
+    EvalMetric("shield_rate", "fraction", 0, False, False, "share of steps whose command the safety shield replaced"),
+    EvalMetric("staleness_s", "s", 0, False, False, "mean age of the embedding in use (NaN: none was)"),
+    EvalMetric("loc_error_mean_m", "m", -1, False, False, "position error of the pose estimate the goal input came from, mean over the steps (0 with the true pose)"),
+    EvalMetric("loc_error_max_m", "m", -1, False, False, "its largest"),
+    EvalMetric("loc_error_final_m", "m", -1, False, False, "at the trial's last step"),
+)
+EVAL_NAMES = tuple(m.name for m in EVAL_METRICS)
+
 BY_NAME = {m.name: m for m in TRAIN_METRICS + TD3_METRICS}
 # NaN (written as null) by design, not a fault: the per-episode numbers of an update where no
 # episode ended, and TD3's learner numbers before td3.update_after (actor_loss also on the

@@ -114,7 +114,8 @@ def test_summarize_and_seed_rates_by_hand():
             dict(seed=1, trial=0, success=False, collisions=0, timeout=True, steps=99, path_length_m=2.0),
             dict(seed=1, trial=1, success=True, collisions=0, timeout=False, steps=60, path_length_m=7.0)]
     s = stats.summarize(rows)
-    assert set(s) == {"success", "collisions", "timeout", "path_length_m"}  # only the metrics the rows have
+    assert set(s) == {"success", "collisions", "timeout", "path_length_m", "steps"}  # only the metrics the rows have
+    assert s["steps"]["mean"] == 52.0 and s["steps"]["n"] == 4  # over every trial
     assert s["success"]["mean"] == 0.5 and s["success"]["n"] == 4
     assert s["path_length_m"]["mean"] == 6.0 and s["path_length_m"]["n"] == 2  # successful trials only
     assert abs(s["path_length_m"]["std"] - np.sqrt(2.0)) < 1e-12
