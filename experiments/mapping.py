@@ -92,6 +92,8 @@ def main() -> int:
                     help="Table 7 checkpoints (lab); default the four paper variants' protocol runs of "
                          "experiments/learn_office.py")
     ap.add_argument("--pose-modes", nargs="+", default=list(POSE_MODES), choices=POSE_MODES)
+    ap.add_argument("--corrector", default=None, metavar="NPZ",
+                    help="a trained scan corrector (experiments/train_corrector.py): mapped as the stream corrected:net")
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
     args = ap.parse_args()
@@ -134,6 +136,8 @@ def main() -> int:
         t0 = time.time()
         agents = [main_agent] + (t7_agents if world == "lab" else [])
         rec, w, pinfo = mrun.record_world(main_agent.cfg, world, agents, s)
+        if args.corrector:
+            rec = mrun.with_corrector(rec, ROOT / args.corrector)
         res = mrun.map_world(rec, w, s)
         entry = {"plan": pinfo, "collisions_per_trial": rec.collision.sum(1).tolist(),
                      "route_done_step": [int(np.argmax(d)) if d.any() else -1 for d in rec.route_done],
@@ -144,7 +148,8 @@ def main() -> int:
         entry["wall_s"] = time.time() - t0
         result["worlds"][world] = entry
         t7_only = [v for v in t7_stream.values() if v != "corrected:qsne"]  # the Table 5 stream is drawn already
-        streams = ["raw", "fused", "corrected:qsne", "clean"] + (t7_only if world == "lab" else [])
+        streams = (["raw", "fused", "corrected:qsne"] + (["corrected:net"] if args.corrector else []) + ["clean"]
+                   + (t7_only if world == "lab" else []))
         for mode in s.pose_modes:
             figure(world, out_dir / f"{stem}_{world}_{mode}.png", res, res["gt"], rec.paths[0], streams, mode)
         print(f"{world}: {entry['wall_s']:.0f} s", flush=True)
@@ -213,7 +218,7 @@ def markdown(result) -> str:
                   "completeness (%) | accuracy F1 (%) | pose error (m) |"),
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for world, e in worlds.items():
-            for stn in ("raw", "fused", "corrected:qsne", "clean"):
+            for stn in ("raw", "fused", "corrected:qsne", "corrected:net", "clean"):
                 r = e["rows"].get(f"{stn}|{mode}")
                 if r is None:
                     continue

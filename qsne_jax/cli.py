@@ -170,7 +170,7 @@ def _cmd_map(args: argparse.Namespace) -> int:
     enable_compilation_cache()
     from qsne_jax.mapping.pipeline import format_map_summary, map_command
 
-    doc = map_command(args.run_dir, args.world, args.trials, args.out, tuple(args.pose_modes))
+    doc = map_command(args.run_dir, args.world, args.trials, args.out, tuple(args.pose_modes), args.corrector)
     print(format_map_summary(doc))
     return 0
 
@@ -252,6 +252,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--pose-modes", nargs="+", default=["gt", "odom", "scanmatch"],
                    choices=["gt", "odom", "scanmatch", "posegraph"],
                    help="the poses each stream is mapped at: true, drifting odometry, scan-matched, pose graph")
+    p.add_argument("--corrector", default=None, metavar="NPZ",
+                   help="a trained scan corrector (experiments/train_corrector.py) mapped as the stream corrected:net")
     p.add_argument("--out", default="map_out", help="folder for map_<world>.json/.npz")
     p.set_defaults(func=_cmd_map)
 
@@ -345,6 +347,7 @@ EXAMPLES = {
                  "qsne baseline amcl --world indoor --set baseline.amcl=nav2",
                  "qsne baseline env --set env.localisation=amcl   # the policy's own particle filter"],
     "map": ["qsne map --world lab --trials 2 --pose-modes gt odom",
+            "qsne map --world indoor --corrector runs/scan_corrector/params.npz",
             "qsne map --run RUN --world indoor               # with the run's decoder as the corrected stream"],
     "ablate": ["qsne ablate experiments/ablate_drive.toml --dry-run",
                "qsne ablate experiments/ablate_drive.toml --budget cpu --jobs 2"],

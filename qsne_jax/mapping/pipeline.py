@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.agent import scan_fusion
+from qsne_jax.agent import scan_corrector, scan_fusion
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, load_config, replace
 from qsne_jax.env.nav import NavEnv
@@ -93,13 +93,14 @@ def agent_from_run(run_dir: str | Path, name: str | None = None) -> tuple[record
     return record.Agent(name, cfg, p0, load_tables(cfg)), info
 
 
-def world_config(base: Config, world: str, steps: int) -> Config:
-    return replace(base, world={"name": world, "seed": 0, "num_layouts": 1}, env={"horizon": steps + 1})
+def world_config(base: Config, world: str, steps: int, world_seed: int = 0) -> Config:
+    return replace(base, world={"name": world, "seed": world_seed, "num_layouts": 1}, env={"horizon": steps + 1})
 
 
-def record_world(base_cfg: Config, world: str, agents: list[record.Agent], s: MappingSettings):
-    """(Recording, World, planning info) of ``s.trials`` routes in ``world``."""
-    w = build_world(world, 0)
+def record_world(base_cfg: Config, world: str, agents: list[record.Agent], s: MappingSettings, world_seed: int = 0):
+    """(Recording, World, planning info) of ``s.trials`` routes in ``world``'s layout
+    ``world_seed`` (0: the mapping experiment's; others: layouts it never maps)."""
+    w = build_world(world, world_seed)
     rs = ROUTES.get(world, RouteSettings(5.0))
     cov = route.mover_coverage(w.movers, w.occupancy.shape, w.cell_m)  # zeros without movers
     starts, paths = record.plan_trials(w.occupancy, w.cell_m, s.trials, rs.clearance_m, rs.spacing_m, coverage=cov)
@@ -107,7 +108,7 @@ def record_world(base_cfg: Config, world: str, agents: list[record.Agent], s: Ma
     lengths = [float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in paths]
     # turning on the spot at corners costs ~40 % over the straight-line time (measured on lab)
     steps = int(np.ceil((max(lengths) / s.v_cruise_mps * 1.4 + s.idle_s) / base_cfg.sim.ctrl_dt_s))
-    cfg = world_config(base_cfg, world, steps)
+    cfg = world_config(base_cfg, world, steps, world_seed)
     env = NavEnv(cfg)
     t0 = time.time()
     rec = record.record_routes(env, agents, starts, paths, steps, s.v_cruise_mps)
@@ -139,6 +140,16 @@ def fused_stream(rec: record.Recording, num_scans: int = FUSED_SCANS) -> np.ndar
         return jax.lax.scan(body, scan_fusion.init_state(num_scans), (scans, cmd, first))[1]
 
     return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(rec.noisy_m), jnp.asarray(rec.cmd_vel, jnp.float32)))
+
+
+def with_corrector(rec: record.Recording, path: str | Path, name: str = "net") -> record.Recording:
+    """``rec`` with the scan corrector of ``path`` (agent/scan_corrector.py) run on its degraded
+    and fused streams, as the corrected stream ``corrected:<name>``."""
+    params, _ = scan_corrector.load(path)
+    fused = fused_stream(rec)
+    fn = jax.jit(jax.vmap(jax.vmap(scan_corrector.apply, in_axes=(None, 0, 0)), in_axes=(None, 0, 0)))
+    corrected = np.asarray(fn(params, jnp.asarray(rec.noisy_m), jnp.asarray(fused)))
+    return rec._replace(corrected_m={**rec.corrected_m, name: corrected})
 
 
 def streams_of(rec: record.Recording) -> dict[str, np.ndarray]:
@@ -250,10 +261,11 @@ def summarize(trials: list[dict]) -> dict:
 
 
 def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | Path,
-                pose_modes: tuple[str, ...] = POSE_MODES) -> dict:
+                pose_modes: tuple[str, ...] = POSE_MODES, corrector: str | Path | None = None) -> dict:
     """``qsne map``: scripted routes in ``world`` with the run's network (if any) running along;
-    maps and scores of every stream x pose mode; writes ``<out>/map_<world>.json`` and
-    ``<out>/map_<world>.npz`` (final probability maps of trial 0, ground truth, path)."""
+    maps and scores of every stream x pose mode (with ``corrector``, the scan corrector's
+    stream too); writes ``<out>/map_<world>.json`` and ``<out>/map_<world>.npz`` (final
+    probability maps of trial 0, ground truth, path)."""
     s = MappingSettings(trials=trials, pose_modes=tuple(pose_modes))
     agents, info = [], None
     if run_dir:
@@ -261,7 +273,11 @@ def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | 
         agents, base = [agent], agent.cfg
     else:
         base = load_config(None)
+    if corrector:
+        scan_corrector.load(corrector)  # a missing or wrong file fails before the recording
     rec, w, pinfo = record_world(base, world, agents, s)
+    if corrector:
+        rec = with_corrector(rec, corrector)
     res = map_world(rec, w, s)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,127 @@
+"""Train the scan corrector (agent/scan_corrector.py) by supervised regression against the clean
+scan, on recordings of layouts the mapping experiment never maps, and report its range error
+beside the raw and the fused stream's on held-out layouts.
+
+Data: the mapping experiment's scripted exploration routes (mapping/pipeline.py
+``record_world``: pure pursuit on the true pose, standard degradation) in each of ``--worlds``,
+layouts (world seeds) ``--train-seeds`` for training and ``--val-seed`` for the report; the
+mapping experiment maps layout 0, so none of its scans is trained on. Every ``--every``-th scan
+of a route is a sample (raw degraded scan, fused scan, clean scan).
+
+    python experiments/train_corrector.py [--worlds office indoor outdoor parking lab]
+        [--train-seeds 1 2] [--val-seed 3] [--trials 2] [--steps 3000] [--batch 64] [--lr 1e-3]
+
+Writes runs/scan_corrector/params.npz (the parameters, ``qsne map --corrector``) and
+experiments/results/scan_corrector.json: the loss curve, and per held-out world the mean |range
+- clean| (m) over rays with a clean return within 15 m, for raw (its valid rays), fused (its
+valid rays) and corrected (every ray), with the share of those rays each stream covers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from qsne_jax.agent import scan_corrector as sc
+from qsne_jax.compile_cache import enable_compilation_cache
+from qsne_jax.config import load_config
+from qsne_jax.evaluate.stats import json_ready
+from qsne_jax.mapping.pipeline import MappingSettings, fused_stream, record_world
+from qsne_jax.train import optim
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from provenance import provenance  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def samples(world: str, seed: int, trials: int, every: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(raw, fused, clean) scans (n, 720) each of ``trials`` routes in layout ``seed``."""
+    rec, _, _ = record_world(load_config(None), world, [], MappingSettings(trials=trials, pose_modes=("gt",)), seed)
+    fused = fused_stream(rec)
+    keep = np.zeros(rec.noisy_m.shape[:2], bool)
+    for i in range(trials):  # the route, not the idle time after it
+        end = int(np.argmax(rec.route_done[i])) or rec.noisy_m.shape[1]
+        keep[i, :end:every] = True
+    return rec.noisy_m[keep], fused[keep], rec.clean_m[keep]
+
+
+def errors(raw, fused, corrected, clean) -> dict:
+    """Mean |range - clean| (m) over rays with a clean return within RANGE_M, per stream over the
+    rays it has (raw and fused: valid rays; corrected: all), and the share of rays it has."""
+    ret = clean < sc.RANGE_M
+    out = {}
+    for name, r in (("raw", raw), ("fused", fused), ("corrected", corrected)):
+        has = ret & (r >= 0.0)
+        out[name] = dict(mean_abs_error_m=float(np.abs(np.minimum(r, sc.RANGE_M) - clean)[has].mean()),
+                         coverage=float(has.sum() / ret.sum()))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--worlds", nargs="+", default=["office", "indoor", "outdoor", "parking", "lab"])
+    ap.add_argument("--train-seeds", nargs="+", type=int, default=[1, 2])
+    ap.add_argument("--val-seed", type=int, default=3)
+    ap.add_argument("--trials", type=int, default=2)
+    ap.add_argument("--every", type=int, default=2)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--out", default=str(ROOT / "runs" / "scan_corrector" / "params.npz"))
+    ap.add_argument("--results", default=str(ROOT / "experiments" / "results" / "scan_corrector.json"))
+    args = ap.parse_args()
+    if args.val_seed in args.train_seeds or 0 in args.train_seeds + [args.val_seed]:
+        raise SystemExit("--val-seed must differ from --train-seeds, and neither may be 0 (the mapped layout)")
+    enable_compilation_cache()
+    t0 = time.time()
+    parts = [samples(w, s, args.trials, args.every) for w in args.worlds for s in args.train_seeds]
+    raw, fused, clean = (np.concatenate([p[k] for p in parts]) for k in range(3))
+    print(f"{len(raw)} training scans from {len(parts)} recordings ({time.time() - t0:.0f} s)", flush=True)
+
+    params = sc.init(jax.random.PRNGKey(0))
+    opt = optim.init(params)
+
+    @jax.jit
+    def step(params, opt, r, f, c):
+        value, grads = jax.value_and_grad(sc.loss)(params, r, f, c)
+        params, opt = optim.update(grads, opt, params, args.lr, max_grad_norm=1.0)
+        return params, opt, value
+
+    rng = np.random.default_rng(0)
+    curve, t1 = [], time.time()
+    for i in range(args.steps):
+        idx = rng.integers(0, len(raw), args.batch)
+        params, opt, value = step(params, opt, jnp.asarray(raw[idx]), jnp.asarray(fused[idx]), jnp.asarray(clean[idx]))
+        if i % 100 == 0 or i == args.steps - 1:
+            curve.append(dict(step=i, loss=float(value)))
+            print(f"step {i}: loss {float(value):.4f} (mean |error| {sc.RANGE_M * float(value):.2f} m)", flush=True)
+    train_s = time.time() - t1
+    apply = jax.jit(jax.vmap(sc.apply, in_axes=(None, 0, 0)))
+    val = {}
+    for w in args.worlds:
+        r, f, c = samples(w, args.val_seed, 1, args.every)
+        corr = np.concatenate([np.asarray(apply(params, jnp.asarray(r[i:i + 512]), jnp.asarray(f[i:i + 512])))
+                               for i in range(0, len(r), 512)])
+        val[w] = dict(errors(r, f, corr, c), scans=len(r))
+        print(w, {k: round(v["mean_abs_error_m"], 3) for k, v in val[w].items() if isinstance(v, dict)}, flush=True)
+    meta = dict(worlds=args.worlds, train_seeds=args.train_seeds, steps=args.steps, batch=args.batch, lr=args.lr,
+                scans=len(raw))
+    sc.save(args.out, params, meta)
+    out = dict(command=" ".join(["python", "experiments/train_corrector.py"] + sys.argv[1:]), settings=meta,
+               params=str(Path(args.out).relative_to(ROOT)) if Path(args.out).is_relative_to(ROOT) else args.out,
+               range_m=sc.RANGE_M, curve=curve, train_wall_s=round(train_s, 1), validation_seed=args.val_seed,
+               validation=val, provenance=provenance())
+    Path(args.results).write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
+    print(f"wrote {args.out} and {args.results}")
+
+
+if __name__ == "__main__":
+    main()
