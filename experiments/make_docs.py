@@ -174,6 +174,8 @@ def provenance(*blocks) -> tuple[str, str, str]:
                         break
         if machine is None and "machine" in b:
             machine = machine_str(b["machine"])
+        elif machine is None and isinstance(b.get("provenance"), dict) and "machine" in b["provenance"]:
+            machine = machine_str(b["provenance"]["machine"])
         elif machine is None and any(k in b for k in ("cores", "cpu", "cpu_model")):
             machine = machine_str(b)
     return commit or NR, machine or NR, date or NR
@@ -627,6 +629,70 @@ def mapping_section() -> list[str]:
                     "commit", "machine", "date"], poses), ""]
 
 
+def localisation_section() -> list[str]:
+    out = []
+    d = load(RESULTS / "localiser_check.json")
+    if isinstance(d, dict) and isinstance(d.get("worlds"), dict):
+        prov = provenance(d)
+        rows = []
+        for w, r in d["worlds"].items():
+            for key, c in r.items():
+                if not isinstance(c, dict):
+                    continue
+                cond, settings = key.split("|")
+                e = lambda k, m: fmt(get(c, f"{k}.{m}"), ".2f")  # noqa: E731
+                rows.append([w, cond, settings, f"{e('jax', 'mean_m')} / {e('jax', 'p95_m')}",
+                             f"{e('nav2', 'mean_m')} / {e('nav2', 'p95_m')}", f"{e('odometry', 'mean_m')} / {e('odometry', 'p95_m')}",
+                             f"{pct(get(c, 'jax.lost_share'), 0)} / {pct(get(c, 'nav2.lost_share'), 0)}"])
+        cost = "; ".join(f"{k}: {fmt(get(v, 'ms_per_update'), '.1f')} ms per update of {get(v, 'batch')} envs "
+                         f"({get(v, 'particles')} particles, load {fmt(get(v, 'load_avg_1min'), '.1f')})"
+                         for k, v in (d.get("cost") or {}).items())
+        out += ["## Localisation", "", "### The jitted particle filter against Nav2's AMCL (`localiser_check.json`)", "",
+                f"`python experiments/localiser_check.py`: the same recorded streams (the mapping routes, {d.get('trials')} "
+                "per world: same map, scans, drifting odometry and start) through `sim/localiser.py` and through Nav2's "
+                f"AMCL bindings. Position error (m) over every step. Cost: {cost}. {' | '.join(prov)}.", "",
+                *table(["world", "scan", "settings", "ours: mean / p95", "Nav2 bindings: mean / p95",
+                        "odometry alone: mean / p95", "steps > 0.5 m off: ours / Nav2"], rows), ""]
+    for path in sorted(RESULTS.glob("localise_office*.json")):
+        d = load(path)
+        if not isinstance(d, dict) or not isinstance(d.get("variants"), dict):
+            continue
+        prov = provenance(d)
+        rows = []
+        for v, vr in d["variants"].items():
+            for band, b in vr.items():
+                if not isinstance(b, dict):
+                    continue
+                for src, cols in b.items():
+                    for col in ("alone", "shield"):
+                        c = (cols or {}).get(col)
+                        if not isinstance(c, dict):
+                            continue
+                        test = get(c, "against_true_pose.pooled")
+                        rows.append([v, BAND_LABEL.get(band, band), src, col, f"{pct(get(c, 'over_seeds.success.mean'))} / "
+                                     f"{pct(get(c, 'over_seeds.collision.mean'))}",
+                                     " / ".join(f"{100 * x['success']:.0f}" for x in c.get("per_seed", [])),
+                                     fmt(get(c, "loc_error_over_trials.loc_error_mean_m.mean"), ".2f"),
+                                     f"{fmt(get(test, 'p'), '.1e')} ({get(test, 'note', '')})" if test else "-"])
+        out += [f"### The protocol policy on its own sensors (`{fname(path)}`)", "",
+                "`python experiments/localise_office.py`: the protocol runs (trained with the true pose) on the same "
+                "fixed trials with the goal input from each pose source; only the pose source differs. McNemar "
+                "against the true pose, pooled over seeds (treats trials as independent). " + " | ".join(prov) + ".", "",
+                *table(["variant", "band", "pose source", "column", "success / collided", "success per seed (%)",
+                        "pose error (m, mean)", "McNemar p vs true pose"], rows), ""]
+    d = load(RESULTS / "scan_corrector.json")
+    if isinstance(d, dict) and isinstance(d.get("validation"), dict):
+        rows = [[w, *(f"{fmt(get(r, f'{k}.mean_abs_error_m'), '.2f')} ({pct(get(r, f'{k}.coverage'), 0)})"
+                      for k in ("raw", "fused", "corrected")), r.get("scans", NR)] for w, r in d["validation"].items()]
+        out += ["## Scan corrector (`scan_corrector.json`)", "",
+                "`python experiments/train_corrector.py`: range error (m) against the clean scan on held-out layouts, over "
+                f"rays with a clean return within {d.get('range_m')} m (in brackets: the share of those rays the stream "
+                f"has). Trained on {get(d, 'settings.scans')} scans, {get(d, 'settings.steps')} steps. "
+                + " | ".join(provenance(d)) + ".", "",
+                *table(["world", "raw", "fused", "corrected", "scans"], rows), ""]
+    return out
+
+
 # --- stale studies and the index of everything else ---------------------------------------------------------
 
 
@@ -652,7 +718,8 @@ def stale_section() -> list[str]:
 
 
 SHOWN = ("learn_office", "tune_office", "diagnose_office", "fusion_quality", "geodesic_pairs", "scripted_baseline",
-         "peer_brax_ppo", "table4", "table11", "mapping", "bench_env.json", "bench_agent.json", "bench_pqc.json")
+         "peer_brax_ppo", "table4", "table11", "mapping", "localiser_check", "localise_office", "scan_corrector",
+         "bench_env.json", "bench_agent.json", "bench_pqc.json")
 
 
 def index_section(shown: set[str]) -> list[str]:
@@ -847,6 +914,7 @@ def results_page(today: Today, perf_shown: set[str]) -> list[str]:
     out += peer_section()
     out += baselines_section()
     out += mapping_section()
+    out += localisation_section()
     out += stale_section()
     out += index_section(perf_shown)
     return out
