@@ -293,9 +293,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("file", help="an .mcap file (finished or not)")
     p.set_defaults(func=_cmd_inspect)
 
-    p = sub.add_parser("plot", help="training curves (return, success, steps to goal) from an MCAP log")
-    p.add_argument("file", help="an .mcap file with /train/metrics")
-    p.add_argument("--out", default="curves.png", help="PNG to write")
+    p = sub.add_parser("plot", help="training curves (return, success, steps to goal, episodes, curriculum cap) of a run")
+    p.add_argument("file", help="a run folder or its train.mcap")
+    p.add_argument("--out", default=None, help="PNG to write (default: curves.png in the run folder)")
     p.add_argument("--smoothing", type=float, default=None, help="EMA weight in [0, 1)")
     p.set_defaults(func=_cmd_plot)
 
@@ -356,7 +356,8 @@ EXAMPLES = {
     "bench-env": ["qsne bench-env --worlds office --batches 32 --steps 100",
                   "qsne bench-env --worlds office --set env.localisation=amcl"],
     "inspect": ["qsne inspect runs/default-20261224-070000", "qsne inspect RUN/eval_office.mcap"],
-    "plot": ["qsne plot RUN/train.mcap --out curves.png --smoothing 0.9"],
+    "plot": ["qsne plot runs/default-20261224-070000        # -> runs/default-20261224-070000/curves.png",
+             "qsne plot RUN/train.mcap --out curves.png --smoothing 0.9"],
     "build-cache": ["qsne build-cache --backend rules --encoder hashing --situations synthetic --k 64 --out /tmp/c.npz"],
     "cache-info": ["qsne cache-info", "qsne cache-info my_cache.npz --examples 10"],
     "profile-llm": ["qsne profile-llm --backend rules --n 50"],

@@ -1,5 +1,8 @@
 """Training curves from an MCAP log, in the layout of the paper's Figure 5: average episodic
-return, success rate and steps to goal against environment steps, raw and smoothed."""
+return, success rate and steps to goal against environment steps, raw and smoothed; below them
+the episodes that ended in each update and the curriculum's start-goal cap. An update in which
+no episode ended has no return, success or steps to goal: the lines break there rather than
+carry a value across it."""
 
 from __future__ import annotations
 
@@ -8,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from qsne_jax.logs.mcap_read import run_train_metrics
+from qsne_jax.logs.mcap_read import LogError, run_train_metrics
 
 # (panel title, candidate metric keys in order of preference, y scale factor, y label)
 PANELS = (
@@ -20,24 +23,31 @@ X_KEYS = ("step", "update")  # names of logs/metrics.py
 
 
 def ema(y: np.ndarray, weight: float) -> np.ndarray:
-    """Exponential moving average that skips NaN and starts unbiased (as TensorBoard's)."""
+    """Exponential moving average, unbiased from the start (as TensorBoard's); NaN entries (no
+    episode ended in that update) stay NaN and do not enter the average."""
     out = np.full_like(y, np.nan, dtype=np.float64)
     acc, norm = 0.0, 0.0
     for i, v in enumerate(y):
         if np.isfinite(v):
             acc = weight * acc + (1 - weight) * v
             norm = weight * norm + (1 - weight)
-        if norm > 0:
             out[i] = acc / norm
     return out
 
 
+def default_out(mcap_path: str | os.PathLike) -> Path:
+    """``curves.png`` in the run folder: ``mcap_path`` itself when it is one, else its folder."""
+    p = Path(mcap_path)
+    return (p if p.is_dir() else p.parent) / "curves.png"
+
+
 def plot_training_curves(
-    mcap_path: str | os.PathLike, out_path: str | os.PathLike, *, smoothing: float | None = None
+    mcap_path: str | os.PathLike, out_path: str | os.PathLike | None = None, *, smoothing: float | None = None
 ) -> Path:
-    """Write a PNG of the /train/*metrics curves of ``mcap_path``; one line per metrics topic
-    (e.g. one per seed). ``smoothing`` is the EMA weight (default: ~1/20 of the run).
-    Raises ValueError if the file has no training metrics."""
+    """Write a PNG of the /train/*metrics curves of ``mcap_path`` (a train.mcap or a run folder)
+    to ``out_path`` (default ``default_out``); one line per metrics topic (e.g. one per seed).
+    ``smoothing`` is the EMA weight (default: ~1/20 of the run). Raises LogError if the file has
+    no training metrics (an evaluation log, say)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -45,11 +55,12 @@ def plot_training_curves(
 
     runs = run_train_metrics(mcap_path)
     if not runs:
-        raise ValueError(f"{mcap_path}: no qsne.TrainMetrics topics (nothing to plot)")
-    fig, axes = plt.subplots(3, 1, figsize=(7.5, 8.0), sharex=True)
+        raise LogError(f"{mcap_path}: no training metrics (/train/seed<k>/metrics) to plot; an evaluation log "
+                       "is read with qsne inspect")
+    fig, axes = plt.subplots(4, 1, figsize=(7.5, 10.0), sharex=True)
     colors = ("tab:blue", "tab:red", "tab:green")
     x_label = "update"
-    for p, (ax, (title, keys, scale, ylabel)) in enumerate(zip(axes, PANELS)):
+    for p, (ax, (title, keys, scale, ylabel)) in enumerate(zip(axes[:3], PANELS)):
         drew = False
         for j, (topic, cols) in enumerate(sorted(runs.items())):
             xk = next((k for k in X_KEYS if k in cols), None)
@@ -73,10 +84,23 @@ def plot_training_curves(
             ax.legend(loc="best", fontsize=8)
         else:
             ax.text(0.5, 0.5, f"not logged ({' / '.join(keys)})", transform=ax.transAxes, ha="center")
+    ax, cap_ax = axes[3], axes[3].twinx()
+    for j, (topic, cols) in enumerate(sorted(runs.items())):
+        xk = next((k for k in X_KEYS if k in cols), None)
+        x = cols[xk] if xk else np.arange(len(next(iter(cols.values()))), dtype=np.float64)
+        c = f"C{j}"
+        if "episodes" in cols:
+            ax.plot(x, cols["episodes"], color=c, lw=1, label=f"{topic if len(runs) > 1 else 'episodes'} ended")
+        if "curriculum_goal_max_m" in cols:
+            cap_ax.plot(x, cols["curriculum_goal_max_m"], color=c, ls="--", lw=1.5)
+    ax.set_title("Episodes per update (solid) and the curriculum's start-goal cap (dashed)")
+    ax.set_ylabel("episodes ended")
+    cap_ax.set_ylabel("goal cap (m)")
+    ax.grid(alpha=0.3)
     axes[-1].set_xlabel(x_label)
     fig.suptitle(f"Training progress: {Path(mcap_path).name}")
     fig.tight_layout()
-    out = Path(out_path)
+    out = Path(out_path) if out_path is not None else default_out(mcap_path)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=110)
     plt.close(fig)

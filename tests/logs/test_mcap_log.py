@@ -528,14 +528,31 @@ def test_episode_windows_pool_by_episode_counts(tmp_path, capsys):
     assert capsys.readouterr().out == out
 
 
-def test_plot_writes_png(tmp_path):
+def test_plot_writes_png_into_the_run_folder_and_refuses_an_eval_log(tmp_path, capsys):
     from qsne_jax.cli import main
 
     path = _training_file(tmp_path / "train.mcap")
-    out = tmp_path / "curves.png"
+    out = tmp_path / "other.png"
     assert main(["plot", str(path), "--out", str(out)]) == 0
     data = out.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+    assert main(["plot", str(tmp_path)]) == 0 and (tmp_path / "curves.png").stat().st_size > 10_000  # the run folder
+    ev = tmp_path / "eval.mcap"
+    with McapLogWriter(ev) as w:
+        _write(w, _episode_arrays(T=3))
+    assert main(["plot", str(ev)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("qsne: plot:") and "no training metrics" in err and "\n" not in err
+
+
+def test_smoothing_breaks_where_no_episode_ended():
+    from qsne_jax.logs.plot import ema
+
+    y = np.array([1.0, np.nan, 3.0, np.nan])
+    out = ema(y, 0.5)
+    # unbiased EMA: 1, -, (0.5 * 0.5 * 1 + 0.5 * 3) / (0.5 * 0.5 + 0.5) = 1.75 / 0.75, -
+    assert out[0] == 1.0 and np.isnan(out[1]) and np.isnan(out[3])
+    assert abs(out[2] - 1.75 / 0.75) < 1e-12
 
 
 def test_run_parts_merge_in_update_order_and_redone_steps_win(tmp_path):
