@@ -45,7 +45,7 @@ from qsne_jax.env.episodes import command_box
 from qsne_jax.logs.mcap_read import McapLogReader
 from qsne_jax.train import ppo, td3_loop
 from qsne_jax.train.loop import Trainer, train
-from provenance import cpu_model  # noqa: E402  (experiments/ is sys.path[0] when run as a script)
+from qsne_jax.provenance import cpu_model
 
 ROOT = Path(__file__).resolve().parent.parent
 

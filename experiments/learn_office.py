@@ -23,7 +23,6 @@ A variant whose run folder already holds a finished training is evaluated, not r
 """
 
 import argparse
-import importlib.util
 import json
 import os
 import platform
@@ -34,6 +33,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from qsne_jax.baselines import scripted
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_by_trial, seed_rates, wilson
 from qsne_jax.compile_cache import enable_compilation_cache
@@ -42,6 +42,7 @@ from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.episodes import random_commands
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, run_commands
 from qsne_jax.logs.mcap_read import McapLogReader, train_log_parts
+from qsne_jax.logs.plot import plot_protocol_curves
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import load_params, load_run, schedule, train
 
@@ -50,15 +51,6 @@ RESULTS = ROOT / "experiments" / "results"
 CURVE_KEYS = ("step", "success_rate", "collision_rate", "episode_length", "curriculum_goal_max_m", "shield_rate",
               "teacher_rate")
 TRIAL_KEYS = ("seed", "trial", "success", "collisions", "timeout", "steps", "shield_rate", "path_length_m")
-
-
-def scripted_command():
-    """The reactive controller of experiments/scripted_baseline.py (loaded from its file: one
-    definition of it)."""
-    spec = importlib.util.spec_from_file_location("scripted_baseline", ROOT / "experiments" / "scripted_baseline.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.command
 
 
 def rates(succ: np.ndarray, coll: np.ndarray) -> dict:
@@ -159,7 +151,7 @@ def main():
     if args.curves_only and not out:
         raise SystemExit(f"--curves-only: no results at {out_path}")
     if not args.curves_only:
-        import provenance  # experiments/ is sys.path[0] when this runs as a script
+        from qsne_jax import provenance
 
         out.update(command="python experiments/learn_office.py " + " ".join(sys.argv[1:]),
                    provenance=provenance.provenance(),
@@ -214,13 +206,13 @@ def main():
         save(out_path, out)
     if args.curves_only:
         save(out_path, out)
-        plot(out, RESULTS / f"learn_office{args.tag}.png")
+        plot_protocol_curves(out, RESULTS / f"learn_office{args.tag}.png")
         return
     floors = {}
     env = NavEnv(base_cfg)
     r = run_commands(base_cfg, env, random_commands(env), args.trials)
     floors["random"] = rates(r.success, r.collision)
-    cmd = scripted_command()
+    cmd = scripted.command
     r = run_commands(base_cfg, env, lambda s, _: jax.vmap(cmd)(s.obs, s.obs[:, :720]), args.trials)
     floors["scripted_degraded_scan"] = rates(r.success, r.collision)
     out["floors"] = floors
@@ -239,62 +231,7 @@ def main():
               flush=True)
     save(out_path, out)
     print("floors", floors, flush=True)
-    plot(out, RESULTS / f"learn_office{args.tag}.png")
-
-
-def seed_mean(rows: list[np.ndarray]) -> np.ndarray:
-    """Mean over seeds of equal-length rows, ignoring NaN (an update that ended no episode);
-    NaN where no seed has a value (np.nanmean warns there)."""
-    a = np.stack(rows)
-    n = np.sum(~np.isnan(a), axis=0)
-    return np.where(n > 0, np.nansum(a, axis=0) / np.maximum(n, 1), np.nan)
-
-
-def plot(out: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(4, 2, figsize=(11, 12), sharey="row")
-    for row, (key, label) in enumerate([("success_rate", "success"), ("collision_rate", "collision"),
-                                        ("timeout", "timeout"), ("shield_rate", "shield-replaced")]):
-        for col, xkey in enumerate(("step", "wall_s")):
-            ax = axes[row, col]
-            for name, v in out["variants"].items():
-                xs, ys = [], []
-                for c in v.get("curves", {}).values():
-                    x = np.array([np.nan if a is None else a for a in c[xkey]], float)
-                    s = np.array([np.nan if a is None else a for a in c["success_rate"]], float)
-                    k = np.array([np.nan if a is None else a for a in c["collision_rate"]], float)
-                    if key == "shield_rate":  # the shield driving, else the share it would replace
-                        k2 = "shield_rate" if any(a for a in c.get("shield_rate", []) if a) else "teacher_rate"
-                        y = np.array([np.nan if a is None else a for a in c.get(k2, [None] * len(x))], float)
-                    else:
-                        y = s if key == "success_rate" else k if key == "collision_rate" else 1 - s - k
-                    xs.append(x)
-                    ys.append(y)
-                if not xs or np.all(np.isnan(xs[0])):
-                    continue
-                n = min(len(x) for x in xs)
-                x, y = seed_mean([x[:n] for x in xs]), seed_mean([y[:n] for y in ys])
-                ax.plot(x, y, label=f"{name} ({len(xs)} seeds)")
-            for fname, f in out.get("floors", {}).items():
-                if label in f:
-                    ax.axhline(f[label], ls="--", lw=1, color="grey" if fname == "random" else "black", label=fname)
-            ax.set_xlabel("env steps per seed" if xkey == "step" else "wall seconds (all seeds together)")
-            if xkey == "step":  # plain labels of 6-7 digits ran into each other
-                ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
-            ax.set_ylabel("shield-replaced (driving)\nor would-replace (teacher)" if key == "shield_rate"
-                          else f"{label} rate (training episodes)")
-            ax.set_ylim(-0.02, 1.02)
-            ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle("office, standard degradation: training-episode rates (lines); random and scripted "
-                 "controllers on the evaluation trials (dashed)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    plot_protocol_curves(out, RESULTS / f"learn_office{args.tag}.png")
 
 
 if __name__ == "__main__":

@@ -34,9 +34,8 @@ from qsne_jax.config import replace
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_by_trial, seed_rates, wilson
 from qsne_jax.train.loop import load_params
+from qsne_jax.provenance import provenance
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from provenance import provenance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"

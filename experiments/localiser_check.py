@@ -38,9 +38,8 @@ from qsne_jax.evaluate.stats import json_ready
 from qsne_jax.mapping.pipeline import MappingSettings, record_world
 from qsne_jax.sim import lidar, localiser, odometry
 from qsne_jax.sim.worlds import build_world
+from qsne_jax.provenance import provenance
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from provenance import provenance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 ODOM_SEED = 5000

@@ -471,7 +471,7 @@ def main(argv: list[str] | None = None) -> dict:
         plot(result, Path(args.report).with_suffix(".png"))
         return result
     import brax
-    from provenance import cpu_model  # experiments/ is sys.path[0] when this runs as a script
+    from qsne_jax.provenance import cpu_model
 
     seeds = parse_seeds(args.seeds)
     load = {"start": os.getloadavg()}

@@ -12,11 +12,10 @@ from the first result that has them.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 from pathlib import Path
 
-_LEARN = Path(__file__).resolve().parent / "learn_office.py"
+from qsne_jax.logs.plot import plot_protocol_curves
 
 
 def lines(results: list[dict]) -> dict:
@@ -38,11 +37,8 @@ def main():
     ap.add_argument("results", nargs="+", type=Path)
     ap.add_argument("--out", type=Path, required=True)
     args = ap.parse_args()
-    spec = importlib.util.spec_from_file_location("learn_office", _LEARN)
-    learn = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(learn)
     out = lines([json.loads(p.read_text()) for p in args.results])
-    learn.plot(out, args.out)
+    plot_protocol_curves(out, args.out)
     print("drew " + "; ".join(out["variants"]) + f" -> {args.out}")
 
 

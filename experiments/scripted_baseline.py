@@ -25,26 +25,11 @@ import jax.numpy as jnp
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
+from qsne_jax.baselines.scripted import command
 from qsne_jax.evaluate.trials import run_commands
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
-FRONT_RAD = 0.5
-TURN_AWAY_M = 1.2
-
-
-def command(obs: jax.Array, scan_m: jax.Array) -> jax.Array:
-    """(725,) observation, (720,) scan (nulls < 0) -> (2,) [v, w]."""
-    ang = jnp.arange(720) * (2 * jnp.pi / 720)
-    ang = jnp.where(ang > jnp.pi, ang - 2 * jnp.pi, ang)
-    scan_m = jnp.where(scan_m < 0, 30.0, scan_m)
-    bearing = jnp.arctan2(obs[721], obs[720])
-    front_m = jnp.min(jnp.where(jnp.abs(ang) < FRONT_RAD, scan_m, 30.0))
-    left_m = jnp.mean(jnp.where((ang > 0.3) & (ang < 1.5), scan_m, 0.0))
-    right_m = jnp.mean(jnp.where((ang < -0.3) & (ang > -1.5), scan_m, 0.0))
-    w = jnp.where(front_m < TURN_AWAY_M, jnp.where(left_m > right_m, 1.0, -1.0), jnp.clip(2.0 * bearing, -1, 1))
-    v = jnp.where(jnp.abs(bearing) < 0.6, jnp.clip(0.5 * (front_m - 0.8), 0.0, 1.0), 0.05)
-    return jnp.stack([v, w])
 
 
 def run(cfg, trials: int, scan: str) -> dict:

@@ -35,9 +35,8 @@ from qsne_jax.config import load_config
 from qsne_jax.evaluate.stats import json_ready
 from qsne_jax.mapping.pipeline import MappingSettings, fused_stream, record_world
 from qsne_jax.train import optim
+from qsne_jax.provenance import provenance
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from provenance import provenance  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -82,7 +82,7 @@ def main():
     curve = {topic: {k: [None if not np.isfinite(x) else round(float(x), 4) for x in v[::4]]
                      for k, v in m.items() if k in ("step", "success_rate", "collision_rate", "episode_length")}
              for topic, m in curves.items()}
-    import provenance  # experiments/ is sys.path[0] when this runs as a script
+    from qsne_jax import provenance
 
     entry = dict(name=args.name, provenance=provenance.provenance(), config=Path(args.config).name, overrides=args.overrides, steps=args.steps,
                  seeds=seeds, trials=args.trials, trial_keys=f"{VALIDATION_KEY_BASE} + i", train_wall_s=None if train_s is None else round(train_s, 1),

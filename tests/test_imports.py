@@ -64,7 +64,7 @@ def test_no_import_cycles():
 
 # sim <- env <- agent <- train <- evaluate / ablate / mapping <- cli, with the leaf utilities
 # below everything and the offline LLM-cache builder beside train
-LAYERS = {"errors": 0, "obs_layout": 0, "devices": 0, "config": 1, "compile_cache": 1, "logs": 1, "sim": 2, "env": 3, "agent": 4,
+LAYERS = {"errors": 0, "obs_layout": 0, "devices": 0, "provenance": 0, "config": 1, "compile_cache": 1, "logs": 1, "sim": 2, "env": 3, "agent": 4,
           "llm_cache": 5, "train": 5, "evaluate": 6, "slam": 6, "mapping": 7, "ablate": 7, "baselines": 7, "cli": 8}
 
 
@@ -138,3 +138,25 @@ def test_function_local_imports_are_only_optional_extras():
                     continue
                 bad += [f"{name}.{fn.name}: {t}" for t in tops if t not in allowed]
     assert not bad, bad
+
+
+def test_experiments_import_the_package_not_each_other():
+    """A helper two experiments need lives in the package: no experiment imports another one,
+    loads one from its file, or puts experiments/ on sys.path. The one exception: bench_ab.py
+    times two builds of the package (a base commit's and this one's) with this checkout's
+    timing helpers (bench_train.py), which must not come from the package under test."""
+    exp = PKG.parent / "experiments"
+    names = {p.stem for p in exp.glob("*.py")}
+    bad = []
+    for path in sorted(p for p in exp.glob("*.py") if p.name != "bench_ab.py"):
+        text = path.read_text()
+        for node in ast.walk(ast.parse(text)):
+            mods = []
+            if isinstance(node, ast.Import):
+                mods = [a.name.split(".")[0] for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                mods = [node.module.split(".")[0]]
+            bad += [f"{path.name} imports {m}" for m in mods if m in names]
+        if "spec_from_file_location" in text or "Path(__file__).resolve().parent))" in text:
+            bad.append(f"{path.name} loads a sibling by path")
+    assert not bad, "; ".join(bad)

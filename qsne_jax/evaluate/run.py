@@ -23,6 +23,7 @@ from qsne_jax.env.nav import NavEnv, mover_poses
 from qsne_jax.evaluate.stats import json_ready, summarize, wilson
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics, trial_runner
 from qsne_jax.logs.progress import Progress
+from qsne_jax.provenance import provenance
 from qsne_jax.logs.mcap_log import EpisodeScans, EpisodeScene, EpisodeSemantic, EpisodeStack, McapLogWriter, SceneGeometry
 from qsne_jax.sim import model
 from qsne_jax.train.loop import load_params
@@ -152,7 +153,8 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
         bar.close()
     cols = column_summaries(rows)
     result = dict(run=str(run_dir), update=update, world=name, band=band, start_goal_m=list(BANDS_M[band]),
-                  trials=trials, seeds=seeds, overrides=list(overrides), localisation=cfg.env.localisation, summary=cols["alone"], summary_shield=cols.get("shield"), rows=rows)
+                  trials=trials, seeds=seeds, overrides=list(overrides), localisation=cfg.env.localisation,
+                  provenance=provenance(), summary=cols["alone"], summary_shield=cols.get("shield"), rows=rows)
     (out / f"{stem}.json").write_text(json.dumps(json_ready(result), indent=2, allow_nan=False))
     return result
 

@@ -105,3 +105,61 @@ def plot_training_curves(
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def seed_mean(rows: list[np.ndarray]) -> np.ndarray:
+    """Mean over seeds of equal-length rows, ignoring NaN (an update that ended no episode);
+    NaN where no seed has a value (np.nanmean warns there)."""
+    a = np.stack(rows)
+    n = np.sum(~np.isnan(a), axis=0)
+    return np.where(n > 0, np.nansum(a, axis=0) / np.maximum(n, 1), np.nan)
+
+
+def plot_protocol_curves(out: dict, path: Path) -> None:
+    """The protocol's figure (experiments/learn_office.py ``out``): success, collision, time-out
+    and shield rates of the training episodes against env steps and wall seconds, the mean over
+    seeds per variant, the floors (random, scripted) as dashed lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(4, 2, figsize=(11, 12), sharey="row")
+    for row, (key, label) in enumerate([("success_rate", "success"), ("collision_rate", "collision"),
+                                        ("timeout", "timeout"), ("shield_rate", "shield-replaced")]):
+        for col, xkey in enumerate(("step", "wall_s")):
+            ax = axes[row, col]
+            for name, v in out["variants"].items():
+                xs, ys = [], []
+                for c in v.get("curves", {}).values():
+                    x = np.array([np.nan if a is None else a for a in c[xkey]], float)
+                    s = np.array([np.nan if a is None else a for a in c["success_rate"]], float)
+                    k = np.array([np.nan if a is None else a for a in c["collision_rate"]], float)
+                    if key == "shield_rate":  # the shield driving, else the share it would replace
+                        k2 = "shield_rate" if any(a for a in c.get("shield_rate", []) if a) else "teacher_rate"
+                        y = np.array([np.nan if a is None else a for a in c.get(k2, [None] * len(x))], float)
+                    else:
+                        y = s if key == "success_rate" else k if key == "collision_rate" else 1 - s - k
+                    xs.append(x)
+                    ys.append(y)
+                if not xs or np.all(np.isnan(xs[0])):
+                    continue
+                n = min(len(x) for x in xs)
+                x, y = seed_mean([x[:n] for x in xs]), seed_mean([y[:n] for y in ys])
+                ax.plot(x, y, label=f"{name} ({len(xs)} seeds)")
+            for fname, f in out.get("floors", {}).items():
+                if label in f:
+                    ax.axhline(f[label], ls="--", lw=1, color="grey" if fname == "random" else "black", label=fname)
+            ax.set_xlabel("env steps per seed" if xkey == "step" else "wall seconds (all seeds together)")
+            if xkey == "step":  # plain labels of 6-7 digits ran into each other
+                ax.ticklabel_format(axis="x", style="sci", scilimits=(0, 0))
+            ax.set_ylabel("shield-replaced (driving)\nor would-replace (teacher)" if key == "shield_rate"
+                          else f"{label} rate (training episodes)")
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("office, standard degradation: training-episode rates (lines); random and scripted "
+                 "controllers on the evaluation trials (dashed)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

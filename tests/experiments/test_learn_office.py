@@ -1,13 +1,16 @@
 """experiments/learn_office.py's training curves: wall seconds run on across a resumed run's
 parts (each part's first chunk, compile included, counted from its steps_per_s), and the updates
-a resumed part redoes replace the earlier rows."""
+a resumed part redoes replace the earlier rows; the seed mean of its figure (logs/plot.py) and
+its paired test against the stack (evaluate/stats.py)."""
 
 import importlib.util
 from pathlib import Path
 
 import numpy as np
 
+from qsne_jax.evaluate.stats import mcnemar_by_trial
 from qsne_jax.logs.mcap_log import McapLogWriter
+from qsne_jax.logs.plot import seed_mean
 
 _SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "learn_office.py"
 _spec = importlib.util.spec_from_file_location("learn_office", _SCRIPT)
@@ -51,7 +54,7 @@ def test_seed_mean_skips_missing_values_and_leaves_an_all_missing_update_nan_wit
     rows = [np.array([np.nan, 1.0, 2.0, np.nan]), np.array([np.nan, 3.0, np.nan, 0.5])]
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # np.nanmean raised "Mean of empty slice" at index 0
-        m = learn.seed_mean(rows)
+        m = seed_mean(rows)
     assert np.isnan(m[0])
     np.testing.assert_allclose(m[1:], [2.0, 2.0, 0.5])
 
@@ -72,7 +75,7 @@ def test_column_result_and_the_paired_test_against_the_stack():
     assert c["pooled_wilson"]["timeout"]["k"] == 1
     # the stack succeeds on trial 0 only: seed 0 pairs (1,1), (0,0), (1,0); seed 1 (0,1), (1,0), (1,0)
     stack = [dict(trial=0, success=True), dict(trial=1, success=False), dict(trial=2, success=False)]
-    t = learn.against_stack(c["trials"], stack)
+    t = mcnemar_by_trial(c["trials"], stack)
     assert t["seed0"]["note"] == "discordant 1 vs 0" and t["seed1"]["note"] == "discordant 2 vs 1"
     assert t["pooled"]["n_pairs"] == 6 and t["pooled"]["note"] == "discordant 3 vs 1"
     np.testing.assert_allclose(t["pooled"]["p"], 0.625)  # two-sided binomial, 3 of 4 at 1/2

@@ -1,5 +1,6 @@
-"""Where a result came from, recorded in every result file that imports it: the commit (and
-whether the working tree had uncommitted changes), the UTC date, the machine and its load."""
+"""Where a result came from, recorded in every result file (the experiments' and ``qsne eval``'s):
+the commit of the source tree the package runs from (and whether it had uncommitted changes;
+None for an installed wheel, which has no git), the UTC date, the machine and its load."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import subprocess
 import time
 from pathlib import Path
 
+# the checkout the package runs from (for an editable install or a source tree)
 ROOT = Path(__file__).resolve().parent.parent
 
 
