@@ -40,3 +40,46 @@ def test_shapes_bounds_and_the_critic_reads_the_action():
     q2 = lstm_td3.critic_apply(critic["q1"], obs, jnp.array([-0.5, 0.5]), ho, ha, mask)
     assert q.shape == () and float(q) != float(q2)
     assert not np.allclose(critic["q1"]["cur"]["l0"]["w"], critic["q2"]["cur"]["l0"]["w"])  # twins differ
+
+
+def _np_mlp(p, x, hidden_act):
+    n = len(p)
+    for i in range(n):
+        x = x @ np.asarray(p[f"l{i}"]["w"], np.float64) + np.asarray(p[f"l{i}"]["b"], np.float64)
+        if i < n - 1:
+            x = hidden_act(x)
+    return x
+
+
+def test_critic_and_actor_against_a_numpy_forward():
+    """The official architecture written out in numpy (float64): memory = LSTM over
+    relu(dense([obs_t, act_t])) of the real entries, gates [i, f, g, o]; current =
+    relu(mlp([obs, action])) with ReLU between layers; head = mlp([memory, current]); the
+    actor takes tanh of its head, the critic its one output."""
+    relu = lambda x: np.maximum(x, 0.0)  # noqa: E731
+    sig = lambda x: 1 / (1 + np.exp(-x))  # noqa: E731
+    rng = np.random.default_rng(4)
+    actor, critics = lstm_td3.init(jax.random.PRNGKey(3), 4, 2)
+    ho, ha = _hist(rng)
+    mask = np.array([False, True, True, True, True])
+    obs, act = rng.normal(size=4), rng.uniform(-1, 1, 2)
+
+    def forward(p, cur_in):
+        x = relu(np.concatenate([np.asarray(ho), np.asarray(ha)], -1) @ np.asarray(p["mem_in"]["w"], np.float64)
+                 + np.asarray(p["mem_in"]["b"], np.float64))
+        wi, wh, b = (np.asarray(p["lstm"][k], np.float64) for k in ("wi", "wh", "b"))
+        h = c = np.zeros(128)
+        for t in range(5):
+            if not mask[t]:
+                continue
+            i, fg, g, o = np.split(x[t] @ wi + b + h @ wh, 4)
+            c = sig(fg) * c + sig(i) * np.tanh(g)
+            h = sig(o) * np.tanh(c)
+        cur = relu(_np_mlp(p["cur"], cur_in, relu))
+        return _np_mlp(p["head"], np.concatenate([h, cur]), relu)
+
+    q = lstm_td3.critic_apply(critics["q1"], jnp.asarray(obs, jnp.float32), jnp.asarray(act, jnp.float32), ho, ha,
+                              jnp.asarray(mask))
+    np.testing.assert_allclose(float(q), forward(critics["q1"], np.concatenate([obs, act]))[0], rtol=1e-4, atol=1e-5)
+    a = lstm_td3.actor_apply(actor, jnp.asarray(obs, jnp.float32), ho, ha, jnp.asarray(mask))
+    np.testing.assert_allclose(np.asarray(a), np.tanh(forward(actor, obs)), rtol=1e-4, atol=1e-6)
