@@ -8,16 +8,19 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from qsne_jax.obs_layout import GOAL, NUM_RAYS
+
 FRONT_RAD = 0.5
 TURN_AWAY_M = 1.2
 
 
 def command(obs: jax.Array, scan_m: jax.Array) -> jax.Array:
-    """(725,) observation, (720,) scan (nulls < 0) -> (2,) [v, w]."""
-    ang = jnp.arange(720) * (2 * jnp.pi / 720)
+    """(OBS_SIZE,) observation, (NUM_RAYS,) scan (nulls < 0) -> (2,) [v, w]."""
+    ang = jnp.arange(NUM_RAYS) * (2 * jnp.pi / NUM_RAYS)
     ang = jnp.where(ang > jnp.pi, ang - 2 * jnp.pi, ang)
     scan_m = jnp.where(scan_m < 0, 30.0, scan_m)
-    bearing = jnp.arctan2(obs[721], obs[720])
+    dx, dy = obs[GOAL][0], obs[GOAL][1]
+    bearing = jnp.arctan2(dy, dx)
     front_m = jnp.min(jnp.where(jnp.abs(ang) < FRONT_RAD, scan_m, 30.0))
     left_m = jnp.mean(jnp.where((ang > 0.3) & (ang < 1.5), scan_m, 0.0))
     right_m = jnp.mean(jnp.where((ang < -0.3) & (ang > -1.5), scan_m, 0.0))

@@ -1,4 +1,5 @@
-"""The evaluation-metrics contract: a trial row carries exactly the registered metrics plus the
+"""logs/metrics.py's evaluation-metrics contract (not test_metrics.py: pytest needs unique basenames, and
+tests/mapping/test_metrics.py has it): a trial row carries exactly the registered metrics plus the
 trial's script, and the summaries read the registry's kinds."""
 
 import numpy as np
