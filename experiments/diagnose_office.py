@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
 
 # The reference every setting changes: configs/ppo_lstm.toml as it was when the diagnosis was
-# made, i.e. without the three settings it led to (base.toml now turns them on).
+# made, i.e. without the three settings it led to (the defaults now turn them on).
 REFERENCE = ["agent.scan_fusion_scans=0", "env.goal_input=goal", "agent.shield=false"]
 SETTINGS = {
     "base": [],
