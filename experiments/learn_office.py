@@ -180,8 +180,8 @@ def main():
             load0 = os.getloadavg()[0]
             train(cfg, seeds, run_dir, resume=last is not None)
             wall = time.time() - t0
-            last = checkpoint.latest(run_dir)
-            if last is None or checkpoint.read_meta(last)["update"] < n_updates:
+            done = checkpoint.latest(run_dir)
+            if done is None or checkpoint.read_meta(done)["update"] < n_updates:
                 raise SystemExit(f"{variant}: training was interrupted; rerun to resume")
             out["variants"].setdefault(variant, {})["train"] = dict(
                 wall_s=round(wall, 1), seeds=len(seeds), env_steps_per_seed=n_updates * steps_per_update,
