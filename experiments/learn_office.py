@@ -35,7 +35,7 @@ import numpy as np
 
 from qsne_jax.baselines import scripted
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
-from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_by_trial, seed_rates, wilson
+from qsne_jax.evaluate.stats import column_report, json_ready, mcnemar_by_trial, wilson
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.nav import NavEnv
@@ -57,22 +57,11 @@ def rates(succ: np.ndarray, coll: np.ndarray) -> dict:
     return dict(success=float(succ.mean()), collision=float(coll.mean()), timeout=float((~succ & ~coll).mean()))
 
 
-def column_result(rows: list[dict]) -> dict:
-    """One column's trial rows -> per-seed rates (with the shield's replacement rate), their mean
-    over seeds with a Student-t CI, the pooled trials' Wilson intervals, and every trial."""
-    per_seed = seed_rates(rows)
-    over = {k: describe([r[k] for r in per_seed]) for k in ("success", "collision", "timeout", "shield_rate")}
-    pooled = {k: wilson(sum(bool(r[c]) for r in rows), len(rows))
-              for k, c in (("success", "success"), ("collision", "collisions"), ("timeout", "timeout"))}
-    return dict(per_seed=per_seed, over_seeds=over, pooled_wilson=pooled,
-                trials=[{k: r[k] for k in TRIAL_KEYS} for r in rows])
-
-
 def evaluate(cfg, seeds, params, trials: int, band: str = "short") -> dict:
     """Both columns (policy alone, policy + shield) on the evaluation trials of ``cfg``'s layouts
     in ``band``."""
     rows = evaluate_columns(band_config(cfg, band), seeds, params, trials)
-    cols = {name: column_result(rs) for name, rs in split_columns(rows).items()}
+    cols = {name: column_report(rs, TRIAL_KEYS) for name, rs in split_columns(rows).items()}
     return dict(cols, band=band, world_seed=cfg.world.seed, layouts=cfg.world.num_layouts)
 
 

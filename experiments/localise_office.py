@@ -27,12 +27,11 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
-from qsne_jax.evaluate.stats import describe, json_ready, mcnemar_by_trial, seed_rates, wilson
+from qsne_jax.evaluate.stats import column_report, describe, json_ready, mcnemar_by_trial
 from qsne_jax.train.loop import load_params
 from qsne_jax.provenance import provenance
 
@@ -45,13 +44,9 @@ BAND_KEYS = {"short": "eval_training_layouts", "long": "eval_training_layouts_lo
 
 
 def column(rows: list[dict]) -> dict:
-    per_seed = seed_rates(rows)
+    """``stats.column_report`` plus the estimate's error over the trials (where rows have it)."""
     loc = {k: describe([r[k] for r in rows]) for k in ("loc_error_mean_m", "loc_error_final_m") if rows[0].get(k) is not None}
-    return dict(per_seed=per_seed, loc_error_over_trials=loc,
-                over_seeds={k: describe([r[k] for r in per_seed]) for k in ("success", "collision", "timeout", "shield_rate")},
-                pooled_wilson={k: wilson(sum(bool(r[c]) for r in rows), len(rows))
-                               for k, c in (("success", "success"), ("collision", "collisions"), ("timeout", "timeout"))},
-                trials=[{k: r.get(k) for k in TRIAL_KEYS} for r in rows])
+    return dict(column_report(rows, TRIAL_KEYS), loc_error_over_trials=loc)
 
 
 def source_settings(name: str) -> dict:

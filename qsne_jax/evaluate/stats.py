@@ -131,6 +131,18 @@ def wilcoxon(a: Sequence[float], b: Sequence[float]) -> dict:
                 "note": f"{nz} non-zero differences"}
 
 
+def column_report(rows: list[dict], trial_keys: Sequence[str]) -> dict:
+    """One evaluation column's trial rows -> per-seed rates (with the shield's replacement rate),
+    their mean over seeds with a Student-t CI, the pooled trials' Wilson intervals, and every
+    trial's ``trial_keys`` (None for a key a row lacks)."""
+    per_seed = seed_rates(rows)
+    over = {k: describe([r[k] for r in per_seed]) for k in ("success", "collision", "timeout", "shield_rate")}
+    pooled = {k: wilson(sum(bool(r[c]) for r in rows), len(rows))
+              for k, c in (("success", "success"), ("collision", "collisions"), ("timeout", "timeout"))}
+    return dict(per_seed=per_seed, over_seeds=over, pooled_wilson=pooled,
+                trials=[{k: r.get(k) for k in trial_keys} for r in rows])
+
+
 def mcnemar_exact(a: Sequence[bool], b: Sequence[bool]) -> dict:
     """Exact McNemar test of paired binary outcomes: binomial test of the discordant pairs.
     statistic = pairs where a is 1 and b is 0; n_discordant = all pairs where they differ."""

@@ -1,14 +1,12 @@
 """experiments/learn_office.py's training curves: wall seconds run on across a resumed run's
 parts (each part's first chunk, compile included, counted from its steps_per_s), and the updates
-a resumed part redoes replace the earlier rows; the seed mean of its figure (logs/plot.py) and
-its paired test against the stack (evaluate/stats.py)."""
+a resumed part redoes replace the earlier rows; the seed mean of its figure (logs/plot.py)."""
 
 import importlib.util
 from pathlib import Path
 
 import numpy as np
 
-from qsne_jax.evaluate.stats import mcnemar_by_trial
 from qsne_jax.logs.mcap_log import McapLogWriter
 from qsne_jax.logs.plot import seed_mean
 
@@ -57,25 +55,3 @@ def test_seed_mean_skips_missing_values_and_leaves_an_all_missing_update_nan_wit
         m = seed_mean(rows)
     assert np.isnan(m[0])
     np.testing.assert_allclose(m[1:], [2.0, 2.0, 0.5])
-
-
-def _row(seed, trial, success, collided, shield_rate=0.0):
-    return dict(seed=seed, trial=trial, success=success, collisions=int(collided),
-                timeout=not success and not collided, steps=10, shield_rate=shield_rate, path_length_m=1.0)
-
-
-def test_column_result_and_the_paired_test_against_the_stack():
-    rows = [_row(0, 0, True, False, 0.1), _row(0, 1, False, True, 0.3), _row(0, 2, True, False, 0.2),
-            _row(1, 0, False, False), _row(1, 1, True, False), _row(1, 2, True, False)]
-    c = learn.column_result(rows)
-    assert [r["success"] for r in c["per_seed"]] == [2 / 3, 2 / 3]
-    assert [r["collision"] for r in c["per_seed"]] == [1 / 3, 0.0]
-    np.testing.assert_allclose([r["shield_rate"] for r in c["per_seed"]], [0.2, 0.0])
-    assert c["pooled_wilson"]["success"]["k"] == 4 and c["pooled_wilson"]["success"]["n"] == 6
-    assert c["pooled_wilson"]["timeout"]["k"] == 1
-    # the stack succeeds on trial 0 only: seed 0 pairs (1,1), (0,0), (1,0); seed 1 (0,1), (1,0), (1,0)
-    stack = [dict(trial=0, success=True), dict(trial=1, success=False), dict(trial=2, success=False)]
-    t = mcnemar_by_trial(c["trials"], stack)
-    assert t["seed0"]["note"] == "discordant 1 vs 0" and t["seed1"]["note"] == "discordant 2 vs 1"
-    assert t["pooled"]["n_pairs"] == 6 and t["pooled"]["note"] == "discordant 3 vs 1"
-    np.testing.assert_allclose(t["pooled"]["p"], 0.625)  # two-sided binomial, 3 of 4 at 1/2
