@@ -31,7 +31,8 @@ from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE, run_trials
 from qsne_jax.logs.mcap_read import run_train_metrics
 from qsne_jax.train import checkpoint
-from qsne_jax.train.loop import load_params, train
+from qsne_jax.train.loop import train
+from qsne_jax.train.run_folder import load_params
 from qsne_jax.train.ppo import num_updates
 
 ROOT = Path(__file__).resolve().parent.parent

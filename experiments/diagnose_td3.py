@@ -27,7 +27,7 @@ from qsne_jax.env.nav import NavEnv
 from qsne_jax.agent import td3_features
 from qsne_jax.evaluate.trials import trial_runner
 from qsne_jax.train import td3_loop
-from qsne_jax.train.loop import load_params
+from qsne_jax.train.run_folder import load_params
 
 ROOT = Path(__file__).resolve().parent.parent
 KEY_BASE = 20_000

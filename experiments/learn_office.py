@@ -44,7 +44,8 @@ from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, run_commands
 from qsne_jax.logs.mcap_read import McapLogReader, train_log_parts
 from qsne_jax.logs.plot import plot_protocol_curves
 from qsne_jax.train import checkpoint
-from qsne_jax.train.loop import load_params, load_run, schedule, train
+from qsne_jax.train.loop import schedule, train
+from qsne_jax.train.run_folder import load_params, load_run
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"

@@ -25,7 +25,7 @@ from qsne_jax.ablate.cells import eval_config
 from qsne_jax.ablate.spec import Cell
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.evaluate.run import evaluate_seeds
-from qsne_jax.train.loop import load_params
+from qsne_jax.train.run_folder import load_params
 
 
 def _recorded(cdir: Path) -> dict[tuple, dict]:

@@ -41,7 +41,8 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
 from qsne_jax.evaluate.run import evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import describe, fmt_pm, paired_t, seed_rates, summarize, trial_means
-from qsne_jax.train.loop import load_params, schedule
+from qsne_jax.train.loop import schedule
+from qsne_jax.train.run_folder import load_params
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"

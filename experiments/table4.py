@@ -44,7 +44,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace
 from qsne_jax.evaluate.run import evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import fmt_pm, json_ready, mcnemar_by_trial, summarize, wilson
-from qsne_jax.train.loop import load_params
+from qsne_jax.train.run_folder import load_params
 from qsne_jax.provenance import provenance
 
 

@@ -29,7 +29,8 @@ from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import seed_rates
 from qsne_jax.evaluate.trials import VALIDATION_KEY_BASE
 from qsne_jax.logs.mcap_read import run_train_metrics
-from qsne_jax.train.loop import load_params, train
+from qsne_jax.train.loop import train
+from qsne_jax.train.run_folder import load_params
 from qsne_jax.train.ppo import num_updates
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -125,7 +125,8 @@ def _cmd_train(args: argparse.Namespace) -> int:
     import time
 
     from qsne_jax.config import parse_seeds
-    from qsne_jax.train.loop import load_run, train
+    from qsne_jax.train.loop import train
+    from qsne_jax.train.run_folder import load_run
 
     if args.resume:
         cfg, seeds = load_run(args.resume)

@@ -3,7 +3,7 @@ seed on the paper's fixed trials in each evaluation world, and write the results
 
 Cell folder ``<study>/cells/<cell_id>/``:
   cell.json     the cell (variant, overrides, seeds, worlds), written first
-  run/          the training run folder (``train/loop.py``); a half-finished one is resumed
+  run/          the training run folder (``train/run_folder.py``); a half-finished one is resumed
   trials.csv    one row per (eval world, seed, trial)
   curves.json   the training curves per seed (step, success_rate, episodic_return, entropy)
   result.json   written last (atomically): its presence marks the cell as finished
@@ -36,7 +36,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import with_overrides
 from qsne_jax.evaluate.run import evaluate_columns
 from qsne_jax.logs.mcap_read import run_train_metrics
-from qsne_jax.train import checkpoint, loop, ppo
+from qsne_jax.train import checkpoint, loop, ppo, run_folder
 
 TRIAL_FIELDS = (("variant", "train_world", "world", "shield", "seed", "trial") + EVAL_NAMES
                 + ("layout", "start_x_m", "start_y_m", "goal_x_m", "goal_y_m"))
@@ -143,7 +143,7 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
     if checkpoint.latest(run_dir) is None:
         # stopped before its first checkpoint: nothing to evaluate, not a failure
         raise KeyboardInterrupt("training stopped before its first checkpoint")
-    cfg, seeds_run, params, update = loop.load_params(run_dir)
+    cfg, seeds_run, params, update = run_folder.load_params(run_dir)
     assert list(seeds_run) == seeds
     if update < ppo.num_updates(cfg):
         # train() returns normally after Ctrl-C / SIGTERM (it checkpoints first): the cell is

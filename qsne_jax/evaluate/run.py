@@ -26,7 +26,7 @@ from qsne_jax.logs.progress import Progress
 from qsne_jax.provenance import provenance
 from qsne_jax.logs.mcap_log import EpisodeScans, EpisodeScene, EpisodeSemantic, EpisodeStack, McapLogWriter, SceneGeometry
 from qsne_jax.sim import model
-from qsne_jax.train.loop import load_params
+from qsne_jax.train.run_folder import load_params
 
 
 BANDS_M = {"short": (3.0, 15.0), "long": (15.0, 40.0)}

@@ -39,7 +39,7 @@ from qsne_jax.mapping import grid, metrics, record, route
 from qsne_jax.slam import online, scanmatch
 from qsne_jax.sim import lidar, odometry
 from qsne_jax.train import checkpoint
-from qsne_jax.train.loop import load_params
+from qsne_jax.train.run_folder import load_params
 from qsne_jax.sim.worlds import build_world
 
 ODOM_SEED_BASE = 20_000

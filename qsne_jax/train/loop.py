@@ -1,11 +1,8 @@
 """The training job: jitted chunks of PPO updates, vmapped over seeds, with a host loop between
 chunks that only reports progress, logs MCAP and writes checkpoints.
 
-A run folder holds ``config.json`` (the resolved config), ``seeds.json``,
-``checkpoints/ckpt_<update>.npz`` (``train/checkpoint.py``) and ``train.mcap`` (one
-``/train/seed<s>/metrics`` message per update and seed; a resumed run writes
-``train_resumed_<update>.mcap`` beside it). Ctrl-C stops after the chunk in flight:
-the last finished state is checkpointed and the MCAP file finished.
+What the run leaves on disk is ``train/run_folder.py``. Ctrl-C stops after the chunk in
+flight: the last finished state is checkpointed and the MCAP file finished.
 
 Devices: with several devices (one per core on a CPU by default, ``qsne_jax/devices.py``; or
 GPUs) the env batch of every seed is split over them with ``shard_map``
@@ -28,13 +25,12 @@ import jax.numpy as jnp
 from jax.sharding import PartitionSpec as P
 import numpy as np
 
-from qsne_jax.agent import policy
 from qsne_jax.agent.semantic_cache import load_tables
-from qsne_jax.config import Config, ConfigError, from_stored, to_dict
+from qsne_jax.config import Config, ConfigError, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.logs.mcap_log import McapLogWriter
-from qsne_jax.train import checkpoint, ppo, td3_loop
+from qsne_jax.train import checkpoint, ppo, run_folder, td3_loop
 from qsne_jax.train.program import ChunkedTrainer
 
 
@@ -120,19 +116,6 @@ def schedule(cfg: Config) -> tuple[int, int]:
     return td3_loop.num_iterations(cfg), td3_loop.steps_per_iteration(cfg)
 
 
-# --- run folders -----------------------------------------------------------------------------
-
-
-def load_run(run_dir: str | Path) -> tuple[Config, list[int]]:
-    run_dir = Path(run_dir)
-    try:
-        cfg = from_stored(json.loads((run_dir / "config.json").read_text()))
-        seeds = json.loads((run_dir / "seeds.json").read_text())
-    except FileNotFoundError as e:
-        raise FileNotFoundError(f"{run_dir} is not a run folder (no {e.filename})") from e
-    return cfg, seeds
-
-
 def _progress(update: int, total: int, steps: int, total_steps: int, sps: float, metrics: dict) -> str:
     frac = update / total
     bar = "#" * int(24 * frac) + "-" * (24 - int(24 * frac))
@@ -174,17 +157,11 @@ def train(
             # the env slices and their minibatches differ, and so does the rounding
             print(f"resuming a run trained on {trained_on} device(s) on {trainer.n_devices}: "
                   f"it continues correctly, but not bit for bit as it would have", flush=True)
-        mcap_path = out_dir / f"train_resumed_{int(meta['update'])}.mcap"
+        mcap_path = run_folder.train_log_path(out_dir, int(meta["update"]))
     else:
-        if checkpoint.latest(out_dir) is not None:
-            # a fresh run beside another run's checkpoints would resume from theirs later
-            raise FileExistsError(f"{out_dir} already holds a run's checkpoints: continue it with "
-                                  f"--resume {out_dir}, or train into a new folder")
-        out_dir.mkdir(parents=True, exist_ok=True)
-        (out_dir / "config.json").write_text(json.dumps(to_dict(cfg), indent=2))
-        (out_dir / "seeds.json").write_text(json.dumps(seeds))
+        run_folder.create(out_dir, cfg, seeds)
         ts = trainer.init()
-        mcap_path = out_dir / "train.mcap"
+        mcap_path = run_folder.train_log_path(out_dir)
 
     if not quiet and trainer.n_devices > 1:
         print(f"env batch of each seed split over {trainer.n_devices} devices ({jax.devices()[0].platform})", flush=True)
@@ -245,24 +222,3 @@ def train(
     if not quiet:
         print(f"\n{'stopped' if interrupted else 'done'}: {out_dir}", flush=True)
     return out_dir
-
-
-def load_params(run_dir: str | Path) -> tuple[Config, list[int], dict, int]:
-    """(config, seeds, params stacked over seeds, update) from a run's latest checkpoint (for a
-    TD3 run, the actor's)."""
-    cfg, seeds = load_run(run_dir)
-    last = checkpoint.latest(run_dir)
-    if last is None:
-        raise FileNotFoundError(f"{run_dir}: no checkpoint")
-    if cfg.algorithm != "ppo":
-        params, meta = td3_loop.load_actor(cfg, seeds, last)
-        return cfg, seeds, jax.tree.map(jnp.asarray, params), int(meta["update"])
-    # the params' shapes from the config alone (no env, no cache): the embedding width the
-    # semantic projection was built for is read off the stored array
-    sem = checkpoint.stored_shape(last, ".params['sem_proj']['w']")
-    embed_in = sem[1] if sem else 1
-    one = jax.eval_shape(lambda k: policy.init(k, cfg, embed_in), jax.random.key(0))
-    template = jax.tree.map(lambda x: jax.ShapeDtypeStruct((len(seeds),) + x.shape, x.dtype), one)
-    params, meta = checkpoint.load_subtree(last, ".params", template)
-    return cfg, seeds, jax.tree.map(jnp.asarray, params), int(meta["update"])
-

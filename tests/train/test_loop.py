@@ -11,7 +11,8 @@ from qsne_jax.logs import metrics as train_metrics
 from qsne_jax.logs.mcap_log import McapLogWriter
 from qsne_jax.logs.mcap_read import McapLogReader, run_train_metrics, train_log_parts
 from qsne_jax.train import checkpoint
-from qsne_jax.train.loop import Trainer, env_split, load_run, make_trainer, train
+from qsne_jax.train.loop import Trainer, env_split, make_trainer, train
+from qsne_jax.train.run_folder import load_run
 from conftest import paper_config
 
 

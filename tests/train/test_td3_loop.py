@@ -14,7 +14,8 @@ from qsne_jax.evaluate.run import evaluate_run
 from qsne_jax.logs import metrics as train_metrics
 from qsne_jax.logs.mcap_read import McapLogReader, format_inspect
 from qsne_jax.train import checkpoint, replay, td3_loop
-from qsne_jax.train.loop import load_run, train
+from qsne_jax.train.loop import train
+from qsne_jax.train.run_folder import load_run
 
 from test_replay import ENDED, ENVS, FIRST, H, STEPS, _obs  # same folder: pytest puts it on sys.path
 from conftest import paper_config
