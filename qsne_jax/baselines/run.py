@@ -31,7 +31,7 @@ from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.run import write_trial
 from qsne_jax.evaluate.stats import summarize
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics
-from qsne_jax.logs.mcap_log import EpisodeStack, McapLogWriter
+from qsne_jax.logs.mcap_scene import EpisodeLogWriter, EpisodeStack
 from qsne_jax.logs.progress import Progress
 from qsne_jax.sim import lidar
 
@@ -164,7 +164,7 @@ def baseline_command(cfg: Config, trials: int, out: str | Path, record_trials: i
     stem = f"baseline_{cfg.baseline.localisation}_{cfg.world.name}_{cfg.degrade.condition}"
     ep, estimate, rows, host, env = run_baseline(cfg, trials, record=record_trials > 0)
     if record_trials > 0:
-        with McapLogWriter(out / f"{stem}.mcap") as log:
+        with EpisodeLogWriter(out / f"{stem}.mcap") as log:
             for j in range(min(record_trials, trials)):
                 n = int(ep.steps[j])
                 st = host.stacks[j]

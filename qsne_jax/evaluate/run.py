@@ -24,7 +24,7 @@ from qsne_jax.evaluate.stats import json_ready, summarize, wilson
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics, trial_runner
 from qsne_jax.logs.progress import Progress
 from qsne_jax.provenance import provenance
-from qsne_jax.logs.mcap_log import EpisodeScans, EpisodeScene, EpisodeSemantic, EpisodeStack, McapLogWriter, SceneGeometry
+from qsne_jax.logs.mcap_scene import EpisodeLogWriter, EpisodeScans, EpisodeScene, EpisodeSemantic, EpisodeStack, SceneGeometry
 from qsne_jax.sim import model
 from qsne_jax.train.run_folder import load_params
 
@@ -142,7 +142,7 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
     if overrides:
         stem += "_" + "_".join(re.sub(r"[^A-Za-z0-9.=-]+", "-", o) for o in overrides)
     env = NavEnv(cfg)
-    with McapLogWriter(out / f"{stem}.mcap") as log:
+    with EpisodeLogWriter(out / f"{stem}.mcap") as log:
         def write(i, seed, ep):
             if i == 0:
                 for j in range(min(record, trials)):
@@ -159,7 +159,7 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
     return result
 
 
-def write_trial(log: McapLogWriter, cfg: Config, env: NavEnv, ep: Episodes, j: int, info: dict,
+def write_trial(log: EpisodeLogWriter, cfg: Config, env: NavEnv, ep: Episodes, j: int, info: dict,
                 stack: EpisodeStack | None = None) -> None:
     """Trial ``j`` of recorded ``ep`` as one MCAP episode, with the simulator's geometry (and a
     classical stack's view, ``stack``). Episodes without a decoder (``corrected_m`` 0 rays wide)

@@ -27,7 +27,8 @@ from mcap.stream_reader import StreamReader
 
 from qsne_jax.errors import QsneError
 from qsne_jax.logs import metrics
-from qsne_jax.logs.mcap_log import NS_PER_S, NULL_RANGE_M
+from qsne_jax.logs.mcap_log import NS_PER_S
+from qsne_jax.logs.mcap_scene import NULL_RANGE_M
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -271,7 +272,7 @@ class McapLogReader:
         return {int(m.data["update"]): m.log_time_ns for m in self.iter_messages(f"/train/seed{seed}/metrics")}
 
     def episodes(self) -> list[dict[str, Any]]:
-        """Evaluation episodes back as arrays (the inverse of ``McapLogWriter.write_episode``).
+        """Evaluation episodes back as arrays (the inverse of ``mcap_scene.EpisodeLogWriter.write_episode``).
 
         Each: ``header`` (the /eval/episode dict), ``noisy_m`` (T, R) float32 with
         ``NULL_RANGE_M`` at null rays, ``valid`` (T, R) bool, ``corrected_m``/``clean_m`` (T, R)
@@ -355,7 +356,7 @@ class McapLogReader:
 
 
 def grid_occupancy(grid: dict) -> tuple[np.ndarray, float]:
-    """A /map ``foxglove.Grid`` message (``mcap_log.occupancy_grid``) -> ((H, W) bool, cell_m)."""
+    """A /map ``foxglove.Grid`` message (``mcap_scene.occupancy_grid``) -> ((H, W) bool, cell_m)."""
     cells = np.frombuffer(base64.b64decode(grid["data"]), np.uint8)
     w = int(grid["column_count"])
     return cells.reshape(-1, w) > 0, float(grid["cell_size"]["x"])

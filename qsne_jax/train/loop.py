@@ -29,7 +29,7 @@ from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, ConfigError, to_dict
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.env.wrappers import BatchedAutoReset
-from qsne_jax.logs.mcap_log import McapLogWriter
+from qsne_jax.logs.mcap_log import TrainLogWriter
 from qsne_jax.train import checkpoint, ppo, run_folder, td3_loop
 from qsne_jax.train.program import ChunkedTrainer
 
@@ -184,7 +184,7 @@ def train(
     # SIGTERM as Ctrl-C, so a killed job still checkpoints and closes its MCAP file
     old = signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     interrupted = False
-    with McapLogWriter(mcap_path, metadata={"run": {"config": json.dumps(to_dict(cfg)), "seeds": json.dumps(seeds)}}) as log:
+    with TrainLogWriter(mcap_path, metadata={"run": {"config": json.dumps(to_dict(cfg)), "seeds": json.dumps(seeds)}}) as log:
         try:
             while done < stop_at:
                 n = min(k, stop_at - done)

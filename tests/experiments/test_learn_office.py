@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from qsne_jax.logs.mcap_log import McapLogWriter
+from qsne_jax.logs.mcap_log import TrainLogWriter
 from qsne_jax.logs.plot import seed_mean
 
 _SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "learn_office.py"
@@ -20,7 +20,7 @@ PER_UPDATE = 100  # env steps per update and seed
 
 def _part(path, updates, t_s, sps):
     """Chunks of 2 updates, chunk j logged at t_s[j] (Unix s) at sps env steps/s per seed."""
-    with McapLogWriter(path) as log:
+    with TrainLogWriter(path) as log:
         for j, t in enumerate(t_s):
             u = np.array(updates[2 * j: 2 * j + 2], float)
             m = dict(step=np.stack([u * PER_UPDATE] * 2), success_rate=np.stack([u / 10, u / 20]),

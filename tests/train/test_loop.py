@@ -8,7 +8,7 @@ import pytest
 
 from qsne_jax.config import ConfigError
 from qsne_jax.logs import metrics as train_metrics
-from qsne_jax.logs.mcap_log import McapLogWriter
+from qsne_jax.logs.mcap_log import TrainLogWriter
 from qsne_jax.logs.mcap_read import McapLogReader, run_train_metrics, train_log_parts
 from qsne_jax.train import checkpoint
 from qsne_jax.train.loop import Trainer, env_split, make_trainer, train
@@ -90,7 +90,7 @@ def test_ctrl_c_while_logging_keeps_rows_and_checkpoint_in_step(tmp_path, tiny_t
     """Ctrl-C after a chunk ran but before its rows were written: the checkpoint is the state
     before that chunk, so the log and the checkpoint agree and a resume redoes the chunk."""
     cfg = paper_config(tiny_train)
-    real, calls = McapLogWriter.log_train_metrics_per_seed, []
+    real, calls = TrainLogWriter.log_train_metrics_per_seed, []
 
     def interrupted_second(self, *a, **kw):
         calls.append(1)
@@ -98,7 +98,7 @@ def test_ctrl_c_while_logging_keeps_rows_and_checkpoint_in_step(tmp_path, tiny_t
             raise KeyboardInterrupt
         return real(self, *a, **kw)
 
-    monkeypatch.setattr(McapLogWriter, "log_train_metrics_per_seed", interrupted_second)
+    monkeypatch.setattr(TrainLogWriter, "log_train_metrics_per_seed", interrupted_second)
     run = train(cfg, [0, 1], tmp_path / "run", quiet=True)
     monkeypatch.undo()
     assert [p.name for p in (run / "checkpoints").iterdir()] == ["ckpt_2.npz"]  # the first chunk, of 2 updates
