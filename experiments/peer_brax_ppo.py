@@ -59,6 +59,7 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
+from brax import envs as brax_envs
 from brax.envs.wrappers import training as brax_wrappers
 from brax.training.agents.ppo import train as brax_ppo
 
@@ -66,7 +67,7 @@ from qsne_jax import obs_layout
 from qsne_jax.agent import policy, scan_fusion, shield
 from qsne_jax.config import Config, SimConfig, load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.episodes import trial_keys
-from qsne_jax.env.nav import NavEnv
+from qsne_jax.env import nav  # noqa: F401  (registers qsne_<world> with Brax's env registry)
 from qsne_jax.env.wrappers import BraxAutoReset
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
 from qsne_jax.sim import geodesic
@@ -216,7 +217,7 @@ def train_brax(cfg: Config, kwargs: dict, quiet: bool = False) -> tuple:
             print(f"brax ppo: step {step} {row.get('training/sps', float('nan')):,.0f} steps/s "
                   f"wall {time.perf_counter() - t0:.1f} s", flush=True)
 
-    env = NavEnv(cfg)
+    env = brax_envs.get_environment(f"qsne_{cfg.world.name}", cfg=cfg)
     brax_ppo.train(env, wrap_env_fn=wrap_for_brax(cfg), policy_params_fn=on_params, progress_fn=on_progress, **kwargs)
     return holder["make_policy"], points, train_metrics
 
@@ -226,7 +227,7 @@ def brax_trials(cfg: Config, make_policy, trials: int):
     deterministic policy on the first ``trials`` evaluation trials, through the observation
     stack it trained on (``OurObservation``; the masked rollout of evaluate/trials.py: counting
     stops at each trial's first done)."""
-    env = OurObservation(brax_wrappers.VmapWrapper(NavEnv(cfg)), cfg)
+    env = OurObservation(brax_wrappers.VmapWrapper(brax_envs.get_environment(f"qsne_{cfg.world.name}", cfg=cfg)), cfg)
     keys = trial_keys(trials, TRIAL_KEY_BASE)
 
     @jax.jit

@@ -1,7 +1,9 @@
 """The navigation POMDP of the paper (2.1) over batched MJX Husky worlds.
 
-Brax / MuJoCo Playground style: ``reset(key) -> State`` and ``step(state, action) -> State``
-on one environment; batch with ``jax.vmap`` (or Brax's training wrappers). ``State`` carries
+A Brax environment (``brax.envs.base.Env``, registered per world as ``qsne_<world>``:
+``brax.envs.get_environment("qsne_office")``): ``reset(key) -> State`` and
+``step(state, action) -> State`` on one environment; batch with ``jax.vmap`` (or Brax's training
+wrappers, with ``env/wrappers.BraxAutoReset`` for fresh starts). Brax's ``State`` carries
 ``pipeline_state`` (the MJX data plus episode bookkeeping, so Brax's wrappers can cache and
 restore it), ``obs``, ``reward``, ``done``, ``metrics`` and ``info``. ``info["terminated"]``
 (goal or collision) and ``info["truncated"]`` (horizon) are kept apart; ``done`` is their OR as
@@ -52,10 +54,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.config import Config, EnvConfig
+from qsne_jax.config import Config, EnvConfig, load_config, with_overrides
 from qsne_jax.obs_layout import OBS_SIZE
 from qsne_jax.sim import geodesic, lidar, localiser, model, odometry, worlds
 from qsne_jax.sim.mjx_quiet import mjx
+
+# after mjx_quiet: brax.envs imports mujoco.mjx, whose Warp message that module holds back
+from brax import envs as brax_envs  # noqa: E402
+from brax.envs.base import Env, State  # noqa: E402
 from qsne_jax.sim.degrade import degrade
 
 ACTION_SIZE = 2
@@ -93,20 +99,6 @@ class SimState:
     filter: localiser.FilterState | None = None
 
     def replace(self, **kw: Any) -> "SimState":
-        return dataclasses.replace(self, **kw)
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass
-class State:
-    pipeline_state: SimState
-    obs: jax.Array
-    reward: jax.Array
-    done: jax.Array
-    metrics: dict[str, jax.Array] = dataclasses.field(default_factory=dict)
-    info: dict[str, Any] = dataclasses.field(default_factory=dict)
-
-    def replace(self, **kw: Any) -> "State":
         return dataclasses.replace(self, **kw)
 
 
@@ -158,7 +150,7 @@ def mover_poses(wa: WorldArrays, layout: jax.Array, time_s: jax.Array) -> jax.Ar
     return jnp.concatenate([xy, heading[:, None]], axis=1)
 
 
-class NavEnv:
+class NavEnv(Env):
     """QSNE navigation in one named world (``cfg.world``), ``cfg.world.num_layouts`` layouts."""
 
     def __init__(self, cfg: Config):
@@ -215,10 +207,6 @@ class NavEnv:
     @property
     def backend(self) -> str:
         return "mjx"
-
-    @property
-    def unwrapped(self) -> "NavEnv":
-        return self
 
     @property
     def dt(self) -> float:
@@ -516,3 +504,14 @@ def goal_in_body(pose: jax.Array, goal_xy: jax.Array) -> jax.Array:
     c, s = jnp.cos(pose[2]), jnp.sin(pose[2])
     dx, dy = c * d[0] + s * d[1], -s * d[0] + c * d[1]
     return jnp.stack([dx, dy, jnp.arctan2(dy, dx)])
+
+
+def brax_env(world: str, cfg: Config | None = None, overrides: tuple[str, ...] | list[str] = ()) -> NavEnv:
+    """The env Brax's registry builds for ``qsne_<world>``: ``cfg`` (default: the defaults
+    ``qsne train`` runs) with ``overrides`` ("section.key=value") in world ``world``."""
+    base = load_config(None) if cfg is None else cfg
+    return NavEnv(with_overrides(base, [*overrides, f"world.name={world}"]))
+
+
+for _world in worlds.WORLD_NAMES:
+    brax_envs.register_environment(f"qsne_{_world}", lambda _w=_world, **kw: brax_env(_w, **kw))

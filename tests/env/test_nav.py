@@ -283,11 +283,19 @@ def test_world_frame_odometry_variant():
     np.testing.assert_allclose(np.asarray(s.obs[720:723]), np.asarray(s.info["pose"]), atol=1e-6)
 
 
-def test_brax_training_wrappers():
+def test_registered_brax_env_runs_in_brax_training_wrappers():
+    from brax import envs
+    from brax.envs.base import Env, State
     from brax.envs.wrappers import training
 
-    cfg = paper_config(["world.name=lab", "env.horizon=1500"])
-    env = training.wrap(NavEnv(cfg), episode_length=3, action_repeat=1)
+    cfg = paper_config(["world.name=office", "env.horizon=1500"])
+    # the registry builds the world it is named after, from the given config and overrides
+    raw = envs.get_environment("qsne_lab", cfg=cfg, overrides=["world.seed=7"])
+    assert isinstance(raw, Env) and isinstance(raw, NavEnv)
+    assert (raw.cfg.world.name, raw.cfg.world.seed, raw.cfg.env.horizon) == ("lab", 7, 1500)
+    assert (raw.observation_size, raw.action_size, raw.backend, raw.unwrapped) == (725, 2, "mjx", raw)
+    assert isinstance(jax.jit(raw.reset)(jax.random.PRNGKey(1)), State)
+    env = training.wrap(raw, episode_length=3, action_repeat=1)
     s = jax.jit(env.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
     step = jax.jit(env.step)
     for _ in range(3):
