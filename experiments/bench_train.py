@@ -42,6 +42,7 @@ from jax.sharding import PartitionSpec as P
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, with_overrides
 from qsne_jax.env.episodes import command_box
+from qsne_jax.env.rollout import rollout
 from qsne_jax.logs.mcap_read import McapLogReader
 from qsne_jax.train import ppo, td3_loop
 from qsne_jax.train.loop import Trainer, train
@@ -115,10 +116,13 @@ def env_stepping_s(trainer, ts, cfg, seeds: int, repeats: int) -> float:
         if axis is not None:
             key = jax.random.fold_in(key, jax.lax.axis_index(axis))
 
-        def body(state, k):
-            return trainer.auto.step(state, jax.random.uniform(k, (s * b, 2), minval=lo, maxval=hi)), None
+        def act(u, state, k):
+            return u, jax.random.uniform(k, (s * b, 2), minval=lo, maxval=hi), ()
 
-        return jax.lax.scan(body, flat, jax.random.split(key, cfg.ppo.rollout_steps))[0]
+        def record(u, state, a, aux, nxt):
+            return nxt, u, None
+
+        return rollout(act, trainer.auto.step, record, flat, (), jax.random.split(key, cfg.ppo.rollout_steps))[0][0]
 
     if axis is not None:
         env_spec = trainer.state_spec(trainer.state_template()).runner.env

@@ -25,6 +25,7 @@ from qsne_jax import obs_layout
 from qsne_jax.agent import scan_fusion
 from qsne_jax.config import load_config
 from qsne_jax.env.nav import NavEnv
+from qsne_jax.env.rollout import rollout
 
 NEAR_M = 8.0
 ENVS, STEPS, HOLD = 64, 200, 10
@@ -42,19 +43,19 @@ def run(num_scans: int) -> dict:
         st = env.reset(key)
         fs = scan_fusion.init_state(num_scans)
 
-        def body(c, a):
-            st, fs, first = c
+        def act(u, st, a):  # the scripted command of the step; the fusion reads the scan before it
+            fs, first = u
             obs = st.obs
             if num_scans:
                 fs, fused = scan_fusion.step(fs, obs_layout.scan(obs), obs_layout.velocity(obs), first, cfg.sim.ctrl_dt_s)
             else:
                 fused = obs_layout.scan(obs)
-            clean = st.info["clean_scan"]
-            alive = ~st.info["terminated"]
-            st = env.step(st, a)
-            return (st, fs, jnp.bool_(False)), (fused, clean, alive)
+            return (fs, first), a, fused
 
-        _, out = jax.lax.scan(body, (st, fs, jnp.bool_(True)), cmd)
+        def record(u, st, a, fused, nxt):
+            return nxt, (u[0], jnp.bool_(False)), (fused, st.info["clean_scan"], ~st.info["terminated"])
+
+        _, out = rollout(act, env.step, record, st, (fs, jnp.bool_(True)), cmd)
         return out
 
     keys = jax.random.split(jax.random.key(11), ENVS)

@@ -67,6 +67,7 @@ from qsne_jax import obs_layout
 from qsne_jax.agent import policy, scan_fusion, shield
 from qsne_jax.config import Config, SimConfig, load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.episodes import trial_keys
+from qsne_jax.env.rollout import rollout
 from qsne_jax.env import nav  # noqa: F401  (registers qsne_<world> with Brax's env registry)
 from qsne_jax.env.wrappers import BraxAutoReset
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
@@ -235,18 +236,21 @@ def brax_trials(cfg: Config, make_policy, trials: int):
         act = make_policy(params, deterministic=True)
         s = env.reset(keys)
 
-        def step(c, _):
-            s, active, succ, coll, shielded, n_steps = c
+        def act_step(u, s, _):
             action, _ = act(s.obs, jax.random.PRNGKey(0))  # deterministic: the key is unused
-            n = env.step(s, unit_to_command(action, cfg.sim))
+            return u, unit_to_command(action, cfg.sim), ()
+
+        def record(u, s, cmd, aux, n):
+            active, succ, coll, shielded, n_steps = u
             succ = succ | (active & n.info["success"])
             coll = coll | (active & n.info["collision"])
             shielded = shielded + (active & n.info["shielded"])
-            return (n, active & ~(n.done > 0), succ, coll, shielded, n_steps + active), None
+            return n, (active & ~(n.done > 0), succ, coll, shielded, n_steps + active), None
 
         z = jnp.zeros(trials, bool)
         zi = jnp.zeros(trials, jnp.float32)
-        (_, _, succ, coll, shielded, n_steps), _ = jax.lax.scan(step, (s, ~z, z, z, zi, zi), None, cfg.env.horizon)
+        (_, (_, succ, coll, shielded, n_steps)), _ = rollout(act_step, env.step, record, s, (~z, z, z, zi, zi),
+                                                             length=cfg.env.horizon)
         return succ, coll, shielded / jnp.maximum(n_steps, 1.0)
 
     return run

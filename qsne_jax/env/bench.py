@@ -1,7 +1,7 @@
 """Env throughput: steps/s of physics + LiDAR + degradation + observation, per world and batch.
 
-Each timing runs ``steps`` control steps of a random policy as one jitted ``lax.scan`` (the
-way training runs them), with auto-reset, after a first call that compiles; compile time is
+Each timing runs ``steps`` control steps of a random policy as one jitted rollout
+(``env/rollout.py``, the kernel training runs), with auto-reset, after a first call that compiles; compile time is
 reported apart. A breakdown for one (world, batch) times the parts alone.
 """
 
@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from qsne_jax.config import Config, replace
 from qsne_jax.env.episodes import command_box
 from qsne_jax.env.nav import NavEnv, robot_pose
+from qsne_jax.env.rollout import rollout
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.sim import model
 from qsne_jax.sim.degrade import degrade
@@ -54,12 +55,13 @@ def random_rollout_fn(env: NavEnv, batch: int, steps: int):
         k_reset, k_act = jax.random.split(key)
         state = auto.reset(k_reset)
 
-        def body(state, k):
-            a = jax.random.uniform(k, (batch, 2), minval=lo, maxval=hi)
-            state = auto.step(state, a)
-            return state, (state.reward.sum(), state.done.sum(), state.obs.sum())
+        def act(user, s, k):
+            return user, jax.random.uniform(k, (batch, 2), minval=lo, maxval=hi), ()
 
-        state, (r, d, o) = jax.lax.scan(body, state, jax.random.split(k_act, steps))
+        def record(user, s, a, aux, nxt):
+            return nxt, user, (nxt.reward.sum(), nxt.done.sum(), nxt.obs.sum())
+
+        _, (r, d, o) = rollout(act, auto.step, record, state, (), jax.random.split(k_act, steps))
         return r.sum(), d.sum(), o.sum()
 
     return run

@@ -1,7 +1,7 @@
 """The one episode runner: N envs driven by a controller for T control steps in one jitted
-``lax.scan``, with the episode bookkeeping every user of episodes outside training needs
-(evaluation trials, the random and scripted floors, the mapping recorder, the LLM-cache
-collection). Training keeps its own rollout (``train/ppo.py``): it stores PPO transitions.
+rollout (``env/rollout.py``, the kernel training runs too), with the episode bookkeeping every
+user of episodes outside training needs (evaluation trials, the random and scripted floors, the
+mapping recorder, the LLM-cache collection).
 
 A controller (``Controller``) is two pure functions and their parameters: ``init(n)`` gives its
 carry for n envs (a pytree, ``()`` when it keeps none) and ``act(params, carry, state, first,
@@ -33,6 +33,7 @@ import numpy as np
 
 from qsne_jax.config import SimConfig
 from qsne_jax.env.nav import NavEnv, State
+from qsne_jax.env.rollout import rollout
 from qsne_jax.env.wrappers import start_fresh
 
 OnDone = Literal["freeze", "reset", "ignore"]
@@ -123,43 +124,48 @@ def runner(
     step_batch, reset_batch = jax.vmap(env.step), jax.vmap(env.reset)
     record = record or (lambda *_: ())
 
-    def one(c, k):
-        params, state, carry, active, first, count = c
+    def act(u, state, k):
+        params, carry, active, first, count = u
         carry, cmd, aux = controller.act(params, carry, state, first, k)
-        cmd = jnp.clip(cmd, lo, hi)
-        nxt = step_batch(state, cmd)
+        return (params, carry, active, first, count), jnp.clip(cmd, lo, hi), aux
+
+    def record_step(u, state, cmd, aux, nxt):
+        params, carry, active, first, count = u
         rec = record(state, cmd, aux, nxt)
         ended = (nxt.done > 0) & active if on_done != "ignore" else jnp.zeros((n,), bool)
         hit = nxt.info["collision"] & (ended if on_done != "ignore" else active)
         count = (count[0] + ended, count[1] + (ended & nxt.info["success"]), count[2] + hit, count[3] + active)
         if on_done == "freeze":
             nxt = jax.tree.map(lambda a, b: _where_rows(active, a, b), nxt, state)
-            return (params, nxt, carry, active & ~ended, jnp.zeros_like(first), count), (active, rec)
+            return nxt, (params, carry, active & ~ended, jnp.zeros_like(first), count), (active, rec)
         if on_done == "reset":
             nxt = start_fresh(reset_batch, nxt, ended)
-            return (params, nxt, carry, active, ended, count), (active, rec)
-        return (params, nxt, carry, active, jnp.zeros_like(first), count), (active, rec)
+            return nxt, (params, carry, active, ended, count), (active, rec)
+        return nxt, (params, carry, active, jnp.zeros_like(first), count), (active, rec)
+
+    def steps_of(state, u, ks):
+        return rollout(act, step_batch, record_step, state, u, ks)
 
     def chunk(c, ks):
-        c, (active, rec) = jax.lax.scan(one, c, ks)
+        c, (active, rec) = steps_of(*c, ks)
         return c, (active, jax.tree.map(lambda x: x[-1], rec))
 
     @jax.jit
     def go(params, state, key):
         zeros = jnp.zeros((n,), jnp.int32)
-        c0 = (params, state, controller.init(n), jnp.ones((n,), bool), jnp.ones((n,), bool), (zeros,) * 4)
+        u0 = (params, controller.init(n), jnp.ones((n,), bool), jnp.ones((n,), bool), (zeros,) * 4)
         ks = jax.random.split(key, steps).reshape((steps // record_every, record_every) + key.shape[-1:])
         if record_every == 1:
-            c, (active, rec) = jax.lax.scan(one, c0, ks[:, 0])
+            c, (active, rec) = steps_of(state, u0, ks[:, 0])
         else:
-            c, (active, rec) = jax.lax.scan(chunk, c0, ks)
+            c, (active, rec) = jax.lax.scan(chunk, (state, u0), ks)
             active = active.reshape((-1, n))
         return c, active, rec
 
     def call(params, state: State, key: jax.Array) -> Rollout:
         if state.obs.shape[0] != n:
             raise ValueError(f"this runner steps {n} envs, got a batch of {state.obs.shape[0]}")
-        (_, final, _, _, _, count), active, rec = go(params, state, key)
+        (final, (_, _, _, _, count)), active, rec = go(params, state, key)
         ep, succ, coll, taken = (np.asarray(x) for x in count)
         return Rollout(active=np.asarray(active), records=jax.tree.map(np.asarray, rec), episodes=ep, successes=succ,
                        collisions=coll, steps=taken, final=final)

@@ -80,7 +80,7 @@ def record_routes(
     steps: int,
     v_cruise_mps: float = 1.0,
 ) -> Recording:
-    """Drive N routes for ``steps`` control steps (one batched ``lax.scan``).
+    """Drive N routes for ``steps`` control steps (one batched rollout, ``env/episodes.py``).
 
     Args:
       env: the world (layout 0 is used).

@@ -1,7 +1,7 @@
 """Recurrent PPO for the QSNE agent: rollout, GAE, and the composite update, all jittable.
 
-Rollout: ``lax.scan`` over T control steps of B envs (``BatchedAutoReset``), the agent carry
-threaded through. Per step it stores the observation, the pre-step reset flag (this obs starts
+Rollout: T control steps of B envs (``BatchedAutoReset``) through the env rollout kernel
+(``env/rollout.py``), the agent carry threaded through. Per step it stores the observation, the pre-step reset flag (this obs starts
 an episode; the network zeroes its carry there), the param-free semantic outputs, the raw
 action sample and its log-prob, the value, the reward, and ``terminated`` / ``truncated`` of
 the step apart. Episodes run on across rollouts.
@@ -43,6 +43,7 @@ from qsne_jax.agent import policy, shield
 from qsne_jax.agent.semantic import SemanticOut, SemanticTables, semantic_step
 from qsne_jax.config import Config
 from qsne_jax.env.nav import State
+from qsne_jax.env.rollout import rollout as env_rollout
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.train import optim
 
@@ -188,15 +189,21 @@ def rollout(
     act = jax.vmap(policy.act_batch, (0, None, 0, 0, 0, 0, None))
     net_step = jax.vmap(policy.network_step_batch, (0, None, 0, 0, 0, 0, None))
 
-    def step(carry, _):
-        r, sums = carry
+    def act_step(u, env, _):
+        r, sums = u
         keys = jax.vmap(jax.random.split)(r.key)
-        obs, reset = r.env.obs, r.reset
         k_act = keys[:, 1]
         if axis_name is not None:
             k_act = jax.vmap(jax.random.fold_in, (0, None))(k_act, jax.lax.axis_index(axis_name))
-        agent, out = act(params, tables, r.agent, obs, reset, k_act, cfg)
-        env = _unflat(auto.step(_flat(r.env), out.action_exec.reshape(-1, out.action_exec.shape[-1])), n_seeds)
+        agent, out = act(params, tables, r.agent, env.obs, r.reset, k_act, cfg)
+        return (r._replace(agent=agent, key=keys[:, 0]), sums), out.action_exec, out
+
+    def env_step(env, action):
+        return _unflat(auto.step(_flat(env), action.reshape(-1, action.shape[-1])), n_seeds)
+
+    def record(u, prev, action, out, env):
+        r, sums = u
+        reset, agent = r.reset, r.agent
         term = env.info["terminated"]
         trunc = env.info["truncated"]
 
@@ -221,13 +228,16 @@ def rollout(
             terminated=term,
             truncated=trunc,
             final_value=v_final,
-            clean_scan=r.env.info["clean_scan"],
+            clean_scan=prev.info["clean_scan"],
             shielded=out.shielded,
             **teacher_targets(out, cfg),
         )
-        return (r._replace(env=env, agent=agent, reset=done, stats=stats, key=keys[:, 0]), sums), tr
+        return env, (r._replace(reset=done, stats=stats), sums), tr
 
-    (runner, sums), traj = jax.lax.scan(step, (runner, episode_sums(n_seeds)), None, length=cfg.ppo.rollout_steps)
+    # the env state is the kernel's own carry; the runner rides along without it
+    (env, (runner, sums)), traj = env_rollout(act_step, env_step, record, runner.env,
+                                              (runner._replace(env=None), episode_sums(n_seeds)), length=cfg.ppo.rollout_steps)
+    runner = runner._replace(env=env)
     last_value = jax.vmap(_bootstrap_value, (0, None, 0, None))(params, tables, runner, cfg)
     if axis_name is not None:
         sums = jax.lax.psum(sums, axis_name)

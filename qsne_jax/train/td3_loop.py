@@ -32,6 +32,7 @@ from qsne_jax.agent import lstm_td3, mlp_td3, td3_features
 from qsne_jax.config import Config
 from qsne_jax.env.episodes import Controller, command_box
 from qsne_jax.env.nav import NavEnv, State
+from qsne_jax.env.rollout import rollout
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.train import checkpoint, replay, td3
 from qsne_jax.train.program import ChunkedTrainer
@@ -206,20 +207,26 @@ def collect(ts: TD3TrainState, cfg: Config, auto: BatchedAutoReset) -> tuple[TD3
     act_seeds = jax.vmap(lambda p, c, f: act(p, c, f, cfg))
     feats = jax.vmap(lambda c, o, f: td3_features.features(c, o, f, cfg))
 
-    def step(c, _):
-        r, buf, env_steps, sums = c
+    def act_step(u, env, _):
+        r, buf, env_steps, sums = u
         keys = jax.vmap(lambda k: jax.random.split(k, 3))(r.key)
         mu = act_seeds(actor_p, r.act, r.feat)
         noisy = jnp.clip(mu + t.act_noise * jax.vmap(lambda k: jax.random.normal(k, mu.shape[1:]))(keys[:, 1]), -1, 1)
         rand = jax.vmap(lambda k: jax.random.uniform(k, mu.shape[1:], minval=-1.0, maxval=1.0))(keys[:, 2])
         a = jnp.where((env_steps < t.start_steps)[:, None, None], rand, noisy)
-        env = _unflat(auto.step(_flat(r.env), td3.to_command(a, lo, hi).reshape(-1, ACT_DIM)), n_seeds)
+        return (r._replace(key=keys[:, 0]), buf, env_steps, sums), td3.to_command(a, lo, hi), a
+
+    def env_step(env, cmd):
+        return _unflat(auto.step(_flat(env), cmd.reshape(-1, ACT_DIM)), n_seeds)
+
+    def record(u, prev, cmd, a, env):
+        r, buf, env_steps, sums = u
         term, trunc = env.info["terminated"], env.info["truncated"]
         done = term | trunc
         # the observation the step ended on, seen from inside its episode (the replay's next obs)
         fc, final_feat, cp = feats(r.act.feat, env.info["final_obs"], jnp.zeros_like(done))
         reward = env.reward if cfg.algorithm != "risk_td3" else jax.vmap(lambda p, o, n, q: risk_reward(cfg, p, o, n, q))(
-            r.env, env.info["final_obs"], env, cp)
+            prev, env.info["final_obs"], env, cp)
         buf = jax.vmap(replay.insert)(buf, r.feat, a, reward, term, r.first, done, final_feat)
 
         def restarted(_):
@@ -232,12 +239,15 @@ def collect(ts: TD3TrainState, cfg: Config, auto: BatchedAutoReset) -> tuple[TD3
         carry = jax.vmap(push)(r.act, r.feat, a, done)._replace(feat=fc)
         sums, stats = count_episodes(sums, r.stats, reward, done, env.info["success"], env.info["collision"])
         sums = dict(sums, reward=sums["reward"] + reward.mean(-1), cp=sums["cp"] + cp.mean(-1))
-        r = r._replace(env=env, act=carry, feat=feat, first=done, stats=stats, key=keys[:, 0])
-        return (r, buf, env_steps + b, sums), None
+        r = r._replace(act=carry, feat=feat, first=done, stats=stats)
+        return env, (r, buf, env_steps + b, sums), None
 
     zero = jnp.zeros((n_seeds,))
     sums0 = dict(episode_sums(n_seeds), reward=zero, cp=zero)
-    (runner, buf, env_steps, s), _ = jax.lax.scan(step, (r0, ts.replay, ts.env_steps, sums0), None, length=t.update_every)
+    # the env state is the kernel's own carry; the runner rides along without it
+    (env, (runner, buf, env_steps, s)), _ = rollout(act_step, env_step, record, r0.env,
+                                                    (r0._replace(env=None), ts.replay, ts.env_steps, sums0), length=t.update_every)
+    runner = runner._replace(env=env)
     metrics = dict(
         episode_metrics(s),
         reward_mean=s["reward"] / t.update_every,
