@@ -66,11 +66,10 @@ from brax.training.agents.ppo import train as brax_ppo
 from qsne_jax import obs_layout
 from qsne_jax.agent import policy, scan_fusion, shield
 from qsne_jax.config import Config, SimConfig, load_config, parse_seeds, replace, to_dict
-from qsne_jax.env.episodes import trial_keys
-from qsne_jax.env.rollout import rollout
+from qsne_jax.env.episodes import Controller
 from qsne_jax.env import nav  # noqa: F401  (registers qsne_<world> with Brax's env registry)
 from qsne_jax.env.wrappers import BraxAutoReset
-from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, evaluator
 from qsne_jax.sim import geodesic
 from qsne_jax.train.loop import env_split
 
@@ -223,37 +222,43 @@ def train_brax(cfg: Config, kwargs: dict, quiet: bool = False) -> tuple:
     return holder["make_policy"], points, train_metrics
 
 
+def brax_controller(cfg: Config, make_policy) -> Controller:
+    """Brax's deterministic policy as an evaluation controller, on the stack it trained on
+    (``OurObservation``): the network observation of ``policy.fuse_batch`` and, with
+    ``agent.shield``, the shield on the fused scan; aux ``shielded`` (N,)."""
+
+    def act(params, fusion, state, first, key):
+        fusion, obs = policy.fuse_batch(fusion, state.obs, first, cfg)
+        action, _ = make_policy(params, deterministic=True)(obs, jax.random.PRNGKey(0))  # the key is unused
+        cmd = unit_to_command(action, cfg.sim)
+        shielded = jnp.zeros(cmd.shape[:1], bool)
+        if cfg.agent.shield:
+            grid = obs_layout.extra(obs) if cfg.agent.clearance_input else None
+            safe = shield.filter_batch(obs_layout.scan(obs), cmd, cfg.sim.max_v_mps, cfg.sim.max_w_radps, grid)
+            shielded = jnp.any(safe != cmd, axis=-1)
+            cmd = safe
+        return fusion, cmd, dict(shielded=shielded)
+
+    return Controller(lambda n: scan_fusion.init_state(cfg.agent.scan_fusion_scans, (n,)), act)
+
+
+def shield_rates(ep) -> np.ndarray:
+    """(N,) the share of each trial's steps where the shield replaced the command."""
+    return (ep.shielded & ep.active).sum(0) / np.maximum(ep.active.sum(0), 1)
+
+
 def brax_trials(cfg: Config, make_policy, trials: int):
-    """Jitted ``f(params) -> (success (N,), collision (N,), shield rate (N,))`` of Brax's
-    deterministic policy on the first ``trials`` evaluation trials, through the observation
-    stack it trained on (``OurObservation``; the masked rollout of evaluate/trials.py: counting
-    stops at each trial's first done)."""
-    env = OurObservation(brax_wrappers.VmapWrapper(brax_envs.get_environment(f"qsne_{cfg.world.name}", cfg=cfg)), cfg)
-    keys = trial_keys(trials, TRIAL_KEY_BASE)
+    """``f(params) -> (success (N,), collision (N,), shield rate (N,))`` of Brax's deterministic
+    policy on the first ``trials`` evaluation trials, through ``evaluate`` (``brax_controller``),
+    traced once for every params of the run."""
+    env = brax_envs.get_environment(f"qsne_{cfg.world.name}", cfg=cfg)
+    run = evaluator(env, brax_controller(cfg, make_policy), trials, TRIAL_KEY_BASE)
 
-    @jax.jit
-    def run(params):
-        act = make_policy(params, deterministic=True)
-        s = env.reset(keys)
+    def f(params):
+        ep = run(params)
+        return np.asarray(ep.success), np.asarray(ep.collision), shield_rates(ep)
 
-        def act_step(u, s, _):
-            action, _ = act(s.obs, jax.random.PRNGKey(0))  # deterministic: the key is unused
-            return u, unit_to_command(action, cfg.sim), ()
-
-        def record(u, s, cmd, aux, n):
-            active, succ, coll, shielded, n_steps = u
-            succ = succ | (active & n.info["success"])
-            coll = coll | (active & n.info["collision"])
-            shielded = shielded + (active & n.info["shielded"])
-            return n, (active & ~(n.done > 0), succ, coll, shielded, n_steps + active), None
-
-        z = jnp.zeros(trials, bool)
-        zi = jnp.zeros(trials, jnp.float32)
-        (_, (_, succ, coll, shielded, n_steps)), _ = rollout(act_step, env.step, record, s, (~z, z, z, zi, zi),
-                                                             length=cfg.env.horizon)
-        return succ, coll, shielded / jnp.maximum(n_steps, 1.0)
-
-    return run
+    return f
 
 
 # --- our side --------------------------------------------------------------------------------
@@ -293,8 +298,7 @@ def our_trials(cfg: Config, seed: int, points: list[dict], trials: int) -> list[
     out = []
     for p in params:
         ep = run(jax.tree.map(lambda x: jnp.asarray(x)[0], p))  # the one seed
-        shield_rate = (ep.shielded & ep.active).sum(0) / np.maximum(ep.active.sum(0), 1)
-        out.append((np.asarray(ep.success), np.asarray(ep.collision), shield_rate))
+        out.append((np.asarray(ep.success), np.asarray(ep.collision), shield_rates(ep)))
     return out
 
 

@@ -25,12 +25,11 @@ from jax.experimental import io_callback
 from qsne_jax import obs_layout
 from qsne_jax.baselines.nav_stack import MODES, NavStack, StackMap, check_source, pose_error
 from qsne_jax.config import Config
-from qsne_jax.env import episodes
 from qsne_jax.env.episodes import Controller
 from qsne_jax.env.nav import NavEnv
 from qsne_jax.evaluate.run import write_trial
 from qsne_jax.evaluate.stats import summarize
-from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, evaluate, trial_metrics
 from qsne_jax.logs.mcap_scene import EpisodeLogWriter, EpisodeStack
 from qsne_jax.logs.progress import Progress
 from qsne_jax.sim import lidar
@@ -98,24 +97,11 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
     env = NavEnv(cfg)
     controller, host = stack_controller(cfg, env, key_base, log_costmaps=record)
 
-    def rec(state, cmd, aux, nxt):
-        scans = (obs_layout.scan(state.obs), state.info["valid"], state.info["clean_scan"]) if record else ()
-        return dict(scans=scans, pose=state.info["pose"], cmd=cmd, **aux)
-
     host.progress = Progress(cfg.env.horizon, desc=f"baseline {cfg.baseline.localisation} {cfg.world.name}: "
                                                   f"{trials} trials, control steps")
-    r = episodes.run(env, controller, episodes.trial_states(env, trials, key_base), cfg.env.horizon,
-                     jax.random.PRNGKey(0), "freeze", rec)
+    ep = evaluate(env, controller, trials, key_base, record_scans=record)
     host.progress.close()
-    x = r.records
-    empty = np.zeros(r.active.shape + (0,), np.float32)
-    noisy, valid, clean = x["scans"] if record else (empty,) * 3
-    ep = Episodes(active=r.active, noisy_m=noisy, valid=np.asarray(valid, bool), corrected_m=empty, clean_m=clean,
-                  pose=x["pose"], pose_estimate=x["estimate"], cmd_vel=x["cmd"], triggered=np.zeros(r.active.shape, bool),
-                  shielded=np.zeros(r.active.shape, bool),
-                  goal=np.asarray(r.final.info["goal"]), layout=np.asarray(r.final.pipeline_state.layout),
-                  success=r.successes > 0, collision=r.collisions > 0, steps=r.steps,
-                  path_length_m=np.asarray(r.final.info["path_length_m"]), staleness_s=np.full(trials, np.nan))
+    x = dict(ep.extra, estimate=ep.pose_estimate, pose=ep.pose)
     rows = []
     for row in trial_metrics(ep, cfg.sim.ctrl_dt_s):
         i, n = row["trial"], max(row["steps"], 1)
@@ -136,7 +122,7 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
                          recoveries=stack.failures, amcl_updates=getattr(stack.localiser, "updates", 0),
                          slam_keyframes=getattr(stack.localiser, "keyframes", 0),
                          slam_loops=getattr(stack.localiser, "loops", 0)))
-    return BaselineRun(ep, x["estimate"], rows, host, env)
+    return BaselineRun(ep, ep.pose_estimate, rows, host, env)
 
 
 def baseline_summary(rows: list[dict]) -> dict:

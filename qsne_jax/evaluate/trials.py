@@ -14,7 +14,7 @@ was issued; cold-start and timed-out steps excluded).
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -55,6 +55,7 @@ class Episodes(NamedTuple):
     steps: np.ndarray  # (N,)
     path_length_m: np.ndarray  # (N,)
     staleness_s: np.ndarray  # (N,) mean embedding age, NaN when none was ever in use
+    extra: dict = {}  # (T, N, ...) each: the controller's other aux entries (a stack's loop time, mode)
 
 
 def policy_controller(cfg: Config, params: dict, tables: SemanticTables, deterministic: bool = True) -> Controller:
@@ -83,47 +84,46 @@ def trial_controller(cfg: Config, params: dict, tables: SemanticTables, determin
     return td3_loop.controller(cfg, params, deterministic)
 
 
-def run_trials(
-    cfg: Config,
-    env: NavEnv,
-    params: dict,
-    tables: SemanticTables,
-    trials: int,
-    record: bool = True,
-    deterministic: bool = True,
-    key_base: int = TRIAL_KEY_BASE,
-) -> Episodes:
-    """Run ``trials`` episodes in parallel for one params pytree (``trial_controller``; the
-    sampled policy's action noise stream is fixed, PRNGKey(0), so it is repeatable). Trial i
-    starts from ``env.reset(PRNGKey(key_base + i))``. ``record=False`` keeps no scans."""
-    return trial_runner(cfg, env, tables, trials, record, deterministic, key_base)(params)
+# the aux entries ``evaluate`` reads into the fields of ``Episodes``; any other is kept in ``extra``
+_AUX_FIELDS = ("decoded_m", "triggered", "emb_used", "emb_age_s", "shielded", "estimate")
 
 
-def trial_runner(
-    cfg: Config,
-    env: NavEnv,
-    tables: SemanticTables,
-    trials: int,
-    record: bool = True,
-    deterministic: bool = True,
-    key_base: int = TRIAL_KEY_BASE,
-) -> Callable[[dict], Episodes]:
-    """``run_trials`` as ``f(params) -> Episodes``, traced once for every params pytree of the
-    same shapes (the seeds of a run)."""
+def evaluate(env: NavEnv, controller: Controller, trials: int, key_base: int = TRIAL_KEY_BASE,
+             record_scans: bool = False) -> Episodes:
+    """The one evaluation: ``controller`` (a policy, a classical stack, a Brax policy, random or
+    scripted commands) on ``trials`` fixed trials of ``env`` (trial i from
+    ``env.reset(PRNGKey(key_base + i))``), each to its goal, first collision or the horizon.
+
+    The controller's aux may hold (N, ...) ``decoded_m`` (its corrected scan), ``triggered``,
+    ``emb_used``, ``emb_age_s`` (the semantic module), ``shielded`` (the shield replaced the
+    command) and ``estimate`` (its own pose estimate; else the env's, ``info["pose_estimate"]``);
+    what it lacks reads as zeros. ``record_scans`` keeps the (T, N, 720) scans."""
+    return evaluator(env, controller, trials, key_base, record_scans)(controller.params)
+
+
+def evaluator(env: NavEnv, controller: Controller, trials: int, key_base: int = TRIAL_KEY_BASE,
+              record_scans: bool = False) -> Callable[[Any], Episodes]:
+    """``evaluate`` as ``f(params) -> Episodes``, traced once for every params pytree of the same
+    shapes (the seeds of a run; ``controller.params`` is not read)."""
+    n = trials
 
     def rec(state, cmd, aux, nxt):
-        scans = (obs_layout.scan(state.obs), state.info["valid"], aux["decoded_m"], state.info["clean_scan"])
-        return dict(scans=scans if record else (), pose=state.info["pose"],
-                    pose_estimate=state.info.get("pose_estimate", state.info["pose"]), cmd=cmd, triggered=aux["triggered"],
-                    emb_used=aux["emb_used"], emb_age_s=aux["emb_age_s"], shielded=aux["shielded"])
+        aux = aux if isinstance(aux, dict) else {}
+        no = jnp.zeros((n,), bool)
+        scans = (obs_layout.scan(state.obs), state.info["valid"], aux.get("decoded_m", jnp.zeros((n, 0))),
+                 state.info["clean_scan"]) if record_scans else ()
+        est = aux["estimate"] if "estimate" in aux else state.info.get("pose_estimate", state.info["pose"])
+        return dict(scans=scans, pose=state.info["pose"], pose_estimate=est, cmd=cmd, triggered=aux.get("triggered", no),
+                    emb_used=aux.get("emb_used", no), emb_age_s=aux.get("emb_age_s", jnp.zeros((n,))),
+                    shielded=aux.get("shielded", no), extra={k: v for k, v in aux.items() if k not in _AUX_FIELDS})
 
-    go = episodes.runner(env, trial_controller(cfg, None, tables, deterministic), trials, cfg.env.horizon, "freeze", rec)
+    go = episodes.runner(env, controller, trials, env.cfg.env.horizon, "freeze", rec)
     starts = episodes.trial_states(env, trials, key_base)
 
-    def call(params: dict) -> Episodes:
+    def call(params) -> Episodes:
         r = go(params, starts, jax.random.PRNGKey(0))
         active, x = r.active, r.records
-        noisy, valid, dec, clean = x["scans"] if record else (np.zeros((active.shape[0], trials, 0)),) * 4
+        noisy, valid, dec, clean = x["scans"] if record_scans else (np.zeros((active.shape[0], trials, 0)),) * 4
         use = active & x["emb_used"]
         age_n = use.sum(0)
         return Episodes(
@@ -144,9 +144,38 @@ def trial_runner(
             steps=r.steps,
             path_length_m=np.asarray(r.final.info["path_length_m"]),
             staleness_s=np.where(age_n > 0, (x["emb_age_s"] * use).sum(0) / np.maximum(age_n, 1), np.nan),
+            extra=x["extra"],
         )
 
     return call
+
+
+def run_trials(
+    cfg: Config,
+    env: NavEnv,
+    params: dict,
+    tables: SemanticTables,
+    trials: int,
+    record: bool = True,
+    deterministic: bool = True,
+    key_base: int = TRIAL_KEY_BASE,
+) -> Episodes:
+    """``evaluate`` of the trained agent (``trial_controller``; the sampled policy's action noise
+    stream is fixed, PRNGKey(0), so it is repeatable). ``record=False`` keeps no scans."""
+    return trial_runner(cfg, env, tables, trials, record, deterministic, key_base)(params)
+
+
+def trial_runner(
+    cfg: Config,
+    env: NavEnv,
+    tables: SemanticTables,
+    trials: int,
+    record: bool = True,
+    deterministic: bool = True,
+    key_base: int = TRIAL_KEY_BASE,
+) -> Callable[[dict], Episodes]:
+    """``run_trials`` as ``f(params) -> Episodes`` (``evaluator``)."""
+    return evaluator(env, trial_controller(cfg, None, tables, deterministic), trials, key_base, record)
 
 
 class CommandOutcome(NamedTuple):
@@ -158,11 +187,10 @@ class CommandOutcome(NamedTuple):
 
 
 def run_commands(cfg: Config, env: NavEnv, command_fn, trials: int, key_base: int = TRIAL_KEY_BASE) -> CommandOutcome:
-    """The trials of ``run_trials`` driven by ``command_fn(state, key) -> (N, 2)`` commands for
-    the batch of N env states (random and scripted controllers: no params, no carry)."""
-    r = episodes.run(env, episodes.command_controller(command_fn), episodes.trial_states(env, trials, key_base),
-                     cfg.env.horizon, jax.random.PRNGKey(0), "freeze")
-    return CommandOutcome(r.successes > 0, r.collisions > 0, r.steps)
+    """``evaluate`` of ``command_fn(state, key) -> (N, 2)`` commands for the batch of N env
+    states (random and scripted controllers: no params, no carry)."""
+    ep = evaluate(env, episodes.command_controller(command_fn), trials, key_base)
+    return CommandOutcome(ep.success, ep.collision, ep.steps)
 
 
 def trial_metrics(ep: Episodes, ctrl_dt_s: float) -> list[dict]:

@@ -43,6 +43,31 @@ def test_brax_ppo_two_iterations_on_our_env():
     r = peer.rates(succ, coll, shield_rate)
     assert r["trials"] == 3 and abs(r["success_rate"] + r["collision_rate"] + r["timeout_rate"] - 1) < 1e-9
     assert r["shield_rate"] == 0.0  # shield off
+    # evaluate's controller is the stack Brax trained on: the same outcomes as stepping the
+    # OurObservation wrapper (its training stack) with the policy, counting until each trial's
+    # first done, with the shield off and on
+    from qsne_jax.config import with_overrides
+    from qsne_jax.env.episodes import trial_keys
+    from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+
+    act = make_policy(points[-1]["params"], deterministic=True)
+    for c in (cfg, with_overrides(cfg, ["agent.shield=true"])):
+        env = peer.OurObservation(peer.brax_wrappers.VmapWrapper(NavEnv(c)), c)
+        s = jax.jit(env.reset)(trial_keys(3, TRIAL_KEY_BASE))
+        step = jax.jit(env.step)
+        active, succ_ref, coll_ref, shielded, steps = np.ones(3, bool), np.zeros(3, bool), np.zeros(3, bool), np.zeros(3), np.zeros(3)
+        for _ in range(c.env.horizon):
+            a, _ = act(s.obs, jax.random.PRNGKey(0))
+            s = step(s, peer.unit_to_command(a, c.sim))
+            succ_ref |= active & np.asarray(s.info["success"])
+            coll_ref |= active & np.asarray(s.info["collision"])
+            shielded += active & np.asarray(s.info["shielded"])
+            steps += active
+            active &= ~(np.asarray(s.done) > 0)
+        got = peer.brax_trials(c, make_policy, 3)(points[-1]["params"])
+        np.testing.assert_array_equal(got[0], succ_ref)
+        np.testing.assert_array_equal(got[1], coll_ref)
+        np.testing.assert_allclose(got[2], shielded / np.maximum(steps, 1), atol=1e-6)
 
 
 def test_our_observation_stack_is_our_agents():
