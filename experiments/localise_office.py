@@ -13,6 +13,8 @@ draws, so the trials pair exactly (McNemar's exact test per seed and pooled).
     python experiments/localise_office.py [--tag _drive2e6] [--variants qsne]
         [--sources odometry_x1 odometry_x3 amcl_paper amcl_nav2] [--trials 100] [--long-trials 100]
 
+A band with 0 trials is skipped; what an earlier call wrote for other bands and sources stays.
+
 The true-pose rows are read from experiments/results/learn_office<tag>.json where it holds the
 same trials, else evaluated here. Writes experiments/results/localise_office<tag>.json (per
 column, band and pose source: per-seed rates, the pooled Wilson intervals, every trial, the paired
@@ -64,7 +66,7 @@ def main() -> None:
     ap.add_argument("--tag", default="_drive2e6", help="which learn_office<tag> runs and results")
     ap.add_argument("--variants", nargs="+", default=["qsne"])
     ap.add_argument("--sources", nargs="+", default=["odometry_x1", "odometry_x3", "amcl_paper", "amcl_nav2"])
-    ap.add_argument("--trials", type=int, default=100)
+    ap.add_argument("--trials", type=int, default=100, help="3-15 m trials (0: none)")
     ap.add_argument("--long-trials", type=int, default=100, help="15-40 m trials (0: none)")
     args = ap.parse_args()
     for name in args.sources:  # a bad name fails before any evaluation
@@ -72,9 +74,11 @@ def main() -> None:
     enable_compilation_cache()
     out_path = RESULTS / f"localise_office{args.tag}.json"
     out = json.loads(out_path.read_text()) if out_path.exists() else {}
+    earlier = out.get("protocol", {})  # a skipped band keeps the trial count it was run with
     out.update(command=" ".join(["python", "experiments/localise_office.py"] + sys.argv[1:]),
                protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)",
-                             trials=args.trials, long_trials=args.long_trials, trial_keys="10000 + i",
+                             trials=args.trials or earlier.get("trials", 0),
+                             long_trials=args.long_trials or earlier.get("long_trials", 0), trial_keys="10000 + i",
                              policy="deterministic (mean)", trained_with="the true pose",
                              pose_sources={"true": "the simulator's pose",
                                            "odometry_x<k>": "DEFAULT_DRIFT x k, dead-reckoned from the start pose",
@@ -83,7 +87,7 @@ def main() -> None:
                provenance=provenance())
     learn = RESULTS / f"learn_office{args.tag}.json"
     learned = json.loads(learn.read_text()).get("variants", {}) if learn.exists() else {}
-    bands = [("short", args.trials)] + ([("long", args.long_trials)] if args.long_trials else [])
+    bands = [(band, n) for band, n in (("short", args.trials), ("long", args.long_trials)) if n]
     for variant in args.variants:
         run_dir = ROOT / "runs" / f"learn_office{args.tag}" / variant
         cfg, seeds, params, update = load_params(run_dir)
