@@ -109,6 +109,7 @@ def main() -> None:
     )
     data = json.loads(OUT.read_text()) if OUT.exists() else {"entries": []}
     data["entries"] = [e for e in data["entries"] if e["name"] != entry["name"]] + [entry]
+    data["provenance"] = entry["provenance"]  # the latest entry's
     OUT.write_text(json.dumps(json_ready(data), indent=1, allow_nan=False))
     print(json.dumps(json_ready({k: entry[k] for k in ("name", "would_rate", "at_would_replace",
                                                        "share_already_within_margin", "would_rate_by_outcome")}), indent=1))

@@ -480,7 +480,7 @@ def main(argv: list[str] | None = None) -> dict:
         plot(result, Path(args.report).with_suffix(".png"))
         return result
     import brax
-    from qsne_jax.provenance import cpu_model
+    from qsne_jax.provenance import cpu_model, provenance
 
     seeds = parse_seeds(args.seeds)
     load = {"start": os.getloadavg()}
@@ -498,6 +498,7 @@ def main(argv: list[str] | None = None) -> dict:
         machine=dict(cpu=cpu_model(), cores=os.cpu_count(), devices=[str(d) for d in jax.devices()],
                      jax=jax.__version__, brax=brax.__version__, python=platform.python_version()),
         load_avg_1_5_15m=load,
+        provenance=provenance(),
         config_file=str(args.config), overrides=args.set, config=to_dict(cfg),
         budget=b,
         wall_s_meaning="since just before the trainer was built: env construction + cold compilation (no persistent "
