@@ -351,6 +351,26 @@ class Config:
 # Loading and validation
 
 
+@dataclass(frozen=True)
+class EnvSections:
+    """What the navigation env reads of a config, and nothing more: its world, simulation,
+    LiDAR, degradation and POMDP sections (``env/nav.py``: ``NavEnv`` keeps only these, so no
+    agent or learner setting can reach the env)."""
+
+    world: WorldConfig
+    sim: SimConfig
+    lidar: LidarConfig
+    degrade: DegradeConfig
+    env: EnvConfig
+
+
+def env_sections(cfg: "Config | EnvSections") -> EnvSections:
+    """The ``EnvSections`` of a config (itself when it is one already)."""
+    if isinstance(cfg, EnvSections):
+        return cfg
+    return EnvSections(cfg.world, cfg.sim, cfg.lidar, cfg.degrade, cfg.env)
+
+
 def _describe(tp: Any) -> str:
     if get_origin(tp) is Literal:
         return "one of " + ", ".join(repr(a) for a in get_args(tp))

@@ -54,7 +54,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.config import Config, EnvConfig, load_config, with_overrides
+from qsne_jax.config import Config, EnvConfig, EnvSections, env_sections, load_config, with_overrides
 from qsne_jax.obs_layout import OBS_SIZE
 from qsne_jax.sim import geodesic, lidar, localiser, model, odometry, worlds
 from qsne_jax.sim.mjx_quiet import mjx
@@ -151,10 +151,11 @@ def mover_poses(wa: WorldArrays, layout: jax.Array, time_s: jax.Array) -> jax.Ar
 
 
 class NavEnv(Env):
-    """QSNE navigation in one named world (``cfg.world``), ``cfg.world.num_layouts`` layouts."""
+    """QSNE navigation in one named world (``cfg.world``), ``cfg.world.num_layouts`` layouts.
+    ``cfg``: a whole config or its ``EnvSections``; the env keeps only those (``self.cfg``)."""
 
-    def __init__(self, cfg: Config):
-        self.cfg = cfg
+    def __init__(self, cfg: Config | EnvSections):
+        self.cfg = cfg = env_sections(cfg)
         w = cfg.world
         if cfg.sim.ctrl_dt_s < cfg.sim.sim_dt_s:
             raise ValueError("sim.ctrl_dt_s must be at least sim.sim_dt_s")

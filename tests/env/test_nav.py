@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.config import ConfigError
+from qsne_jax.config import ConfigError, EnvSections, env_sections
 from qsne_jax.env.nav import NavEnv, goal_in_body, step_reward
 from qsne_jax.env.wrappers import BatchedAutoReset
 from qsne_jax.sim import geodesic
@@ -54,6 +54,14 @@ def _find_pose(env, fns, want):
             if want(scan):
                 return start, scan
     raise AssertionError("no pose found")
+
+
+def test_env_keeps_only_its_config_sections(env):
+    assert isinstance(env.cfg, EnvSections)
+    assert not any(hasattr(env.cfg, k) for k in ("agent", "ppo", "semantic", "curriculum", "td3", "baseline"))
+    cfg = paper_config(["world.name=lab", f"env.horizon={HORIZON}", "sim.slip_std=0.0", "ppo.lr=1e-3", "agent.head_hidden=32"])
+    assert env_sections(cfg) == env.cfg  # agent and learner settings are not the env's
+    assert env_sections(env.cfg) is env.cfg
 
 
 def test_goal_in_body_frame_hand_poses():
