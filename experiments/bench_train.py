@@ -16,8 +16,9 @@ trainer's devices as the update program runs them (several: a ``shard_map`` over
            two into one program); "host" is the wall time per update of a ``qsne train`` run
            (one update per chunk: metrics to numpy, MCAP, progress line) beyond it
   without  the rollout and the learner again with one optional component removed (scan fusion
-           with the shield, the shield, the conv scan features, the semantic module, the PQC
-           encoder): what each costs, by difference
+           with all that reads it, the shield, the shield teacher, the clearance input, the conv
+           scan features, the semantic module, the PQC encoder; those the config has on): what
+           each costs, by difference
 FLOPs: XLA's cost analysis of the compiled learner (multiply-add = 2) counts each loop body
 once (not times its trip count: epochs x minibatches x T), so it is a lower bound. Compile: point QSNE_JAX_CACHE at an empty folder for the cold time; the
 warm time is the same program compiled again, read from that cache.
@@ -66,8 +67,12 @@ def best_of(f, args, repeats):
 # Optional parts of the network and the acting, each removed alone (the fusion takes the shield
 # with it: the shield refuses the raw scan).
 COMPONENTS = {
-    "scan_fusion_and_shield": ("agent.scan_fusion_scans=0", "agent.shield=false"),
+    # scan fusion and everything that reads the fused scan
+    "scan_fusion": ("agent.scan_fusion_scans=0", "agent.shield=false", "agent.clearance_input=false",
+                    "ppo.shield_teacher_coef=0"),
     "shield": ("agent.shield=false",),
+    "shield_teacher": ("ppo.shield_teacher_coef=0",),
+    "clearance_input": ("agent.clearance_input=false",),
     "conv_scan_features": ('agent.scan_features="off"',),
     "semantic": ('semantic.mode="off"',),
     "pqc_encoder": ('agent.encoder="none"', "agent.odometry_input=false"),
