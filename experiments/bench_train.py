@@ -47,7 +47,7 @@ from qsne_jax.env.rollout import rollout
 from qsne_jax.logs.mcap_read import McapLogReader
 from qsne_jax.train import ppo, td3_loop
 from qsne_jax.train.loop import Trainer, train
-from qsne_jax.provenance import cpu_model
+from qsne_jax.provenance import cpu_model, provenance
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -207,6 +207,7 @@ def main():
     shutil.rmtree(tmp, ignore_errors=True)
 
     result = dict(
+        provenance=provenance(),
         machine=dict(cpu=platform.processor() or platform.machine(), cpu_model=cpu_model(), cores=os.cpu_count(), jax=jax.__version__,
                      devices=trainer.n_devices, load_avg_1min_start=load0, load_avg_1min_end=os.getloadavg()[0]),
         config=Path(args.config).name, overrides=args.overrides, seeds=args.seeds,
@@ -254,6 +255,7 @@ def bench_td3(args, cfg, load0: float) -> None:
     learner_s, _ = best_of(learn, (ts,), args.repeats)
     n_step = td3_loop.steps_per_iteration(cfg) * args.seeds
     result = dict(
+        provenance=provenance(),
         machine=dict(cpu=platform.processor() or platform.machine(), cpu_model=cpu_model(), cores=os.cpu_count(), jax=jax.__version__,
                      load_avg_1min_start=load0, load_avg_1min_end=os.getloadavg()[0]),
         config=Path(args.config).name, overrides=args.overrides, seeds=args.seeds, algorithm=cfg.algorithm,

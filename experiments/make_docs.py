@@ -749,7 +749,7 @@ def index_section(shown: set[str]) -> list[str]:
 
 
 def bench_train_rows(today: Today) -> tuple[list, list, dict]:
-    """The bench_train*.json rows that time today's PPO shape of their config (no overrides),
+    """The bench_train*.json rows that time today's PPO shape of their config (overrides named),
     the TD3 trainers' rows, and the PPO shape they were matched against."""
     current, td3 = [], []
     shape_now = {}
@@ -771,13 +771,13 @@ def bench_train_rows(today: Today) -> tuple[list, list, dict]:
             continue
         shape = d.get("ppo")
         now = today.variant(Path(cfgname).stem)
-        if not isinstance(shape, dict) or now is None or ov != "-":
+        if not isinstance(shape, dict) or now is None:
             continue
         want = {k: now.get(f"ppo.{k}") for k in ("num_envs", "rollout_steps", "epochs", "num_minibatches", "recon_rays")}
         if any(shape.get(k) != v for k, v in want.items()):
             continue
         shape_now = want
-        current.append(([f"`{fname(path)}`", cfgname, dev if dev is not None else NR,
+        current.append(([f"`{fname(path)}`", cfgname if ov == "-" else f"{cfgname} {ov}", dev if dev is not None else NR,
                          fmt(d.get("steps_per_s_including_learner")), fmt(d.get("update_s"), ".3f"),
                          " / ".join(fmt(bd.get(k), ".2f") for k in ("env_stepping", "acting", "learner",
                                                                      "rest_of_update_program")),
@@ -820,7 +820,7 @@ def performance_page(today: Today) -> tuple[list[str], set[str]]:
                 "(rollout + learner) per 2,048 env steps of one seed, its parts each timed alone, and the wall time "
                 "per update of a short `qsne train` run. A negative \"rest\" means the parts, timed alone, do not "
                 "add up to the update; the per-part columns depend on the version of the script that wrote the "
-                "file, the update and `qsne train` columns do not. Files that time other PPO shapes or overrides "
+                "file, the update and `qsne train` columns do not. Files that time other PPO shapes "
                 "are listed under \"Other result files\" in [results.md](results.md).", ""]
     if current:
         vals = [d["steps_per_s_including_learner"] for _, d in current if num(d.get("steps_per_s_including_learner"))]
