@@ -50,11 +50,10 @@ def probing_controller(cfg, tables) -> Controller:
     def act(params, carry, state, first, key):
         carry, out = policy.act_batch(params, tables, carry, state.obs, first, key, cfg, deterministic=True)
         cmd, scan = out.action_exec, obs_layout.scan(out.obs_net)
-        grid = obs_layout.extra(out.obs_net) if cfg.agent.clearance_input else None
-        safe = shield.filter_batch(scan, cmd, s.max_v_mps, s.max_w_radps, grid)
+        safe, would = policy.shield_batch(out.obs_net, cmd, cfg)
         clear = jax.vmap(lambda sc, c: shield.arc_clearance_m(shield.obstacle_points(sc), jnp.stack([c, jnp.zeros(2)])))(scan, cmd)
         dist = jnp.sqrt(jnp.sum(((safe - cmd) / jnp.array([s.max_v_mps, s.max_w_radps])) ** 2, axis=-1))
-        return carry, cmd, dict(would=jnp.any(safe != cmd, axis=-1), clear_cmd_m=clear[:, 0], clear_still_m=clear[:, 1],
+        return carry, cmd, dict(would=would, clear_cmd_m=clear[:, 0], clear_still_m=clear[:, 1],
                                 dist=dist, v_mps=cmd[:, 0])
 
     return Controller(lambda n: policy.init_carry(cfg, (n,)), act)

@@ -64,7 +64,7 @@ from brax.envs.wrappers import training as brax_wrappers
 from brax.training.agents.ppo import train as brax_ppo
 
 from qsne_jax import obs_layout
-from qsne_jax.agent import policy, scan_fusion, shield
+from qsne_jax.agent import policy, scan_fusion
 from qsne_jax.config import Config, SimConfig, load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.episodes import Controller
 from qsne_jax.env import nav  # noqa: F401  (registers qsne_<world> with Brax's env registry)
@@ -143,11 +143,7 @@ class OurObservation(brax_wrappers.Wrapper):
         fusion, _ = info.pop("fusion"), info.pop("raw_obs")
         shielded = jnp.zeros(action.shape[:1], bool)
         if self.cfg.agent.shield:
-            grid = obs_layout.extra(state.obs) if self.cfg.agent.clearance_input else None
-            safe = shield.filter_batch(obs_layout.scan(state.obs), action, self.cfg.sim.max_v_mps,
-                                       self.cfg.sim.max_w_radps, grid)
-            shielded = jnp.any(safe != action, axis=-1)
-            action = safe
+            action, shielded = policy.shield_batch(state.obs, action, self.cfg)
         nxt = self.env.step(state.replace(obs=state.info["raw_obs"], info=info), action)
         nxt.info["shielded"] = shielded
         return self._observe(nxt, fusion, nxt.done > 0)
@@ -233,10 +229,7 @@ def brax_controller(cfg: Config, make_policy) -> Controller:
         cmd = unit_to_command(action, cfg.sim)
         shielded = jnp.zeros(cmd.shape[:1], bool)
         if cfg.agent.shield:
-            grid = obs_layout.extra(obs) if cfg.agent.clearance_input else None
-            safe = shield.filter_batch(obs_layout.scan(obs), cmd, cfg.sim.max_v_mps, cfg.sim.max_w_radps, grid)
-            shielded = jnp.any(safe != cmd, axis=-1)
-            cmd = safe
+            cmd, shielded = policy.shield_batch(obs, cmd, cfg)
         return fusion, cmd, dict(shielded=shielded)
 
     return Controller(lambda n: scan_fusion.init_state(cfg.agent.scan_fusion_scans, (n,)), act)

@@ -464,6 +464,15 @@ def initial_mean_raw(cfg: Config) -> jnp.ndarray:
 # Acting
 
 
+def shield_batch(obs_net: jnp.ndarray, cmd: jnp.ndarray, cfg: Config) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """(B, obs) network observations, (B, 2) commands -> ((B, 2) the shield's commands, (B,)
+    whether it replaced each): ``shield.filter_batch`` on the fused scan the network read, with
+    the grid clearances it already holds under ``agent.clearance_input``."""
+    grid = obs_layout.extra(obs_net) if cfg.agent.clearance_input else None
+    safe = shield.filter_batch(obs_layout.scan(obs_net), cmd, cfg.sim.max_v_mps, cfg.sim.max_w_radps, grid)
+    return safe, jnp.any(safe != cmd, axis=-1)
+
+
 def act_batch(
     params: dict,
     tables: SemanticTables,
@@ -500,10 +509,7 @@ def act_batch(
     action_exec = jnp.where(sem_out.held[:, None], last, command(action, cfg))
     shielded = jnp.zeros((batch,), bool)
     if cfg.agent.shield:
-        grid = obs_layout.extra(obs_net) if cfg.agent.clearance_input else None
-        safe = shield.filter_batch(obs_layout.scan(obs_net), action_exec, cfg.sim.max_v_mps, cfg.sim.max_w_radps, grid)
-        shielded = jnp.any(safe != action_exec, axis=-1)
-        action_exec = safe
+        action_exec, shielded = shield_batch(obs_net, action_exec, cfg)
     out = ActOut(action, action_exec, lp, net_out.value, net_out.decoded_m, sem_out, obs_net, net_out.mean, shielded)
     return AgentCarry(net, sem, action_exec, fusion), out
 

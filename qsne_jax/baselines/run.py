@@ -101,28 +101,28 @@ def run_baseline(cfg: Config, trials: int, key_base: int = TRIAL_KEY_BASE, recor
                                                   f"{trials} trials, control steps")
     ep = evaluate(env, controller, trials, key_base, record_scans=record)
     host.progress.close()
-    x = dict(ep.extra, estimate=ep.pose_estimate, pose=ep.pose)
+    est, pose = ep.pose_estimate, ep.pose
     rows = []
     for row in trial_metrics(ep, cfg.sim.ctrl_dt_s):
         i, n = row["trial"], max(row["steps"], 1)
-        err = np.array([pose_error(x["estimate"][t, i], x["pose"][t, i]) for t in range(n)])
+        err = np.array([pose_error(est[t, i], pose[t, i]) for t in range(n)])
         # a jump: the estimate's step moved this much more than the robot did (AMCL resampling
         # onto another hypothesis)
-        d_est = np.diff(x["estimate"][:n, i, :2], axis=0)
-        d_true = np.diff(x["pose"][:n, i, :2], axis=0)
+        d_est = np.diff(est[:n, i, :2], axis=0)
+        d_true = np.diff(pose[:n, i, :2], axis=0)
         jump = float(np.hypot(*(d_est - d_true).T).max()) if n > 1 else 0.0
         stack = host.stacks[i]
-        loop_ms = 1e3 * x["loop_s"][:n, i]
+        loop_ms = 1e3 * ep.extra["loop_s"][:n, i]
         rows.append(dict(row, world=cfg.world.name, condition=cfg.degrade.condition,
                          localisation=cfg.baseline.localisation,
                          loc_error_mean_rad=float(err[:, 1].mean()), loc_error_max_rad=float(err[:, 1].max()),
                          loc_jump_max_m=jump,
                          loop_ms_median=float(np.median(loop_ms)), loop_ms_p95=float(np.percentile(loop_ms, 95)),
-                         final_mode=MODES[int(x["mode"][n - 1, i])], unreachable=stack.mode == "unreachable",
+                         final_mode=MODES[int(ep.extra["mode"][n - 1, i])], unreachable=stack.mode == "unreachable",
                          recoveries=stack.failures, amcl_updates=getattr(stack.localiser, "updates", 0),
                          slam_keyframes=getattr(stack.localiser, "keyframes", 0),
                          slam_loops=getattr(stack.localiser, "loops", 0)))
-    return BaselineRun(ep, ep.pose_estimate, rows, host, env)
+    return BaselineRun(ep, est, rows, host, env)
 
 
 def baseline_summary(rows: list[dict]) -> dict:
