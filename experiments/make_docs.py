@@ -937,7 +937,7 @@ DEVIATIONS = (
     ("11", "safety shield (study: on in the full config)", ("agent.shield",), "no_shield"),
     ("12", "odometry to the LSTM", ("agent.odometry_input",), "no_odometry"),
     ("13", "clearance input", ("agent.clearance_input",), None),
-    ("14", "the shield as a teacher", ("ppo.shield_teacher_coef",), None),
+    ("14", "the shield as a teacher", ("ppo.shield_teacher_coef", "ppo.shield_teacher_margin_m"), None),
     ("all", "`paper.toml`", (), "paper"),
 )
 

@@ -229,10 +229,11 @@ class PPOConfig:
     # it would replace it, this times the squared distance between that command and the shield's
     # replacement (each axis over the command box's width) is added to the loss, averaged over
     # all steps (train/ppo.py ``shield_teacher_error``). Needs scan fusion (docs/deviations.md 14).
-    shield_teacher_coef: float = 5.0
-    # The clearance (m) the teacher's admissible arcs keep (the shield's own: agent/shield.py
-    # MARGIN_M, 0.05 m).
-    shield_teacher_margin_m: float = 0.05
+    shield_teacher_coef: float = 20.0
+    # Not in the paper: the clearance (m) the teacher's admissible arcs keep, above the shield's
+    # own (agent/shield.py MARGIN_M, 0.05 m), so the policy learns to leave the shield a margin
+    # (docs/deviations.md 14).
+    shield_teacher_margin_m: float = 0.15
 
 
 @dataclass(frozen=True)
