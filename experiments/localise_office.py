@@ -61,6 +61,14 @@ def source_settings(name: str) -> dict:
     raise SystemExit(f"unknown pose source {name!r}: odometry_x<k> or amcl_paper / amcl_nav2")
 
 
+def trained_with(cfg) -> str:
+    """The pose source a run was trained on, as a ``--sources`` name (or "true")."""
+    e = cfg.env
+    if e.localisation == "odometry":
+        return f"odometry_x{e.odom_drift_scale:g}"
+    return f"amcl_{e.amcl}" if e.localisation == "amcl" else "true"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--tag", default="_drive2e6", help="which learn_office<tag> runs and results")
@@ -79,7 +87,7 @@ def main() -> None:
                protocol=dict(world="office", degradation="both (p_drop 0.5, p_noise 0.5, sigma 2 m)",
                              trials=args.trials or earlier.get("trials", 0),
                              long_trials=args.long_trials or earlier.get("long_trials", 0), trial_keys="10000 + i",
-                             policy="deterministic (mean)", trained_with="the true pose",
+                             policy="deterministic (mean)",
                              pose_sources={"true": "the simulator's pose",
                                            "odometry_x<k>": "DEFAULT_DRIFT x k, dead-reckoned from the start pose",
                                            "amcl_<s>": "particle filter on the static map, odometry x1 + degraded scan, "
@@ -92,14 +100,17 @@ def main() -> None:
         run_dir = ROOT / "runs" / f"learn_office{args.tag}" / variant
         cfg, seeds, params, update = load_params(run_dir)
         v = out.setdefault("variants", {}).setdefault(variant, {})
-        v.update(run=str(run_dir.relative_to(ROOT)), update=update, seeds=seeds)
+        v.update(run=str(run_dir.relative_to(ROOT)), update=update, seeds=seeds, trained_with=trained_with(cfg))
         for band, trials in bands:
             b = v.setdefault(band, {})
-            stored = learned.get(variant, {}).get(BAND_KEYS[band], {})
+            # learn_office evaluated the run under its own pose source: its rows are the true
+            # pose's only where it was trained on the true pose
+            stored = learned.get(variant, {}).get(BAND_KEYS[band], {}) if cfg.env.localisation == "true" else {}
             true_cols = {c: stored[c]["trials"] for c in ("alone", "shield") if c in stored}
             if not true_cols or any(len(t) != trials * len(seeds) for t in true_cols.values()):
                 t0 = time.time()
-                true_cols = split_columns(evaluate_columns(band_config(cfg, band), seeds, params, trials))
+                c = replace(band_config(cfg, band), env={"localisation": "true"})
+                true_cols = split_columns(evaluate_columns(c, seeds, params, trials))
                 print(f"{variant} {band} true pose evaluated in {time.time() - t0:.0f} s", flush=True)
             b["true"] = {c: column(rs) for c, rs in true_cols.items()}
             for name in args.sources:

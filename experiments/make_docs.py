@@ -669,16 +669,16 @@ def localisation_section() -> list[str]:
                         if not isinstance(c, dict):
                             continue
                         test = get(c, "against_true_pose.pooled")
-                        rows.append([v, BAND_LABEL.get(band, band), src, col, f"{pct(get(c, 'over_seeds.success.mean'))} / "
+                        rows.append([v, vr.get("trained_with", "true"), BAND_LABEL.get(band, band), src, col, f"{pct(get(c, 'over_seeds.success.mean'))} / "
                                      f"{pct(get(c, 'over_seeds.collision.mean'))}",
                                      " / ".join(f"{100 * x['success']:.0f}" for x in c.get("per_seed", [])),
                                      fmt(get(c, "loc_error_over_trials.loc_error_mean_m.mean"), ".2f"),
                                      f"{fmt(get(test, 'p'), '.1e')} ({get(test, 'note', '')})" if test else "-"])
         out += [f"### The protocol policy on its own sensors (`{fname(path)}`)", "",
-                "`python experiments/localise_office.py`: the protocol runs (trained with the true pose) on the same "
-                "fixed trials with the goal input from each pose source; only the pose source differs. McNemar "
-                "against the true pose, pooled over seeds (treats trials as independent). " + " | ".join(prov) + ".", "",
-                *table(["variant", "band", "pose source", "column", "success / collided", "success per seed (%)",
+                "`python experiments/localise_office.py`: the protocol runs on the same fixed trials with the goal "
+                "input from each pose source; only the pose source differs. McNemar against the true pose, pooled over "
+                "seeds (treats trials as independent). " + " | ".join(prov) + ".", "",
+                *table(["variant", "trained with", "band", "pose source", "column", "success / collided", "success per seed (%)",
                         "pose error (m, mean)", "McNemar p vs true pose"], rows), ""]
     d = load(RESULTS / "scan_corrector.json")
     if isinstance(d, dict) and isinstance(d.get("validation"), dict):
