@@ -372,6 +372,27 @@ def env_sections(cfg: "Config | EnvSections") -> EnvSections:
     return EnvSections(cfg.world, cfg.sim, cfg.lidar, cfg.degrade, cfg.env)
 
 
+@dataclass(frozen=True)
+class AgentSections:
+    """What the QSNE agent (``agent/policy.py`` and the encoders it builds) reads of a config:
+    its own sections, and the env's settings that fix what an observation means (the LiDAR's
+    range, the command limits and step, the odometry frame). Its functions take a ``Config`` and
+    keep only these (``agent_sections``), so no learner or world setting can reach the network."""
+
+    agent: AgentConfig
+    semantic: SemanticConfig
+    sim: SimConfig
+    lidar: LidarConfig
+    env: EnvConfig
+
+
+def agent_sections(cfg: "Config | AgentSections") -> AgentSections:
+    """The ``AgentSections`` of a config (itself when it is one already)."""
+    if isinstance(cfg, AgentSections):
+        return cfg
+    return AgentSections(cfg.agent, cfg.semantic, cfg.sim, cfg.lidar, cfg.env)
+
+
 def _describe(tp: Any) -> str:
     if get_origin(tp) is Literal:
         return "one of " + ", ".join(repr(a) for a in get_args(tp))

@@ -27,7 +27,7 @@ import numpy as np
 
 from qsne_jax.agent import aggregate as agg
 from qsne_jax.agent import nn, pqc
-from qsne_jax.config import Config
+from qsne_jax.config import AgentSections, agent_sections
 
 MLP_SIZES = (6, 4, 6)
 # ``normalised_observation``'s odometry block: [x, y, cos, sin, v, w], see there.
@@ -39,8 +39,9 @@ WORLD_SCALE_M = 50.0
 ODOM_CLIP = 3.0
 
 
-def feature_dim(cfg: Config) -> int:
+def feature_dim(cfg: AgentSections) -> int:
     """Length of f_t for the configured encoder."""
+    cfg = agent_sections(cfg)
     e = cfg.agent.encoder
     if e == "pqc":
         return cfg.agent.n_qubits
@@ -51,13 +52,15 @@ def feature_dim(cfg: Config) -> int:
     raise ValueError(f"unknown encoder {e!r}")
 
 
-def init(key: jax.Array, cfg: Config) -> dict:
+def init(key: jax.Array, cfg: AgentSections) -> dict:
     """Trainable encoder params (an empty dict for ``fourier``)."""
+    cfg = agent_sections(cfg)
     return nn.init_from_key(lambda normal: init_from_normal(normal, cfg), key)
 
 
-def init_from_normal(normal: nn.Normal, cfg: Config) -> dict:
+def init_from_normal(normal: nn.Normal, cfg: AgentSections) -> dict:
     """``init`` drawing from an ``nn.Normal`` source (used by ``policy.init``)."""
+    cfg = agent_sections(cfg)
     e = cfg.agent.encoder
     if e == "pqc":
         if cfg.agent.n_qubits not in pqc.SUPPORTED_QUBITS:
@@ -74,15 +77,16 @@ def init_from_normal(normal: nn.Normal, cfg: Config) -> dict:
     raise ValueError(f"unknown encoder {e!r}")
 
 
-def fourier_features(cfg: Config) -> tuple[np.ndarray, np.ndarray]:
+def fourier_features(cfg: AgentSections) -> tuple[np.ndarray, np.ndarray]:
     """The fixed (Omega (6, 6), b (6,)) float32 of the ``fourier`` encoder, from the seed."""
+    cfg = agent_sections(cfg)
     rng = np.random.default_rng(cfg.agent.fourier_seed)
     omega = (cfg.agent.fourier_std * rng.standard_normal((6, 6))).astype(np.float32)
     b = rng.uniform(0.0, 2.0 * math.pi, 6).astype(np.float32)
     return omega, b
 
 
-def normalised_observation(scan_m: jnp.ndarray, d: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+def normalised_observation(scan_m: jnp.ndarray, d: jnp.ndarray, cfg: AgentSections) -> jnp.ndarray:
     """(..., 720), (..., 5) -> (..., 726) O(1) input of the ``none`` encoder: the ranges, then
     ``odometry_features(d)``.
 
@@ -90,12 +94,13 @@ def normalised_observation(scan_m: jnp.ndarray, d: jnp.ndarray, cfg: Config) -> 
     "obstacle at 0 m", and kept as a sentinel rather than a 720-wide mask so the dense layer
     stays 726 wide).
     """
+    cfg = agent_sections(cfg)
     r_max = cfg.lidar.range_max_m
     scan = jnp.where(scan_m >= 0.0, scan_m / r_max, -1.0)
     return jnp.concatenate([scan, odometry_features(d, cfg)], axis=-1)
 
 
-def odometry_features(d: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+def odometry_features(d: jnp.ndarray, cfg: AgentSections) -> jnp.ndarray:
     """(..., 5) odometry d_t -> (..., 6), all O(1) so the goal is not drowned by 720 ranges
     (the old d / 50 m put a 5 m goal at 0.1 beside ranges of order 0.5):
       body  d = [dx, dy, bearing, v, w] -> [clip(dx / 10 m), clip(dy / 10 m), cos(bearing),
@@ -105,6 +110,7 @@ def odometry_features(d: jnp.ndarray, cfg: Config) -> jnp.ndarray:
             v / max_v, w / max_w]: no wrap-around jump of the yaw at +-pi.
     clip is to [-3, 3].
     """
+    cfg = agent_sections(cfg)
     length_m = GOAL_SCALE_M if cfg.env.odom_frame == "body" else WORLD_SCALE_M
     xy = jnp.clip(d[..., :2] / length_m, -ODOM_CLIP, ODOM_CLIP)
     angle = d[..., 2:3]  # goal bearing (body) or yaw (world), rad
@@ -112,17 +118,19 @@ def odometry_features(d: jnp.ndarray, cfg: Config) -> jnp.ndarray:
     return jnp.concatenate([xy, jnp.cos(angle), jnp.sin(angle), vel], axis=-1)
 
 
-def apply(params: dict, cfg: Config, scan_m: jnp.ndarray, d: jnp.ndarray) -> jnp.ndarray:
+def apply(params: dict, cfg: AgentSections, scan_m: jnp.ndarray, d: jnp.ndarray) -> jnp.ndarray:
     """f_t for one sample. scan_m: (720,) ranges (null < 0); d: (5,) -> (feature_dim(cfg),)."""
+    cfg = agent_sections(cfg)
     return apply_batch(params, cfg, scan_m[None], d[None])[0]
 
 
-def uses_aggregate(cfg: Config) -> bool:
+def uses_aggregate(cfg: AgentSections) -> bool:
     """The encoder reads the 6-number aggregate u (pqc, mlp, fourier), not the raw scan."""
+    cfg = agent_sections(cfg)
     return cfg.agent.encoder != "none"
 
 
-def apply_batch(params: dict, cfg: Config, scan_m: jnp.ndarray, d: jnp.ndarray,
+def apply_batch(params: dict, cfg: AgentSections, scan_m: jnp.ndarray, d: jnp.ndarray,
                 u: jnp.ndarray | None = None) -> jnp.ndarray:
     """``apply`` over a flat batch: scan_m (N, 720), d (N, 5) -> (N, feature_dim(cfg)).
 
@@ -131,6 +139,7 @@ def apply_batch(params: dict, cfg: Config, scan_m: jnp.ndarray, d: jnp.ndarray,
     learner computes it once per update, not once per epoch and minibatch. The PQC runs as
     one batch sharing the weights (``pqc.expectations_batch``: statewise for a few circuits,
     one circuit unitary and one matmul for many)."""
+    cfg = agent_sections(cfg)
     e = cfg.agent.encoder
     if e == "none":
         return jnp.tanh(nn.dense_apply(params["dense"], normalised_observation(scan_m, d, cfg)))

@@ -13,6 +13,9 @@
         value   2 x 64 tanh -> V
         decoder 128 -> 256 ReLU -> 720, sigmoid * r_max: the corrected scan in [0, r_max] m
 
+Every function taking ``cfg`` accepts a ``Config`` and reads only its ``AgentSections``
+(``config.agent_sections``): no learner, world or logging setting reaches the network.
+
 The paper's variants are defined by their config files only, ``configs/{ppo_lstm,pqc,llm,qsne}.toml``:
 ppo_lstm (encoder none, semantic off), pqc (pqc, off), llm (none, async), qsne (pqc, async).
 
@@ -62,7 +65,7 @@ from qsne_jax.agent import aggregate as agg
 from qsne_jax.agent import encoders, nn, scan_conv, scan_fusion, shield
 from qsne_jax.agent.semantic import SemanticOut, SemanticTables, SemState, init_state, semantic_step
 from qsne_jax import obs_layout
-from qsne_jax.config import Config
+from qsne_jax.config import AgentSections, agent_sections
 
 ACTION_DIM = 2
 ODOMETRY_FEATURES = 6  # encoders.odometry_features, with agent.odometry_input
@@ -111,17 +114,20 @@ class ActOut(NamedTuple):
 # Config helpers
 
 
-def uses_semantic(cfg: Config) -> bool:
+def uses_semantic(cfg: AgentSections) -> bool:
+    cfg = agent_sections(cfg)
     return cfg.semantic.mode != "off"
 
 
-def lstm_input_dim(cfg: Config) -> int:
+def lstm_input_dim(cfg: AgentSections) -> int:
+    cfg = agent_sections(cfg)
     sem = cfg.semantic.embed_dim if uses_semantic(cfg) else 0
     odom = ODOMETRY_FEATURES if cfg.agent.odometry_input else 0
     return encoders.feature_dim(cfg) + scan_conv.feature_dim(cfg) + odom + clearance_dim(cfg) + sem
 
 
-def clearance_dim(cfg: Config) -> int:
+def clearance_dim(cfg: AgentSections) -> int:
+    cfg = agent_sections(cfg)
     return CLEARANCE_DIM if cfg.agent.clearance_input else 0
 
 
@@ -129,15 +135,16 @@ def clearance_dim(cfg: Config) -> int:
 # Params and carries
 
 
-def init(key: jax.Array, cfg: Config, embed_in_dim: int = DEFAULT_EMBED_IN_DIM) -> dict:
+def init(key: jax.Array, cfg: AgentSections, embed_in_dim: int = DEFAULT_EMBED_IN_DIM) -> dict:
     """Params pytree. ``embed_in_dim`` = the cache's embedding width (tables.embeddings.shape[1]).
 
     Jittable and vmappable over keys (one normal draw for everything, see ``nn.init_from_key``).
     """
+    cfg = agent_sections(cfg)
     return nn.init_from_key(lambda normal: _init(normal, cfg, embed_in_dim), key)
 
 
-def _init(normal: nn.Normal, cfg: Config, embed_in_dim: int) -> dict:
+def _init(normal: nn.Normal, cfg: AgentSections, embed_in_dim: int) -> dict:
     a = cfg.agent
     p = {
         "encoder": encoders.init_from_normal(normal, cfg),
@@ -157,15 +164,17 @@ def _init(normal: nn.Normal, cfg: Config, embed_in_dim: int) -> dict:
     return p
 
 
-def param_count(cfg: Config, embed_in_dim: int = DEFAULT_EMBED_IN_DIM) -> dict[str, int]:
+def param_count(cfg: AgentSections, embed_in_dim: int = DEFAULT_EMBED_IN_DIM) -> dict[str, int]:
     """Trainable parameters per block and in total (shapes only, nothing computed)."""
+    cfg = agent_sections(cfg)
     shapes = jax.eval_shape(lambda k: init(k, cfg, embed_in_dim), jax.random.key(0))
     out = {name: nn.count_params(sub) for name, sub in shapes.items()}
     out["total"] = sum(out.values())
     return out
 
 
-def init_net_carry(cfg: Config, batch_shape: tuple[int, ...] = ()) -> NetCarry:
+def init_net_carry(cfg: AgentSections, batch_shape: tuple[int, ...] = ()) -> NetCarry:
+    cfg = agent_sections(cfg)
     h = jnp.zeros(batch_shape + (cfg.agent.lstm_size,), jnp.float32)
     return NetCarry(
         nn.LSTMState(h, h),
@@ -174,8 +183,9 @@ def init_net_carry(cfg: Config, batch_shape: tuple[int, ...] = ()) -> NetCarry:
     )
 
 
-def init_carry(cfg: Config, batch_shape: tuple[int, ...] = ()) -> AgentCarry:
+def init_carry(cfg: AgentSections, batch_shape: tuple[int, ...] = ()) -> AgentCarry:
     """Cold-start carry; (B,) for a batch of envs."""
+    cfg = agent_sections(cfg)
     sem = init_state()
     sem = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, batch_shape + x.shape), sem)
     fusion = scan_fusion.init_state(cfg.agent.scan_fusion_scans, batch_shape)
@@ -185,12 +195,17 @@ def init_carry(cfg: Config, batch_shape: tuple[int, ...] = ()) -> AgentCarry:
 # fuse_batch and network_step_batch are jitted (cfg static) so that a program calling them at
 # the same shapes more than once traces each once: the rollout does (acting, the truncated
 # episodes' final value, the bootstrap value after the last step).
-@functools.partial(jax.jit, static_argnames="cfg")
-def fuse_batch(fusion: scan_fusion.FusionState, obs: jnp.ndarray, reset: jnp.ndarray, cfg: Config
+def fuse_batch(fusion: scan_fusion.FusionState, obs: jnp.ndarray, reset: jnp.ndarray, cfg: AgentSections
                ) -> tuple[scan_fusion.FusionState, jnp.ndarray]:
     """The observation the network reads (B, 725 + clearance_dim): obs (B, 725) with its scan
     fused over the last ``agent.scan_fusion_scans`` scans (``scan_fusion``), obs itself when that
     is 0; with ``agent.clearance_input`` the grid's arc clearances (m) of that scan appended."""
+    # jitted on the sections, so a Config and its sections share one trace
+    return _fuse_batch(fusion, obs, reset, agent_sections(cfg))
+
+
+@functools.partial(jax.jit, static_argnames="cfg")
+def _fuse_batch(fusion, obs, reset, cfg: AgentSections):
     if cfg.agent.scan_fusion_scans == 0:
         return fusion, obs
     step = lambda f, o, r: scan_fusion.step(f, obs_layout.scan(o), obs_layout.velocity(o), r, cfg.sim.ctrl_dt_s)
@@ -209,8 +224,9 @@ def fuse_batch(fusion: scan_fusion.FusionState, obs: jnp.ndarray, reset: jnp.nda
 # The network, in components (timed separately by experiments/bench_agent.py)
 
 
-def policy_scan_input(carry: NetCarry, obs: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+def policy_scan_input(carry: NetCarry, obs: jnp.ndarray, cfg: AgentSections) -> jnp.ndarray:
     """(720,) the scan the encoder sees: degraded, or last decoder output when corrected."""
+    cfg = agent_sections(cfg)
     raw = obs_layout.scan(obs)
     if cfg.agent.policy_scan == "corrected":
         return jnp.where(carry.has_prev > 0, carry.prev_scan_m, raw)
@@ -235,22 +251,24 @@ def semantic_embedding(params: dict, tables: SemanticTables, sem_out: SemanticOu
 
 
 def lstm_input(params: dict, tables: SemanticTables, scan_m: jnp.ndarray, d: jnp.ndarray,
-               sem_out: SemanticOut, cfg: Config, table: jnp.ndarray | None = None,
+               sem_out: SemanticOut, cfg: AgentSections, table: jnp.ndarray | None = None,
                clear_m: jnp.ndarray | None = None) -> jnp.ndarray:
     """i_t (lstm_input_dim,) for one sample: [f_t, scan features, odometry features, clearance
     features, e_t] (the middle three where configured). scan_m (720,), d (5,), clear_m
     (clearance_dim,)."""
+    cfg = agent_sections(cfg)
     one = jax.tree_util.tree_map(lambda x: x[None], sem_out)
     return lstm_input_batch(params, tables, scan_m[None], d[None], one, cfg, table, clear_m=clear_m[None])[0]
 
 
 def lstm_input_batch(params: dict, tables: SemanticTables, scan_m: jnp.ndarray, d: jnp.ndarray,
-                     sem_out: SemanticOut, cfg: Config, table: jnp.ndarray | None = None,
+                     sem_out: SemanticOut, cfg: AgentSections, table: jnp.ndarray | None = None,
                      u: jnp.ndarray | None = None, clear_m: jnp.ndarray | None = None) -> jnp.ndarray:
     """``lstm_input`` over a flat batch: scan_m (N, 720), d (N, 5), sem_out of (N,) arrays, u
     (N, 6) the precomputed aggregate or None, clear_m (N, clearance_dim) the grid's clearances
     (``obs_layout.extra`` of the network observation) -> (N, lstm_input_dim). The encoder runs
     batch-wise (``encoders.apply_batch``)."""
+    cfg = agent_sections(cfg)
     parts = [encoders.apply_batch(params["encoder"], cfg, scan_m, d, u)]
     if cfg.agent.scan_features != "off":
         parts.append(jax.vmap(scan_conv.apply, (None, 0))(params["scan"], scan_m))
@@ -281,7 +299,7 @@ def decoder(params: dict, h: jnp.ndarray, range_max_m: float, rays: jnp.ndarray 
     return jax.nn.sigmoid(hidden @ w + b) * range_max_m
 
 
-def _reset_carry(carry: NetCarry, reset: jnp.ndarray, cfg: Config) -> NetCarry:
+def _reset_carry(carry: NetCarry, reset: jnp.ndarray, cfg: AgentSections) -> NetCarry:
     zero = init_net_carry(cfg, reset.shape)
     r = lambda z, c: jnp.where(reset.reshape(reset.shape + (1,) * (c.ndim - reset.ndim)), z, c)
     return jax.tree_util.tree_map(r, zero, carry)
@@ -294,10 +312,11 @@ def network_step(
     sem_out: SemanticOut,
     reset: jnp.ndarray,
     carry: NetCarry,
-    cfg: Config,
+    cfg: AgentSections,
 ) -> tuple[NetOut, NetCarry]:
     """One env, one step. obs (725 + clearance_dim,) the network observation (``fuse_batch``),
     reset () bool (pre-step: obs starts an episode)."""
+    cfg = agent_sections(cfg)
     carry = _reset_carry(carry, reset, cfg)
     x = lstm_input(params, tables, policy_scan_input(carry, obs, cfg), obs_layout.odometry(obs), sem_out, cfg,
                    clear_m=obs_layout.extra(obs))
@@ -314,16 +333,21 @@ def network_step(
     return NetOut(mean, log_std, value, decoded), new
 
 
-@functools.partial(jax.jit, static_argnames="cfg")
-def network_step_batch(params, tables, obs, sem_out, reset, carry, cfg: Config):
+def network_step_batch(params, tables, obs, sem_out, reset, carry, cfg: AgentSections):
     """``network_step`` over a leading env axis B: obs (B, 725 + clearance_dim), reset (B,), carry (B, ...)."""
+    return _network_step_batch(params, tables, obs, sem_out, reset, carry, agent_sections(cfg))
+
+
+@functools.partial(jax.jit, static_argnames="cfg")
+def _network_step_batch(params, tables, obs, sem_out, reset, carry, cfg: AgentSections):
     return jax.vmap(network_step, (None, None, 0, 0, 0, 0, None))(params, tables, obs, sem_out, reset, carry, cfg)
 
 
-def replay_aggregate(obs: jnp.ndarray, cfg: Config) -> jnp.ndarray | None:
+def replay_aggregate(obs: jnp.ndarray, cfg: AgentSections) -> jnp.ndarray | None:
     """(T, B, 6) the param-free aggregate of stored observations (T, B, 725) for
     ``network_unroll(agg_u=...)``, or None where the replay cannot use one (encoder none, or
     the corrected scan, which depends on the carry)."""
+    cfg = agent_sections(cfg)
     if not encoders.uses_aggregate(cfg) or cfg.agent.policy_scan == "corrected":
         return None
     return agg.aggregate(obs_layout.scan(obs), obs_layout.odometry(obs), cfg.lidar.range_max_m, cfg.env.odom_frame)
@@ -336,7 +360,7 @@ def network_unroll(
     sem_out: SemanticOut,
     resets: jnp.ndarray,
     carry0: NetCarry,
-    cfg: Config,
+    cfg: AgentSections,
     decode_rays: jnp.ndarray | None = None,
     agg_u: jnp.ndarray | None = None,
 ) -> tuple[NetOut, NetCarry]:
@@ -357,6 +381,7 @@ def network_unroll(
     in a few large matmuls instead of T small ones. The "corrected" scan depends on the
     previous step's decoder, so that mode steps.
     """
+    cfg = agent_sections(cfg)
     if cfg.agent.policy_scan == "corrected":
         def body(carry, xs):
             o, s, r = xs
@@ -423,24 +448,27 @@ def sample(key: jax.Array, mean: jnp.ndarray, log_std: jnp.ndarray) -> jnp.ndarr
 #              of the command is the Gaussian's minus log |da/du| (change of variables).
 
 
-def action_bounds(cfg: Config) -> tuple[jnp.ndarray, jnp.ndarray]:
+def action_bounds(cfg: AgentSections) -> tuple[jnp.ndarray, jnp.ndarray]:
     """(lo (2,), hi (2,)) of the command (v_mps, w_radps)."""
+    cfg = agent_sections(cfg)
     s = cfg.sim
     return jnp.array([0.0, -s.max_w_radps], jnp.float32), jnp.array([s.max_v_mps, s.max_w_radps], jnp.float32)
 
 
-def command(action: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+def command(action: jnp.ndarray, cfg: AgentSections) -> jnp.ndarray:
     """Raw action u (..., 2) -> the command the env executes (..., 2)."""
+    cfg = agent_sections(cfg)
     if cfg.agent.action_dist == "gaussian":
         return action
     lo, hi = action_bounds(cfg)
     return lo + (hi - lo) * 0.5 * (jnp.tanh(action) + 1.0)
 
 
-def action_log_prob(mean: jnp.ndarray, log_std: jnp.ndarray, action: jnp.ndarray, cfg: Config) -> jnp.ndarray:
+def action_log_prob(mean: jnp.ndarray, log_std: jnp.ndarray, action: jnp.ndarray, cfg: AgentSections) -> jnp.ndarray:
     """Log density (...) of the command ``command(action)`` for a raw sample ``action`` (..., 2).
     For "tanh": log N(u) - sum log((hi - lo) / 2 (1 - tanh(u)^2)), with
     log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2 u)) (stable for large |u|)."""
+    cfg = agent_sections(cfg)
     lp = log_prob(mean, log_std, action)
     if cfg.agent.action_dist == "gaussian":
         return lp
@@ -449,9 +477,10 @@ def action_log_prob(mean: jnp.ndarray, log_std: jnp.ndarray, action: jnp.ndarray
     return lp - jnp.sum(log_det, axis=-1)
 
 
-def initial_mean_raw(cfg: Config) -> jnp.ndarray:
+def initial_mean_raw(cfg: AgentSections) -> jnp.ndarray:
     """(2,) raw mean u whose command is ``cfg.agent.init_action_mean`` (the policy head's bias
     at init; for "tanh" the inverse squash, the command clipped inside the open box)."""
+    cfg = agent_sections(cfg)
     a = jnp.asarray(cfg.agent.init_action_mean, jnp.float32)
     if cfg.agent.action_dist == "gaussian":
         return a
@@ -464,10 +493,11 @@ def initial_mean_raw(cfg: Config) -> jnp.ndarray:
 # Acting
 
 
-def shield_batch(obs_net: jnp.ndarray, cmd: jnp.ndarray, cfg: Config) -> tuple[jnp.ndarray, jnp.ndarray]:
+def shield_batch(obs_net: jnp.ndarray, cmd: jnp.ndarray, cfg: AgentSections) -> tuple[jnp.ndarray, jnp.ndarray]:
     """(B, obs) network observations, (B, 2) commands -> ((B, 2) the shield's commands, (B,)
     whether it replaced each): ``shield.filter_batch`` on the fused scan the network read, with
     the grid clearances it already holds under ``agent.clearance_input``."""
+    cfg = agent_sections(cfg)
     grid = obs_layout.extra(obs_net) if cfg.agent.clearance_input else None
     safe = shield.filter_batch(obs_layout.scan(obs_net), cmd, cfg.sim.max_v_mps, cfg.sim.max_w_radps, grid)
     return safe, jnp.any(safe != cmd, axis=-1)
@@ -480,7 +510,7 @@ def act_batch(
     obs: jnp.ndarray,
     reset: jnp.ndarray,
     key: jax.Array,
-    cfg: Config,
+    cfg: AgentSections,
     deterministic: bool = False,
 ) -> tuple[AgentCarry, ActOut]:
     """One control step of B envs: semantic step, network step, action.
@@ -492,6 +522,7 @@ def act_batch(
       new carry and ActOut of (B, ...). The rollout stores out.obs_net, reset, out.sem, out.action,
       out.log_prob, out.value; the env executes out.action_exec (and clips it).
     """
+    cfg = agent_sections(cfg)
     batch = obs.shape[0]
     keys = jax.random.split(key, batch + 1)  # one split: each threefry call costs ~15 us here
     k_act = keys[0]
@@ -514,8 +545,9 @@ def act_batch(
     return AgentCarry(net, sem, action_exec, fusion), out
 
 
-def act(params, tables, carry: AgentCarry, obs, reset, key, cfg: Config, deterministic: bool = False):
+def act(params, tables, carry: AgentCarry, obs, reset, key, cfg: AgentSections, deterministic: bool = False):
     """``act_batch`` for one env (no leading axis)."""
+    cfg = agent_sections(cfg)
     add = lambda x: x[None]
     new, out = act_batch(
         params, tables, jax.tree_util.tree_map(add, carry), obs[None], jnp.asarray(reset)[None], key, cfg, deterministic
@@ -524,7 +556,11 @@ def act(params, tables, carry: AgentCarry, obs, reset, key, cfg: Config, determi
     return jax.tree_util.tree_map(drop, new), jax.tree_util.tree_map(drop, out)
 
 
+def jit_act_batch(cfg: AgentSections, deterministic: bool = False):
+    """A jitted ``act_batch`` for ``cfg`` (cached per agent sections)."""
+    return _jit_act_batch(agent_sections(cfg), deterministic)
+
+
 @functools.lru_cache(maxsize=None)
-def jit_act_batch(cfg: Config, deterministic: bool = False):
-    """A jitted ``act_batch`` for ``cfg`` (cached per config)."""
+def _jit_act_batch(cfg: AgentSections, deterministic: bool):
     return jax.jit(functools.partial(act_batch, cfg=cfg, deterministic=deterministic))

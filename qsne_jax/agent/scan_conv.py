@@ -54,7 +54,7 @@ import jax
 import jax.numpy as jnp
 
 from qsne_jax.agent import nn
-from qsne_jax.config import Config
+from qsne_jax.config import AgentSections, agent_sections
 from qsne_jax.obs_layout import NUM_RAYS
 
 NEAR_FIELD_M = 8.0
@@ -66,8 +66,9 @@ TRUNK_POSITIONS = NUM_RAYS // TOTAL_STRIDE  # 45
 TRUNK_CHANNELS = CONV_LAYERS[-1][2]  # 32
 
 
-def feature_dim(cfg: Config) -> int:
+def feature_dim(cfg: AgentSections) -> int:
     """Width of the scan features the LSTM gets: ``scan_features_dim``, or 0 when "off"."""
+    cfg = agent_sections(cfg)
     if cfg.agent.scan_features == "off":
         return 0
     if cfg.agent.scan_features == "conv":
@@ -85,7 +86,7 @@ def forward_flops(features_dim: int) -> int:
     return flops + 2 * n * c_in * features_dim
 
 
-def init(normal: nn.Normal, cfg: Config) -> dict:
+def init(normal: nn.Normal, cfg: AgentSections) -> dict:
     """Params {"conv1", "conv2", "head"}, each {"w": (fan_in, fan_out), "b": (fan_out,)}.
 
     Conv weights are (kernel * C_in, C_out), rows ordered (tap, channel) as ``circular_conv``
@@ -93,6 +94,7 @@ def init(normal: nn.Normal, cfg: Config) -> dict:
     (the 1440 inputs are ReLU outputs, O(1) each: a larger gain would start tanh saturated).
     Draws only through ``normal`` (wrap in ``nn.init_from_key`` to start from a key).
     """
+    cfg = agent_sections(cfg)
     p = {}
     c_in = NUM_CHANNELS_IN
     for i, (kernel, _, c_out) in enumerate(CONV_LAYERS):

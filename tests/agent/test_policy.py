@@ -348,3 +348,32 @@ def test_rollout_traces_fusion_and_network_step_once(tiny_train, monkeypatch):
     jax.clear_caches()  # an earlier test may have traced them at these shapes
     jax.jit(lambda ts: ppo.rollout(ts.params, ts.runner, cfg, trainer.auto, trainer.tables)).trace(ts)
     assert calls == {"fusion": 1, "network": 1}
+
+
+class _Unreadable:
+    """A config section the agent must never read."""
+
+    def __getattr__(self, name):
+        raise AssertionError(f"the agent read a section that is not its own (.{name})")
+
+
+def test_the_agent_reads_only_its_sections():
+    """Acting and replaying on a Config whose learner, world and logging sections cannot be
+    read gives what the agent's own sections give (config.agent_sections)."""
+    import dataclasses
+
+    from qsne_jax.config import agent_sections
+
+    base = replace(SYNC_CFG, agent={"scan_fusion_scans": 2, "clearance_input": True, "shield": True})
+    cfg = dataclasses.replace(base, **{s: _Unreadable() for s in ("world", "degrade", "ppo", "curriculum", "log",
+                                                                  "baseline", "td3")})
+    params = policy.init(jax.random.key(0), cfg, E_IN)
+    want = policy.init(jax.random.key(0), agent_sections(base), E_IN)
+    assert jax.tree.all(jax.tree.map(lambda a, b: bool(jnp.array_equal(a, b)), params, want))
+    tables = semantic.synthetic_tables(7, k=8, embed_in_dim=E_IN)
+    obs = random_obs(np.random.default_rng(1), 1, 2)[0]
+    carry = policy.init_carry(cfg, (2,))
+    _, out = policy.jit_act_batch(cfg, True)(params, tables, carry, obs, jnp.ones(2, bool), jax.random.key(0))
+    _, ref = policy.jit_act_batch(agent_sections(base), True)(params, tables, carry, obs, jnp.ones(2, bool),
+                                                              jax.random.key(0))
+    np.testing.assert_array_equal(np.asarray(out.action), np.asarray(ref.action))
