@@ -139,7 +139,7 @@ def main() -> int:
         if args.corrector:
             rec = mrun.with_corrector(rec, ROOT / args.corrector)
         res = mrun.map_world(rec, w, s)
-        entry = {"plan": pinfo, "collisions_per_trial": rec.collision.sum(1).tolist(),
+        entry = {"plan": pinfo, "collisions_per_trial": rec.collisions.tolist(),
                      "route_done_step": [int(np.argmax(d)) if d.any() else -1 for d in rec.route_done],
                      "scan_error_m": mrun.decoder_error(rec), "odom_error": res["odom_error"], "rows": {}}
         for key, r in res["results"].items():

@@ -26,7 +26,7 @@ from qsne_jax.agent.semantic import SemanticTables
 from qsne_jax.config import Config
 from qsne_jax.env import episodes
 from qsne_jax.env.episodes import Controller
-from qsne_jax.env.nav import NavEnv
+from qsne_jax.env.nav import NavEnv, State
 from qsne_jax.train import td3_loop
 
 TRIAL_KEY_BASE = 10_000
@@ -52,6 +52,7 @@ class Episodes(NamedTuple):
     layout: np.ndarray  # (N,)
     success: np.ndarray  # (N,)
     collision: np.ndarray  # (N,)
+    collisions: np.ndarray  # (N,) steps in contact: at most 1 where a collision ends the trial
     steps: np.ndarray  # (N,)
     path_length_m: np.ndarray  # (N,)
     staleness_s: np.ndarray  # (N,) mean embedding age, NaN when none was ever in use
@@ -89,22 +90,27 @@ _AUX_FIELDS = ("decoded_m", "triggered", "emb_used", "emb_age_s", "shielded", "e
 
 
 def evaluate(env: NavEnv, controller: Controller, trials: int, key_base: int = TRIAL_KEY_BASE,
-             record_scans: bool = False) -> Episodes:
+             record_scans: bool = False, starts: State | None = None, steps: int | None = None,
+             on_done: episodes.OnDone = "freeze") -> Episodes:
     """The one evaluation: ``controller`` (a policy, a classical stack, a Brax policy, random or
-    scripted commands) on ``trials`` fixed trials of ``env`` (trial i from
+    scripted commands, a route follower) on ``trials`` fixed trials of ``env`` (trial i from
     ``env.reset(PRNGKey(key_base + i))``), each to its goal, first collision or the horizon.
 
     The controller's aux may hold (N, ...) ``decoded_m`` (its corrected scan), ``triggered``,
     ``emb_used``, ``emb_age_s`` (the semantic module), ``shielded`` (the shield replaced the
     command) and ``estimate`` (its own pose estimate; else the env's, ``info["pose_estimate"]``);
-    what it lacks reads as zeros. ``record_scans`` keeps the (T, N, 720) scans."""
-    return evaluator(env, controller, trials, key_base, record_scans)(controller.params)
+    what it lacks reads as zeros, and anything else lands in ``Episodes.extra``. ``record_scans``
+    keeps the (T, N, 720) scans. A recorder that picks its own trials passes their ``starts`` (a
+    batch of ``trials`` states), ``steps`` (else the env's horizon) and ``on_done="ignore"``
+    (drive on through goal and contacts: the controller decides when a route ends)."""
+    return evaluator(env, controller, trials, key_base, record_scans, steps, on_done)(controller.params, starts)
 
 
 def evaluator(env: NavEnv, controller: Controller, trials: int, key_base: int = TRIAL_KEY_BASE,
-              record_scans: bool = False) -> Callable[[Any], Episodes]:
-    """``evaluate`` as ``f(params) -> Episodes``, traced once for every params pytree of the same
-    shapes (the seeds of a run; ``controller.params`` is not read)."""
+              record_scans: bool = False, steps: int | None = None, on_done: episodes.OnDone = "freeze"
+              ) -> Callable[..., Episodes]:
+    """``evaluate`` as ``f(params, starts=None) -> Episodes``, traced once for every params pytree
+    of the same shapes (the seeds of a run; ``controller.params`` is not read)."""
     n = trials
 
     def rec(state, cmd, aux, nxt):
@@ -117,10 +123,14 @@ def evaluator(env: NavEnv, controller: Controller, trials: int, key_base: int = 
                     emb_used=aux.get("emb_used", no), emb_age_s=aux.get("emb_age_s", jnp.zeros((n,))),
                     shielded=aux.get("shielded", no), extra={k: v for k, v in aux.items() if k not in _AUX_FIELDS})
 
-    go = episodes.runner(env, controller, trials, env.cfg.env.horizon, "freeze", rec)
-    starts = episodes.trial_states(env, trials, key_base)
+    go = episodes.runner(env, controller, trials, steps or env.cfg.env.horizon, on_done, rec)
+    fixed = None
 
-    def call(params) -> Episodes:
+    def call(params, starts: State | None = None) -> Episodes:
+        nonlocal fixed
+        if starts is None:
+            fixed = episodes.trial_states(env, trials, key_base) if fixed is None else fixed
+            starts = fixed
         r = go(params, starts, jax.random.PRNGKey(0))
         active, x = r.active, r.records
         noisy, valid, dec, clean = x["scans"] if record_scans else (np.zeros((active.shape[0], trials, 0)),) * 4
@@ -141,6 +151,7 @@ def evaluator(env: NavEnv, controller: Controller, trials: int, key_base: int = 
             layout=np.asarray(r.final.pipeline_state.layout),
             success=r.successes > 0,
             collision=r.collisions > 0,
+            collisions=np.asarray(r.collisions),
             steps=r.steps,
             path_length_m=np.asarray(r.final.info["path_length_m"]),
             staleness_s=np.where(age_n > 0, (x["emb_age_s"] * use).sum(0) / np.maximum(age_n, 1), np.nan),

@@ -285,7 +285,7 @@ def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | 
     doc = {"world": world, "trials": trials, "decoder": info, "plan": pinfo, "scan_error_m": decoder_error(rec),
            "odom_error": res["odom_error"], "settings": {"drift": asdict(s.drift), "window_s": s.window_s,
                                                        "tol_window_cells": s.tol_window_cells, "every": s.every},
-               "collisions_per_trial": rec.collision.sum(1).tolist(), "summary": summary,
+               "collisions_per_trial": rec.collisions.tolist(), "summary": summary,
                "driver": "scripted exploration route (pure pursuit on the true pose)"}
     (out / f"map_{world}.json").write_text(json.dumps(stats.json_ready(doc), indent=1, default=float, allow_nan=False))
     np.savez_compressed(out / f"map_{world}.npz", gt=res["gt"], path=rec.paths[0],

@@ -22,12 +22,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax import obs_layout
 from qsne_jax.agent import policy
 from qsne_jax.config import Config
 from qsne_jax.env import episodes
 from qsne_jax.env.nav import NavEnv
-from qsne_jax.evaluate.trials import TRIAL_KEY_BASE
+from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, evaluate
 from qsne_jax.mapping import route
 
 
@@ -49,7 +48,7 @@ class Recording(NamedTuple):
     corrected_m: dict  # name -> (N, T, 720) decoder output of that agent
     pose: np.ndarray  # (N, T, 3) true pose at the scan
     cmd_vel: np.ndarray  # (N, T, 2)
-    collision: np.ndarray  # (N, T) bool
+    collisions: np.ndarray  # (N,) steps in contact
     route_done: np.ndarray  # (N, T) bool the route's end was reached
     paths: list  # N arrays (P_i, 2)
     dt_s: float
@@ -80,7 +79,9 @@ def record_routes(
     steps: int,
     v_cruise_mps: float = 1.0,
 ) -> Recording:
-    """Drive N routes for ``steps`` control steps (one batched rollout, ``env/episodes.py``).
+    """Drive N routes for ``steps`` control steps: pure pursuit on the true pose as the
+    controller of ``evaluate/trials.evaluate``, driving on through contacts, the agents' networks
+    running along on the same observations.
 
     Args:
       env: the world (layout 0 is used).
@@ -109,15 +110,12 @@ def record_routes(
             state.info["pose"], padded, n_valid, fol)
         return (new_carries, fol), cmd, dict(decoded=decoded, done=jnp.all(cmd == 0.0, axis=1))
 
-    def rec(state, cmd, aux, nxt):
-        return (obs_layout.scan(state.obs), state.info["valid"], state.info["clean_scan"], aux["decoded"],
-                state.info["pose"], cmd, nxt.info["collision"], aux["done"])
-
     ctrl = episodes.Controller(init, act, [a.params for a in agents])
-    r = episodes.run(env, ctrl, state, steps, jax.random.PRNGKey(0), "ignore", rec)
-    noisy, valid, clean, decoded, pose, cmd, coll, done = jax.tree.map(lambda x: np.swapaxes(x, 0, 1), r.records)
+    ep = evaluate(env, ctrl, n, record_scans=True, starts=state, steps=steps, on_done="ignore")
+    t = lambda x: np.swapaxes(np.asarray(x), 0, 1)  # noqa: E731  (T, N, ...) -> (N, T, ...)
     return Recording(
-        noisy_m=noisy, valid=valid, clean_m=clean,
-        corrected_m={a.name: d for a, d in zip(agents, decoded)},
-        pose=pose, cmd_vel=cmd, collision=coll, route_done=done, paths=list(paths), dt_s=cfg.sim.ctrl_dt_s,
+        noisy_m=t(ep.noisy_m), valid=t(ep.valid), clean_m=t(ep.clean_m),
+        corrected_m={a.name: t(d) for a, d in zip(agents, ep.extra["decoded"])},
+        pose=t(ep.pose), cmd_vel=t(ep.cmd_vel), collisions=np.asarray(ep.collisions), route_done=t(ep.extra["done"]),
+        paths=list(paths), dt_s=cfg.sim.ctrl_dt_s,
     )

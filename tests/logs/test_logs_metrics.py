@@ -21,7 +21,7 @@ def _episodes(n=2, t=5):
                     corrected_m=np.zeros((t, n, 0)), clean_m=np.zeros((t, n, 0)), pose=pose, pose_estimate=est,
                     cmd_vel=np.zeros((t, n, 2)), triggered=z > 0, shielded=np.stack([[0, 1]] * t) > 0,
                     goal=np.ones((n, 2)), layout=np.zeros(n, int), success=np.array([True, False]),
-                    collision=np.array([False, True]), steps=np.array([5, 3]), path_length_m=np.array([0.4, 0.2]),
+                    collision=np.array([False, True]), collisions=np.array([0, 1]), steps=np.array([5, 3]), path_length_m=np.array([0.4, 0.2]),
                     staleness_s=np.full(n, np.nan))
 
 
