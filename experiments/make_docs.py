@@ -711,8 +711,8 @@ def stale_section() -> list[str]:
         return []
     return ["## Stale", "",
             "These `qsne ablate` studies were run on configs that predate the shipped ones (other defaults, other code); "
-            "they are kept as files, not as current results. Rerun a study with "
-            "`qsne ablate experiments/ablate_<name>.toml` before quoting it.", "",
+            "[deviations.md](deviations.md) reads the leave-one-out study as the size of each effect, not as the "
+            "shipped configs' rates. Rerun a study with `qsne ablate experiments/ablate_<name>.toml` before quoting it.", "",
             *table(["result folder", "study", "base config", "budget", "seeds", "trials per seed", "variants",
                     "report", "commit", "machine", "date"], rows), ""]
 
@@ -906,9 +906,9 @@ def results_page(today: Today, perf_shown: set[str]) -> list[str]:
     else:
         out += ["No protocol result was trained at the shipped configs.", ""]
     if earlier:
-        out += ["### At earlier configs", "",
-                "The last column lists the keys where each run's config differs from the shipped one (the run's value).", "",
-                *table(LEARN_HEAD + ["same config as shipped"], [r + [m] for r, m in earlier]), ""]
+        out += [f"{len({r[0] for r, _ in earlier})} more protocol result files were trained at earlier configs: "
+                "they are not results about the shipped ones; [deviations.md](deviations.md) cites those that "
+                "justify a setting.", ""]
     out += tune_section()
     out += diagnose_section()
     out += peer_section()
