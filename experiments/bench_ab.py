@@ -3,7 +3,7 @@
     python experiments/bench_ab.py --base 9b8f362 [--rounds 2] [--config configs/qsne.toml]
         [--base-set key=value ...] [--set key=value ...]
 
-The VM this project runs on changes between sessions and drifts within one, so a speed-up is
+A shared machine's speed changes from day to day and drifts within an hour, so a speed-up is
 only shown by timing both builds back to back. ``--base`` is checked out into a temporary git
 worktree; each round times the base and this checkout (the base first in odd rounds, this
 checkout first in even ones), each in a fresh process whose
