@@ -367,9 +367,7 @@ class EnvSections:
 
 def env_sections(cfg: "Config | EnvSections") -> EnvSections:
     """The ``EnvSections`` of a config (itself when it is one already)."""
-    if isinstance(cfg, EnvSections):
-        return cfg
-    return EnvSections(cfg.world, cfg.sim, cfg.lidar, cfg.degrade, cfg.env)
+    return _sections(EnvSections, cfg)
 
 
 @dataclass(frozen=True)
@@ -388,9 +386,13 @@ class AgentSections:
 
 def agent_sections(cfg: "Config | AgentSections") -> AgentSections:
     """The ``AgentSections`` of a config (itself when it is one already)."""
-    if isinstance(cfg, AgentSections):
+    return _sections(AgentSections, cfg)
+
+
+def _sections(kind: type, cfg: Any) -> Any:
+    if isinstance(cfg, kind):
         return cfg
-    return AgentSections(cfg.agent, cfg.semantic, cfg.sim, cfg.lidar, cfg.env)
+    return kind(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(kind)})
 
 
 def _describe(tp: Any) -> str:
