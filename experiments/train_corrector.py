@@ -6,7 +6,7 @@ Data: the mapping experiment's scripted exploration routes (mapping/pipeline.py
 ``record_world``: pure pursuit on the true pose, standard degradation) in each of ``--worlds``,
 layouts (world seeds) ``--train-seeds`` for training and ``--val-seed`` for the report; the
 mapping experiment maps layout 0, so none of its scans is trained on. Every ``--every``-th scan
-of a route is a sample (raw degraded scan, fused scan, clean scan).
+of a route is a sample (the last HISTORY degraded scans seen from its pose, and the clean scan).
 
     python experiments/train_corrector.py [--worlds office indoor outdoor parking lab]
         [--train-seeds 1 2] [--val-seed 3] [--trials 2] [--steps 3000] [--batch 64] [--lr 1e-3]
@@ -33,7 +33,7 @@ from qsne_jax.agent import scan_corrector as sc
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config
 from qsne_jax.evaluate.stats import json_ready
-from qsne_jax.mapping.pipeline import MappingSettings, fused_stream, record_world
+from qsne_jax.mapping.pipeline import MappingSettings, history_stream, record_world
 from qsne_jax.train import optim
 from qsne_jax.provenance import provenance
 
@@ -41,23 +41,25 @@ from qsne_jax.provenance import provenance
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def samples(world: str, seed: int, trials: int, every: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(raw, fused, clean) scans (n, 720) each of ``trials`` routes in layout ``seed``."""
+def samples(world: str, seed: int, trials: int, every: int) -> tuple[np.ndarray, np.ndarray]:
+    """(scan histories (n, HISTORY, 720), clean scans (n, 720)) of ``trials`` routes in layout
+    ``seed``."""
     rec, _, _ = record_world(load_config(None), world, [], MappingSettings(trials=trials, pose_modes=("gt",)), seed)
-    fused = fused_stream(rec)
+    hist = history_stream(rec, sc.HISTORY)
     keep = np.zeros(rec.noisy_m.shape[:2], bool)
     for i in range(trials):  # the route, not the idle time after it
         end = int(np.argmax(rec.route_done[i])) or rec.noisy_m.shape[1]
         keep[i, :end:every] = True
-    return rec.noisy_m[keep], fused[keep], rec.clean_m[keep]
+    return hist[keep], rec.clean_m[keep]
 
 
-def errors(raw, fused, corrected, clean) -> dict:
+def errors(hist: np.ndarray, corrected: np.ndarray, clean: np.ndarray) -> dict:
     """Mean |range - clean| (m) over rays with a clean return within RANGE_M, per stream over the
     rays it has (raw and fused: valid rays; corrected: all), and the share of rays it has."""
+    fused = np.asarray(jax.jit(jax.vmap(sc.fused))(jnp.asarray(hist)))
     ret = clean < sc.RANGE_M
     out = {}
-    for name, r in (("raw", raw), ("fused", fused), ("corrected", corrected)):
+    for name, r in (("raw", hist[:, 0]), ("fused", fused), ("corrected", corrected)):
         has = ret & (r >= 0.0)
         out[name] = dict(mean_abs_error_m=float(np.abs(np.minimum(r, sc.RANGE_M) - clean)[has].mean()),
                          coverage=float(has.sum() / ret.sum()))
@@ -82,37 +84,36 @@ def main() -> None:
     enable_compilation_cache()
     t0 = time.time()
     parts = [samples(w, s, args.trials, args.every) for w in args.worlds for s in args.train_seeds]
-    raw, fused, clean = (np.concatenate([p[k] for p in parts]) for k in range(3))
-    print(f"{len(raw)} training scans from {len(parts)} recordings ({time.time() - t0:.0f} s)", flush=True)
+    hist, clean = (np.concatenate([p[k] for p in parts]) for k in range(2))
+    print(f"{len(hist)} training scans from {len(parts)} recordings ({time.time() - t0:.0f} s)", flush=True)
 
     params = sc.init(jax.random.PRNGKey(0))
     opt = optim.init(params)
 
     @jax.jit
-    def step(params, opt, r, f, c):
-        value, grads = jax.value_and_grad(sc.loss)(params, r, f, c)
+    def step(params, opt, h, c):
+        value, grads = jax.value_and_grad(sc.loss)(params, h, c)
         params, opt = optim.update(grads, opt, params, args.lr, max_grad_norm=1.0)
         return params, opt, value
 
     rng = np.random.default_rng(0)
     curve, t1 = [], time.time()
     for i in range(args.steps):
-        idx = rng.integers(0, len(raw), args.batch)
-        params, opt, value = step(params, opt, jnp.asarray(raw[idx]), jnp.asarray(fused[idx]), jnp.asarray(clean[idx]))
+        idx = rng.integers(0, len(hist), args.batch)
+        params, opt, value = step(params, opt, jnp.asarray(hist[idx]), jnp.asarray(clean[idx]))
         if i % 100 == 0 or i == args.steps - 1:
             curve.append(dict(step=i, loss=float(value)))
             print(f"step {i}: loss {float(value):.4f} (mean |error| {sc.RANGE_M * float(value):.2f} m)", flush=True)
     train_s = time.time() - t1
-    apply = jax.jit(jax.vmap(sc.apply, in_axes=(None, 0, 0)))
+    apply = jax.jit(jax.vmap(sc.apply, in_axes=(None, 0)))
     val = {}
     for w in args.worlds:
-        r, f, c = samples(w, args.val_seed, 1, args.every)
-        corr = np.concatenate([np.asarray(apply(params, jnp.asarray(r[i:i + 512]), jnp.asarray(f[i:i + 512])))
-                               for i in range(0, len(r), 512)])
-        val[w] = dict(errors(r, f, corr, c), scans=len(r))
+        h, c = samples(w, args.val_seed, 1, args.every)
+        corr = np.concatenate([np.asarray(apply(params, jnp.asarray(h[i:i + 512]))) for i in range(0, len(h), 512)])
+        val[w] = dict(errors(h, corr, c), scans=len(h))
         print(w, {k: round(v["mean_abs_error_m"], 3) for k, v in val[w].items() if isinstance(v, dict)}, flush=True)
     meta = dict(worlds=args.worlds, train_seeds=args.train_seeds, steps=args.steps, batch=args.batch, lr=args.lr,
-                scans=len(raw))
+                scans=len(hist), history=sc.HISTORY)
     sc.save(args.out, params, meta)
     out = dict(command=" ".join(["python", "experiments/train_corrector.py"] + sys.argv[1:]), settings=meta,
                params=str(Path(args.out).relative_to(ROOT)) if Path(args.out).is_relative_to(ROOT) else args.out,

@@ -1,26 +1,34 @@
 """A corrected scan from the robot's own stream (the paper's second output, ``/scan_corrected``):
-per ray, the degraded scan, its validity mask and the fused scan (agent/scan_fusion.py: the
-robust median of the last 3 scans moved by odometry) -> a range for every ray.
+the last ``HISTORY`` degraded scans, moved into the current frame by odometry, and their robust
+median (the policy's scan fusion) -> a range for every ray.
 
 Not the policy's decoder: a separate module, trained by supervised regression against the
 clean scan (available in simulation) on recordings of layouts the mapping experiment never maps
 (experiments/train_corrector.py), so its loss cannot touch the policy's and the policy's results
-are unchanged. It reads no recurrent state: the fused scan is its memory (three scans).
+are unchanged. Its memory is the scan history (agent/scan_fusion.py ``history``: each past scan's
+points moved by the wheel odometry and binned back to rays), not a recurrent state: the fused
+scan already pools three of those scans by a fixed rule, and the network sees each scan, so it
+can weigh them where the rule is wrong (edges, where the neighbouring rays disagree; rays where
+the three scans hold no exact reading and older ones do).
 
-Per-ray channels (720, 4), ranges clipped to RANGE_M (the mapping grid's max range, 15 m):
-  raw range / RANGE_M (0 where null), raw valid, fused range / RANGE_M (0 where null), fused valid.
+Per-ray channels (720, 2 HISTORY + 2), ranges clipped to RANGE_M (the mapping grid's max range,
+15 m), null or no point read as 0 with its valid flag 0:
+  each scan of the history (this one first): range / RANGE_M, valid;
+  the fused scan (``scan_fusion.robust_median`` of the newest ``FUSED_SCANS``): range / RANGE_M, valid.
 Trunk, all convolutions circular (ray 719 neighbours ray 0), stride 1:
-  conv  kernel 9, 4 -> 32 channels, ReLU
-  conv  kernel 9, 32 -> 32 channels, ReLU
-  conv  kernel 1, 32 -> 1, sigmoid -> corrected range = RANGE_M * sigmoid (RANGE_M: nothing
+  conv  kernel 9, 2 HISTORY + 2 -> 48 channels, ReLU
+  conv  kernel 9, 48 -> 48, ReLU
+  conv  kernel 5, 48 -> 48, ReLU
+  conv  kernel 1, 48 -> 1, sigmoid -> corrected range = RANGE_M * sigmoid (RANGE_M: nothing
         within the mapping range, read by the grid as a free ray with no hit).
-Receptive field 17 rays (8.5 deg). Loss (``loss``): mean over every ray of
+Receptive field 21 rays (10.5 deg). Loss (``loss``): mean over every ray of
 |corrected - min(clean, RANGE_M)| / RANGE_M, an L1 (robust to the rays no input can explain).
 
-API (one scan; batch with ``jax.vmap(apply, in_axes=(None, 0, 0))``):
-  init(key) -> params          {"conv1", "conv2", "out"}: each {"w", "b"}
-  apply(params, raw_m (720,), fused_m (720,)) -> (720,) corrected ranges (m)
-  loss(params, raw_m (B, 720), fused_m (B, 720), clean_m (B, 720)) -> ()
+API (one scan; batch with ``jax.vmap(apply, in_axes=(None, 0))``):
+  init(key) -> params          {"conv1", "conv2", "conv3", "out"}: each {"w", "b"}
+  apply(params, scans_m (HISTORY, 720)) -> (720,) corrected ranges (m)
+  fused(scans_m (HISTORY, 720)) -> (720,) the fused scan it reads (null < 0)
+  loss(params, scans_m (B, HISTORY, 720), clean_m (B, 720)) -> ()
   save(path, params, meta) / load(path) -> (params, meta)
 """
 
@@ -33,44 +41,51 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from qsne_jax.agent import nn
+from qsne_jax.agent import nn, scan_fusion
 from qsne_jax.agent.scan_conv import circular_conv
 from qsne_jax.errors import QsneError
 
 RANGE_M = 15.0
-KERNEL = 9
-WIDTH = 32
-NUM_CHANNELS_IN = 4
+HISTORY = 5
+FUSED_SCANS = 3  # the policy's fusion (agent.scan_fusion_scans by default)
+LAYERS = (("conv1", 9), ("conv2", 9), ("conv3", 5))
+WIDTH = 48
+NUM_CHANNELS_IN = 2 * HISTORY + 2
 
 
 def init(key: jax.Array) -> dict:
     def build(normal):
-        return {"conv1": nn.dense_init(normal, KERNEL * NUM_CHANNELS_IN, WIDTH, scale=2**0.5),
-                "conv2": nn.dense_init(normal, KERNEL * WIDTH, WIDTH, scale=2**0.5),
-                "out": nn.dense_init(normal, WIDTH, 1, scale=0.1)}
+        p, c_in = {}, NUM_CHANNELS_IN
+        for name, k in LAYERS:
+            p[name] = nn.dense_init(normal, k * c_in, WIDTH, scale=2**0.5)
+            c_in = WIDTH
+        p["out"] = nn.dense_init(normal, WIDTH, 1, scale=0.1)
+        return p
 
     return nn.init_from_key(build, key)
 
 
-def ray_channels(raw_m: jnp.ndarray, fused_m: jnp.ndarray) -> jnp.ndarray:
-    """(720,) raw and fused ranges (null < 0) -> (720, 4) the module docstring's channels."""
-    def two(r):
-        ok = r >= 0.0
-        return jnp.where(ok, jnp.minimum(r, RANGE_M) / RANGE_M, 0.0), ok.astype(jnp.float32)
-
-    (r, rv), (f, fv) = two(raw_m), two(fused_m)
-    return jnp.stack([r, rv, f, fv], axis=-1)
+def fused(scans_m: jnp.ndarray) -> jnp.ndarray:
+    return scan_fusion.robust_median(scans_m[:FUSED_SCANS])
 
 
-def apply(params: dict, raw_m: jnp.ndarray, fused_m: jnp.ndarray) -> jnp.ndarray:
-    x = ray_channels(raw_m, fused_m)
-    x = jax.nn.relu(circular_conv(params["conv1"], x, KERNEL, 1))
-    x = jax.nn.relu(circular_conv(params["conv2"], x, KERNEL, 1))
+def ray_channels(scans_m: jnp.ndarray) -> jnp.ndarray:
+    """(HISTORY, 720) scans (null < 0, no point +inf) -> (720, 2 HISTORY + 2) channels."""
+    s = jnp.concatenate([scans_m, fused(scans_m)[None]], axis=0)
+    ok = (s >= 0.0) & jnp.isfinite(s)
+    r = jnp.where(ok, jnp.minimum(s, RANGE_M) / RANGE_M, 0.0)
+    return jnp.stack([r, ok.astype(jnp.float32)], axis=-1).transpose(1, 0, 2).reshape(s.shape[1], -1)
+
+
+def apply(params: dict, scans_m: jnp.ndarray) -> jnp.ndarray:
+    x = ray_channels(scans_m)
+    for name, k in LAYERS:
+        x = jax.nn.relu(circular_conv(params[name], x, k, 1))
     return RANGE_M * jax.nn.sigmoid(nn.dense_apply(params["out"], x)[:, 0])
 
 
-def loss(params: dict, raw_m: jnp.ndarray, fused_m: jnp.ndarray, clean_m: jnp.ndarray) -> jnp.ndarray:
-    pred = jax.vmap(apply, in_axes=(None, 0, 0))(params, raw_m, fused_m)
+def loss(params: dict, scans_m: jnp.ndarray, clean_m: jnp.ndarray) -> jnp.ndarray:
+    pred = jax.vmap(apply, in_axes=(None, 0))(params, scans_m)
     return jnp.mean(jnp.abs(pred - jnp.minimum(clean_m, RANGE_M))) / RANGE_M
 
 

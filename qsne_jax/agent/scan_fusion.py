@@ -153,12 +153,19 @@ def step(state: FusionState, scan_m: jnp.ndarray, vel_body: jnp.ndarray, reset: 
     Returns:
       the new state and the fused scan (720,), null ``NULL_RANGE_M``.
     """
+    state, scans = history(state, scan_m, vel_body, reset, dt_s)
+    return state, robust_median(scans)
+
+
+def history(state: FusionState, scan_m: jnp.ndarray, vel_body: jnp.ndarray, reset: jnp.ndarray,
+            dt_s: float) -> tuple[FusionState, jnp.ndarray]:
+    """Steps 1, 2 and 5 of ``step``: the new state and the (K, 720) scans seen from here, this
+    one first, then the past ones newest first (+inf where no past point fell, or none yet)."""
     d, dtheta = motion(vel_body[0], vel_body[1], dt_s)
     past_xy = to_current_frame(state.points_xy, d, dtheta)
     past_valid = state.valid & ~reset
     past_scans = jax.vmap(bin_to_rays)(past_xy, past_valid)  # (K - 1, 720)
-    fused = robust_median(jnp.concatenate([scan_m[None], past_scans], axis=0))
     # a null ray gives the origin as its point; its mask keeps it out
     new_xy = jnp.concatenate([lidar.scan_points(jnp.maximum(scan_m, 0.0))[None], past_xy], axis=0)[: state.points_xy.shape[0]]
     new_valid = jnp.concatenate([(scan_m >= 0.0)[None], past_valid], axis=0)[: state.valid.shape[0]]
-    return FusionState(new_xy, new_valid), fused
+    return FusionState(new_xy, new_valid), jnp.concatenate([scan_m[None], past_scans], axis=0)

@@ -197,3 +197,23 @@ def test_robust_median_matches_a_numpy_sort_reference():
     scans[:, 500:520] = 4.0  # ties
     got = np.asarray(scan_fusion.robust_median(jnp.asarray(scans)))
     np.testing.assert_allclose(got, reference_robust_median(scans), rtol=1e-6, atol=1e-6)
+
+
+def test_a_longer_history_starts_with_the_policys_fusion():
+    """The newest 3 scans of a 5-scan history are the 3-scan fusion's pool: their robust median
+    is ``step``'s fused scan, bitwise (the scan corrector reads its fused channel this way)."""
+    rng = np.random.default_rng(7)
+    t = 25
+    scans = np.where(rng.uniform(size=(t, 720)) < 0.5, -1.0, rng.uniform(0.3, 20, (t, 720))).astype(np.float32)
+    vel = np.stack([rng.uniform(0, 1, t), rng.uniform(-1, 1, t)], 1).astype(np.float32)
+    first = np.arange(t) % 11 == 0
+
+    def run(k, fn):
+        body = lambda st, x: fn(st, x[0], x[1], x[2], 0.1)  # noqa: E731
+        return jax.lax.scan(body, scan_fusion.init_state(k), (jnp.asarray(scans), jnp.asarray(vel), jnp.asarray(first)))[1]
+
+    fused3 = np.asarray(jax.jit(lambda: run(3, scan_fusion.step))())
+    hist5 = jax.jit(lambda: run(5, scan_fusion.history))()
+    assert hist5.shape == (t, 5, 720)
+    np.testing.assert_array_equal(np.asarray(hist5[:, 0]), scans)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(scan_fusion.robust_median)(hist5[:, :3])), fused3)
