@@ -147,7 +147,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from qsne_jax.evaluate.run import evaluate_run, format_summary
 
     result = evaluate_run(args.run_dir, world=args.world, trials=args.trials, out=args.out, band=args.band,
-                          record=args.record, overrides=args.set)
+                          record=args.record, overrides=args.set, corrector=args.corrector)
     print(format_summary(result))
     return 0
 
@@ -229,6 +229,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="evaluation-only override of the world, degrade, env or sim settings, e.g. "
                         "env.localisation=odometry (named in the output file)")
+    p.add_argument("--corrector", default=None, metavar="NPZ",
+                   help="a trained scan corrector (experiments/train_corrector.py) whose output is the MCAP's "
+                        "/scan_corrected (default: the policy's decoder)")
     p.add_argument("--out", default=None, help="folder for eval_<world>[_long][_<set>].json/.mcap (default: the run)")
     p.set_defaults(func=_cmd_eval)
 
@@ -343,7 +346,8 @@ EXAMPLES = {
               "qsne train --resume runs/default-20261224-070000"],
     "eval": ["qsne eval runs/default-20261224-070000 --trials 100",
              "qsne eval RUN --trials 50 --band long",
-             "qsne eval RUN --set env.localisation=odometry     # the goal input from dead reckoning"],
+             "qsne eval RUN --set env.localisation=odometry     # the goal input from dead reckoning",
+             "qsne eval RUN --corrector runs/scan_corrector/params.npz   # its scans as /scan_corrected"],
     "baseline": ["qsne baseline oracle --condition clean --trials 50",
                  "qsne baseline amcl --world indoor --set baseline.amcl=nav2",
                  "qsne baseline env --set env.localisation=amcl   # the policy's own particle filter"],

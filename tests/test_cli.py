@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from qsne_jax.cli import main
@@ -112,6 +113,20 @@ def test_ctrl_c_checkpoints_then_resume_eval_inspect(tmp_path, tiny_train):
     assert main(["eval", str(run), "--trials", "2", "--record", "1", "--out", str(tmp_path / "ev1")]) == 0
     assert len(list(McapLogReader(tmp_path / "ev1" / "eval_lab.mcap").iter_messages("/eval/episode"))) == 1
     assert len(list(McapLogReader(run / "eval_lab.mcap").iter_messages("/eval/episode"))) == 2
+    # --corrector: a scan corrector's output on the recorded stream is its /scan_corrected
+    import jax
+
+    from qsne_jax.agent import scan_corrector
+
+    cparams = scan_corrector.init(jax.random.PRNGKey(5))
+    scan_corrector.save(tmp_path / "corr.npz", cparams, {})
+    assert main(["eval", str(run), "--trials", "1", "--record", "1", "--corrector", str(tmp_path / "corr.npz"),
+                 "--out", str(tmp_path / "ev2")]) == 0
+    (ep,) = McapLogReader(tmp_path / "ev2" / "eval_lab.mcap").episodes()
+    want = scan_corrector.correct_stream(cparams, ep["noisy_m"], ep["cmd_vel"], 0.1)
+    np.testing.assert_allclose(ep["corrected_m"], want, rtol=1e-6, atol=1e-5)
+    assert json.loads((tmp_path / "ev2" / "eval_lab.json").read_text())["scan_corrected"].endswith("corr.npz")
+    assert main(["eval", str(run), "--corrector", str(tmp_path / "none.npz")]) == 2
 
 
 def test_every_subcommand_has_a_description_examples_and_help_on_every_argument():

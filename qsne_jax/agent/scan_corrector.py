@@ -28,12 +28,14 @@ API (one scan; batch with ``jax.vmap(apply, in_axes=(None, 0))``):
   init(key) -> params          {"conv1", "conv2", "conv3", "out"}: each {"w", "b"}
   apply(params, scans_m (HISTORY, 720)) -> (720,) corrected ranges (m)
   fused(scans_m (HISTORY, 720)) -> (720,) the fused scan it reads (null < 0)
+  correct_stream(params, scans_m (T, 720), vel_body (T, 2), dt_s) -> (T, 720): a recorded stream
   loss(params, scans_m (B, HISTORY, 720), clean_m (B, 720)) -> ()
   save(path, params, meta) / load(path) -> (params, meta)
 """
 
 from __future__ import annotations
 
+import functools
 import json
 from pathlib import Path
 
@@ -82,6 +84,19 @@ def apply(params: dict, scans_m: jnp.ndarray) -> jnp.ndarray:
     for name, k in LAYERS:
         x = jax.nn.relu(circular_conv(params[name], x, k, 1))
     return RANGE_M * jax.nn.sigmoid(nn.dense_apply(params["out"], x)[:, 0])
+
+
+@functools.partial(jax.jit, static_argnames="dt_s")
+def _correct_stream(params: dict, scans_m: jnp.ndarray, vel_body: jnp.ndarray, dt_s: float) -> jnp.ndarray:
+    hist = scan_fusion.history_stream(scans_m, vel_body, HISTORY, dt_s)
+    return jax.vmap(apply, in_axes=(None, 0))(params, hist)
+
+
+def correct_stream(params: dict, scans_m, vel_body, dt_s: float) -> np.ndarray:
+    """One recorded stream: (T, 720) degraded scans (null < 0) and (T, 2) odometry speeds
+    (v_mps, w_radps), the first step starting the history -> (T, 720) corrected ranges (m)."""
+    return np.asarray(_correct_stream(params, jnp.asarray(scans_m, jnp.float32), jnp.asarray(vel_body, jnp.float32),
+                                      float(dt_s)))
 
 
 def loss(params: dict, scans_m: jnp.ndarray, clean_m: jnp.ndarray) -> jnp.ndarray:

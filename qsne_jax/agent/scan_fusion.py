@@ -169,3 +169,15 @@ def history(state: FusionState, scan_m: jnp.ndarray, vel_body: jnp.ndarray, rese
     new_xy = jnp.concatenate([lidar.scan_points(jnp.maximum(scan_m, 0.0))[None], past_xy], axis=0)[: state.points_xy.shape[0]]
     new_valid = jnp.concatenate([(scan_m >= 0.0)[None], past_valid], axis=0)[: state.valid.shape[0]]
     return FusionState(new_xy, new_valid), jnp.concatenate([scan_m[None], past_scans], axis=0)
+
+
+def history_stream(scans_m: jnp.ndarray, vel_body: jnp.ndarray, num_scans: int, dt_s: float) -> jnp.ndarray:
+    """One recorded stream, (T, 720) degraded scans and (T, 2) odometry speeds, its first step
+    starting the history -> (T, K, 720) each step's ``history`` of K = ``num_scans`` scans."""
+
+    def body(state, x):
+        return history(state, x[0], x[1], x[2], dt_s)
+
+    first = jnp.arange(scans_m.shape[0]) == 0
+    return jax.lax.scan(body, init_state(num_scans), (scans_m, vel_body, first))[1]
+

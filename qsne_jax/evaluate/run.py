@@ -17,6 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from qsne_jax.agent import scan_corrector
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.config import Config, ConfigError, replace, with_overrides
 from qsne_jax.env.nav import NavEnv, mover_poses
@@ -121,15 +122,17 @@ def evaluation_config(cfg: Config, overrides: typing.Sequence[str]) -> Config:
 
 def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | None = None,
                  out: str | Path | None = None, record: int = 3, band: str = "short",
-                 overrides: typing.Sequence[str] = ()) -> dict:
+                 overrides: typing.Sequence[str] = (), corrector: str | Path | None = None) -> dict:
     """``qsne eval``: ``evaluate_columns`` of a run's latest checkpoint on ``trials`` fixed trials
     (default: the run's ``log.eval_trials``) of ``band``; writes ``eval_<world>[_<band>].json``
     (every trial, ``summary`` of the policy alone and ``summary_shield`` with the shield) and
     ``eval_<world>[_<band>].mcap`` (the policy alone's first ``record`` trials of the first
     seed: every trial records ~12 MB of scans) into ``out`` (default: the run folder); the band is
     named unless it is "short". ``overrides``: ``evaluation_config``'s, named in the file name and
-    recorded."""
+    recorded. ``corrector``: a trained scan corrector (agent/scan_corrector.py) whose output on
+    each recorded trial is its ``/scan_corrected``, in place of the policy's decoder."""
     run_dir = Path(run_dir)
+    corrector_params = scan_corrector.load(corrector)[0] if corrector else None  # a bad file fails first
     cfg, seeds, params, update = load_params(run_dir)
     if world:
         cfg = replace(cfg, world={"name": world})
@@ -146,7 +149,10 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
         def write(i, seed, ep):
             if i == 0:
                 for j in range(min(record, trials)):
-                    write_trial(log, cfg, env, ep, j, dict(seed=seed, trial=j, world=name))
+                    n = int(ep.steps[j])
+                    corrected = None if corrector_params is None else scan_corrector.correct_stream(
+                        corrector_params, ep.noisy_m[:n, j], ep.cmd_vel[:n, j], cfg.sim.ctrl_dt_s)
+                    write_trial(log, cfg, env, ep, j, dict(seed=seed, trial=j, world=name), corrected_m=corrected)
 
         bar = Progress(len(shield_columns(cfg)) * len(seeds), desc=f"eval {name} {band}: {trials} trials per seed")
         rows = evaluate_columns(cfg, seeds, params, trials, on_episodes=write if record > 0 else None, progress=bar)
@@ -154,18 +160,20 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
     cols = column_summaries(rows)
     result = dict(run=str(run_dir), update=update, world=name, band=band, start_goal_m=list(BANDS_M[band]),
                   trials=trials, seeds=seeds, overrides=list(overrides), localisation=cfg.env.localisation,
+                  scan_corrected=str(corrector) if corrector else "the policy's decoder",
                   provenance=provenance(), summary=cols["alone"], summary_shield=cols.get("shield"), rows=rows)
     (out / f"{stem}.json").write_text(json.dumps(json_ready(result), indent=2, allow_nan=False))
     return result
 
 
 def write_trial(log: EpisodeLogWriter, cfg: Config, env: NavEnv, ep: Episodes, j: int, info: dict,
-                stack: EpisodeStack | None = None) -> None:
+                stack: EpisodeStack | None = None, corrected_m: np.ndarray | None = None) -> None:
     """Trial ``j`` of recorded ``ep`` as one MCAP episode, with the simulator's geometry (and a
-    classical stack's view, ``stack``). Episodes without a decoder (``corrected_m`` 0 rays wide)
-    get no corrected scan."""
+    classical stack's view, ``stack``). ``/scan_corrected`` is ``corrected_m`` (T, 720) where
+    given, else the decoder's output; episodes without a decoder (``corrected_m`` 0 rays wide)
+    get none."""
     n = int(ep.steps[j])
-    corrected = ep.corrected_m[:n, j] if ep.corrected_m.shape[-1] else None
+    corrected = corrected_m if corrected_m is not None else ep.corrected_m[:n, j] if ep.corrected_m.shape[-1] else None
     if stack is None and cfg.env.localisation != "true":
         stack = EpisodeStack(estimate=ep.pose_estimate[:n, j])  # the pose the policy's goal input came from
     world = env.worlds[int(ep.layout[j])]

@@ -126,31 +126,20 @@ def lane_exposure_m(path: np.ndarray, coverage: np.ndarray, cell_m: float, thres
 FUSED_SCANS = 3  # the policy's scan fusion (agent.scan_fusion_scans by default)
 
 
-def _history(scans: jnp.ndarray, cmd: jnp.ndarray, num_scans: int, dt_s: float) -> jnp.ndarray:
-    """One trial's (T, 720) degraded scans and (T, 2) executed commands -> (T, K, 720) each
-    step's last K scans seen from its pose (``scan_fusion.history``, moved by the command's
-    odometry; the trial's first step starts the history)."""
-
-    def body(state, x):
-        scan, vel, first = x
-        return scan_fusion.history(state, scan, vel, first, dt_s)
-
-    first = jnp.arange(scans.shape[0]) == 0
-    return jax.lax.scan(body, scan_fusion.init_state(num_scans), (scans, cmd, first))[1]
-
-
 def fused_stream(rec: record.Recording, num_scans: int = FUSED_SCANS) -> np.ndarray:
     """(N, T, 720) the recording's degraded scans through the policy's scan fusion
     (agent/scan_fusion.py: the robust median of the last ``num_scans`` scans, moved by the
     executed command's odometry): the corrected scan that needs no learning."""
-    one = lambda s, c: jax.vmap(scan_fusion.robust_median)(_history(s, c, num_scans, rec.dt_s))  # noqa: E731
+    def one(s, c):
+        return jax.vmap(scan_fusion.robust_median)(scan_fusion.history_stream(s, c, num_scans, rec.dt_s))
+
     return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(rec.noisy_m), jnp.asarray(rec.cmd_vel, jnp.float32)))
 
 
 def history_stream(rec: record.Recording, num_scans: int) -> np.ndarray:
     """(N, T, K, 720) each step's last K = ``num_scans`` scans seen from its pose (the
     corrector's input)."""
-    one = jax.jit(lambda s, c: _history(s, c, num_scans, rec.dt_s))
+    one = jax.jit(lambda s, c: scan_fusion.history_stream(s, c, num_scans, rec.dt_s))
     return np.stack([np.asarray(one(jnp.asarray(s), jnp.asarray(c, jnp.float32))) for s, c in zip(rec.noisy_m, rec.cmd_vel)])
 
 
@@ -158,10 +147,7 @@ def with_corrector(rec: record.Recording, path: str | Path, name: str = "net") -
     """``rec`` with the scan corrector of ``path`` (agent/scan_corrector.py) run on its degraded
     stream, as the corrected stream ``corrected:<name>``."""
     params, _ = scan_corrector.load(path)
-    k = scan_corrector.HISTORY
-    one = jax.jit(lambda s, c: jax.vmap(scan_corrector.apply, in_axes=(None, 0))(params, _history(s, c, k, rec.dt_s)))
-    corrected = np.stack([np.asarray(one(jnp.asarray(s), jnp.asarray(c, jnp.float32)))
-                          for s, c in zip(rec.noisy_m, rec.cmd_vel)])
+    corrected = np.stack([scan_corrector.correct_stream(params, s, c, rec.dt_s) for s, c in zip(rec.noisy_m, rec.cmd_vel)])
     return rec._replace(corrected_m={**rec.corrected_m, name: corrected})
 
 
