@@ -14,12 +14,14 @@ drives (the headline), and "shield", the safety shield between it and the wheels
 
 Writes experiments/results/learn_office<tag>.json (per seed rates, the mean over seeds with its
 Student-t 95 % CI, the pooled trials' Wilson 95 % interval, every trial's outcome, McNemar's exact
-test against the stack per seed and pooled, training curves against env steps and wall seconds,
+test against the stack per seed and pooled and the seed-cluster bootstrap of the difference
+(``stats.seed_bootstrap``), training curves against env steps and wall seconds,
 wall times, machine, load) and learn_office<tag>.png (success / collision / timeout / shield
 rate of the training episodes against env steps and against seconds, the floors as lines). Runs
 go to runs/learn_office<tag>/<variant>.
 A variant whose run folder already holds a finished training is evaluated, not retrained;
-``--curves-only`` re-reads the curves of finished runs into existing results and redraws.
+``--curves-only`` re-reads the curves of finished runs into existing results, recomputes the
+comparisons with the stack and redraws.
 """
 
 import argparse
@@ -35,7 +37,7 @@ import numpy as np
 
 from qsne_jax.baselines import scripted
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
-from qsne_jax.evaluate.stats import column_report, json_ready, mcnemar_by_trial, wilson
+from qsne_jax.evaluate.stats import column_report, json_ready, mcnemar_by_trial, seed_bootstrap, wilson
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import load_config, parse_seeds, replace, to_dict
 from qsne_jax.env.nav import NavEnv
@@ -75,6 +77,19 @@ def oracle_stack(cfg, trials: int, band: str) -> dict:
     return dict(rows=[{k: r[k] for k in TRIAL_KEYS if k in r} for r in rows],
                 success=wilson(sum(r["success"] for r in rows), len(rows)),
                 collision=wilson(sum(r["collisions"] > 0 for r in rows), len(rows)))
+
+
+def compare_with_stack(out: dict) -> None:
+    """Each variant's policy alone against the classical stack on the same trials, where the
+    file has the stack's rows: McNemar's exact test per seed and pooled (one network's trials),
+    and the seed-cluster bootstrap of the difference (the method's seeds)."""
+    stack = out.get("oracle_stack", {})
+    for v in out["variants"].values():
+        for band, key in (("short", "eval_training_layouts"), ("long", "eval_training_layouts_long")):
+            if band in stack and "alone" in v.get(key, {}):
+                rows = v[key]["alone"]["trials"]
+                v[key]["alone_vs_oracle_stack"] = mcnemar_by_trial(rows, stack[band]["rows"])
+                v[key]["alone_vs_oracle_stack_seeds"] = seed_bootstrap(rows, stack[band]["rows"])
 
 
 def curves(run_dir: Path, seeds: list[int], steps_per_update: int) -> dict:
@@ -132,7 +147,8 @@ def main():
     ap.add_argument("--set", nargs="*", default=[], dest="overrides", help="config overrides for every variant")
     ap.add_argument("--tag", default="")
     ap.add_argument("--curves-only", action="store_true",
-                    help="only re-read the training curves of finished runs into the results and redraw the plot")
+                    help="only re-read the training curves of finished runs into the results, recompute the "
+                         "comparisons with the stack, and redraw the plot")
     args = ap.parse_args()
     enable_compilation_cache()
     seeds = parse_seeds(args.seeds)
@@ -195,6 +211,7 @@ def main():
         RESULTS.mkdir(parents=True, exist_ok=True)
         save(out_path, out)
     if args.curves_only:
+        compare_with_stack(out)
         save(out_path, out)
         plot_protocol_curves(out, RESULTS / f"learn_office{args.tag}.png")
         return
@@ -212,13 +229,9 @@ def main():
         have = out.get("oracle_stack", {})
         out["oracle_stack"] = {band: have[band] if len(have.get(band, {}).get("rows", [])) == n
                                else oracle_stack(base_cfg, n, band) for band, n in bands}
-        for variant, v in out["variants"].items():
-            for band, key in (("short", "eval_training_layouts"), ("long", "eval_training_layouts_long")):
-                if band in out["oracle_stack"] and key in v and "alone" in v[key]:
-                    v[key]["alone_vs_oracle_stack"] = mcnemar_by_trial(v[key]["alone"]["trials"],
-                                                                    out["oracle_stack"][band]["rows"])
         print("oracle stack", {b: (o["success"]["rate"], o["collision"]["rate"]) for b, o in out["oracle_stack"].items()},
               flush=True)
+    compare_with_stack(out)
     save(out_path, out)
     print("floors", floors, flush=True)
     plot_protocol_curves(out, RESULTS / f"learn_office{args.tag}.png")

@@ -33,7 +33,7 @@ from pathlib import Path
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
-from qsne_jax.evaluate.stats import column_report, describe, json_ready, mcnemar_by_trial
+from qsne_jax.evaluate.stats import column_report, describe, json_ready, mcnemar_by_trial, seed_bootstrap
 from qsne_jax.train.run_folder import load_params
 from qsne_jax.provenance import provenance
 
@@ -117,7 +117,8 @@ def main() -> None:
                 t0 = time.time()
                 c = replace(band_config(cfg, band), env=source_settings(name))
                 cols = split_columns(evaluate_columns(c, seeds, params, trials))
-                b[name] = {col: dict(column(rs), against_true_pose=mcnemar_by_trial(rs, true_cols[col])) for col, rs in cols.items()}
+                b[name] = {col: dict(column(rs), against_true_pose=mcnemar_by_trial(rs, true_cols[col]),
+                                     against_true_pose_seeds=seed_bootstrap(rs, true_cols[col])) for col, rs in cols.items()}
                 b[name]["wall_s"] = round(time.time() - t0, 1)
                 RESULTS.mkdir(parents=True, exist_ok=True)
                 out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))

@@ -292,6 +292,14 @@ def rates(col, replaced: bool = False) -> str:
     return s
 
 
+def vs(test) -> str:
+    """A ``stats.seed_bootstrap`` result as "+d points [lo, hi], p"."""
+    if not isinstance(test, dict) or num(test.get("diff")) is None:
+        return "-"
+    lo, hi = (100 * x for x in test["ci"])
+    return f"{100 * test['diff']:+.1f} points [{lo:+.1f}, {hi:+.1f}], p {fmt(test.get('p'), '.2g')}"
+
+
 def per_seed(col) -> str:
     if not isinstance(col, dict) or not isinstance(col.get("per_seed"), list):
         return "-"
@@ -322,14 +330,15 @@ def learn_rows(today: Today) -> tuple[list, list]:
                        per_seed(cols.get("alone") or cols.get("shield")),
                        (f"{pct(mean(get(unseen, 'alone.over_seeds', {}), 'success'))} / "
                         f"{pct(mean(get(unseen, 'shield.over_seeds', {}), 'success'))}") if band == "3-15 m" else "-",
-                       *prov]
+                       vs(v[key].get("alone_vs_oracle_stack_seeds")), *prov]
                 (current if match == "yes" else earlier).append((row, match))
     return current, earlier
 
 
 LEARN_HEAD = ["result file", "variant", "seeds x env steps per seed", "trained with shield", "goal observed",
               "band", "policy alone: success / collided / timed out", "policy + shield: success / collided / timed out",
-              "success per seed (%; alone where measured)", "unseen layouts, success: alone / + shield", "commit", "machine", "date"]
+              "success per seed (%; alone where measured)", "unseen layouts, success: alone / + shield",
+              "alone - classical stack, success (seed bootstrap)", "commit", "machine", "date"]
 
 
 # --- settings tried on validation trials (tune_office.json) -------------------------------------
@@ -669,17 +678,19 @@ def localisation_section() -> list[str]:
                         if not isinstance(c, dict):
                             continue
                         test = get(c, "against_true_pose.pooled")
+                        boot = c.get("against_true_pose_seeds")
                         rows.append([v, vr.get("trained_with", "true"), BAND_LABEL.get(band, band), src, col, f"{pct(get(c, 'over_seeds.success.mean'))} / "
                                      f"{pct(get(c, 'over_seeds.collision.mean'))}",
                                      " / ".join(f"{100 * x['success']:.0f}" for x in c.get("per_seed", [])),
                                      fmt(get(c, "loc_error_over_trials.loc_error_mean_m.mean"), ".2f"),
-                                     f"{fmt(get(test, 'p'), '.1e')} ({get(test, 'note', '')})" if test else "-"])
+                                     f"{fmt(get(test, 'p'), '.1e')} ({get(test, 'note', '')})" if test else "-",
+                                     vs(boot)])
         out += [f"### The protocol policy on its own sensors (`{fname(path)}`)", "",
                 "`python experiments/localise_office.py`: the protocol runs on the same fixed trials with the goal "
                 "input from each pose source; only the pose source differs. McNemar against the true pose, pooled over "
                 "seeds (treats trials as independent). " + " | ".join(prov) + ".", "",
                 *table(["variant", "trained with", "band", "pose source", "column", "success / collided", "success per seed (%)",
-                        "pose error (m, mean)", "McNemar p vs true pose"], rows), ""]
+                        "pose error (m, mean)", "McNemar p vs true pose", "- true pose (seed bootstrap)"], rows), ""]
     d = load(RESULTS / "scan_corrector.json")
     if isinstance(d, dict) and isinstance(d.get("validation"), dict):
         rows = [[w, *(f"{fmt(get(r, f'{k}.mean_abs_error_m'), '.2f')} ({pct(get(r, f'{k}.coverage'), 0)})"
@@ -1104,8 +1115,8 @@ def readme_block(today: Today) -> list[str]:
                 "[docs/results.md](docs/results.md).", "", README_END]
     head = ["variant", "seeds x env steps", "band", "policy alone: success / collided / timed out",
             "policy + shield (commands replaced)", "success per seed (%)", "unseen layouts: alone / + shield",
-            "result file"]
-    rows = [[r[1], r[2], r[5], r[6], r[7], r[8], r[9], r[0]] for r, _ in current]
+            "alone - classical stack (seed bootstrap)", "result file"]
+    rows = [[r[1], r[2], r[5], r[6], r[7], r[8], r[9], r[10], r[0]] for r, _ in current]
     # the classical stack given the same true pose on the same trials, where a file has it (once:
     # the stack does not learn, so every file of the same trials holds the same rows)
     seen = set()
@@ -1118,7 +1129,7 @@ def readme_block(today: Today) -> list[str]:
             s_, c_ = o.get("success", {}), o.get("collision", {})
             rows.append(["classical stack (true pose: plan + costmap + DWA)", "-", BAND_LABEL.get(band, band),
                          f"{pct(num(s_.get('rate')))} / {pct(num(c_.get('rate')))} / "
-                         f"{pct(1 - (num(s_.get('rate')) or 0) - (num(c_.get('rate')) or 0))}", "-", "-", "-", f])
+                         f"{pct(1 - (num(s_.get('rate')) or 0) - (num(c_.get('rate')) or 0))}", "-", "-", "-", "-", f])
     return [README_BEGIN, "", *table(head, rows), "", README_END]
 
 

@@ -177,6 +177,54 @@ def mcnemar_by_trial(a: list[dict], b: list[dict]) -> dict:
     return out
 
 
+def seed_bootstrap(a: list[dict], b: list[dict], metric: str = "success", reps: int = 10_000,
+                   seed: int = 0, confidence: float = 0.95) -> dict:
+    """A - B in the mean of ``metric`` with the seeds as clusters: a two-stage bootstrap that
+    draws seeds with replacement, then trials with replacement within each drawn seed, the same
+    draws for both (pairs by (seed, trial), as ``mcnemar_by_trial``; ``b`` without ``a``'s seeds,
+    one deterministic run such as a classical stack, pairs by trial with every seed). The trials of
+    one trained network are not independent draws of the method, its seeds are: this interval
+    is as wide as the seeds disagree, where a test over pooled trials is not.
+
+    Returns the difference, its percentile interval, its standard error, the two-sided p (twice
+    the share of draws on the far side of 0, at least 1 / (reps + 1)) and the minimum detectable
+    difference at this sample size (``mdd``: (z(1 - alpha/2) + z(0.8)) x se, 80 % power)."""
+    by_seed = {r["seed"] for r in a} <= {r.get("seed") for r in b}
+    ref = {(r["seed"] if by_seed else None, r["trial"]): float(r[metric]) for r in b}
+    seeds = sorted({r["seed"] for r in a})
+    trials = sorted({r["trial"] for r in a})
+    d = np.full((len(seeds), len(trials)), np.nan)
+    for r in a:
+        k = (r["seed"] if by_seed else None, r["trial"])
+        if k in ref:
+            d[seeds.index(r["seed"]), trials.index(r["trial"])] = float(r[metric]) - ref[k]
+    if np.isnan(d).any():
+        raise ValueError("seed_bootstrap needs every (seed, trial) of a in b")
+    rng = np.random.default_rng(seed)
+    s_idx = rng.integers(0, len(seeds), (reps, len(seeds)))
+    t_idx = rng.integers(0, len(trials), (reps, len(seeds), len(trials)))
+    draws = d[s_idx[..., None], t_idx].mean(axis=(1, 2))
+    diff = float(d.mean())
+    lo, hi = np.quantile(draws, [(1 - confidence) / 2, (1 + confidence) / 2])
+    far = np.mean(draws <= 0) if diff > 0 else np.mean(draws >= 0) if diff < 0 else 0.5
+    se = float(draws.std(ddof=1))
+    mdd = (st.norm.ppf(1 - (1 - confidence) / 2) + st.norm.ppf(0.8)) * se
+    return {"test": "seed-cluster bootstrap", "metric": metric, "diff": diff, "ci": [float(lo), float(hi)],
+            "se": se, "p": float(min(1.0, max(2 * far, 1 / (reps + 1)))), "mdd": float(mdd),
+            "n_seeds": len(seeds), "n_trials": len(trials), "reps": reps}
+
+
+def holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment of a table's p-values (family-wise error), in their order:
+    the i-th smallest times (m - i + 1), made non-decreasing, capped at 1."""
+    p = np.asarray(pvalues, float)
+    order = np.argsort(p, kind="stable")
+    adj = np.minimum(1.0, np.maximum.accumulate(p[order] * (len(p) - np.arange(len(p)))))
+    out = np.empty_like(adj)
+    out[order] = adj
+    return out.tolist()
+
+
 def value(row: dict, metric: str) -> float:
     """The trial's value of ``metric``; NaN for a success-only metric of a failed trial."""
     if METRICS.get(metric, (None, False, False))[2] and not row["success"]:

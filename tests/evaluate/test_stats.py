@@ -189,3 +189,40 @@ def test_column_report_and_the_paired_test_against_the_stack():
     assert t["seed0"]["note"] == "discordant 1 vs 0" and t["seed1"]["note"] == "discordant 2 vs 1"
     assert t["pooled"]["n_pairs"] == 6 and t["pooled"]["note"] == "discordant 3 vs 1"
     np.testing.assert_allclose(t["pooled"]["p"], 0.625)  # two-sided binomial, 3 of 4 at 1/2
+
+
+def test_holm_by_hand():
+    # sorted 0.005, 0.01, 0.03, 0.04 times 4, 3, 2, 1 = 0.02, 0.03, 0.06, 0.04 -> running max
+    assert stats.holm([0.01, 0.04, 0.03, 0.005]) == pytest.approx([0.03, 0.06, 0.06, 0.02])
+    assert stats.holm([0.5, 0.9]) == pytest.approx([1.0, 1.0])
+
+
+def _outcomes(success):  # (seeds, trials) 0/1 -> rows
+    return [dict(seed=s, trial=t, success=bool(v)) for s, row in enumerate(success) for t, v in enumerate(row)]
+
+
+def test_seed_bootstrap_limits_and_the_nested_standard_error():
+    rng = np.random.default_rng(0)
+    a = rng.uniform(size=(5, 100)) < 0.8
+    same = stats.seed_bootstrap(_outcomes(a), _outcomes(a), reps=2000)
+    assert same["diff"] == 0.0 and same["ci"] == [0.0, 0.0] and same["p"] == 1.0
+    all_vs_none = stats.seed_bootstrap(_outcomes(np.ones((5, 100))), _outcomes(np.zeros((5, 100))), reps=2000)
+    assert all_vs_none["diff"] == 1.0 and all_vs_none["ci"] == [1.0, 1.0] and all_vs_none["p"] == pytest.approx(1 / 2001)
+    # one seed: the bootstrap of a mean of N paired differences has se ~ sd / sqrt(N)
+    d = rng.uniform(size=(1, 400)) < 0.3
+    one = stats.seed_bootstrap(_outcomes(d), _outcomes(np.zeros((1, 400))), reps=4000)
+    assert one["se"] == pytest.approx(d.std() / 20, rel=0.1)
+    assert one["mdd"] == pytest.approx((1.959964 + 0.841621) * one["se"], rel=1e-5)
+
+
+def test_seed_bootstrap_is_as_wide_as_the_seeds_disagree():
+    """Two seeds at 100 % and three at 60 % against a stack at 80 %: pooled McNemar sees 500
+    pairs, the seed clusters see five networks that disagree, so the interval spans 0."""
+    a = np.concatenate([np.ones((2, 100)), np.tile(np.arange(100) % 5 < 3, (3, 1))])
+    stack = [dict(trial=t, success=bool(t % 5 < 4)) for t in range(100)]
+    boot = stats.seed_bootstrap(_outcomes(a), stack, reps=4000)
+    assert boot["diff"] == pytest.approx(0.76 - 0.8)
+    assert boot["ci"][0] < 0 < boot["ci"][1] and boot["p"] > 0.05
+    assert boot["n_seeds"] == 5 and boot["n_trials"] == 100
+    with pytest.raises(ValueError, match="every"):
+        stats.seed_bootstrap(_outcomes(a), stack[:50])
