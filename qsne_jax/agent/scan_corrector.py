@@ -19,8 +19,10 @@ Trunk, all convolutions circular (ray 719 neighbours ray 0), stride 1:
   conv  kernel 9, 2 HISTORY + 2 -> 48 channels, ReLU
   conv  kernel 9, 48 -> 48, ReLU
   conv  kernel 5, 48 -> 48, ReLU
-  conv  kernel 1, 48 -> 1, sigmoid -> corrected range = RANGE_M * sigmoid (RANGE_M: nothing
-        within the mapping range, read by the grid as a free ray with no hit).
+  conv  kernel 1, 48 -> 1: a correction (m) to the fused scan (``base_m``: RANGE_M where it has
+        no reading), the sum clipped to [0, RANGE_M] (RANGE_M: nothing within the mapping range,
+        read by the grid as a free ray with no hit). The last layer starts at 0, so an untrained
+        corrector is the fused scan and training can only earn its keep against it.
 Receptive field 21 rays (10.5 deg). Loss (``loss``): mean over every ray of
 |corrected - min(clean, RANGE_M)| / RANGE_M, an L1 (robust to the rays no input can explain).
 
@@ -61,7 +63,7 @@ def init(key: jax.Array) -> dict:
         for name, k in LAYERS:
             p[name] = nn.dense_init(normal, k * c_in, WIDTH, scale=2**0.5)
             c_in = WIDTH
-        p["out"] = nn.dense_init(normal, WIDTH, 1, scale=0.1)
+        p["out"] = nn.dense_init(normal, WIDTH, 1, scale=0.0)  # a correction of 0: the fused scan
         return p
 
     return nn.init_from_key(build, key)
@@ -79,11 +81,18 @@ def ray_channels(scans_m: jnp.ndarray) -> jnp.ndarray:
     return jnp.stack([r, ok.astype(jnp.float32)], axis=-1).transpose(1, 0, 2).reshape(s.shape[1], -1)
 
 
+def base_m(scans_m: jnp.ndarray) -> jnp.ndarray:
+    """(720,) what the correction is added to: the fused scan clipped to RANGE_M, RANGE_M (no
+    return) where its pool held no reading."""
+    f = fused(scans_m)
+    return jnp.where(f >= 0.0, jnp.minimum(f, RANGE_M), RANGE_M)
+
+
 def apply(params: dict, scans_m: jnp.ndarray) -> jnp.ndarray:
     x = ray_channels(scans_m)
     for name, k in LAYERS:
         x = jax.nn.relu(circular_conv(params[name], x, k, 1))
-    return RANGE_M * jax.nn.sigmoid(nn.dense_apply(params["out"], x)[:, 0])
+    return jnp.clip(base_m(scans_m) + nn.dense_apply(params["out"], x)[:, 0], 0.0, RANGE_M)
 
 
 @functools.partial(jax.jit, static_argnames="dt_s")

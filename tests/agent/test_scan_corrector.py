@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.agent import scan_corrector as sc
+from qsne_jax.agent import nn, scan_corrector as sc
 from qsne_jax.errors import QsneError
 
 
@@ -19,13 +19,20 @@ def _history(rng, n):
     return h.astype(np.float32), clean[:, 0].astype(np.float32)
 
 
-def test_loss_by_hand_with_a_constant_output():
-    params = jax.tree.map(jnp.zeros_like, sc.init(jax.random.PRNGKey(0)))
-    params["out"]["b"] = jnp.array([0.5])  # every ray: RANGE_M * sigmoid(0.5)
+def test_untrained_corrector_is_the_fused_scan_and_the_loss_by_hand():
+    """The last layer starts at 0: the output is the fused scan (no reading -> RANGE_M); with a
+    constant correction c every ray is clip(base + c), and the loss is its mean L1 / RANGE_M."""
+    from qsne_jax.agent import scan_fusion
+
     rng = np.random.default_rng(0)
     hist, clean = _history(rng, 3)
     clean = clean * 1.5  # some clean ranges beyond RANGE_M
-    pred = sc.RANGE_M / (1 + np.exp(-0.5))
+    params = sc.init(jax.random.PRNGKey(0))
+    f = np.asarray(jax.vmap(lambda h: scan_fusion.robust_median(h[: sc.FUSED_SCANS]))(jnp.asarray(hist)))
+    base = np.where(f >= 0, np.minimum(f, sc.RANGE_M), sc.RANGE_M)
+    np.testing.assert_array_equal(np.asarray(jax.vmap(sc.apply, in_axes=(None, 0))(params, jnp.asarray(hist))), base)
+    params["out"]["b"] = jnp.array([-0.75])
+    pred = np.clip(base - 0.75, 0, sc.RANGE_M)
     want = np.mean(np.abs(pred - np.minimum(clean, sc.RANGE_M))) / sc.RANGE_M
     got = float(sc.loss(params, jnp.asarray(hist), jnp.asarray(clean)))
     assert got == pytest.approx(want, rel=1e-5)
@@ -50,6 +57,7 @@ def test_channels_are_each_scan_and_the_fused_one():
 
 def test_rolling_the_scan_rolls_the_correction():
     params = sc.init(jax.random.PRNGKey(1))
+    params["out"] = nn.dense_init(lambda shape: jax.random.normal(jax.random.PRNGKey(2), shape), sc.WIDTH, 1, scale=0.5)
     hist, _ = _history(np.random.default_rng(1), 1)
     a = np.asarray(sc.apply(params, jnp.asarray(hist[0])))
     b = np.asarray(sc.apply(params, jnp.asarray(np.roll(hist[0], 37, axis=-1))))
