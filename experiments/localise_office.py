@@ -10,7 +10,7 @@ columns) with the goal offset and the waypoint computed from a pose estimate ins
 Only the pose source differs from the true-pose evaluation: same physics, scans and noise
 draws, so the trials pair exactly (McNemar's exact test per seed and pooled).
 
-    python experiments/localise_office.py [--tag _drive2e6] [--variants qsne]
+    python experiments/localise_office.py [--tag _teach20] [--variants qsne]
         [--sources odometry_x1 odometry_x3 amcl_paper amcl_nav2] [--trials 100] [--long-trials 100]
 
 A band with 0 trials is skipped; what an earlier call wrote for other bands and sources stays.
@@ -71,7 +71,7 @@ def trained_with(cfg) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--tag", default="_drive2e6", help="which learn_office<tag> runs and results")
+    ap.add_argument("--tag", default="_teach20", help="which learn_office<tag> runs and results")
     ap.add_argument("--variants", nargs="+", default=["qsne"])
     ap.add_argument("--sources", nargs="+", default=["odometry_x1", "odometry_x3", "amcl_paper", "amcl_nav2"])
     ap.add_argument("--trials", type=int, default=100, help="3-15 m trials (0: none)")

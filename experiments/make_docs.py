@@ -297,7 +297,9 @@ def vs(test) -> str:
     if not isinstance(test, dict) or num(test.get("diff")) is None:
         return "-"
     lo, hi = (100 * x for x in test["ci"])
-    return f"{100 * test['diff']:+.1f} points [{lo:+.1f}, {hi:+.1f}], p {fmt(test.get('p'), '.2g')}"
+    reps = test.get("reps") or 0
+    p = f"p < {1 / reps:.0e}" if reps and test["p"] <= 1 / (reps + 1) + 1e-12 else f"p {fmt(test.get('p'), '.2g')}"
+    return f"{100 * test['diff']:+.1f} points [{lo:+.1f}, {hi:+.1f}], {p}"
 
 
 def per_seed(col) -> str:

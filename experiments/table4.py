@@ -24,7 +24,7 @@ estimate jumped > 0.5 m more than the robot moved in one step; shifted: collided
 estimate > 0.3 m off at the end); the paper's numbers beside (its Table 4 is the real robot,
 10 trials, AMCL with the paper's settings: compare with the amcl_paper rows).
 
-    python experiments/table4.py [--run runs/learn_office_drive2e6/qsne] [--worlds office indoor outdoor parking]
+    python experiments/table4.py [--run runs/learn_office_teach20/qsne] [--worlds office indoor outdoor parking]
         [--sources true amcl_paper amcl_nav2] [--bindings paper nav2] [--trials 100] [--tag _x]
 
 Writes experiments/results/table4<tag>.json (cells of earlier calls with the same policy and
@@ -84,7 +84,7 @@ def column(rows: list[dict], extra=()) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", default=str(ROOT / "runs" / "learn_office_drive2e6" / "qsne"))
+    ap.add_argument("--run", default=str(ROOT / "runs" / "learn_office_teach20" / "qsne"))
     ap.add_argument("--worlds", nargs="+", default=["office", "indoor", "outdoor", "parking"])
     ap.add_argument("--sources", nargs="+", default=["true", "amcl_paper", "amcl_nav2"])
     ap.add_argument("--bindings", nargs="*", default=["paper", "nav2"], choices=["paper", "nav2"],
