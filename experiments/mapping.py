@@ -85,9 +85,9 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--worlds", nargs="+", default=["indoor", "outdoor", "parking", "lab"])
     ap.add_argument("--trials", type=int, default=10)
-    ap.add_argument("--qsne", default="runs/learn_office_qsne_shield/qsne",
+    ap.add_argument("--qsne", default="runs/learn_office_teach20/qsne",
                     help="run whose latest checkpoint (seed 0) is the Table 5 decoder; default: the protocol run of "
-                         "experiments/learn_office.py --variants qsne --tag _qsne_shield")
+                         "experiments/learn_office.py --variants qsne --tag _teach20")
     ap.add_argument("--variant", action="append", default=None, metavar="NAME=RUN_DIR",
                     help="Table 7 checkpoints (lab); default the four paper variants' protocol runs of "
                          "experiments/learn_office.py")
@@ -102,8 +102,7 @@ def main() -> int:
 
     from qsne_jax.mapping import pipeline as mrun
 
-    variants = args.variant or ["ppo_lstm=runs/learn_office_shield/ppo_lstm", "pqc=runs/learn_office_variants/pqc",
-                                "llm=runs/learn_office_variants/llm", "qsne=runs/learn_office_qsne_shield/qsne"]
+    variants = args.variant or [f"{v}=runs/learn_office_teach20/{v}" for v in VARIANTS_T7]
     variants = dict(v.split("=", 1) for v in variants)
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
