@@ -4,7 +4,7 @@ perceived-risk DRL, trained on the QSNE protocol: ``configs/lstm_td3.toml``,
 (keys 10000 + i: the same layouts, start/goal and degradation stream for every method) of
 office, indoor, outdoor and parking, condition "both", with the paper's numbers beside ours.
 
-    python experiments/table11.py [--qsne runs/learn_office_qsne_shield/qsne]
+    python experiments/table11.py [--qsne runs/learn_office_teach20/qsne]
         [--lstm-td3 runs/learn_office_td3_5seeds/lstm_td3]
         [--risk-td3 runs/learn_office_risk/risk_td3 runs/learn_office_risk_s34/risk_td3]
         [--worlds office indoor outdoor parking] [--trials 10] [--tag _x]
@@ -62,7 +62,7 @@ LIO_SAM = "not applicable: LIO-SAM is 3-D LiDAR-inertial odometry (a 3-D LiDAR a
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     # a method may be several run folders of one config (seeds trained in separate runs)
-    ap.add_argument("--qsne", nargs="+", default=[str(ROOT / "runs" / "learn_office_qsne_shield" / "qsne")])
+    ap.add_argument("--qsne", nargs="+", default=[str(ROOT / "runs" / "learn_office_teach20" / "qsne")])
     ap.add_argument("--lstm-td3", nargs="+", default=[str(ROOT / "runs" / "learn_office_td3_5seeds" / "lstm_td3")])
     ap.add_argument("--risk-td3", nargs="+", default=[str(ROOT / "runs" / n / "risk_td3")
                                                        for n in ("learn_office_risk", "learn_office_risk_s34")])
