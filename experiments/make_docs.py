@@ -317,6 +317,8 @@ def learn_rows(today: Today) -> tuple[list, list]:
         prov = provenance(d)
         for name, v in d["variants"].items():
             cfg = v.get("config")
+            if (get(cfg, "env.localisation") or "true") != "true":
+                continue  # trained on an estimate: the localisation section's
             seeds = get(v, "train.seeds") or len(get(d, "protocol.seeds", []) or []) or None
             steps = get(v, "train.env_steps_per_seed")
             budget = f"{seeds if seeds is not None else '?'} x {fmt(steps)}" if steps else (f"{seeds} seeds" if seeds else NR)
@@ -664,6 +666,26 @@ def localisation_section() -> list[str]:
                 f"AMCL bindings. Position error (m) over every step. Cost: {cost}. {' | '.join(prov)}.", "",
                 *table(["world", "scan", "settings", "ours: mean / p95", "Nav2 bindings: mean / p95",
                         "odometry alone: mean / p95", "steps > 0.5 m off: ours / Nav2"], rows), ""]
+    rows = []
+    for path in sorted(RESULTS.glob("learn_office*.json")):
+        d = load(path)
+        for name, v in ((d or {}).get("variants") or {}).items():
+            e = get(v, "config.env") or {}
+            if e.get("localisation", "true") == "true":
+                continue
+            src = f"amcl_{e.get('amcl')}" if e["localisation"] == "amcl" else f"odometry_x{e.get('odom_drift_scale')}"
+            for band, key in (("3-15 m", "eval_training_layouts"), ("15-40 m", "eval_training_layouts_long"),
+                              ("3-15 m, unseen layouts", "eval_unseen_layouts")):
+                cols = columns(v.get(key), v.get("config"))
+                if cols:
+                    rows.append([f"`{fname(path)}`", name, src, band, rates(cols.get("alone")),
+                                 rates(cols.get("shield"), replaced=True), per_seed(cols.get("alone")), *provenance(d)])
+    if rows:
+        out += ["### Trained with the estimate in the loop", "",
+                "`python experiments/learn_office.py --set env.localisation=... --tag ...`: the protocol with the goal "
+                "input from a pose estimate in training and in evaluation (the same source in both).", "",
+                *table(["result file", "variant", "pose source", "band", "policy alone: success / collided / timed out",
+                        "policy + shield", "success per seed (%)", "commit", "machine", "date"], rows), ""]
     for path in sorted(RESULTS.glob("localise_office*.json")):
         d = load(path)
         if not isinstance(d, dict) or not isinstance(d.get("variants"), dict):
