@@ -31,7 +31,7 @@ from pathlib import Path
 
 
 from qsne_jax.compile_cache import enable_compilation_cache
-from qsne_jax.config import replace
+from qsne_jax.config import pose_source, replace
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import column_report, describe, json_ready, mcnemar_by_trial, seed_bootstrap
 from qsne_jax.train.run_folder import load_params
@@ -59,14 +59,6 @@ def source_settings(name: str) -> dict:
     if kind == "amcl" and arg in ("paper", "nav2"):
         return {"localisation": "amcl", "amcl": arg, "odom_drift_scale": 1.0}
     raise SystemExit(f"unknown pose source {name!r}: odometry_x<k> or amcl_paper / amcl_nav2")
-
-
-def trained_with(cfg) -> str:
-    """The pose source a run was trained on, as a ``--sources`` name (or "true")."""
-    e = cfg.env
-    if e.localisation == "odometry":
-        return f"odometry_x{e.odom_drift_scale:g}"
-    return f"amcl_{e.amcl}" if e.localisation == "amcl" else "true"
 
 
 def main() -> None:
@@ -100,7 +92,7 @@ def main() -> None:
         run_dir = ROOT / "runs" / f"learn_office{args.tag}" / variant
         cfg, seeds, params, update = load_params(run_dir)
         v = out.setdefault("variants", {}).setdefault(variant, {})
-        v.update(run=str(run_dir.relative_to(ROOT)), update=update, seeds=seeds, trained_with=trained_with(cfg))
+        v.update(run=str(run_dir.relative_to(ROOT)), update=update, seeds=seeds, trained_with=pose_source(cfg.env))
         for band, trials in bands:
             b = v.setdefault(band, {})
             # learn_office evaluated the run under its own pose source: its rows are the true

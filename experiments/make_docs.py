@@ -666,14 +666,15 @@ def localisation_section() -> list[str]:
                 f"AMCL bindings. Position error (m) over every step. Cost: {cost}. {' | '.join(prov)}.", "",
                 *table(["world", "scan", "settings", "ours: mean / p95", "Nav2 bindings: mean / p95",
                         "odometry alone: mean / p95", "steps > 0.5 m off: ours / Nav2"], rows), ""]
+    from qsne_jax import config as C
+
     rows = []
     for path in sorted(RESULTS.glob("learn_office*.json")):
         d = load(path)
         for name, v in ((d or {}).get("variants") or {}).items():
-            e = get(v, "config.env") or {}
-            if e.get("localisation", "true") == "true":
+            if (get(v, "config.env.localisation") or "true") == "true":
                 continue
-            src = f"amcl_{e.get('amcl')}" if e["localisation"] == "amcl" else f"odometry_x{e.get('odom_drift_scale')}"
+            src = C.pose_source(C.from_stored(v["config"]).env)
             for band, key in (("3-15 m", "eval_training_layouts"), ("15-40 m", "eval_training_layouts_long"),
                               ("3-15 m, unseen layouts", "eval_unseen_layouts")):
                 cols = columns(v.get(key), v.get("config"))

@@ -130,6 +130,14 @@ class EnvConfig:
     amcl: Literal["paper", "nav2"] = "paper"
 
 
+def pose_source(env: EnvConfig) -> str:
+    """The goal input's pose source as one name: "true", "odometry_x<drift scale>" or
+    "amcl_<settings>" (experiments/localise_office.py ``--sources``)."""
+    if env.localisation == "odometry":
+        return f"odometry_x{env.odom_drift_scale:g}"
+    return f"amcl_{env.amcl}" if env.localisation == "amcl" else "true"
+
+
 @dataclass(frozen=True)
 class AgentConfig:
     encoder: Literal["pqc", "mlp", "fourier", "none"] = "pqc"

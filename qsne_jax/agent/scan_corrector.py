@@ -73,26 +73,27 @@ def fused(scans_m: jnp.ndarray) -> jnp.ndarray:
     return scan_fusion.robust_median(scans_m[:FUSED_SCANS])
 
 
-def ray_channels(scans_m: jnp.ndarray) -> jnp.ndarray:
-    """(HISTORY, 720) scans (null < 0, no point +inf) -> (720, 2 HISTORY + 2) channels."""
-    s = jnp.concatenate([scans_m, fused(scans_m)[None]], axis=0)
+def ray_channels(scans_m: jnp.ndarray, fused_m: jnp.ndarray) -> jnp.ndarray:
+    """(HISTORY, 720) scans (null < 0, no point +inf) and their (720,) ``fused`` scan ->
+    (720, 2 HISTORY + 2) channels."""
+    s = jnp.concatenate([scans_m, fused_m[None]], axis=0)
     ok = (s >= 0.0) & jnp.isfinite(s)
     r = jnp.where(ok, jnp.minimum(s, RANGE_M) / RANGE_M, 0.0)
     return jnp.stack([r, ok.astype(jnp.float32)], axis=-1).transpose(1, 0, 2).reshape(s.shape[1], -1)
 
 
-def base_m(scans_m: jnp.ndarray) -> jnp.ndarray:
+def base_m(fused_m: jnp.ndarray) -> jnp.ndarray:
     """(720,) what the correction is added to: the fused scan clipped to RANGE_M, RANGE_M (no
     return) where its pool held no reading."""
-    f = fused(scans_m)
-    return jnp.where(f >= 0.0, jnp.minimum(f, RANGE_M), RANGE_M)
+    return jnp.where(fused_m >= 0.0, jnp.minimum(fused_m, RANGE_M), RANGE_M)
 
 
 def apply(params: dict, scans_m: jnp.ndarray) -> jnp.ndarray:
-    x = ray_channels(scans_m)
+    f = fused(scans_m)
+    x = ray_channels(scans_m, f)
     for name, k in LAYERS:
         x = jax.nn.relu(circular_conv(params[name], x, k, 1))
-    return jnp.clip(base_m(scans_m) + nn.dense_apply(params["out"], x)[:, 0], 0.0, RANGE_M)
+    return jnp.clip(base_m(f) + nn.dense_apply(params["out"], x)[:, 0], 0.0, RANGE_M)
 
 
 @functools.partial(jax.jit, static_argnames="dt_s")

@@ -136,11 +136,14 @@ def fused_stream(rec: record.Recording, num_scans: int = FUSED_SCANS) -> np.ndar
     return np.asarray(jax.jit(jax.vmap(one))(jnp.asarray(rec.noisy_m), jnp.asarray(rec.cmd_vel, jnp.float32)))
 
 
+_history_stream = jax.jit(scan_fusion.history_stream, static_argnames=("num_scans", "dt_s"))
+
+
 def history_stream(rec: record.Recording, num_scans: int) -> np.ndarray:
     """(N, T, K, 720) each step's last K = ``num_scans`` scans seen from its pose (the
-    corrector's input)."""
-    one = jax.jit(lambda s, c: scan_fusion.history_stream(s, c, num_scans, rec.dt_s))
-    return np.stack([np.asarray(one(jnp.asarray(s), jnp.asarray(c, jnp.float32))) for s, c in zip(rec.noisy_m, rec.cmd_vel)])
+    corrector's input), a trial at a time (traced once per shape, not per recording)."""
+    return np.stack([np.asarray(_history_stream(jnp.asarray(s), jnp.asarray(c, jnp.float32), num_scans=num_scans,
+                                                dt_s=rec.dt_s)) for s, c in zip(rec.noisy_m, rec.cmd_vel)])
 
 
 def with_corrector(rec: record.Recording, path: str | Path, name: str = "net") -> record.Recording:

@@ -44,7 +44,7 @@ def test_channels_are_each_scan_and_the_fused_one():
     from qsne_jax.agent import scan_fusion
 
     hist, _ = _history(np.random.default_rng(4), 1)
-    x = np.asarray(sc.ray_channels(jnp.asarray(hist[0])))
+    x = np.asarray(sc.ray_channels(jnp.asarray(hist[0]), sc.fused(jnp.asarray(hist[0]))))
     assert x.shape == (720, sc.NUM_CHANNELS_IN)
     for k in range(sc.HISTORY):
         ok = (hist[0, k] >= 0) & np.isfinite(hist[0, k])
