@@ -159,6 +159,9 @@ def main():
     if not args.curves_only:
         from qsne_jax import provenance
 
+        for v in out.get("variants", {}).values():  # a file written before variants kept their own
+            v.setdefault("command", out.get("command"))
+            v.setdefault("provenance", out.get("provenance"))
         out.update(command="python experiments/learn_office.py " + " ".join(sys.argv[1:]),
                    provenance=provenance.provenance(),
                    machine=dict(cpu=platform.processor() or platform.machine(), cores=os.cpu_count(), jax=jax.__version__,
@@ -194,6 +197,7 @@ def main():
                 load_avg_1min_at_start=load0, load_avg_1min_at_end=os.getloadavg()[0], resumed=last is not None)
         cfg, seeds_run, params, _ = load_params(run_dir)
         v = out["variants"].setdefault(variant, {})
+        v["command"], v["provenance"] = out["command"], out["provenance"]  # the file's are the latest run's
         v["config"] = to_dict(cfg)
         v["eval_training_layouts"] = evaluate(cfg, seeds_run, params, args.trials)
         if args.long_trials:

@@ -314,8 +314,8 @@ def learn_rows(today: Today) -> tuple[list, list]:
         d = load(path)
         if not isinstance(d, dict) or not isinstance(d.get("variants"), dict):
             continue
-        prov = provenance(d)
         for name, v in d["variants"].items():
+            prov = provenance(v, d)  # the variant's own run, where the file records it
             cfg = v.get("config")
             if (get(cfg, "env.localisation") or "true") != "true":
                 continue  # trained on an estimate: the localisation section's
@@ -608,6 +608,10 @@ def baselines_section() -> list[str]:
 # --- mapping ------------------------------------------------------------------------------------------------
 
 
+MAP_STREAMS = (("raw", "raw"), ("fused", "fused"), ("agreeing", "agreeing"), ("corrected:qsne", "decoder"),
+               ("corrected:net", "scan corrector"), ("clean", "clean"))
+
+
 def mapping_section() -> list[str]:
     rows, poses = [], []
     for path in sorted(RESULTS.glob("mapping*.json")):
@@ -616,30 +620,37 @@ def mapping_section() -> list[str]:
             continue
         prov = provenance(d)
         dec = d.get("decoder_table5") or {}
-        src, cfg = run_config(dec.get("run"))
+        trials = get(d, "settings.trials")
         for w, r in d["worlds"].items():
             R = r.get("rows", {})
-            f1 = lambda k: pct(get(R, f"{k}.summary.accuracy.mean"), 0)
-            corr = next((k.split("|")[0] for k in R if k.startswith("corrected:") and not k.startswith("corrected:t7_")), None)
-            rows.append([f"`{fname(path)}`", w, f1("raw|gt"), f1(f"{corr}|gt") if corr else "-", f1("clean|gt"),
-                         fmt(get(r, "scan_error_m.raw_valid"), ".2f"),
-                         fmt(get(r, f"scan_error_m.{corr}"), ".2f") if corr else "-",
-                         f"`{rel(dec.get('run', NR))}` ({shield_of(cfg)})", *prov])
+            f1 = lambda k: pct(get(R, f"{k}.summary.accuracy.mean"), 0)  # noqa: E731
+            cells = [" / ".join(f1(f"{k}|{m}") for m in ("gt", "scanmatch")) if f"{k}|gt" in R else "-"
+                     for k, _ in MAP_STREAMS]
+            err = [f"{fmt(get(r, f'scan_error_m.{k}'), '.2f')} ({pct(get(r, f'scan_coverage.{k}'), 0)})"
+                   if get(r, f"scan_error_m.{k}") is not None else "-" for k in ("corrected:qsne", "corrected:net")]
+            rows.append([f"`{fname(path)}`", w, trials, *cells, fmt(get(r, "scan_error_m.raw_valid"), ".2f"), *err, *prov])
             for mode in ("odom", "scanmatch", "posegraph"):
                 if f"clean|{mode}" in R:
                     poses.append([f"`{fname(path)}`", w, mode, f1(f"clean|{mode}"), f1(f"raw|{mode}"),
-                                  fmt(get(R, f"clean|{mode}.pose_error.trans_m"), ".2f"), *prov])
+                                  f1(f"corrected:net|{mode}") if f"corrected:net|{mode}" in R else "-",
+                                  fmt(get(R, f"clean|{mode}.pose_error.trans_m"), ".2f"),
+                                  fmt(get(R, f"corrected:net|{mode}.pose_error.trans_m"), ".2f")
+                                  if f"corrected:net|{mode}" in R else "-", *prov])
     if not rows:
         return []
     return ["## Mapping from corrected scans", "",
-            "`python experiments/mapping.py`: a scripted route (the policy does not drive), a log-odds grid from "
-            "each scan stream; F1 over occupied cells after registration. The corrected stream is the decoder's "
-            "output of the named run; the shield does not act on mapping (the route drives).", "",
-            *table(["result file", "world", "F1 raw, true poses", "F1 corrected, true poses", "F1 clean, true poses",
-                    "range error raw (m)", "range error corrected (m)", "decoder run (its shield)", "commit", "machine",
-                    "date"], rows), "",
-            *table(["result file", "world", "pose source", "F1 clean", "F1 raw", "pose error, clean stream (m)",
-                    "commit", "machine", "date"], poses), ""]
+            "`python experiments/mapping.py`: scripted routes (the policy does not drive), a log-odds grid from "
+            "each scan stream; F1 (%) over occupied cells after registration, with true poses / with Karto-scan-matched "
+            "drifting odometry. Streams: raw (degraded, nulls skipped); fused (the policy's scan fusion, no learning); "
+            "agreeing (the degraded rays within the corrector's tolerance of the fused scan, no learning); decoder (the "
+            "policy's decoder, every ray); scan corrector (`agent/scan_corrector.py`, the rays it keeps); clean (the "
+            "bound). Range error: mean |scan - clean| (m) over the rays a stream gives (in brackets: the share it "
+            "gives).", "",
+            *table(["result file", "world", "trials", *(n for _, n in MAP_STREAMS), "range error raw (m)",
+                    "range error decoder (m)", "range error scan corrector (m)", "commit", "machine", "date"], rows), "",
+            *table(["result file", "world", "pose source", "F1 clean", "F1 raw", "F1 scan corrector",
+                    "pose error, clean stream (m)", "pose error, scan corrector (m)", "commit", "machine", "date"],
+                   poses), ""]
 
 
 def localisation_section() -> list[str]:
@@ -719,13 +730,14 @@ def localisation_section() -> list[str]:
     d = load(RESULTS / "scan_corrector.json")
     if isinstance(d, dict) and isinstance(d.get("validation"), dict):
         rows = [[w, *(f"{fmt(get(r, f'{k}.mean_abs_error_m'), '.2f')} ({pct(get(r, f'{k}.coverage'), 0)})"
-                      for k in ("raw", "fused", "corrected")), r.get("scans", NR)] for w, r in d["validation"].items()]
+                      for k in ("raw", "fused", "ungated", "corrected")), r.get("scans", NR)] for w, r in d["validation"].items()]
         out += ["## Scan corrector (`scan_corrector.json`)", "",
                 "`python experiments/train_corrector.py`: range error (m) against the clean scan on held-out layouts, over "
                 f"rays with a clean return within {d.get('range_m')} m (in brackets: the share of those rays the stream "
-                f"has). Trained on {get(d, 'settings.scans')} scans, {get(d, 'settings.steps')} steps. "
-                + " | ".join(provenance(d)) + ".", "",
-                *table(["world", "raw", "fused", "corrected", "scans"], rows), ""]
+                f"has). Ungated: the corrector's range on every ray; corrected: the rays its confidence keeps (within "
+                f"{get(d, 'settings.tol_m')} m of the clean range, it predicts). Trained on {get(d, 'settings.scans')} "
+                f"scans, {get(d, 'settings.steps')} steps. " + " | ".join(provenance(d)) + ".", "",
+                *table(["world", "raw", "fused", "ungated", "corrected", "scans"], rows), ""]
     return out
 
 
