@@ -2,17 +2,19 @@
 
 For each world: plan ``--trials`` scripted exploration routes (``qsne_jax/mapping/route.py``),
 drive them through NavEnv with the agents' networks running along on the degraded scans
-(``mapping/record.py``: the script drives, never the policy), then map the raw, fused (the
-policy's scan fusion, no learning), corrected and clean streams with true poses (gt), with drifting odometry alone (odom) and with
-Karto-scan-matched drifting odometry (scanmatch), and score every map (``mapping/metrics.py``,
-paper 3.2). Mapping time is given by the paper's literal rule and with a stated tolerance
-(``mapping/pipeline.py``).
+(``mapping/record.py``: the script drives, never the policy), then map the raw, fused and
+agreeing (no learning), corrected (the decoders' and the scan corrector's) and clean streams
+with true poses (gt), with drifting odometry alone (odom), with Karto-scan-matched drifting
+odometry (scanmatch) and with its pose graph (posegraph), and score every map
+(``mapping/metrics.py``, paper 3.2). Mapping time is given by the paper's literal rule and with
+a stated tolerance (``mapping/pipeline.py``).
 
-Table 5: raw vs corrected (``--qsne`` checkpoint) vs clean, every world. Table 7: lab, one
-corrected stream per ablation checkpoint given (``--variant name=run_dir``); variants without a
-checkpoint are listed as missing. A variant whose run is the Table 5 run reuses its stream.
+Table 5: raw vs corrected (the scan corrector ``--corrector``, and the ``--qsne`` checkpoint's
+decoder) vs clean, every world. Table 7: lab, one corrected stream per ablation checkpoint given
+(``--variant name=run_dir``); variants without a checkpoint are listed as missing. A variant
+whose run is the Table 5 run reuses its stream.
 
-    python experiments/mapping.py                 # the issue's size: 4 worlds x 10 trials
+    python experiments/mapping.py --pose-modes gt scanmatch     # 4 worlds x 20 trials
     python experiments/mapping.py --trials 2 --worlds lab --tag smoke
 
 Writes experiments/results/mapping[_tag].json, .md and mapping[_tag]_<world>.png.
@@ -37,6 +39,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.mapping.pipeline import POSE_MODES
 
 VARIANTS_T7 = ("ppo_lstm", "pqc", "llm", "qsne")
+CORRECTOR = ROOT / "qsne_jax" / "data" / "scan_corrector.npz"
 
 
 def _pm(s, key, scale=1.0, spec=".2f"):
@@ -84,7 +87,7 @@ def figure(world_name, out, res, gt, path, streams, mode, trial=0):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--worlds", nargs="+", default=["indoor", "outdoor", "parking", "lab"])
-    ap.add_argument("--trials", type=int, default=10)
+    ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--qsne", default="runs/learn_office_teach20/qsne",
                     help="run whose latest checkpoint (seed 0) is the Table 5 decoder; default: the protocol run of "
                          "experiments/learn_office.py --variants qsne --tag _teach20")
@@ -92,8 +95,9 @@ def main() -> int:
                     help="Table 7 checkpoints (lab); default the four paper variants' protocol runs of "
                          "experiments/learn_office.py")
     ap.add_argument("--pose-modes", nargs="+", default=list(POSE_MODES), choices=POSE_MODES)
-    ap.add_argument("--corrector", default=None, metavar="NPZ",
-                    help="a trained scan corrector (experiments/train_corrector.py): mapped as the stream corrected:net")
+    ap.add_argument("--corrector", default=str(CORRECTOR.relative_to(ROOT)), metavar="NPZ",
+                    help="the scan corrector (experiments/train_corrector.py writes it), mapped as the stream "
+                         "corrected:net; 'none' leaves it out")
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
     args = ap.parse_args()
@@ -102,6 +106,11 @@ def main() -> int:
 
     from qsne_jax.mapping import pipeline as mrun
 
+    corrector = None if args.corrector == "none" else ROOT / args.corrector
+    if corrector:
+        from qsne_jax.agent import scan_corrector
+
+        corrector_meta = scan_corrector.load(corrector)[1]  # a missing or wrong file fails before the recordings
     variants = args.variant or [f"{v}=runs/learn_office_teach20/{v}" for v in VARIANTS_T7]
     variants = dict(v.split("=", 1) for v in variants)
     out_dir = Path(args.out)
@@ -129,25 +138,33 @@ def main() -> int:
                       "route_starts": "route.route_starts(seed 0)", "world_seed": 0},
         "driver": "scripted exploration route, pure pursuit on the true pose (the policy does not drive)",
         "decoder_table5": main_info, "decoders_table7": t7_info, "table7_streams": t7_stream,
+        "scan_corrector": {"path": str(corrector.relative_to(ROOT)), "trained": corrector_meta} if corrector else None,
         "worlds": {},
     }
     for world in args.worlds:
         t0 = time.time()
         agents = [main_agent] + (t7_agents if world == "lab" else [])
         rec, w, pinfo = mrun.record_world(main_agent.cfg, world, agents, s)
-        if args.corrector:
-            rec = mrun.with_corrector(rec, ROOT / args.corrector)
+        t_corr = time.time()
+        if corrector:
+            rec = mrun.with_corrector(rec, corrector)
+        t_corr = time.time() - t_corr
         res = mrun.map_world(rec, w, s)
         entry = {"plan": pinfo, "collisions_per_trial": rec.collisions.tolist(),
                      "route_done_step": [int(np.argmax(d)) if d.any() else -1 for d in rec.route_done],
-                     "scan_error_m": mrun.decoder_error(rec), "odom_error": res["odom_error"], "rows": {}}
+                     "scan_error_m": mrun.decoder_error(rec),
+                     "scan_coverage": mrun.scan_coverage(rec), "odom_error": res["odom_error"], "rows": {}}
         for key, r in res["results"].items():
             entry["rows"][key] = {"summary": mrun.summarize(r["trials"]), "pose_error": r["pose_error"],
                                       "wall_s": r["wall_s"], "trials": r["trials"]}
         entry["wall_s"] = time.time() - t0
+        if corrector:  # the corrector's cost: every scan of the recording, one trial's stream at a time
+            entry["scan_corrector_cost"] = {"wall_s": t_corr, "scans": int(rec.noisy_m.shape[0] * rec.noisy_m.shape[1]),
+                                            "ms_per_scan": 1e3 * t_corr / (rec.noisy_m.shape[0] * rec.noisy_m.shape[1]),
+                                            "load_avg_1min": os.getloadavg()[0]}
         result["worlds"][world] = entry
         t7_only = [v for v in t7_stream.values() if v != "corrected:qsne"]  # the Table 5 stream is drawn already
-        streams = (["raw", "fused", "corrected:qsne"] + (["corrected:net"] if args.corrector else []) + ["clean"]
+        streams = (["raw", "fused", "agreeing", "corrected:qsne"] + (["corrected:net"] if corrector else []) + ["clean"]
                    + (t7_only if world == "lab" else []))
         for mode in s.pose_modes:
             figure(world, out_dir / f"{stem}_{world}_{mode}.png", res, res["gt"], rec.paths[0], streams, mode)
@@ -178,30 +195,35 @@ def markdown(result) -> str:
     worlds = result["worlds"]
     modes = st["pose_modes"]
     lines = [f"# Mapping from corrected scans ({st['trials']} trials per world)", ""]
-    # the headline, stated plainly: is the decoder's stream any good for mapping?
+    # the headline, stated plainly: is the corrected stream any good for mapping? The scan
+    # corrector's when the run has one, else the decoder's
     if worlds:
-        err_c = [e["scan_error_m"]["corrected:qsne"] for e in worlds.values()]
-        err_r = [e["scan_error_m"]["raw_valid"] for e in worlds.values()]
-        f1 = {k: [e["rows"][f"{k}|gt"]["summary"]["accuracy"]["mean"] for e in worlds.values() if f"{k}|gt" in e["rows"]]
-              for k in ("raw", "corrected:qsne", "clean")}
-        # the verdict is read from the numbers: corrected vs raw F1 with true poses, world by world
-        better = [c > r for c, r in zip(f1["corrected:qsne"], f1["raw"])] if all(f1.values()) else []
+        corr = "corrected:net" if all("corrected:net" in e["scan_error_m"] for e in worlds.values()) else "corrected:qsne"
+        what = "the scan corrector's" if corr == "corrected:net" else "the decoder's"
+        f1 = {k: [e["rows"][f"{k}|{m}"]["summary"]["accuracy"]["mean"] for e in worlds.values()]
+              for k in ("raw", "fused", "agreeing", corr, "clean") for m in ("gt",)
+              if all(f"{k}|{m}" in e["rows"] for e in worlds.values())}
+        better = [c > r for c, r in zip(f1.get(corr, []), f1.get("raw", []))]
         verdict = ("better than" if better and all(better) else "worse than" if better and not any(better)
                    else "mixed against" if better else "not compared with")
-        lines += [f"**Result, stated plainly: for mapping, the decoder's corrected scans are {verdict} the raw "
-                  "degraded scans** (F1 with true poses, world by world). "
-                  f"Their mean |corrected - clean| range error is {_rng(err_c)} m over all rays (per world), against "
-                  f"{_rng(err_r)} m for the raw stream over its valid rays (the raw stream's nulls are skipped, "
-                  "the decoder fills every ray). "
-                  + (f"With true poses the maps reach F1 {_rng(f1['corrected:qsne'], '.0f', 100)} % from corrected scans, "
-                     f"{_rng(f1['raw'], '.0f', 100)} % from raw and {_rng(f1['clean'], '.0f', 100)} % from clean ones. "
-                     if all(f1.values()) else "")
-                  + "The paper's claim is corrected close to clean and far above raw.", ""]
+        err = [e["scan_error_m"][corr] for e in worlds.values()]
+        cov = [e.get("scan_coverage", {}).get(corr) for e in worlds.values()]
+        lines += [f"**Result, stated plainly: for mapping, {what} corrected scans are {verdict} the raw degraded "
+                  "scans** (F1 with true poses, world by world). "
+                  f"Their mean |corrected - clean| range error is {_rng(err)} m over the rays they give"
+                  + (f" ({_rng(cov, '.0f', 100)} % of the rays)" if all(c is not None for c in cov) else "")
+                  + f", against {_rng([e['scan_error_m']['raw_valid'] for e in worlds.values()])} m for the raw "
+                  "stream over its valid rays. With true poses the maps reach F1 "
+                  + ", ".join(f"{_rng(v, '.0f', 100)} % from {k.replace('corrected:net', 'corrected').replace('corrected:qsne', 'corrected')}"
+                              for k, v in f1.items())
+                  + ". The paper's claim is corrected close to clean and far above raw.", ""]
     lines += [f"Table 5 decoder: {_ckpt(result['decoder_table5'])}.", "",
               f"Driver: {result['driver']}. Machine: {result['machine']}. Wall {result.get('wall_s', float('nan')):.0f} s.", "",
               ("Definitions. Streams: raw = degraded scan, null rays skipped; fused = the policy's scan fusion of it "
-              "(the robust median of the last 3 scans moved by odometry: no learning); corrected = the decoder's output, every ray "
-              "used; clean = the simulator's exact scan. Poses: gt = true; odom = drifting odometry alone "
+              "(the robust median of the last 3 scans moved by odometry: no learning); agreeing = the degraded rays "
+              "within the scan corrector's tolerance of the fused scan, the others null (no learning); corrected = the "
+              "decoder's output, every ray used; corrected:net = the scan corrector's output (agent/scan_corrector.py), "
+              "the rays it is confident in; clean = the simulator's exact scan. Poses: gt = true; odom = drifting odometry alone "
               f"(drift {st['drift']}); scanmatch = that odometry corrected by Karto scan matching on the stream being mapped; "
               "posegraph = the same front end plus loop closures in a gtsam pose graph (qsne_jax/slam/online.py), "
               "every step's pose read from the final, loop-closed graph. "
@@ -217,7 +239,7 @@ def markdown(result) -> str:
                   "completeness (%) | accuracy F1 (%) | pose error (m) |"),
                   "|---|---|---|---|---|---|---|---|---|---|"]
         for world, e in worlds.items():
-            for stn in ("raw", "fused", "corrected:qsne", "corrected:net", "clean"):
+            for stn in ("raw", "fused", "agreeing", "corrected:qsne", "corrected:net", "clean"):
                 r = e["rows"].get(f"{stn}|{mode}")
                 if r is None:
                     continue
@@ -236,7 +258,7 @@ def markdown(result) -> str:
                   "| world | stream | F1 " + " | F1 ".join(cmp_modes) + " | pose err " + " | pose err ".join(err_modes) + " |",
                   "|---" * (2 + len(cmp_modes) + len(err_modes)) + "|"]
         for world, e in worlds.items():
-            for stn in ("raw", "corrected:qsne", "clean"):
+            for stn in ("raw", "agreeing", "corrected:qsne", "corrected:net", "clean"):
                 rows = {m: e["rows"].get(f"{stn}|{m}") for m in cmp_modes}
                 if any(v is None for v in rows.values()):
                     continue
@@ -244,7 +266,7 @@ def markdown(result) -> str:
                 errs = " | ".join(f"{rows[m]['pose_error']['trans_m']:.2f}" for m in err_modes)
                 lines.append(f"| {world} | {stn.replace(':qsne', '')} | {f1s} | {errs} |")
         lines.append("")
-    lines += ["## Scans and routes", "", "Scan error (mean |scan - clean| in m; raw over its valid rays, corrected over all rays):", ""]
+    lines += ["## Scans and routes", "", "Scan error (mean |scan - clean| in m; raw over its valid rays, a corrected stream over the rays it gives):", ""]
     for world, e in worlds.items():
         lane = e["plan"].get("route_in_mover_lanes_m")
         lines.append(f"- {world}: " + ", ".join(f"{k} {v:.2f}" for k, v in e["scan_error_m"].items())

@@ -11,10 +11,13 @@ of a route is a sample (the last HISTORY degraded scans seen from its pose, and 
     python experiments/train_corrector.py [--worlds office indoor outdoor parking lab]
         [--train-seeds 1 2] [--val-seed 3] [--trials 2] [--steps 3000] [--batch 64] [--lr 1e-3]
 
-Writes runs/scan_corrector/params.npz (the parameters, ``qsne map --corrector``) and
+Writes qsne_jax/data/scan_corrector.npz (the parameters: the project's trained corrector, read by
+experiments/mapping.py, ``qsne map --corrector`` and ``qsne eval --corrector``) and
 experiments/results/scan_corrector.json: the loss curve, and per held-out world the mean |range
 - clean| (m) over rays with a clean return within 15 m, for raw (its valid rays), fused (its
-valid rays) and corrected (every ray), with the share of those rays each stream covers.
+valid rays), the corrector's corrected range on every ray (ungated) and its corrected scan (the
+rays it does not null), with the share of those rays each stream covers, and the share of rays
+it passes through, corrects and nulls.
 """
 
 from __future__ import annotations
@@ -53,13 +56,14 @@ def samples(world: str, seed: int, trials: int, every: int) -> tuple[np.ndarray,
     return hist[keep], rec.clean_m[keep]
 
 
-def errors(hist: np.ndarray, corrected: np.ndarray, clean: np.ndarray) -> dict:
+def errors(hist: np.ndarray, ranges: np.ndarray, corrected: np.ndarray, clean: np.ndarray) -> dict:
     """Mean |range - clean| (m) over rays with a clean return within RANGE_M, per stream over the
-    rays it has (raw and fused: valid rays; corrected: all), and the share of rays it has."""
+    rays it has (raw and fused: valid rays; ungated: all; corrected: kept), and the share of
+    rays it has."""
     fused = np.asarray(jax.jit(jax.vmap(sc.fused))(jnp.asarray(hist)))
     ret = clean < sc.RANGE_M
     out = {}
-    for name, r in (("raw", hist[:, 0]), ("fused", fused), ("corrected", corrected)):
+    for name, r in (("raw", hist[:, 0]), ("fused", fused), ("ungated", ranges), ("corrected", corrected)):
         has = ret & (r >= 0.0)
         out[name] = dict(mean_abs_error_m=float(np.abs(np.minimum(r, sc.RANGE_M) - clean)[has].mean()),
                          coverage=float(has.sum() / ret.sum()))
@@ -76,7 +80,7 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--out", default=str(ROOT / "runs" / "scan_corrector" / "params.npz"))
+    ap.add_argument("--out", default=str(ROOT / "qsne_jax" / "data" / "scan_corrector.npz"))
     ap.add_argument("--results", default=str(ROOT / "experiments" / "results" / "scan_corrector.json"))
     args = ap.parse_args()
     if args.val_seed in args.train_seeds or 0 in args.train_seeds + [args.val_seed]:
@@ -103,18 +107,23 @@ def main() -> None:
         params, opt, value = step(params, opt, jnp.asarray(hist[idx]), jnp.asarray(clean[idx]))
         if i % 100 == 0 or i == args.steps - 1:
             curve.append(dict(step=i, loss=float(value)))
-            print(f"step {i}: loss {float(value):.4f} (mean |error| {sc.RANGE_M * float(value):.2f} m)", flush=True)
+            print(f"step {i}: loss {float(value):.4f}", flush=True)
     train_s = time.time() - t1
-    apply = jax.jit(jax.vmap(sc.apply, in_axes=(None, 0)))
+    meta = dict(worlds=args.worlds, train_seeds=args.train_seeds, steps=args.steps, batch=args.batch, lr=args.lr,
+                scans=len(hist), history=sc.HISTORY, tol_m=sc.TOL_M)
+    sc.save(args.out, params, meta)  # before the report: nothing trained is lost if it fails
+    both = jax.jit(jax.vmap(lambda p, h: (sc.predict(p, h)[0], sc.apply(p, h)), in_axes=(None, 0)))
     val = {}
     for w in args.worlds:
         h, c = samples(w, args.val_seed, 1, args.every)
-        corr = np.concatenate([np.asarray(apply(params, jnp.asarray(h[i:i + 512]))) for i in range(0, len(h), 512)])
-        val[w] = dict(errors(h, corr, c), scans=len(h))
-        print(w, {k: round(v["mean_abs_error_m"], 3) for k, v in val[w].items() if isinstance(v, dict)}, flush=True)
-    meta = dict(worlds=args.worlds, train_seeds=args.train_seeds, steps=args.steps, batch=args.batch, lr=args.lr,
-                scans=len(hist), history=sc.HISTORY)
-    sc.save(args.out, params, meta)
+        ranges, corr = (np.concatenate(p) for p in zip(*[both(params, jnp.asarray(h[i:i + 512]))
+                                                         for i in range(0, len(h), 512)]))
+        passed = (corr >= 0) & (corr == np.minimum(h[:, 0], sc.RANGE_M))
+        val[w] = dict(errors(h, ranges, corr, c), scans=len(h),
+                      choice_share={"reading": float(passed.mean()), "corrected": float(((corr >= 0) & ~passed).mean()),
+                                    "null": float((corr < 0).mean())})
+        print(w, {k: (round(v["mean_abs_error_m"], 3), round(v["coverage"], 2)) for k, v in val[w].items()
+                  if k in ("raw", "fused", "ungated", "corrected")}, val[w]["choice_share"], flush=True)
     out = dict(command=" ".join(["python", "experiments/train_corrector.py"] + sys.argv[1:]), settings=meta,
                params=str(Path(args.out).relative_to(ROOT)) if Path(args.out).is_relative_to(ROOT) else args.out,
                range_m=sc.RANGE_M, curve=curve, train_wall_s=round(train_s, 1), validation_seed=args.val_seed,

@@ -1,6 +1,7 @@
 """A corrected scan from the robot's own stream (the paper's second output, ``/scan_corrected``):
 the last ``HISTORY`` degraded scans, moved into the current frame by odometry, and their robust
-median (the policy's scan fusion) -> a range for every ray.
+median (the policy's scan fusion) -> per ray, this scan's reading passed through, a corrected
+range, or null: whichever it judges right.
 
 Not the policy's decoder: a separate module, trained by supervised regression against the
 clean scan (available in simulation) on recordings of layouts the mapping experiment never maps
@@ -11,24 +12,48 @@ scan already pools three of those scans by a fixed rule, and the network sees ea
 can weigh them where the rule is wrong (edges, where the neighbouring rays disagree; rays where
 the three scans hold no exact reading and older ones do).
 
-Per-ray channels (720, 2 HISTORY + 2), ranges clipped to RANGE_M (the mapping grid's max range,
+Per-ray channels (720, 3 HISTORY + 2), ranges clipped to RANGE_M (the mapping grid's max range,
 15 m), null or no point read as 0 with its valid flag 0:
   each scan of the history (this one first): range / RANGE_M, valid;
-  the fused scan (``scan_fusion.robust_median`` of the newest ``FUSED_SCANS``): range / RANGE_M, valid.
+  the fused scan (``scan_fusion.robust_median`` of the newest ``FUSED_SCANS``): range / RANGE_M, valid;
+  each scan's agreement with the fused scan: (range - fused) / TOL_M clipped to +-AGREE_CLIP
+  (AGREE_CLIP where either has no reading). Ranges / RANGE_M put a 5 cm difference at 0.003,
+  below what a small conv net resolves; this channel puts it at 1.
 Trunk, all convolutions circular (ray 719 neighbours ray 0), stride 1:
   conv  kernel 9, 2 HISTORY + 2 -> 48 channels, ReLU
   conv  kernel 9, 48 -> 48, ReLU
   conv  kernel 5, 48 -> 48, ReLU
-  conv  kernel 1, 48 -> 1: a correction (m) to the fused scan (``base_m``: RANGE_M where it has
-        no reading), the sum clipped to [0, RANGE_M] (RANGE_M: nothing within the mapping range,
-        read by the grid as a free ray with no hit). The last layer starts at 0, so an untrained
-        corrector is the fused scan and training can only earn its keep against it.
-Receptive field 21 rays (10.5 deg). Loss (``loss``): mean over every ray of
-|corrected - min(clean, RANGE_M)| / RANGE_M, an L1 (robust to the rays no input can explain).
+  conv  kernel 1, 48 -> 4:
+        a correction (m) to the fused scan (``base_m``: RANGE_M where it has no reading), the sum
+        clipped to [0, RANGE_M] (RANGE_M: nothing within the mapping range, read by the grid as a
+        free ray with no hit): the corrected range;
+        three logits, one per CHOICES: this scan's own reading, the corrected range, or null.
+Receptive field 21 rays (10.5 deg).
+
+The corrected scan (``apply``, ``/scan_corrected``) is, ray by ray, the choice the softmax of the
+logits puts at least P_KEEP on ("reading" only where this scan has one): the reading itself, the
+corrected range, or, where it is that sure of neither, ``NULL_RANGE_M`` (as the degraded scan's
+nulls: the grid skips them). An occupancy grid needs its
+hits in the right cell more than it needs every ray: a hit 5-10 cm off lands in the neighbouring
+0.1 m cell, a false wall beside the true one, while a null ray costs only its share of a map
+that many scans fill. A noise-free reading is exact, which no regression through the fused scan
+is, so the corrector passes it through untouched where it judges it noise-free; it gives its
+corrected range where that is within TOL_M (half the mapping grid's cell) and nothing else is.
+The last layer starts at 0 with the "corrected" logit 1 ahead: an untrained corrector's choice
+is the fused scan on every ray (not yet sure enough of it to give it), so training starts from
+the rule that needs no learning.
+
+Loss (``loss``), mean over every ray: |corrected - min(clean, RANGE_M)| / RANGE_M (an L1, robust
+to the rays no input can explain) + CHOICE_WEIGHT x the cross-entropy of the logits against the
+right choice: the reading if it is within TOL_M of the clean range, else the corrected range if
+it is (held fixed there: the choice reports the error, it does not move it), else null. The
+weight puts both terms' gradients per ray at the same scale (the L1's is 1 / RANGE_M).
 
 API (one scan; batch with ``jax.vmap(apply, in_axes=(None, 0))``):
   init(key) -> params          {"conv1", "conv2", "conv3", "out"}: each {"w", "b"}
-  apply(params, scans_m (HISTORY, 720)) -> (720,) corrected ranges (m)
+  predict(params, scans_m (HISTORY, 720)) -> ((720,) corrected ranges (m), every ray;
+                                               (720, 3) logits of CHOICES, "reading" NO_READING_LOGIT where null)
+  apply(params, scans_m (HISTORY, 720)) -> (720,) the corrected scan (m; NULL_RANGE_M where null)
   fused(scans_m (HISTORY, 720)) -> (720,) the fused scan it reads (null < 0)
   correct_stream(params, scans_m (T, 720), vel_body (T, 2), dt_s) -> (T, 720): a recorded stream
   loss(params, scans_m (B, HISTORY, 720), clean_m (B, 720)) -> ()
@@ -48,13 +73,25 @@ import numpy as np
 from qsne_jax.agent import nn, scan_fusion
 from qsne_jax.agent.scan_conv import circular_conv
 from qsne_jax.errors import QsneError
+from qsne_jax.sim.degrade import NULL_RANGE_M
 
 RANGE_M = 15.0
+TOL_M = 0.05
+CHOICE_WEIGHT = 1.0 / RANGE_M
+CHOICES = ("reading", "corrected", "null")
+# The corrected scan gives a ray only where the choice is this sure. Chosen on the held-out
+# layout (world seed 3; train_corrector's validation layout, never mapped), lab and indoor, 2
+# routes each, by map F1 with true poses, among 0.5 (the plain argmax), 0.8, 0.9, 0.95, 0.97 and
+# 0.99: at 0.5 one kept ray in eleven was more than 5 cm off and the maps were barely better
+# than the raw stream's; 0.97 kept a third of the rays, nearly all within 5 cm.
+P_KEEP = 0.97
+NO_READING_LOGIT = -1e9
 HISTORY = 5
 FUSED_SCANS = 3  # the policy's fusion (agent.scan_fusion_scans by default)
 LAYERS = (("conv1", 9), ("conv2", 9), ("conv3", 5))
 WIDTH = 48
-NUM_CHANNELS_IN = 2 * HISTORY + 2
+AGREE_CLIP = 4.0  # |scan - fused| / TOL_M beyond this reads as "far"; also where either has no reading
+NUM_CHANNELS_IN = 3 * HISTORY + 2
 
 
 def init(key: jax.Array) -> dict:
@@ -63,7 +100,8 @@ def init(key: jax.Array) -> dict:
         for name, k in LAYERS:
             p[name] = nn.dense_init(normal, k * c_in, WIDTH, scale=2**0.5)
             c_in = WIDTH
-        p["out"] = nn.dense_init(normal, WIDTH, 1, scale=0.0)  # a correction of 0: the fused scan
+        p["out"] = nn.dense_init(normal, WIDTH, 4, scale=0.0)
+        p["out"]["b"] = jnp.array([0.0, 0.0, 1.0, 0.0])  # correction 0, "corrected" ahead: the fused scan
         return p
 
     return nn.init_from_key(build, key)
@@ -75,11 +113,15 @@ def fused(scans_m: jnp.ndarray) -> jnp.ndarray:
 
 def ray_channels(scans_m: jnp.ndarray, fused_m: jnp.ndarray) -> jnp.ndarray:
     """(HISTORY, 720) scans (null < 0, no point +inf) and their (720,) ``fused`` scan ->
-    (720, 2 HISTORY + 2) channels."""
+    (720, 3 HISTORY + 2) channels: per scan and the fused one, range / RANGE_M and valid; then
+    per scan, its agreement with the fused scan."""
     s = jnp.concatenate([scans_m, fused_m[None]], axis=0)
     ok = (s >= 0.0) & jnp.isfinite(s)
-    r = jnp.where(ok, jnp.minimum(s, RANGE_M) / RANGE_M, 0.0)
-    return jnp.stack([r, ok.astype(jnp.float32)], axis=-1).transpose(1, 0, 2).reshape(s.shape[1], -1)
+    r = jnp.minimum(jnp.where(ok, s, 0.0), RANGE_M)
+    per_scan = jnp.stack([r / RANGE_M, ok.astype(jnp.float32)], axis=-1).transpose(1, 0, 2).reshape(s.shape[1], -1)
+    both = ok[:-1] & ok[-1]
+    agree = jnp.where(both, jnp.clip((r[:-1] - r[-1]) / TOL_M, -AGREE_CLIP, AGREE_CLIP), AGREE_CLIP)
+    return jnp.concatenate([per_scan, agree.T], axis=-1)
 
 
 def base_m(fused_m: jnp.ndarray) -> jnp.ndarray:
@@ -88,12 +130,24 @@ def base_m(fused_m: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(fused_m >= 0.0, jnp.minimum(fused_m, RANGE_M), RANGE_M)
 
 
-def apply(params: dict, scans_m: jnp.ndarray) -> jnp.ndarray:
+def predict(params: dict, scans_m: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     f = fused(scans_m)
     x = ray_channels(scans_m, f)
     for name, k in LAYERS:
         x = jax.nn.relu(circular_conv(params[name], x, k, 1))
-    return jnp.clip(base_m(f) + nn.dense_apply(params["out"], x)[:, 0], 0.0, RANGE_M)
+    out = nn.dense_apply(params["out"], x)
+    has_reading = (scans_m[0] >= 0.0) & jnp.isfinite(scans_m[0])
+    # -inf would make the loss's gradient NaN; this is as good for the softmax and the argmax
+    logits = out[:, 1:].at[:, 0].set(jnp.where(has_reading, out[:, 1], NO_READING_LOGIT))
+    return jnp.clip(base_m(f) + out[:, 0], 0.0, RANGE_M), logits
+
+
+def apply(params: dict, scans_m: jnp.ndarray) -> jnp.ndarray:
+    corrected_m, logits = predict(params, scans_m)
+    pick = jnp.argmax(logits, axis=-1)
+    sure = jnp.max(jax.nn.softmax(logits, axis=-1), axis=-1) >= P_KEEP
+    return jnp.select([sure & (pick == 0), sure & (pick == 1)], [jnp.minimum(scans_m[0], RANGE_M), corrected_m],
+                      NULL_RANGE_M)
 
 
 @functools.partial(jax.jit, static_argnames="dt_s")
@@ -104,14 +158,20 @@ def _correct_stream(params: dict, scans_m: jnp.ndarray, vel_body: jnp.ndarray, d
 
 def correct_stream(params: dict, scans_m, vel_body, dt_s: float) -> np.ndarray:
     """One recorded stream: (T, 720) degraded scans (null < 0) and (T, 2) odometry speeds
-    (v_mps, w_radps), the first step starting the history -> (T, 720) corrected ranges (m)."""
+    (v_mps, w_radps), the first step starting the history -> (T, 720) corrected scans (m; ``apply``'s)."""
     return np.asarray(_correct_stream(params, jnp.asarray(scans_m, jnp.float32), jnp.asarray(vel_body, jnp.float32),
                                       float(dt_s)))
 
 
 def loss(params: dict, scans_m: jnp.ndarray, clean_m: jnp.ndarray) -> jnp.ndarray:
-    pred = jax.vmap(apply, in_axes=(None, 0))(params, scans_m)
-    return jnp.mean(jnp.abs(pred - jnp.minimum(clean_m, RANGE_M))) / RANGE_M
+    corrected_m, logits = jax.vmap(predict, in_axes=(None, 0))(params, scans_m)
+    clean_c = jnp.minimum(clean_m, RANGE_M)
+    err_m = jnp.abs(corrected_m - clean_c)
+    reading_ok = jnp.abs(jnp.minimum(scans_m[:, 0], RANGE_M) - clean_c) < TOL_M  # a null (-1) never is
+    right = jax.lax.stop_gradient(jnp.where(reading_ok, 0, jnp.where(err_m < TOL_M, 1, 2)))
+    logp = jax.nn.log_softmax(logits, axis=-1)
+    ce = -jnp.take_along_axis(logp, right[..., None], axis=-1)[..., 0]
+    return jnp.mean(err_m) / RANGE_M + CHOICE_WEIGHT * jnp.mean(ce)
 
 
 def save(path: str | Path, params: dict, meta: dict) -> Path:

@@ -276,7 +276,7 @@ class McapLogReader:
 
         Each: ``header`` (the /eval/episode dict), ``noisy_m`` (T, R) float32 with
         ``NULL_RANGE_M`` at null rays, ``valid`` (T, R) bool, ``corrected_m``/``clean_m`` (T, R)
-        or None, ``pose`` (T, 3) [x, y, yaw], ``cmd_vel`` (T, 2), ``goal_xy`` (2,),
+        (``NULL_RANGE_M`` at null rays too) or None, ``pose`` (T, 3) [x, y, yaw], ``cmd_vel`` (T, 2), ``goal_xy`` (2,),
         ``semantic_trigger`` (T,) bool or None, ``semantic_text`` list or None, ``occupancy``
         (H, W) bool and ``cell_m`` from /map, or None. Steps that an unfinished file lost are NaN
         (poses, commands) / invalid (scans).
@@ -334,7 +334,7 @@ class McapLogReader:
                     ok[t] = np.asarray(inten, np.float64) != 0 if len(inten) else True
                 if key == "noisy_m":
                     r["valid"] = ok
-                r[key] = np.where(ok, ranges, np.float32(NULL_RANGE_M)) if key == "noisy_m" else ranges
+                r[key] = np.where(ok, ranges, np.float32(NULL_RANGE_M))
             pose = np.full((T, 3), np.nan)
             for t, d in steps.get("/pose", {}).items():
                 p, q = d["pose"]["position"], d["pose"]["orientation"]

@@ -227,8 +227,8 @@ class EpisodeScans:
     """T steps of R rays, ray i at bearing 2*pi*i/R counterclockwise from the robot's +x axis.
 
     noisy_m: (T, R) degraded ranges in m (``NULL_RANGE_M`` where null); valid: (T, R) bool, False
-    where the ray was dropped; corrected_m: (T, R) decoder output, or None; clean_m: (T, R)
-    noise-free ranges, or None."""
+    where the ray was dropped; corrected_m: (T, R) corrected ranges (``NULL_RANGE_M`` where the
+    scan corrector nulls a ray), or None; clean_m: (T, R) noise-free ranges, or None."""
 
     noisy_m: Any
     valid: Any
@@ -294,7 +294,7 @@ class _ScanPart:
         for topic, arr, name in (("/scan_corrected", scans.corrected_m, "corrected_m"), ("/scan_clean", scans.clean_m, "clean_m")):
             if arr is not None:
                 a = _steps_shape(name, _host(arr, name).astype(np.float32), noisy.shape)
-                streams.append((topic, a, np.ones(noisy.shape, bool)))
+                streams.append((topic, a, a >= 0.0))  # the scan corrector nulls the rays it is not confident in
         self._text = [(topic, *_scan_rows_json(a, v)) for topic, a, v in streams]
         self._lidar_height_m = geometry.lidar_height_m
         self._end_angle = 2.0 * math.pi * (rays - 1) / rays

@@ -1,12 +1,14 @@
 """The mapping experiment of one world: record scripted routes with agents running along, then
 map every scan stream under every pose mode and score the maps (paper 3.2, Tables 5 and 7).
 
-Streams: ``raw`` (the degraded scan, nulls skipped), ``clean`` (the simulator's exact scan) and
-``corrected:<agent>`` (that agent's decoder output, every ray used). Pose modes: ``gt`` (true
-poses), ``odom`` (drifting odometry, ``odometry.py``), ``scanmatch`` (odometry corrected by
-Karto on the stream being mapped, ``scanmatch.py``) and ``posegraph`` (that front end plus the
-gtsam pose graph's loop closures, ``slam/online.py``; every step's pose from the final graph). Odometry noise of trial i is seeded with
-20000 + i, so every stream of a trial drifts the same way.
+Streams: ``raw`` (the degraded scan, nulls skipped), ``fused`` (the policy's scan fusion),
+``agreeing`` (the degraded rays that agree with the fused scan), ``clean`` (the simulator's
+exact scan) and ``corrected:<name>`` (an agent's decoder output, every ray used; ``net``: the
+scan corrector's, the rays it keeps). Pose modes: ``gt`` (true poses), ``odom`` (drifting
+odometry, ``odometry.py``), ``scanmatch`` (odometry corrected by Karto on the stream being
+mapped, ``scanmatch.py``) and ``posegraph`` (that front end plus the gtsam pose graph's loop
+closures, ``slam/online.py``; every step's pose from the final graph). Odometry noise of trial i
+is seeded with 20000 + i, so every stream of a trial drifts the same way.
 
 Mapping time is reported twice (``metrics.mapping_time``): ``mapping_time_s`` is the paper's
 literal definition (no trinary cell change at all for 15 s); on a noisy stream some cell flips
@@ -38,6 +40,7 @@ from qsne_jax.logs.progress import Progress
 from qsne_jax.mapping import grid, metrics, record, route
 from qsne_jax.slam import online, scanmatch
 from qsne_jax.sim import lidar, odometry
+from qsne_jax.sim.degrade import NULL_RANGE_M
 from qsne_jax.train import checkpoint
 from qsne_jax.train.run_folder import load_params
 from qsne_jax.sim.worlds import build_world
@@ -154,10 +157,20 @@ def with_corrector(rec: record.Recording, path: str | Path, name: str = "net") -
     return rec._replace(corrected_m={**rec.corrected_m, name: corrected})
 
 
+def agreeing_stream(noisy_m: np.ndarray, fused_m: np.ndarray) -> np.ndarray:
+    """The degraded rays within ``scan_corrector.TOL_M`` of the fused scan, the others null: the
+    scan corrector's confidence gate by a fixed rule (no learning). A noisy reading (N(0, 2 m))
+    rarely lands that close to the median of its neighbours in time, an exact one does."""
+    agree = (noisy_m >= 0.0) & (fused_m >= 0.0) & (np.abs(noisy_m - fused_m) < scan_corrector.TOL_M)
+    return np.where(agree, noisy_m, np.float32(NULL_RANGE_M))
+
+
 def streams_of(rec: record.Recording) -> dict[str, np.ndarray]:
-    """The scan streams mapped: the degraded one, the fused one (no learning), each agent's
-    decoder output, and the clean one (the bound)."""
-    out = {"raw": rec.noisy_m, "fused": fused_stream(rec), "clean": rec.clean_m}
+    """The scan streams mapped: the degraded one, two that need no learning (the fused scan, and
+    the degraded rays that agree with it), each agent's decoder or scan corrector output, and
+    the clean one (the bound)."""
+    fused = fused_stream(rec)
+    out = {"raw": rec.noisy_m, "fused": fused, "agreeing": agreeing_stream(rec.noisy_m, fused), "clean": rec.clean_m}
     for name, d in rec.corrected_m.items():
         out[f"corrected:{name}"] = d
     return out
@@ -241,12 +254,21 @@ def map_world(rec: record.Recording, w, s: MappingSettings, keep_maps: int = 1) 
 
 
 def decoder_error(rec: record.Recording) -> dict:
-    """How good each corrected stream is as a scan: mean |corrected - clean| (m) over all rays,
-    and the raw stream's over its valid rays (for scale)."""
-    out = {"raw_valid": float(np.abs(rec.noisy_m - rec.clean_m)[rec.valid].mean())}
+    """How good each corrected stream is as a scan: mean |corrected - clean| (m) over the rays
+    with a clean return within the mapping range (``scan_corrector.RANGE_M``) that it gives
+    (every ray for a decoder; the rays the scan corrector keeps), and the raw stream's over its
+    valid ones (for scale)."""
+    ret = rec.clean_m < scan_corrector.RANGE_M
+    out = {"raw_valid": float(np.abs(rec.noisy_m - rec.clean_m)[rec.valid & ret].mean())}
     for name, d in rec.corrected_m.items():
-        out[f"corrected:{name}"] = float(np.abs(d - rec.clean_m).mean())
+        out[f"corrected:{name}"] = float(np.abs(d - rec.clean_m)[(d >= 0.0) & ret].mean())
     return out
+
+
+def scan_coverage(rec: record.Recording) -> dict:
+    """The share of rays each stream gives (raw: its valid rays; a corrected stream: its
+    non-null ones)."""
+    return {"raw": float(rec.valid.mean()), **{f"corrected:{n}": float((d >= 0.0).mean()) for n, d in rec.corrected_m.items()}}
 
 
 MAPPING_METRICS = ("accuracy", "completeness", "error_m", "mapping_time_s", "mapping_time_tol_s", "changes_last_window")
@@ -285,6 +307,7 @@ def map_command(run_dir: str | Path | None, world: str, trials: int, out: str | 
     out.mkdir(parents=True, exist_ok=True)
     summary = {k: {"summary": summarize(r["trials"]), "pose_error": r["pose_error"]} for k, r in res["results"].items()}
     doc = {"world": world, "trials": trials, "decoder": info, "plan": pinfo, "scan_error_m": decoder_error(rec),
+           "scan_coverage": scan_coverage(rec),
            "odom_error": res["odom_error"], "settings": {"drift": asdict(s.drift), "window_s": s.window_s,
                                                        "tol_window_cells": s.tol_window_cells, "every": s.every},
                "collisions_per_trial": rec.collisions.tolist(), "summary": summary,
@@ -300,6 +323,7 @@ def format_map_summary(doc: dict) -> str:
     lines = [f"{doc['world']}: {doc['trials']} trials, {doc['plan']['steps']} steps, driver: {doc['driver']}",
              "decoder: " + (f"{dec['checkpoint']} ({dec['env_steps']} env steps)" if dec else "none (no --run)"),
              "scan error vs clean (m): " + ", ".join(f"{k} {v:.2f}" for k, v in doc["scan_error_m"].items()),
+             "rays given: " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in doc["scan_coverage"].items()),
              f"collision steps per trial: {doc['collisions_per_trial']}",
              f"{'stream|poses':<28}{'F1 %':>8}{'compl %':>9}{'err m':>8}{'time s':>8}{'conv':>6}{'tol s':>8}{'conv':>6}"]
     for k, r in doc["summary"].items():

@@ -20,27 +20,83 @@ def _history(rng, n):
 
 
 def test_untrained_corrector_is_the_fused_scan_and_the_loss_by_hand():
-    """The last layer starts at 0: the output is the fused scan (no reading -> RANGE_M); with a
-    constant correction c every ray is clip(base + c), and the loss is its mean L1 / RANGE_M."""
+    """The last layer starts at 0 with "corrected" chosen: the choice is the fused scan (no
+    reading -> RANGE_M) on every ray. With a constant correction c and
+    constant logits every ray is the choice with at least P_KEEP of the softmax ("reading" only
+    where this scan has one), else null, and the loss is the
+    mean L1 of clip(base + c) / RANGE_M plus CHOICE_WEIGHT x the mean cross-entropy against the
+    right choice: the reading if within TOL_M of the clean range, else the corrected range if
+    within TOL_M, else null."""
     from qsne_jax.agent import scan_fusion
 
     rng = np.random.default_rng(0)
     hist, clean = _history(rng, 3)
     clean = clean * 1.5  # some clean ranges beyond RANGE_M
     params = sc.init(jax.random.PRNGKey(0))
+    batch = jax.vmap(sc.apply, in_axes=(None, 0))
     f = np.asarray(jax.vmap(lambda h: scan_fusion.robust_median(h[: sc.FUSED_SCANS]))(jnp.asarray(hist)))
     base = np.where(f >= 0, np.minimum(f, sc.RANGE_M), sc.RANGE_M)
-    np.testing.assert_array_equal(np.asarray(jax.vmap(sc.apply, in_axes=(None, 0))(params, jnp.asarray(hist))), base)
-    params["out"]["b"] = jnp.array([-0.75])
+    ranges, logits = jax.vmap(sc.predict, in_axes=(None, 0))(params, jnp.asarray(hist))
+    np.testing.assert_array_equal(np.asarray(ranges), base)
+    assert (np.asarray(logits).argmax(-1) == 1).all()  # "corrected": the fused scan, on every ray
     pred = np.clip(base - 0.75, 0, sc.RANGE_M)
-    want = np.mean(np.abs(pred - np.minimum(clean, sc.RANGE_M))) / sc.RANGE_M
-    got = float(sc.loss(params, jnp.asarray(hist), jnp.asarray(clean)))
-    assert got == pytest.approx(want, rel=1e-5)
+    reading = hist[:, 0]
+    # every kind of ray: readings within TOL_M of the clean range, corrected ones within it, neither
+    clean[:, :100] = pred[:, :100] + 0.02
+    has = reading >= 0
+    clean[:, 100:300] = np.where(has[:, 100:300], np.minimum(reading[:, 100:300], sc.RANGE_M) - 0.03, clean[:, 100:300])
+    null = np.full_like(pred, -1.0)
+    # softmax: (8, 4, -1) -> 0.982 on the reading, 0.993 on "corrected" where there is none;
+    # (-1, 5, 0.25) -> 0.989 / 0.991 on "corrected"; (1, 1.5, 0) -> at most 0.82: null (below
+    # P_KEEP); (0, -2, 1) -> null chosen
+    assert sc.P_KEEP == 0.97
+    for logits, want_out in (((8.0, 4.0, -1.0), np.where(has, np.minimum(reading, sc.RANGE_M), pred)),
+                             ((-1.0, 5.0, 0.25), pred), ((1.0, 1.5, 0.0), null), ((0.0, -2.0, 1.0), null)):
+        params["out"]["b"] = jnp.array([-0.75, *logits])
+        np.testing.assert_allclose(np.asarray(batch(params, jnp.asarray(hist))), want_out, rtol=1e-6)
+        clean_c = np.minimum(clean, sc.RANGE_M)
+        err = np.abs(pred - clean_c)
+        right = np.where(np.abs(np.minimum(reading, sc.RANGE_M) - clean_c) < sc.TOL_M, 0, np.where(err < sc.TOL_M, 1, 2))
+        assert all((right == k).sum() > 50 for k in range(3))
+        lg = np.broadcast_to(np.array(logits), (*right.shape, 3)).copy()
+        lg[..., 0] = np.where(has, lg[..., 0], -np.inf)  # NO_READING_LOGIT: no probability
+        logp = lg - np.log(np.exp(lg).sum(-1, keepdims=True))
+        ce = -np.take_along_axis(logp, right[..., None], -1)[..., 0].mean()
+        want = err.mean() / sc.RANGE_M + sc.CHOICE_WEIGHT * ce
+        got = float(sc.loss(params, jnp.asarray(hist), jnp.asarray(clean)))
+        assert got == pytest.approx(want, rel=1e-5)
+
+
+def test_the_choice_is_made_ray_by_ray():
+    """Logits that vary by ray (a random last layer): ``apply`` gives, ray by ray, the reading or
+    ``predict``'s corrected range where the softmax puts at least P_KEEP on it, else
+    NULL_RANGE_M; "reading" is never chosen where this scan has no reading; the loss's gradient
+    is finite."""
+    from qsne_jax.sim.degrade import NULL_RANGE_M
+
+    params = sc.init(jax.random.PRNGKey(3))
+    params["out"] = nn.dense_init(lambda shape: jax.random.normal(jax.random.PRNGKey(4), shape), sc.WIDTH, 4, scale=0.5)
+    hist, clean = _history(np.random.default_rng(5), 2)
+    h = jnp.asarray(hist[0])
+    logits = np.asarray(sc.predict(params, h)[1])
+    params["out"]["b"] = jnp.asarray(np.r_[0.0, -np.nanmedian(np.where(logits > sc.NO_READING_LOGIT, logits, np.nan), axis=0)])
+    params["out"] = jax.tree.map(lambda a: 6.0 * a, params["out"])  # logits far apart: many rays sure of a choice
+    corrected, logits = (np.asarray(a) for a in sc.predict(params, h))
+    pick = logits.argmax(-1)
+    p = np.exp(logits - logits.max(-1, keepdims=True))
+    sure = (p / p.sum(-1, keepdims=True)).max(-1) >= sc.P_KEEP
+    assert all(30 < (sure & (pick == k)).sum() for k in range(3)) and 30 < (~sure).sum()
+    assert not ((pick == 0) & (hist[0, 0] < 0)).any()
+    want = np.select([sure & (pick == 0), sure & (pick == 1)], [np.minimum(hist[0, 0], sc.RANGE_M), corrected], NULL_RANGE_M)
+    np.testing.assert_array_equal(np.asarray(sc.apply(params, h)), want)
+    grads = jax.grad(sc.loss)(params, jnp.asarray(hist), jnp.asarray(clean))
+    assert all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grads))
 
 
 def test_channels_are_each_scan_and_the_fused_one():
     """Ray i's channels: each scan's range / RANGE_M (0 where null or no point) and valid flag,
-    this scan first, then the robust median of the newest FUSED_SCANS (scan_fusion)."""
+    this scan first, then the robust median of the newest FUSED_SCANS (scan_fusion), then each
+    scan's (range - fused) / TOL_M."""
     from qsne_jax.agent import scan_fusion
 
     hist, _ = _history(np.random.default_rng(4), 1)
@@ -51,18 +107,28 @@ def test_channels_are_each_scan_and_the_fused_one():
         np.testing.assert_array_equal(x[:, 2 * k + 1], ok.astype(np.float32))
         np.testing.assert_allclose(x[:, 2 * k], np.where(ok, np.minimum(hist[0, k], sc.RANGE_M) / sc.RANGE_M, 0.0), rtol=1e-6)
     f = np.asarray(scan_fusion.robust_median(jnp.asarray(hist[0, : sc.FUSED_SCANS])))
-    np.testing.assert_array_equal(x[:, -1], (f >= 0).astype(np.float32))
-    np.testing.assert_allclose(x[:, -2], np.where(f >= 0, np.minimum(f, sc.RANGE_M) / sc.RANGE_M, 0.0), rtol=1e-6)
+    k = 2 * sc.HISTORY
+    np.testing.assert_array_equal(x[:, k + 1], (f >= 0).astype(np.float32))
+    np.testing.assert_allclose(x[:, k], np.where(f >= 0, np.minimum(f, sc.RANGE_M) / sc.RANGE_M, 0.0), rtol=1e-6)
+    # agreement with the fused scan, in TOL_M: clipped, and "far" where either has no reading
+    for j in range(sc.HISTORY):
+        h = hist[0, j]
+        both = (h >= 0) & np.isfinite(h) & (f >= 0)
+        d = np.clip((np.minimum(np.where(both, h, 0), sc.RANGE_M) - np.minimum(np.where(both, f, 0), sc.RANGE_M)) / sc.TOL_M,
+                    -sc.AGREE_CLIP, sc.AGREE_CLIP)
+        np.testing.assert_allclose(x[:, k + 2 + j], np.where(both, d, sc.AGREE_CLIP), rtol=1e-4, atol=1e-3)
+    assert ((np.abs(x[:, k + 2:]) < 1) & (np.abs(x[:, k + 2:]) > 0)).any()  # some rays agree within TOL_M, inexactly
 
 
 def test_rolling_the_scan_rolls_the_correction():
     params = sc.init(jax.random.PRNGKey(1))
-    params["out"] = nn.dense_init(lambda shape: jax.random.normal(jax.random.PRNGKey(2), shape), sc.WIDTH, 1, scale=0.5)
+    params["out"] = nn.dense_init(lambda shape: jax.random.normal(jax.random.PRNGKey(2), shape), sc.WIDTH, 4, scale=0.5)
     hist, _ = _history(np.random.default_rng(1), 1)
-    a = np.asarray(sc.apply(params, jnp.asarray(hist[0])))
-    b = np.asarray(sc.apply(params, jnp.asarray(np.roll(hist[0], 37, axis=-1))))
-    np.testing.assert_allclose(np.roll(a, 37), b, rtol=1e-5, atol=1e-5)
-    assert a.shape == (720,) and (a >= 0).all() and (a <= sc.RANGE_M).all()
+    a = [np.asarray(x) for x in sc.predict(params, jnp.asarray(hist[0]))]
+    b = [np.asarray(x) for x in sc.predict(params, jnp.asarray(np.roll(hist[0], 37, axis=-1)))]
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(np.roll(x, 37, axis=0), y, rtol=1e-5, atol=1e-5)
+    assert a[0].shape == (720,) and (a[0] >= 0).all() and (a[0] <= sc.RANGE_M).all()
 
 
 def test_save_load_and_a_wrong_file(tmp_path):
@@ -91,4 +157,4 @@ def test_identity_corrector_on_an_undegraded_stream_is_the_clean_stream(monkeypa
     monkeypatch.setattr(sc, "apply", lambda params, scans_m: scans_m[0])  # this step's scan
     out = pipeline.with_corrector(rec, tmp_path / "identity.npz")
     np.testing.assert_array_equal(out.corrected_m["net"], clean)
-    assert set(pipeline.streams_of(out)) == {"raw", "fused", "clean", "corrected:net"}
+    assert set(pipeline.streams_of(out)) == {"raw", "fused", "agreeing", "clean", "corrected:net"}

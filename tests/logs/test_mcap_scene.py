@@ -164,7 +164,9 @@ def _episode_arrays(T: int = 6, seed: int = 0) -> dict:
     return dict(
         noisy_m=noisy,
         valid=valid,
-        corrected_m=(clean + rng.normal(0, 0.1, (T, R))).astype(np.float32),
+        # the scan corrector's output: ranges, with the rays it is not confident in null
+        corrected_m=np.where(rng.uniform(size=(T, R)) < 0.2, NULL_RANGE_M,
+                             np.abs(clean + rng.normal(0, 0.1, (T, R)))).astype(np.float32),
         clean_m=clean,
         pose=np.stack([rng.uniform(-5, 5, T), rng.uniform(-5, 5, T), rng.uniform(-3, 3, T)], 1)
         .astype(np.float32),
