@@ -729,14 +729,16 @@ def localisation_section() -> list[str]:
                         "pose error (m, mean)", "McNemar p vs true pose", "- true pose (seed bootstrap)"], rows), ""]
     d = load(RESULTS / "scan_corrector.json")
     if isinstance(d, dict) and isinstance(d.get("validation"), dict):
-        rows = [[w, *(f"{fmt(get(r, f'{k}.mean_abs_error_m'), '.2f')} ({pct(get(r, f'{k}.coverage'), 0)})"
+        rows = [[w, *(f"{fmt(get(r, f'{k}.mean_abs_error_m'), '.3f')} ({pct(get(r, f'{k}.coverage'), 0)})"
                       for k in ("raw", "fused", "ungated", "corrected")), r.get("scans", NR)] for w, r in d["validation"].items()]
         out += ["## Scan corrector (`scan_corrector.json`)", "",
                 "`python experiments/train_corrector.py`: range error (m) against the clean scan on held-out layouts, over "
                 f"rays with a clean return within {d.get('range_m')} m (in brackets: the share of those rays the stream "
-                f"has). Ungated: the corrector's range on every ray; corrected: the rays its confidence keeps (within "
-                f"{get(d, 'settings.tol_m')} m of the clean range, it predicts). Trained on {get(d, 'settings.scans')} "
-                f"scans, {get(d, 'settings.steps')} steps. " + " | ".join(provenance(d)) + ".", "",
+                f"has). Ungated: the corrector's corrected range on every ray; corrected: its output, the readings it "
+                f"passes through and the corrected ranges it gives where it is at least {get(d, 'p_keep')} sure they are "
+                f"within {get(d, 'settings.tol_m')} m of the clean range, the other rays null. Trained on "
+                f"{get(d, 'settings.scans')} scans, {get(d, 'settings.steps')} steps in {fmt(get(d, 'train_wall_s'), '.0f')} s. "
+                + " | ".join(provenance(d)) + ".", "",
                 *table(["world", "raw", "fused", "ungated", "corrected", "scans"], rows), ""]
     return out
 

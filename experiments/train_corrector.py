@@ -82,10 +82,20 @@ def main() -> None:
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--out", default=str(ROOT / "qsne_jax" / "data" / "scan_corrector.npz"))
     ap.add_argument("--results", default=str(ROOT / "experiments" / "results" / "scan_corrector.json"))
+    ap.add_argument("--report-only", action="store_true",
+                    help="no training: report the parameters at --out again (after a change to how the corrected "
+                         "scan is read from the network), keeping the training record of --results")
     args = ap.parse_args()
     if args.val_seed in args.train_seeds or 0 in args.train_seeds + [args.val_seed]:
         raise SystemExit("--val-seed must differ from --train-seeds, and neither may be 0 (the mapped layout)")
     enable_compilation_cache()
+    if args.report_only:
+        params, meta = sc.load(args.out)
+        before = json.loads(Path(args.results).read_text())
+        if before.get("settings") != meta:
+            raise SystemExit(f"--report-only: {args.results} does not record the training of {args.out}")
+        report(args, params, meta, before["command"], before["curve"], before["train_wall_s"], before["provenance"])
+        return
     t0 = time.time()
     parts = [samples(w, s, args.trials, args.every) for w in args.worlds for s in args.train_seeds]
     hist, clean = (np.concatenate([p[k] for p in parts]) for k in range(2))
@@ -112,6 +122,13 @@ def main() -> None:
     meta = dict(worlds=args.worlds, train_seeds=args.train_seeds, steps=args.steps, batch=args.batch, lr=args.lr,
                 scans=len(hist), history=sc.HISTORY, tol_m=sc.TOL_M)
     sc.save(args.out, params, meta)  # before the report: nothing trained is lost if it fails
+    print(f"wrote {args.out}", flush=True)
+    report(args, params, meta, " ".join(["python", "experiments/train_corrector.py"] + sys.argv[1:]), curve,
+           round(train_s, 1), provenance())
+
+
+def report(args, params: dict, meta: dict, command: str, curve: list, train_s: float, trained: dict) -> None:
+    """Validation on the held-out layout, written with the training's record to --results."""
     both = jax.jit(jax.vmap(lambda p, h: (sc.predict(p, h)[0], sc.apply(p, h)), in_axes=(None, 0)))
     val = {}
     for w in args.worlds:
@@ -124,12 +141,14 @@ def main() -> None:
                                     "null": float((corr < 0).mean())})
         print(w, {k: (round(v["mean_abs_error_m"], 3), round(v["coverage"], 2)) for k, v in val[w].items()
                   if k in ("raw", "fused", "ungated", "corrected")}, val[w]["choice_share"], flush=True)
-    out = dict(command=" ".join(["python", "experiments/train_corrector.py"] + sys.argv[1:]), settings=meta,
+    out = dict(command=command, settings=meta,
                params=str(Path(args.out).relative_to(ROOT)) if Path(args.out).is_relative_to(ROOT) else args.out,
-               range_m=sc.RANGE_M, curve=curve, train_wall_s=round(train_s, 1), validation_seed=args.val_seed,
-               validation=val, provenance=provenance())
+               range_m=sc.RANGE_M, p_keep=sc.P_KEEP, curve=curve, train_wall_s=train_s, validation_seed=args.val_seed,
+               validation=val, provenance=trained,
+               report=dict(command=" ".join(["python", "experiments/train_corrector.py"] + sys.argv[1:]),
+                           provenance=provenance()))
     Path(args.results).write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
-    print(f"wrote {args.out} and {args.results}")
+    print(f"wrote {args.results}")
 
 
 if __name__ == "__main__":
