@@ -626,7 +626,7 @@ def mapping_section() -> list[str]:
             f1 = lambda k: pct(get(R, f"{k}.summary.accuracy.mean"), 0)  # noqa: E731
             cells = [" / ".join(f1(f"{k}|{m}") for m in ("gt", "scanmatch")) if f"{k}|gt" in R else "-"
                      for k, _ in MAP_STREAMS]
-            err = [f"{fmt(get(r, f'scan_error_m.{k}'), '.2f')} ({pct(get(r, f'scan_coverage.{k}'), 0)})"
+            err = [f"{fmt(get(r, f'scan_error_m.{k}'), '.3f')} ({pct(get(r, f'scan_coverage.{k}'), 0)})"
                    if get(r, f"scan_error_m.{k}") is not None else "-" for k in ("corrected:qsne", "corrected:net")]
             rows.append([f"`{fname(path)}`", w, trials, *cells, fmt(get(r, "scan_error_m.raw_valid"), ".2f"), *err, *prov])
             for mode in ("odom", "scanmatch", "posegraph"):

@@ -127,7 +127,10 @@ def main() -> int:
         a, info = mrun.agent_from_run(ROOT / rd, f"t7_{name}")
         t7_agents.append(a)
         t7_info[name], t7_stream[name] = info, f"corrected:t7_{name}"
+    from qsne_jax.provenance import provenance
+
     result = {
+        "command": " ".join(["python", "experiments/mapping.py"] + sys.argv[1:]), "provenance": provenance(),
         "machine": {"cpu": platform.machine(), "cores": os.cpu_count(), "jax": jax.__version__,
                      "load_avg_start": os.getloadavg()},
         "settings": {"trials": args.trials, "every": s.every, "v_cruise_mps": s.v_cruise_mps, "idle_s": s.idle_s,

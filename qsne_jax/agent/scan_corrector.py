@@ -81,9 +81,10 @@ CHOICE_WEIGHT = 1.0 / RANGE_M
 CHOICES = ("reading", "corrected", "null")
 # The corrected scan gives a ray only where the choice is this sure. Chosen on the held-out
 # layout (world seed 3; train_corrector's validation layout, never mapped), lab and indoor, 2
-# routes each, by map F1 with true poses, among 0.5 (the plain argmax), 0.8, 0.9, 0.95, 0.97 and
-# 0.99: at 0.5 one kept ray in eleven was more than 5 cm off and the maps were barely better
-# than the raw stream's; 0.97 kept a third of the rays, nearly all within 5 cm.
+# routes each, by map F1 with true poses, among the plain argmax, 0.9, 0.97 and 0.99: with the
+# argmax one kept ray in eleven was more than 5 cm off and the maps were barely better than the
+# raw stream's; 0.97 kept a third of the rays, all but 0.4 % of them within 5 cm (0.99 kept
+# fewer and mapped the sparser layout worse).
 P_KEEP = 0.97
 NO_READING_LOGIT = -1e9
 HISTORY = 5
