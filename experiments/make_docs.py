@@ -691,7 +691,8 @@ def localisation_section() -> list[str]:
                 cols = columns(v.get(key), v.get("config"))
                 if cols:
                     rows.append([f"`{fname(path)}`", name, src, band, rates(cols.get("alone")),
-                                 rates(cols.get("shield"), replaced=True), per_seed(cols.get("alone")), *provenance(d)])
+                                 rates(cols.get("shield"), replaced=True), per_seed(cols.get("alone")),
+                                 *provenance(v, d)])
     if rows:
         out += ["### Trained with the estimate in the loop", "",
                 "`python experiments/learn_office.py --set env.localisation=... --tag ...`: the protocol with the goal "

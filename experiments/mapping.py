@@ -203,9 +203,8 @@ def markdown(result) -> str:
     if worlds:
         corr = "corrected:net" if all("corrected:net" in e["scan_error_m"] for e in worlds.values()) else "corrected:qsne"
         what = "the scan corrector's" if corr == "corrected:net" else "the decoder's"
-        f1 = {k: [e["rows"][f"{k}|{m}"]["summary"]["accuracy"]["mean"] for e in worlds.values()]
-              for k in ("raw", "fused", "agreeing", corr, "clean") for m in ("gt",)
-              if all(f"{k}|{m}" in e["rows"] for e in worlds.values())}
+        f1 = {k: [e["rows"][f"{k}|gt"]["summary"]["accuracy"]["mean"] for e in worlds.values()]
+              for k in ("raw", "fused", "agreeing", corr, "clean") if all(f"{k}|gt" in e["rows"] for e in worlds.values())}
         better = [c > r for c, r in zip(f1.get(corr, []), f1.get("raw", []))]
         verdict = ("better than" if better and all(better) else "worse than" if better and not any(better)
                    else "mixed against" if better else "not compared with")

@@ -129,16 +129,19 @@ def main() -> None:
 
 def report(args, params: dict, meta: dict, command: str, curve: list, train_s: float, trained: dict) -> None:
     """Validation on the held-out layout, written with the training's record to --results."""
-    both = jax.jit(jax.vmap(lambda p, h: (sc.predict(p, h)[0], sc.apply(p, h)), in_axes=(None, 0)))
+    @jax.jit
+    def ranges_and_choices(params, h):
+        ranges, logits = jax.vmap(sc.predict, in_axes=(None, 0))(params, h)
+        return ranges, sc.choose(logits)
+
     val = {}
     for w in args.worlds:
         h, c = samples(w, args.val_seed, 1, args.every)
-        ranges, corr = (np.concatenate(p) for p in zip(*[both(params, jnp.asarray(h[i:i + 512]))
-                                                         for i in range(0, len(h), 512)]))
-        passed = (corr >= 0) & (corr == np.minimum(h[:, 0], sc.RANGE_M))
+        ranges, choice = (np.concatenate(p) for p in zip(*[ranges_and_choices(params, jnp.asarray(h[i:i + 512]))
+                                                           for i in range(0, len(h), 512)]))
+        corr = np.asarray(sc.corrected_scan(h[:, 0], ranges, choice))
         val[w] = dict(errors(h, ranges, corr, c), scans=len(h),
-                      choice_share={"reading": float(passed.mean()), "corrected": float(((corr >= 0) & ~passed).mean()),
-                                    "null": float((corr < 0).mean())})
+                      choice_share={name: float((choice == k).mean()) for k, name in enumerate(sc.CHOICES)})
         print(w, {k: (round(v["mean_abs_error_m"], 3), round(v["coverage"], 2)) for k, v in val[w].items()
                   if k in ("raw", "fused", "ungated", "corrected")}, val[w]["choice_share"], flush=True)
     out = dict(command=command, settings=meta,

@@ -54,6 +54,7 @@ API (one scan; batch with ``jax.vmap(apply, in_axes=(None, 0))``):
   predict(params, scans_m (HISTORY, 720)) -> ((720,) corrected ranges (m), every ray;
                                                (720, 3) logits of CHOICES, "reading" NO_READING_LOGIT where null)
   apply(params, scans_m (HISTORY, 720)) -> (720,) the corrected scan (m; NULL_RANGE_M where null)
+    = corrected_scan(scans_m[0], corrected, choose(logits)) of predict's (corrected, logits)
   fused(scans_m (HISTORY, 720)) -> (720,) the fused scan it reads (null < 0)
   correct_stream(params, scans_m (T, 720), vel_body (T, 2), dt_s) -> (T, 720): a recorded stream
   loss(params, scans_m (B, HISTORY, 720), clean_m (B, 720)) -> ()
@@ -143,12 +144,22 @@ def predict(params: dict, scans_m: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarra
     return jnp.clip(base_m(f) + out[:, 0], 0.0, RANGE_M), logits
 
 
+def choose(logits: jnp.ndarray) -> jnp.ndarray:
+    """(..., 3) logits -> (...) index into CHOICES: the choice the softmax puts at least P_KEEP
+    on, else 2 (null)."""
+    sure = jnp.max(jax.nn.softmax(logits, axis=-1), axis=-1) >= P_KEEP
+    return jnp.where(sure, jnp.argmax(logits, axis=-1), 2)
+
+
+def corrected_scan(reading_m: jnp.ndarray, corrected_m: jnp.ndarray, choice: jnp.ndarray) -> jnp.ndarray:
+    """This scan's (...) readings, ``predict``'s corrected ranges and ``choose``'s choices -> the
+    corrected scan (m; NULL_RANGE_M where null)."""
+    return jnp.select([choice == 0, choice == 1], [jnp.minimum(reading_m, RANGE_M), corrected_m], NULL_RANGE_M)
+
+
 def apply(params: dict, scans_m: jnp.ndarray) -> jnp.ndarray:
     corrected_m, logits = predict(params, scans_m)
-    pick = jnp.argmax(logits, axis=-1)
-    sure = jnp.max(jax.nn.softmax(logits, axis=-1), axis=-1) >= P_KEEP
-    return jnp.select([sure & (pick == 0), sure & (pick == 1)], [jnp.minimum(scans_m[0], RANGE_M), corrected_m],
-                      NULL_RANGE_M)
+    return corrected_scan(scans_m[0], corrected_m, choose(logits))
 
 
 @functools.partial(jax.jit, static_argnames="dt_s")
