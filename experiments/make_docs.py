@@ -643,9 +643,9 @@ def mapping_section() -> list[str]:
             "each scan stream; F1 (%) over occupied cells after registration, with true poses / with Karto-scan-matched "
             "drifting odometry. Streams: raw (degraded, nulls skipped); fused (the policy's scan fusion, no learning); "
             "agreeing (the degraded rays within the corrector's tolerance of the fused scan, no learning); decoder (the "
-            "policy's decoder, every ray); scan corrector (`agent/scan_corrector.py`, the rays it keeps); clean (the "
-            "bound). Range error: mean |scan - clean| (m) over the rays a stream gives (in brackets: the share it "
-            "gives).", "",
+            "policy's decoder, every ray); scan corrector (`agent/scan_corrector.py`: the rays it keeps are mapped, every "
+            "ray is scan-matched); clean (the bound). Range error: mean |scan - clean| (m) over the rays a stream maps "
+            "(in brackets: the share it maps).", "",
             *table(["result file", "world", "trials", *(n for _, n in MAP_STREAMS), "range error raw (m)",
                     "range error decoder (m)", "range error scan corrector (m)", "commit", "machine", "date"], rows), "",
             *table(["result file", "world", "pose source", "F1 clean", "F1 raw", "F1 scan corrector",
@@ -731,16 +731,17 @@ def localisation_section() -> list[str]:
     d = load(RESULTS / "scan_corrector.json")
     if isinstance(d, dict) and isinstance(d.get("validation"), dict):
         rows = [[w, *(f"{fmt(get(r, f'{k}.mean_abs_error_m'), '.3f')} ({pct(get(r, f'{k}.coverage'), 0)})"
-                      for k in ("raw", "fused", "ungated", "corrected")), r.get("scans", NR)] for w, r in d["validation"].items()]
+                      for k in ("raw", "fused", "ungated", "scan", "corrected")), r.get("scans", NR)] for w, r in d["validation"].items()]
         out += ["## Scan corrector (`scan_corrector.json`)", "",
                 "`python experiments/train_corrector.py`: range error (m) against the clean scan on held-out layouts, over "
                 f"rays with a clean return within {d.get('range_m')} m (in brackets: the share of those rays the stream "
-                f"has). Ungated: the corrector's corrected range on every ray; corrected: its output, the readings it "
-                f"passes through and the corrected ranges it gives where it is at least {get(d, 'p_keep')} sure they are "
-                f"within {get(d, 'settings.tol_m')} m of the clean range, the other rays null. Trained on "
+                f"has). Ungated: the corrector's corrected range on every ray; scan: its output on every ray (what a "
+                f"scan matcher reads), the reading where it judges the reading right, else the corrected range; kept: "
+                f"the output's rays it keeps (what a map integrates), where it is at least {get(d, 'p_keep')} sure they "
+                f"are within {get(d, 'settings.tol_m')} m of the clean range. Trained on "
                 f"{get(d, 'settings.scans')} scans, {get(d, 'settings.steps')} steps in {fmt(get(d, 'train_wall_s'), '.0f')} s. "
                 + " | ".join(provenance(d)) + ".", "",
-                *table(["world", "raw", "fused", "ungated", "corrected", "scans"], rows), ""]
+                *table(["world", "raw", "fused", "ungated", "scan", "kept", "scans"], rows), ""]
     return out
 
 

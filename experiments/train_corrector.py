@@ -56,14 +56,14 @@ def samples(world: str, seed: int, trials: int, every: int) -> tuple[np.ndarray,
     return hist[keep], rec.clean_m[keep]
 
 
-def errors(hist: np.ndarray, ranges: np.ndarray, corrected: np.ndarray, clean: np.ndarray) -> dict:
+def errors(hist: np.ndarray, ranges: np.ndarray, scan: np.ndarray, corrected: np.ndarray, clean: np.ndarray) -> dict:
     """Mean |range - clean| (m) over rays with a clean return within RANGE_M, per stream over the
-    rays it has (raw and fused: valid rays; ungated: all; corrected: kept), and the share of
-    rays it has."""
+    rays it has (raw and fused: valid rays; ungated, the corrected range, and scan, the output's
+    range: all; corrected: the output's kept rays), and the share of rays it has."""
     fused = np.asarray(jax.jit(jax.vmap(sc.fused))(jnp.asarray(hist)))
     ret = clean < sc.RANGE_M
     out = {}
-    for name, r in (("raw", hist[:, 0]), ("fused", fused), ("ungated", ranges), ("corrected", corrected)):
+    for name, r in (("raw", hist[:, 0]), ("fused", fused), ("ungated", ranges), ("scan", scan), ("corrected", corrected)):
         has = ret & (r >= 0.0)
         out[name] = dict(mean_abs_error_m=float(np.abs(np.minimum(r, sc.RANGE_M) - clean)[has].mean()),
                          coverage=float(has.sum() / ret.sum()))
@@ -139,11 +139,11 @@ def report(args, params: dict, meta: dict, command: str, curve: list, train_s: f
         h, c = samples(w, args.val_seed, 1, args.every)
         ranges, choice = (np.concatenate(p) for p in zip(*[ranges_and_choices(params, jnp.asarray(h[i:i + 512]))
                                                            for i in range(0, len(h), 512)]))
-        corr = np.asarray(sc.corrected_scan(h[:, 0], ranges, choice))
-        val[w] = dict(errors(h, ranges, corr, c), scans=len(h),
+        scan, kept = (np.asarray(a) for a in sc.corrected_scan(h[:, 0], ranges, choice))
+        val[w] = dict(errors(h, ranges, scan, sc.kept_only(scan, kept), c), scans=len(h),
                       choice_share={name: float((choice == k).mean()) for k, name in enumerate(sc.CHOICES)})
         print(w, {k: (round(v["mean_abs_error_m"], 3), round(v["coverage"], 2)) for k, v in val[w].items()
-                  if k in ("raw", "fused", "ungated", "corrected")}, val[w]["choice_share"], flush=True)
+                  if k in ("raw", "fused", "ungated", "scan", "corrected")}, val[w]["choice_share"], flush=True)
     out = dict(command=command, settings=meta,
                params=str(Path(args.out).relative_to(ROOT)) if Path(args.out).is_relative_to(ROOT) else args.out,
                range_m=sc.RANGE_M, p_keep=sc.P_KEEP, curve=curve, train_wall_s=train_s, validation_seed=args.val_seed,

@@ -123,8 +123,9 @@ def test_ctrl_c_checkpoints_then_resume_eval_inspect(tmp_path, tiny_train):
     assert main(["eval", str(run), "--trials", "1", "--record", "1", "--corrector", str(tmp_path / "corr.npz"),
                  "--out", str(tmp_path / "ev2")]) == 0
     (ep,) = McapLogReader(tmp_path / "ev2" / "eval_lab.mcap").episodes()
-    want = scan_corrector.correct_stream(cparams, ep["noisy_m"], ep["cmd_vel"], 0.1)
+    want, kept = scan_corrector.correct_stream(cparams, ep["noisy_m"], ep["cmd_vel"], 0.1)
     np.testing.assert_allclose(ep["corrected_m"], want, rtol=1e-6, atol=1e-5)
+    np.testing.assert_array_equal(ep["corrected_kept"], kept)
     assert json.loads((tmp_path / "ev2" / "eval_lab.json").read_text())["scan_corrected"].endswith("corr.npz")
     assert main(["eval", str(run), "--corrector", str(tmp_path / "none.npz")]) == 2
 

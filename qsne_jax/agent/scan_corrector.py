@@ -30,17 +30,22 @@ Trunk, all convolutions circular (ray 719 neighbours ray 0), stride 1:
         three logits, one per CHOICES: this scan's own reading, the corrected range, or null.
 Receptive field 21 rays (10.5 deg).
 
-The corrected scan (``apply``, ``/scan_corrected``) is, ray by ray, the choice the softmax of the
-logits puts at least P_KEEP on ("reading" only where this scan has one): the reading itself, the
-corrected range, or, where it is that sure of neither, ``NULL_RANGE_M`` (as the degraded scan's
-nulls: the grid skips them). An occupancy grid needs its
-hits in the right cell more than it needs every ray: a hit 5-10 cm off lands in the neighbouring
-0.1 m cell, a false wall beside the true one, while a null ray costs only its share of a map
-that many scans fill. A noise-free reading is exact, which no regression through the fused scan
-is, so the corrector passes it through untouched where it judges it noise-free; it gives its
-corrected range where that is within TOL_M (half the mapping grid's cell) and nothing else is.
+The corrected scan (``apply``, ``/scan_corrected``) gives a range on every ray, and a flag
+``kept`` on the rays sure enough to map. Ray by ray: where the softmax of the logits puts at
+least P_KEEP on a choice ("reading" only where this scan has one), that choice, kept: the reading
+itself or the corrected range; elsewhere the corrected range, not kept. The two uses want
+different rays. An occupancy grid needs its hits in the right cell more than it needs every ray:
+a hit 5-10 cm off lands in the neighbouring 0.1 m cell, a false wall beside the true one, while
+a ray it skips costs only its share of a map that many scans fill; so the grid maps the kept
+rays only (``kept_only``: the others null, as the degraded scan's nulls). A scan matcher needs
+many rays more than exact ones: it correlates the whole scan with the map, and a third of the
+rays (what P_KEEP keeps) leaves its search without a clear peak (Karto on the kept rays alone
+drifts 0.4-5 m off on the mapping routes); so it matches every ray. A noise-free reading is
+exact, which no regression through the fused scan is, so the corrector passes it through
+untouched where it judges it noise-free; it keeps its corrected range where that is within
+TOL_M (half the mapping grid's cell) and nothing else is.
 The last layer starts at 0 with the "corrected" logit 1 ahead: an untrained corrector's choice
-is the fused scan on every ray (not yet sure enough of it to give it), so training starts from
+is the fused scan on every ray (not yet sure enough of it to keep it), so training starts from
 the rule that needs no learning.
 
 Loss (``loss``), mean over every ray: |corrected - min(clean, RANGE_M)| / RANGE_M (an L1, robust
@@ -53,10 +58,12 @@ API (one scan; batch with ``jax.vmap(apply, in_axes=(None, 0))``):
   init(key) -> params          {"conv1", "conv2", "conv3", "out"}: each {"w", "b"}
   predict(params, scans_m (HISTORY, 720)) -> ((720,) corrected ranges (m), every ray;
                                                (720, 3) logits of CHOICES, "reading" NO_READING_LOGIT where null)
-  apply(params, scans_m (HISTORY, 720)) -> (720,) the corrected scan (m; NULL_RANGE_M where null)
+  apply(params, scans_m (HISTORY, 720)) -> ((720,) the corrected scan (m, every ray), (720,) kept)
     = corrected_scan(scans_m[0], corrected, choose(logits)) of predict's (corrected, logits)
+  kept_only(ranges_m, kept) -> the kept rays, NULL_RANGE_M elsewhere (what the grid maps)
   fused(scans_m (HISTORY, 720)) -> (720,) the fused scan it reads (null < 0)
-  correct_stream(params, scans_m (T, 720), vel_body (T, 2), dt_s) -> (T, 720): a recorded stream
+  correct_stream(params, scans_m (T, 720), vel_body (T, 2), dt_s) -> ((T, 720), (T, 720)): apply
+                                                                      along a recorded stream
   loss(params, scans_m (B, HISTORY, 720), clean_m (B, 720)) -> ()
   save(path, params, meta) / load(path) -> (params, meta)
 """
@@ -151,13 +158,20 @@ def choose(logits: jnp.ndarray) -> jnp.ndarray:
     return jnp.where(sure, jnp.argmax(logits, axis=-1), 2)
 
 
-def corrected_scan(reading_m: jnp.ndarray, corrected_m: jnp.ndarray, choice: jnp.ndarray) -> jnp.ndarray:
+def corrected_scan(reading_m: jnp.ndarray, corrected_m: jnp.ndarray, choice: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     """This scan's (...) readings, ``predict``'s corrected ranges and ``choose``'s choices -> the
-    corrected scan (m; NULL_RANGE_M where null)."""
-    return jnp.select([choice == 0, choice == 1], [jnp.minimum(reading_m, RANGE_M), corrected_m], NULL_RANGE_M)
+    corrected scan (m): the reading where it is chosen, else the corrected range; and (...) kept,
+    where a choice was sure (not null)."""
+    return jnp.where(choice == 0, jnp.minimum(reading_m, RANGE_M), corrected_m), choice < 2
 
 
-def apply(params: dict, scans_m: jnp.ndarray) -> jnp.ndarray:
+def kept_only(ranges_m, kept) -> np.ndarray:
+    """The corrected scan's (...) ranges on its kept rays, NULL_RANGE_M on the others (host
+    arrays): what an occupancy grid maps."""
+    return np.where(kept, np.asarray(ranges_m, np.float32), np.float32(NULL_RANGE_M))
+
+
+def apply(params: dict, scans_m: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     corrected_m, logits = predict(params, scans_m)
     return corrected_scan(scans_m[0], corrected_m, choose(logits))
 
@@ -168,11 +182,13 @@ def _correct_stream(params: dict, scans_m: jnp.ndarray, vel_body: jnp.ndarray, d
     return jax.vmap(apply, in_axes=(None, 0))(params, hist)
 
 
-def correct_stream(params: dict, scans_m, vel_body, dt_s: float) -> np.ndarray:
+def correct_stream(params: dict, scans_m, vel_body, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
     """One recorded stream: (T, 720) degraded scans (null < 0) and (T, 2) odometry speeds
-    (v_mps, w_radps), the first step starting the history -> (T, 720) corrected scans (m; ``apply``'s)."""
-    return np.asarray(_correct_stream(params, jnp.asarray(scans_m, jnp.float32), jnp.asarray(vel_body, jnp.float32),
-                                      float(dt_s)))
+    (v_mps, w_radps), the first step starting the history -> ``apply``'s (T, 720) corrected scans
+    (m) and (T, 720) kept flags."""
+    ranges, kept = _correct_stream(params, jnp.asarray(scans_m, jnp.float32), jnp.asarray(vel_body, jnp.float32),
+                                   float(dt_s))
+    return np.asarray(ranges), np.asarray(kept)
 
 
 def loss(params: dict, scans_m: jnp.ndarray, clean_m: jnp.ndarray) -> jnp.ndarray:

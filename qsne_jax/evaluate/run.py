@@ -150,9 +150,10 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
             if i == 0:
                 for j in range(min(record, trials)):
                     n = int(ep.steps[j])
-                    corrected = None if corrector_params is None else scan_corrector.correct_stream(
+                    corrected, kept = (None, None) if corrector_params is None else scan_corrector.correct_stream(
                         corrector_params, ep.noisy_m[:n, j], ep.cmd_vel[:n, j], cfg.sim.ctrl_dt_s)
-                    write_trial(log, cfg, env, ep, j, dict(seed=seed, trial=j, world=name), corrected_m=corrected)
+                    write_trial(log, cfg, env, ep, j, dict(seed=seed, trial=j, world=name), corrected_m=corrected,
+                                corrected_kept=kept)
 
         bar = Progress(len(shield_columns(cfg)) * len(seeds), desc=f"eval {name} {band}: {trials} trials per seed")
         rows = evaluate_columns(cfg, seeds, params, trials, on_episodes=write if record > 0 else None, progress=bar)
@@ -167,18 +168,19 @@ def evaluate_run(run_dir: str | Path, world: str | None = None, trials: int | No
 
 
 def write_trial(log: EpisodeLogWriter, cfg: Config, env: NavEnv, ep: Episodes, j: int, info: dict,
-                stack: EpisodeStack | None = None, corrected_m: np.ndarray | None = None) -> None:
+                stack: EpisodeStack | None = None, corrected_m: np.ndarray | None = None,
+                corrected_kept: np.ndarray | None = None) -> None:
     """Trial ``j`` of recorded ``ep`` as one MCAP episode, with the simulator's geometry (and a
-    classical stack's view, ``stack``). ``/scan_corrected`` is ``corrected_m`` (T, 720) where
-    given, else the decoder's output; episodes without a decoder (``corrected_m`` 0 rays wide)
-    get none."""
+    classical stack's view, ``stack``). ``/scan_corrected`` is ``corrected_m`` (T, 720) with its
+    ``corrected_kept`` rays (a scan corrector's) where given, else the decoder's output; episodes
+    without a decoder (``corrected_m`` 0 rays wide) get none."""
     n = int(ep.steps[j])
     corrected = corrected_m if corrected_m is not None else ep.corrected_m[:n, j] if ep.corrected_m.shape[-1] else None
     if stack is None and cfg.env.localisation != "true":
         stack = EpisodeStack(estimate=ep.pose_estimate[:n, j])  # the pose the policy's goal input came from
     world = env.worlds[int(ep.layout[j])]
     log.write_episode(
-        scans=EpisodeScans(ep.noisy_m[:n, j], ep.valid[:n, j], corrected, ep.clean_m[:n, j]),
+        scans=EpisodeScans(ep.noisy_m[:n, j], ep.valid[:n, j], corrected, ep.clean_m[:n, j], corrected_kept),
         pose=ep.pose[:n, j], cmd_vel=ep.cmd_vel[:n, j], goal_xy=ep.goal[j],
         geometry=SceneGeometry(goal_radius_m=cfg.env.goal_radius_m,
                                robot_size_m=(model.HUSKY_LENGTH_M, model.HUSKY_WIDTH_M, 2 * model.CHASSIS_Z_M),

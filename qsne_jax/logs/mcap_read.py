@@ -276,7 +276,8 @@ class McapLogReader:
 
         Each: ``header`` (the /eval/episode dict), ``noisy_m`` (T, R) float32 with
         ``NULL_RANGE_M`` at null rays, ``valid`` (T, R) bool, ``corrected_m``/``clean_m`` (T, R)
-        (``NULL_RANGE_M`` at null rays too) or None, ``pose`` (T, 3) [x, y, yaw], ``cmd_vel`` (T, 2), ``goal_xy`` (2,),
+        (``NULL_RANGE_M`` at null rays too) or None, ``corrected_kept`` (T, R) bool (the rays to
+        map: intensity 1; the scan matcher's only: 0.5) or None, ``pose`` (T, 3) [x, y, yaw], ``cmd_vel`` (T, 2), ``goal_xy`` (2,),
         ``semantic_trigger`` (T,) bool or None, ``semantic_text`` list or None, ``occupancy``
         (H, W) bool and ``cell_m`` from /map, or None. Steps that an unfinished file lost are NaN
         (poses, commands) / invalid (scans).
@@ -324,16 +325,20 @@ class McapLogReader:
                     r[key] = None
                     if key == "noisy_m":
                         r["valid"] = None
+                    if key == "corrected_m":
+                        r["corrected_kept"] = None
                     continue
                 R = len(next(iter(per.values()))["ranges"])
                 ranges = np.zeros((T, R), np.float32)
-                ok = np.zeros((T, R), bool)
+                inten = np.zeros((T, R), np.float64)
                 for t, d in per.items():
                     ranges[t] = np.asarray(d["ranges"], np.float32)
-                    inten = d["intensities"]
-                    ok[t] = np.asarray(inten, np.float64) != 0 if len(inten) else True
+                    inten[t] = np.asarray(d["intensities"], np.float64) if len(d["intensities"]) else 1.0
+                ok = inten != 0
                 if key == "noisy_m":
                     r["valid"] = ok
+                if key == "corrected_m":
+                    r["corrected_kept"] = inten == 1.0
                 r[key] = np.where(ok, ranges, np.float32(NULL_RANGE_M))
             pose = np.full((T, 3), np.nan)
             for t, d in steps.get("/pose", {}).items():

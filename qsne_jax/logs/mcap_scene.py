@@ -36,6 +36,9 @@ origin, hidden inside the robot body drawn on /scene) with intensity **0**; a re
 intensity **1**. The validity of every ray is therefore its intensity, never its range value
 (a genuine 0 m return stays valid), and Foxglove colours null rays apart with its default
 "colour by intensity". Our arrays carry nulls as ``NULL_RANGE_M`` (-1 m); the reader restores it.
+/scan_corrected marks a scan corrector's rays apart: intensity **1** on the rays it keeps (the
+ones to map), **0.5** on the rays whose range it gives for scan matching only
+(agent/scan_corrector.py), 0 on null ones; a decoder's rays are all 1.
 
 Time: episode messages are stamped with simulated time, ``start + step * dt_s`` (ctrl_dt 0.1 s),
 from the wall-clock time the file was opened; episodes follow each other with a 1 s gap unless
@@ -113,19 +116,24 @@ def _entity(time_ns: int, frame_id: str, entity_id: str, **prims) -> dict:
     return ent
 
 
-def _scan_rows_json(ranges_m: np.ndarray, valid: np.ndarray) -> tuple[list[str], list[str]]:
+def _scan_rows_json(ranges_m: np.ndarray, valid: np.ndarray, kept: np.ndarray | None = None) -> tuple[list[str], list[str]]:
     """Per-step JSON text of ``ranges`` and ``intensities`` for (T, R) scans.
 
     Ranges are written at float32 precision with the shortest decimal that reads back to the same
     float32 (numpy's ``astype(str)`` of a float32 array), so the round trip is exact and the text
-    ~2x smaller than float64 reprs. Rays not ``valid`` (or non-finite) are written 0.0/intensity 0.
+    ~2x smaller than float64 reprs. Rays not ``valid`` (or non-finite) are written 0.0/intensity 0;
+    with ``kept`` (T, R), the valid rays not kept get intensity 0.5.
     """
     r = np.asarray(ranges_m, np.float32)
     ok = np.asarray(valid, bool) & np.isfinite(r)
     r = np.where(ok, r, np.float32(0.0))
     ranges = ["[" + ",".join(row) + "]" for row in r.astype(str).tolist()]
-    # "[1,0,...]" as bytes in one go: digits at even positions, commas between.
     T, R = ok.shape
+    if kept is not None:
+        code = np.where(ok, np.where(np.asarray(kept, bool), 2, 1), 0)
+        text = ("0", "0.5", "1")
+        return ranges, ["[" + ",".join(text[c] for c in row) + "]" for row in code.tolist()]
+    # "[1,0,...]" as bytes in one go: digits at even positions, commas between.
     buf = np.full((T, 2 * R + 1), ord(","), np.uint8)
     buf[:, 0], buf[:, -1] = ord("["), ord("]")
     buf[:, 1::2] = ok.astype(np.uint8) + ord("0")
@@ -227,13 +235,15 @@ class EpisodeScans:
     """T steps of R rays, ray i at bearing 2*pi*i/R counterclockwise from the robot's +x axis.
 
     noisy_m: (T, R) degraded ranges in m (``NULL_RANGE_M`` where null); valid: (T, R) bool, False
-    where the ray was dropped; corrected_m: (T, R) corrected ranges (``NULL_RANGE_M`` where the
-    scan corrector nulls a ray), or None; clean_m: (T, R) noise-free ranges, or None."""
+    where the ray was dropped; corrected_m: (T, R) corrected ranges (``NULL_RANGE_M`` where null),
+    or None; clean_m: (T, R) noise-free ranges, or None; corrected_kept: (T, R) bool, a scan
+    corrector's rays to map (the others are for scan matching only), or None (every ray)."""
 
     noisy_m: Any
     valid: Any
     corrected_m: Any | None = None
     clean_m: Any | None = None
+    corrected_kept: Any | None = None
 
 
 @dataclass(frozen=True)
@@ -290,12 +300,15 @@ class _ScanPart:
             raise ValueError(f"noisy_m: expected (T, R), got {noisy.shape}")
         self.steps, rays = noisy.shape
         valid = _steps_shape("valid", _host(scans.valid, "valid").astype(bool), noisy.shape)
-        streams = [("/noisy_scan", noisy, valid)]
-        for topic, arr, name in (("/scan_corrected", scans.corrected_m, "corrected_m"), ("/scan_clean", scans.clean_m, "clean_m")):
+        kept = None if scans.corrected_kept is None else _steps_shape(
+            "corrected_kept", _host(scans.corrected_kept, "corrected_kept").astype(bool), noisy.shape)
+        streams = [("/noisy_scan", noisy, valid, None)]
+        for topic, arr, name, k in (("/scan_corrected", scans.corrected_m, "corrected_m", kept),
+                                    ("/scan_clean", scans.clean_m, "clean_m", None)):
             if arr is not None:
                 a = _steps_shape(name, _host(arr, name).astype(np.float32), noisy.shape)
-                streams.append((topic, a, a >= 0.0))  # the scan corrector nulls the rays it is not confident in
-        self._text = [(topic, *_scan_rows_json(a, v)) for topic, a, v in streams]
+                streams.append((topic, a, a >= 0.0, k))
+        self._text = [(topic, *_scan_rows_json(a, v, k)) for topic, a, v, k in streams]
         self._lidar_height_m = geometry.lidar_height_m
         self._end_angle = 2.0 * math.pi * (rays - 1) / rays
 

@@ -26,6 +26,7 @@ import json
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -151,10 +152,11 @@ def history_stream(rec: record.Recording, num_scans: int) -> np.ndarray:
 
 def with_corrector(rec: record.Recording, path: str | Path, name: str = "net") -> record.Recording:
     """``rec`` with the scan corrector of ``path`` (agent/scan_corrector.py) run on its degraded
-    stream, as the corrected stream ``corrected:<name>``."""
+    stream, as the corrected stream ``corrected:<name>`` (its ranges and kept rays)."""
     params, _ = scan_corrector.load(path)
-    corrected = np.stack([scan_corrector.correct_stream(params, s, c, rec.dt_s) for s, c in zip(rec.noisy_m, rec.cmd_vel)])
-    return rec._replace(corrected_m={**rec.corrected_m, name: corrected})
+    ranges, kept = zip(*[scan_corrector.correct_stream(params, s, c, rec.dt_s) for s, c in zip(rec.noisy_m, rec.cmd_vel)])
+    return rec._replace(corrected_m={**rec.corrected_m, name: np.stack(ranges)},
+                        corrected_kept={**rec.corrected_kept, name: np.stack(kept)})
 
 
 def agreeing_stream(noisy_m: np.ndarray, fused_m: np.ndarray) -> np.ndarray:
@@ -165,14 +167,30 @@ def agreeing_stream(noisy_m: np.ndarray, fused_m: np.ndarray) -> np.ndarray:
     return np.where(agree, noisy_m, np.float32(NULL_RANGE_M))
 
 
-def streams_of(rec: record.Recording) -> dict[str, np.ndarray]:
+class Stream(NamedTuple):
+    """One scan stream as a SLAM front end reads it: (N, T, 720) each."""
+
+    matched_m: np.ndarray  # what the scan matcher correlates
+    mapped_m: np.ndarray  # what the grid integrates (nulls skipped)
+
+
+def mapped_stream(rec: record.Recording, name: str) -> np.ndarray:
+    """The corrected stream ``name``'s rays that the grid maps: a scan corrector's kept rays,
+    a decoder's every ray."""
+    d = rec.corrected_m[name]
+    return scan_corrector.kept_only(d, rec.corrected_kept[name]) if name in rec.corrected_kept else d
+
+
+def streams_of(rec: record.Recording) -> dict[str, Stream]:
     """The scan streams mapped: the degraded one, two that need no learning (the fused scan, and
     the degraded rays that agree with it), each agent's decoder or scan corrector output, and
-    the clean one (the bound)."""
+    the clean one (the bound). Each is matched and mapped as it is, except a scan corrector's:
+    matched on every ray, mapped on its kept rays (agent/scan_corrector.py)."""
     fused = fused_stream(rec)
-    out = {"raw": rec.noisy_m, "fused": fused, "agreeing": agreeing_stream(rec.noisy_m, fused), "clean": rec.clean_m}
+    plain = {"raw": rec.noisy_m, "fused": fused, "agreeing": agreeing_stream(rec.noisy_m, fused), "clean": rec.clean_m}
+    out = {k: Stream(v, v) for k, v in plain.items()}
     for name, d in rec.corrected_m.items():
-        out[f"corrected:{name}"] = d
+        out[f"corrected:{name}"] = Stream(d, mapped_stream(rec, name))
     return out
 
 
@@ -220,9 +238,9 @@ def map_world(rec: record.Recording, w, s: MappingSettings, keep_maps: int = 1) 
     for sname, stream in streams.items():
         for mode in s.pose_modes:
             t0 = time.time()
-            poses, sm_stats = poses_for(mode, stream, rec, odom, s, w)
+            poses, sm_stats = poses_for(mode, stream.matched_m, rec, odom, s, w)
             t_sm = time.time() - t0
-            run = grid.build_maps(jnp.asarray(poses[:, sel], jnp.float32), jnp.asarray(stream[:, sel], jnp.float32),
+            run = grid.build_maps(jnp.asarray(poses[:, sel], jnp.float32), jnp.asarray(stream.mapped_m[:, sel], jnp.float32),
                                   jnp.asarray(active), spec, s.model)
             lo = np.asarray(run.logodds)
             changes = np.asarray(run.changes)
@@ -255,20 +273,25 @@ def map_world(rec: record.Recording, w, s: MappingSettings, keep_maps: int = 1) 
 
 def decoder_error(rec: record.Recording) -> dict:
     """How good each corrected stream is as a scan: mean |corrected - clean| (m) over the rays
-    with a clean return within the mapping range (``scan_corrector.RANGE_M``) that it gives
-    (every ray for a decoder; the rays the scan corrector keeps), and the raw stream's over its
+    with a clean return within the mapping range (``scan_corrector.RANGE_M``) that it maps
+    (every ray for a decoder; the rays a scan corrector keeps), a scan corrector's over every
+    such ray too (``<name> (every ray)``: what the matcher reads), and the raw stream's over its
     valid ones (for scale)."""
     ret = rec.clean_m < scan_corrector.RANGE_M
     out = {"raw_valid": float(np.abs(rec.noisy_m - rec.clean_m)[rec.valid & ret].mean())}
     for name, d in rec.corrected_m.items():
-        out[f"corrected:{name}"] = float(np.abs(d - rec.clean_m)[(d >= 0.0) & ret].mean())
+        m = mapped_stream(rec, name)
+        out[f"corrected:{name}"] = float(np.abs(m - rec.clean_m)[(m >= 0.0) & ret].mean())
+        if name in rec.corrected_kept:
+            out[f"corrected:{name} (every ray)"] = float(np.abs(d - rec.clean_m)[ret].mean())
     return out
 
 
 def scan_coverage(rec: record.Recording) -> dict:
-    """The share of rays each stream gives (raw: its valid rays; a corrected stream: its
-    non-null ones)."""
-    return {"raw": float(rec.valid.mean()), **{f"corrected:{n}": float((d >= 0.0).mean()) for n, d in rec.corrected_m.items()}}
+    """The share of rays each stream maps (raw: its valid rays; a corrected stream: its non-null
+    ones, a scan corrector's kept ones)."""
+    return {"raw": float(rec.valid.mean()),
+            **{f"corrected:{n}": float((mapped_stream(rec, n) >= 0.0).mean()) for n in rec.corrected_m}}
 
 
 MAPPING_METRICS = ("accuracy", "completeness", "error_m", "mapping_time_s", "mapping_time_tol_s", "changes_last_window")

@@ -45,7 +45,8 @@ class Recording(NamedTuple):
     noisy_m: np.ndarray  # (N, T, 720) degraded scan, NULL_RANGE_M (-1) on null rays
     valid: np.ndarray  # (N, T, 720)
     clean_m: np.ndarray  # (N, T, 720)
-    corrected_m: dict  # name -> (N, T, 720) decoder output of that agent
+    corrected_m: dict  # name -> (N, T, 720) that agent's decoder output, or a scan corrector's scan
+    corrected_kept: dict  # name -> (N, T, 720) bool the rays of a scan corrector's scan to map (a decoder: none here)
     pose: np.ndarray  # (N, T, 3) true pose at the scan
     cmd_vel: np.ndarray  # (N, T, 2)
     collisions: np.ndarray  # (N,) steps in contact
@@ -115,7 +116,7 @@ def record_routes(
     t = lambda x: np.swapaxes(np.asarray(x), 0, 1)  # noqa: E731  (T, N, ...) -> (N, T, ...)
     return Recording(
         noisy_m=t(ep.noisy_m), valid=t(ep.valid), clean_m=t(ep.clean_m),
-        corrected_m={a.name: t(d) for a, d in zip(agents, ep.extra["decoded"])},
+        corrected_m={a.name: t(d) for a, d in zip(agents, ep.extra["decoded"])}, corrected_kept={},
         pose=t(ep.pose), cmd_vel=t(ep.cmd_vel), collisions=np.asarray(ep.collisions), route_done=t(ep.extra["done"]),
         paths=list(paths), dt_s=cfg.sim.ctrl_dt_s,
     )

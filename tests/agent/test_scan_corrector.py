@@ -33,7 +33,7 @@ def test_untrained_corrector_is_the_fused_scan_and_the_loss_by_hand():
     hist, clean = _history(rng, 3)
     clean = clean * 1.5  # some clean ranges beyond RANGE_M
     params = sc.init(jax.random.PRNGKey(0))
-    batch = jax.vmap(sc.apply, in_axes=(None, 0))
+    batch = lambda params, h: sc.kept_only(*jax.vmap(sc.apply, in_axes=(None, 0))(params, h))  # noqa: E731
     f = np.asarray(jax.vmap(lambda h: scan_fusion.robust_median(h[: sc.FUSED_SCANS]))(jnp.asarray(hist)))
     base = np.where(f >= 0, np.minimum(f, sc.RANGE_M), sc.RANGE_M)
     ranges, logits = jax.vmap(sc.predict, in_axes=(None, 0))(params, jnp.asarray(hist))
@@ -69,9 +69,9 @@ def test_untrained_corrector_is_the_fused_scan_and_the_loss_by_hand():
 
 def test_the_choice_is_made_ray_by_ray():
     """Logits that vary by ray (a random last layer): ``apply`` gives, ray by ray, the reading or
-    ``predict``'s corrected range where the softmax puts at least P_KEEP on it, else
-    NULL_RANGE_M; "reading" is never chosen where this scan has no reading; the loss's gradient
-    is finite."""
+    ``predict``'s corrected range, kept where the softmax puts at least P_KEEP on it; elsewhere
+    the corrected range, not kept (``kept_only`` nulls it); "reading" is never chosen where this
+    scan has no reading; the loss's gradient is finite."""
     from qsne_jax.sim.degrade import NULL_RANGE_M
 
     params = sc.init(jax.random.PRNGKey(3))
@@ -87,8 +87,12 @@ def test_the_choice_is_made_ray_by_ray():
     sure = (p / p.sum(-1, keepdims=True)).max(-1) >= sc.P_KEEP
     assert all(30 < (sure & (pick == k)).sum() for k in range(3)) and 30 < (~sure).sum()
     assert not ((pick == 0) & (hist[0, 0] < 0)).any()
+    ranges, kept = (np.asarray(a) for a in sc.apply(params, h))
+    # every ray has a range: the reading where it is the sure choice, else the corrected range
+    np.testing.assert_array_equal(ranges, np.where(sure & (pick == 0), np.minimum(hist[0, 0], sc.RANGE_M), corrected))
+    np.testing.assert_array_equal(kept, sure & (pick < 2))
     want = np.select([sure & (pick == 0), sure & (pick == 1)], [np.minimum(hist[0, 0], sc.RANGE_M), corrected], NULL_RANGE_M)
-    np.testing.assert_array_equal(np.asarray(sc.apply(params, h)), want)
+    np.testing.assert_array_equal(sc.kept_only(ranges, kept), want)
     grads = jax.grad(sc.loss)(params, jnp.asarray(hist), jnp.asarray(clean))
     assert all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grads))
 
@@ -147,14 +151,25 @@ def test_save_load_and_a_wrong_file(tmp_path):
 
 def test_identity_corrector_on_an_undegraded_stream_is_the_clean_stream(monkeypatch, tmp_path):
     from qsne_jax.mapping import pipeline, record
+    from qsne_jax.sim.degrade import NULL_RANGE_M
 
     rng = np.random.default_rng(3)
     clean = rng.uniform(0.5, 14.0, (2, 6, 720)).astype(np.float32)
-    rec = record.Recording(noisy_m=clean.copy(), valid=np.ones_like(clean, bool), clean_m=clean, corrected_m={},
+    rec = record.Recording(noisy_m=clean.copy(), valid=np.ones_like(clean, bool), clean_m=clean, corrected_m={}, corrected_kept={},
                            pose=np.zeros((2, 6, 3), np.float32), cmd_vel=np.zeros((2, 6, 2), np.float32),
                            collisions=np.zeros(2, int), route_done=np.zeros((2, 6), bool), paths=[], dt_s=0.1)
     monkeypatch.setattr(sc, "load", lambda path: ({}, {}))
-    monkeypatch.setattr(sc, "apply", lambda params, scans_m: scans_m[0])  # this step's scan
+    # this step's scan, every other ray kept
+    monkeypatch.setattr(sc, "apply", lambda params, scans_m: (scans_m[0], jnp.arange(720) % 2 == 0))
     out = pipeline.with_corrector(rec, tmp_path / "identity.npz")
     np.testing.assert_array_equal(out.corrected_m["net"], clean)
-    assert set(pipeline.streams_of(out)) == {"raw", "fused", "agreeing", "clean", "corrected:net"}
+    streams = pipeline.streams_of(out)
+    assert set(streams) == {"raw", "fused", "agreeing", "clean", "corrected:net"}
+    # matched on every ray, mapped on the kept ones; the other streams the same for both
+    np.testing.assert_array_equal(streams["corrected:net"].matched_m, clean)
+    np.testing.assert_array_equal(streams["corrected:net"].mapped_m[..., ::2], clean[..., ::2])
+    assert (streams["corrected:net"].mapped_m[..., 1::2] == NULL_RANGE_M).all()
+    assert streams["raw"].matched_m is streams["raw"].mapped_m
+    assert pipeline.scan_coverage(out)["corrected:net"] == 0.5
+    err = pipeline.decoder_error(out)
+    assert err["corrected:net"] == 0.0 and err["corrected:net (every ray)"] == 0.0

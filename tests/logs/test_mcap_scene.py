@@ -164,9 +164,10 @@ def _episode_arrays(T: int = 6, seed: int = 0) -> dict:
     return dict(
         noisy_m=noisy,
         valid=valid,
-        # the scan corrector's output: ranges, with the rays it is not confident in null
+        # a corrected scan: ranges, some null, and the rays to map (the others for scan matching only)
         corrected_m=np.where(rng.uniform(size=(T, R)) < 0.2, NULL_RANGE_M,
                              np.abs(clean + rng.normal(0, 0.1, (T, R)))).astype(np.float32),
+        corrected_kept=rng.uniform(size=(T, R)) < 0.4,
         clean_m=clean,
         pose=np.stack([rng.uniform(-5, 5, T), rng.uniform(-5, 5, T), rng.uniform(-3, 3, T)], 1)
         .astype(np.float32),
@@ -186,7 +187,7 @@ def _episode_arrays(T: int = 6, seed: int = 0) -> dict:
 def _write(w: EpisodeLogWriter, ep: dict, **kw):
     """``write_episode`` of ``_episode_arrays``' flat dict, in its parts."""
     return w.write_episode(
-        scans=EpisodeScans(ep["noisy_m"], ep["valid"], ep["corrected_m"], ep["clean_m"]),
+        scans=EpisodeScans(ep["noisy_m"], ep["valid"], ep["corrected_m"], ep["clean_m"], ep["corrected_kept"]),
         pose=ep["pose"], cmd_vel=ep["cmd_vel"], goal_xy=ep["goal_xy"],
         geometry=SceneGeometry(goal_radius_m=0.5, robot_size_m=(0.99, 0.67, 0.5), lidar_height_m=0.5, obstacle_height_m=1.5),
         scene=EpisodeScene(boxes=ep["boxes"], posts=ep["posts"], movers_xy=ep["movers_xy"],
@@ -246,6 +247,9 @@ def test_episode_round_trip_and_foxglove_fields(tmp_path):
     assert all(r == 0.0 for r, ok in zip(scan0["ranges"], v0) if not ok)
     assert scan0["intensities"] == [int(b) for b in v0]
     assert scan0["ranges"][0] == 0.0 and scan0["intensities"][0] == 1
+    # /scan_corrected: 1 on the rays to map, 0.5 on those for scan matching only, 0 on null ones
+    c0, given = by_topic["/scan_corrected"][0][2], ep["corrected_m"][0] >= 0
+    assert c0["intensities"] == [(1.0 if k else 0.5) if g else 0.0 for g, k in zip(given, ep["corrected_kept"][0])]
     tf0 = by_topic["/tf"][0][2]
     assert (tf0["parent_frame_id"], tf0["child_frame_id"]) == ("map", "base_link")
     assert tf0["translation"]["x"] == float(ep["pose"][0, 0])
@@ -278,6 +282,8 @@ def test_episode_round_trip_and_foxglove_fields(tmp_path):
     b = back[0]
     for key in ("noisy_m", "valid", "corrected_m", "clean_m"):
         np.testing.assert_array_equal(b[key], ep[key], err_msg=key)
+    # kept: the rays given (not null) that are to be mapped
+    np.testing.assert_array_equal(b["corrected_kept"], ep["corrected_kept"] & (ep["corrected_m"] >= 0))
     assert b["noisy_m"].dtype == np.float32
     np.testing.assert_array_equal(b["pose"][:, :2], ep["pose"][:, :2])
     np.testing.assert_allclose(b["pose"][:, 2], ep["pose"][:, 2], atol=1e-6)
