@@ -13,7 +13,12 @@ The ingredients are AMCL's (Nav2's ``amcl``; Thrun, Burgard, Fox, Probabilistic 
             max-range readings skipped; each endpoint read in the map's distance field d (m to
             the nearest occupied cell, nearest cell, DIST_MAX_M beyond the map);
             pz = z_hit exp(-d^2 / (2 sigma_hit^2)) + z_rand / range_max, and a particle's weight
-            multiplied by 1 + sum(pz^3) (Nav2's LikelihoodFieldModel: the cube sharpens it);
+            multiplied by the product of pz over the beams (Probabilistic Robotics 6.4, Nav2's
+            ``likelihood_field_prob`` without beam skipping), summed as logs: not Nav2's default
+            ``likelihood_field``, 1 + sum(pz^3), which weighs a scan so little against the
+            motion noise that the cloud drifted away (experiments/localiser_check.py, Nav2's
+            settings: more than 0.5 m off on 43-96 % of the steps in outdoor and parking; with
+            the product on none, in every world, clean or degraded, either settings);
   gates     an update only after the odometry moved update_min_d or turned update_min_a since
             the last one (and at the first scan); in between, the estimate is the last
             update's moved by the odometry since (the map -> odom transform);
@@ -104,17 +109,18 @@ def field_at(field: jax.Array, cell_m: float, xy: jax.Array) -> jax.Array:
     return jnp.where(inside, field[jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)], DIST_MAX_M)
 
 
-def sensor_weights(field: jax.Array, cell_m: float, particles: jax.Array, ranges_m: jax.Array,
-                   angles_rad: jax.Array, s: AmclSettings, range_max_m: float) -> jax.Array:
-    """(P, 3) particles, (B,) ranges (null < 0) at (B,) body-frame angles -> (P,) the likelihood
-    field's factor 1 + sum over used beams of pz^3 (module docstring)."""
+def sensor_log_weights(field: jax.Array, cell_m: float, particles: jax.Array, ranges_m: jax.Array,
+                       angles_rad: jax.Array, s: AmclSettings, range_max_m: float) -> jax.Array:
+    """(P, 3) particles, (B,) ranges (null < 0) at (B,) body-frame angles -> (P,) the log of the
+    likelihood field's factor, the sum over used beams of log pz (module docstring; 0 when no
+    beam is used: the scan then leaves the weights as they are)."""
     used = (ranges_m >= RANGE_MIN_M) & (ranges_m < range_max_m)
     r = jnp.where(used, ranges_m, 0.0)
     ang = particles[:, 2:3] + angles_rad  # (P, B)
     ends = particles[:, None, :2] + r[None, :, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
     d = field_at(field, cell_m, ends)
     pz = s.z_hit * jnp.exp(-d ** 2 / (2.0 * s.sigma_hit ** 2)) + s.z_rand / range_max_m
-    return 1.0 + jnp.sum(jnp.where(used, pz ** 3, 0.0), axis=1)
+    return jnp.sum(jnp.where(used, jnp.log(pz), 0.0), axis=1)
 
 
 def _fold(a: jax.Array) -> jax.Array:
@@ -177,8 +183,8 @@ def update(key: jax.Array, f: FilterState, odom_pose: jax.Array, ranges_m: jax.A
             | (f.updates == 0))
     k_motion, k_resample = jax.random.split(key)
     pts = jnp.where(f.updates > 0, sample_motion(k_motion, f.particles, moved, s.alphas), f.particles)
-    w = f.weights * sensor_weights(field, cell_m, pts, ranges_m[beams], angles, s, range_max_m)
-    w = w / jnp.sum(w)
+    # a product of 60 factors down to z_rand / range_max each underflows float32: normalise in logs
+    w = jax.nn.softmax(jnp.log(f.weights) + sensor_log_weights(field, cell_m, pts, ranges_m[beams], angles, s, range_max_m))
     est = mean_pose(pts, w)
     n = w.shape[0]
     full = FilterState(systematic_resample(k_resample, pts, w), jnp.full((n,), 1.0 / n), odom_pose, est, est,

@@ -27,11 +27,11 @@ def test_likelihood_field_against_brute_force():
     ranges = rng.uniform(0.1, 1.5, 12)
     ranges[[2, 7]] = -1.0  # null rays are skipped
     ranges[4] = 30.0  # and so are max-range readings
-    got = np.asarray(localiser.sensor_weights(jnp.asarray(field), cell, jnp.asarray(particles, jnp.float32),
+    got = np.asarray(localiser.sensor_log_weights(jnp.asarray(field), cell, jnp.asarray(particles, jnp.float32),
                                               jnp.asarray(ranges, jnp.float32), jnp.asarray(angles, jnp.float32), s, 30.0))
     want = []
     for x, y, th in particles:
-        p = 1.0
+        p = 1.0  # the product of pz over the used beams
         for r, a in zip(ranges, angles):
             if r < localiser.RANGE_MIN_M or r >= 30.0:  # null, inside the chassis, or max range
                 continue
@@ -43,9 +43,13 @@ def test_likelihood_field_against_brute_force():
             else:
                 d = localiser.DIST_MAX_M
             pz = s.z_hit * np.exp(-d * d / (2 * s.sigma_hit ** 2)) + s.z_rand / 30.0
-            p += pz ** 3
-        want.append(p)
+            p *= pz
+        want.append(np.log(p))
     np.testing.assert_allclose(got, want, rtol=1e-5)
+    # no usable beam: no evidence, every particle weighs the same
+    none = localiser.sensor_log_weights(jnp.asarray(field), cell, jnp.asarray(particles, jnp.float32),
+                                        jnp.full(12, -1.0), jnp.asarray(angles, jnp.float32), s, 30.0)
+    np.testing.assert_array_equal(np.asarray(none), 0.0)
 
 
 def test_motion_model_moves_the_cloud_by_the_odometry_on_average():
@@ -86,22 +90,22 @@ def _track(env, poses, scans, settings, init_offset, key=0):
     return np.array(errs), f
 
 
-def test_filter_converges_from_a_wrong_start_with_the_clean_scan(lab_route):
+@pytest.mark.parametrize("settings", ["nav2", "paper"])
+def test_filter_converges_from_a_wrong_start_with_the_clean_scan(lab_route, settings):
     env, poses, scans = lab_route
-    errs, f = _track(env, poses, scans, localiser.AMCL_SETTINGS["nav2"], np.array([0.3, 0.0, 0.2], np.float32))
+    errs, f = _track(env, poses, scans, localiser.AMCL_SETTINGS[settings], np.array([0.3, 0.0, 0.2], np.float32))
     assert int(f.updates) >= 10  # gated: about one update per 0.25 m
-    assert errs[0] > 0.0 and errs[-5:].max() < 0.1
+    assert errs[0] > 0.0 and errs[-5:].max() < 0.1  # 0.04-0.07 m measured over three keys
 
 
-def test_filter_stays_within_a_bound_under_the_standard_degradation(lab_route):
+@pytest.mark.parametrize("settings", ["nav2", "paper"])
+def test_filter_stays_within_a_bound_under_the_standard_degradation(lab_route, settings):
     env, poses, scans = lab_route
     cfg = paper_config(["world.name=lab"])
     noisy = np.stack([np.asarray(degrade(jax.random.PRNGKey(t), jnp.asarray(s), cfg.degrade, 30.0)[0])
                       for t, s in enumerate(scans)])
-    # Nav2's settings (0.40 m at most over the last 10 steps of this route, measured); with the
-    # paper's (z_hit 0.05) the sensor barely weighs and the estimate wanders with the motion noise
-    errs, _ = _track(env, poses, noisy, localiser.AMCL_SETTINGS["nav2"], np.array([0.3, 0.0, 0.2], np.float32))
-    assert errs[-10:].max() < 0.5
+    errs, _ = _track(env, poses, noisy, localiser.AMCL_SETTINGS[settings], np.array([0.3, 0.0, 0.2], np.float32))
+    assert errs[-10:].max() < 0.2  # 0.07-0.10 m measured over three keys (1 + sum pz^3 gave up to 0.4 m)
 
 
 def test_env_goal_input_comes_from_the_filter():
