@@ -4,11 +4,12 @@ map every scan stream under every pose mode and score the maps (paper 3.2, Table
 Streams: ``raw`` (the degraded scan, nulls skipped), ``fused`` (the policy's scan fusion),
 ``agreeing`` (the degraded rays that agree with the fused scan), ``clean`` (the simulator's
 exact scan) and ``corrected:<name>`` (an agent's decoder output, every ray used; ``net``: the
-scan corrector's, the rays it keeps). Pose modes: ``gt`` (true poses), ``odom`` (drifting
-odometry, ``odometry.py``), ``scanmatch`` (odometry corrected by Karto on the stream being
-mapped, ``scanmatch.py``) and ``posegraph`` (that front end plus the gtsam pose graph's loop
-closures, ``slam/online.py``; every step's pose from the final graph). Odometry noise of trial i
-is seeded with 20000 + i, so every stream of a trial drifts the same way.
+scan corrector's, its kept rays mapped and every ray scan-matched). Pose modes: ``gt`` (true
+poses), ``odom`` (drifting odometry, ``odometry.py``), ``scanmatch`` (odometry corrected by
+Karto on the stream being mapped, ``scanmatch.py``) and ``posegraph`` (that front end plus the
+gtsam pose graph's loop closures, ``slam/online.py``; every step's pose from the final graph).
+Odometry noise of trial i is seeded with 20000 + i, so every stream of a trial drifts the same
+way.
 
 Mapping time is reported twice (``metrics.mapping_time``): ``mapping_time_s`` is the paper's
 literal definition (no trinary cell change at all for 15 s); on a noisy stream some cell flips

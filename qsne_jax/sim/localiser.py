@@ -24,10 +24,10 @@ The ingredients are AMCL's (Nav2's ``amcl``; Thrun, Burgard, Fox, Probabilistic 
             update's moved by the odometry since (the map -> odom transform);
   resample  low-variance (systematic) resampling at every update;
   estimate  the weighted mean of the particles (circular mean of yaw) after the sensor update.
-Differences from Nav2, stated: a fixed particle count (``min_particles``; no KLD adaptation, so
-the batch has one shape), the mean of the whole cloud instead of the heaviest cluster's, no
-recovery particles (Nav2's alpha_slow / alpha_fast are 0 by default too), nearest-cell lookups
-on the world's 0.1 m grid.
+Differences from Nav2, stated: the product sensor model (above) in place of its default, a
+fixed particle count (``min_particles``; no KLD adaptation, so the batch has one shape), the
+mean of the whole cloud instead of the heaviest cluster's, no recovery particles (Nav2's
+alpha_slow / alpha_fast are 0 by default too), nearest-cell lookups on the world's 0.1 m grid.
 """
 
 from __future__ import annotations
