@@ -10,9 +10,13 @@ odometry (scanmatch) and with its pose graph (posegraph), and score every map
 a stated tolerance (``mapping/pipeline.py``).
 
 Table 5: raw vs corrected (the scan corrector ``--corrector``, and the ``--qsne`` checkpoint's
-decoder) vs clean, every world. Table 7: lab, one corrected stream per ablation checkpoint given
-(``--variant name=run_dir``); variants without a checkpoint are listed as missing. A variant
-whose run is the Table 5 run reuses its stream.
+decoder) vs clean, every world. Table 7 / Figure 13: lab, one decoder stream per ablation run
+(``--variant name=run_dir``) and per trained seed (``--t7-seeds``); variants without a checkpoint
+are listed as missing. The Table 5 run's seed 0 reuses its stream. Per variant: the mean over
+seeds of each seed's mean over the routes with a Student t interval over seeds (the metrics are
+continuous); each variant against PPO-LSTM by the seed-cluster bootstrap (seeds drawn, routes
+nested, paired by seed index and route), Holm-adjusted within the table; the synergy of the
+paper's Table 7; and a verdict on each of the paper's claims.
 
     python experiments/mapping.py --pose-modes gt scanmatch     # 4 worlds x 20 trials
     python experiments/mapping.py --trials 2 --worlds lab --tag smoke
@@ -94,6 +98,7 @@ def main() -> int:
     ap.add_argument("--variant", action="append", default=None, metavar="NAME=RUN_DIR",
                     help="Table 7 checkpoints (lab); default the four paper variants' protocol runs of "
                          "experiments/learn_office.py")
+    ap.add_argument("--t7-seeds", default="0-4", help="seed indices of each Table 7 run to map (e.g. 0-4 or 0,2)")
     ap.add_argument("--pose-modes", nargs="+", default=list(POSE_MODES), choices=POSE_MODES)
     ap.add_argument("--corrector", default=str(CORRECTOR.relative_to(ROOT)), metavar="NPZ",
                     help="the scan corrector (experiments/train_corrector.py writes it), mapped as the stream "
@@ -121,12 +126,17 @@ def main() -> int:
     main_agent, main_info = mrun.agent_from_run(ROOT / args.qsne, "qsne")
     t7_agents, t7_info, t7_stream = [], {}, {}
     for name, rd in variants.items():
-        if (ROOT / rd).resolve() == (ROOT / args.qsne).resolve():
-            t7_info[name], t7_stream[name] = main_info, "corrected:qsne"  # the same network: reuse its stream
-            continue
-        a, info = mrun.agent_from_run(ROOT / rd, f"t7_{name}")
-        t7_agents.append(a)
-        t7_info[name], t7_stream[name] = info, f"corrected:t7_{name}"
+        t7_info[name], t7_stream[name] = {}, {}
+        if not (ROOT / rd).exists():
+            continue  # listed as missing
+        for i in seed_indices(args.t7_seeds):
+            if i == 0 and (ROOT / rd).resolve() == (ROOT / args.qsne).resolve():
+                info, stream = main_info, "corrected:qsne"  # the same network: reuse its stream
+            else:
+                a, info = mrun.agent_from_run(ROOT / rd, f"t7_{name}_{i}", seed_index=i)
+                t7_agents.append(a)
+                stream = f"corrected:{a.name}"
+            t7_info[name][str(i)], t7_stream[name][str(i)] = info, stream
     from qsne_jax.provenance import provenance
 
     result = {
@@ -166,7 +176,10 @@ def main() -> int:
                                             "ms_per_scan": 1e3 * t_corr / (rec.noisy_m.shape[0] * rec.noisy_m.shape[1]),
                                             "load_avg_1min": os.getloadavg()[0]}
         result["worlds"][world] = entry
-        t7_only = [v for v in t7_stream.values() if v != "corrected:qsne"]  # the Table 5 stream is drawn already
+        if world == "lab":
+            result["table7"] = {mode: table7(entry["rows"], t7_stream, mode) for mode in s.pose_modes}
+        # one seed per variant in the figure; the Table 5 stream is drawn already
+        t7_only = [v[min(v)] for v in t7_stream.values() if v and v[min(v)] != "corrected:qsne"]
         streams = (["raw", "fused", "agreeing", "corrected:qsne"] + (["corrected:net"] if corrector else []) + ["clean"]
                    + (t7_only if world == "lab" else []))
         for mode in s.pose_modes:
@@ -179,6 +192,79 @@ def main() -> int:
     (out_dir / f"{stem}.md").write_text(markdown(result))
     print(markdown(result))
     return 0
+
+
+# the paper's Table 7 (lab, Figure 13): accuracy (%), mapping time (s), completeness (%)
+PAPER_T7 = {"ppo_lstm": (74, 88, 74), "pqc": (83, 78, 83), "llm": (80, 82, 80), "qsne": (89, 72, 89)}
+T7_METRICS = (("accuracy", 100.0, True), ("mapping_time_tol_s", 1.0, False), ("completeness", 100.0, True))
+
+
+def seed_indices(spec: str) -> list[int]:
+    """'0-4' -> [0, 1, 2, 3, 4]; '0,2' -> [0, 2]."""
+    out = []
+    try:
+        for part in spec.split(","):
+            a, _, b = part.partition("-")
+            out += list(range(int(a), int(b or a) + 1))
+    except ValueError:
+        out = []
+    if not out:
+        raise SystemExit(f"--t7-seeds {spec!r}: want seed indices such as 0-4 or 0,2")
+    return sorted(set(out))
+
+
+def table7(rows: dict, streams: dict, mode: str) -> dict:
+    """Table 7 of one pose mode from the lab rows: per variant the mean over seeds of each seed's
+    route mean (t interval over seeds); each variant minus PPO-LSTM by the seed-cluster bootstrap
+    (Holm within the table); synergy (full - PQC - LLM gains, from the means); and a verdict per
+    claim of the paper (agrees / disagrees: the Holm-adjusted p < 0.05 with the claimed / the
+    opposite sign; else cannot tell)."""
+    from qsne_jax.evaluate import stats
+
+    per = {}  # variant -> trial rows with seed and trial
+    for v, by_seed in streams.items():
+        trs = [dict(t, seed=int(i), trial=j) for i, stream in by_seed.items() if f"{stream}|{mode}" in rows
+               for j, t in enumerate(rows[f"{stream}|{mode}"]["trials"])]
+        if trs:
+            per[v] = trs
+    out = {"variants": {}, "vs_ppo_lstm": {}, "synergy": {}, "claims": []}
+    for v, trs in per.items():
+        seeds = sorted({t["seed"] for t in trs})
+        out["variants"][v] = {"seeds": seeds, "routes": len(trs) // len(seeds)}
+        for m, scale, _ in T7_METRICS:
+            means = [scale * np.mean([t[m] for t in trs if t["seed"] == i]) for i in seeds]
+            out["variants"][v][m] = stats.describe(means)
+    if "ppo_lstm" not in per:
+        return out
+    tests = []
+    for v in (x for x in per if x != "ppo_lstm"):
+        common = sorted({t["seed"] for t in per[v]} & {t["seed"] for t in per["ppo_lstm"]})
+        if not common:
+            continue
+        for m, scale, _ in T7_METRICS:
+            r = stats.seed_bootstrap([t for t in per[v] if t["seed"] in common],
+                                     [t for t in per["ppo_lstm"] if t["seed"] in common], m)
+            r = dict(r, diff=scale * r["diff"], ci=[scale * c for c in r["ci"]], se=scale * r["se"], mdd=scale * r["mdd"])
+            out["vs_ppo_lstm"].setdefault(v, {})[m] = r
+            tests.append((v, m))
+    for (v, m), p in zip(tests, stats.holm([out["vs_ppo_lstm"][v][m]["p"] for v, m in tests])):
+        out["vs_ppo_lstm"][v][m]["p_holm"] = p
+    if all(v in out["vs_ppo_lstm"] for v in ("pqc", "llm", "qsne")):
+        g = lambda v, m: out["vs_ppo_lstm"][v][m]["diff"]  # noqa: E731
+        out["synergy"] = {m: g("qsne", m) - g("pqc", m) - g("llm", m) for m, _, _ in T7_METRICS}
+    for v in ("pqc", "llm", "qsne"):
+        for m, _, higher in T7_METRICS:
+            r = out["vs_ppo_lstm"].get(v, {}).get(m)
+            if r is None:
+                continue
+            k = T7_METRICS.index(next(x for x in T7_METRICS if x[0] == m))
+            claimed = PAPER_T7[v][k] - PAPER_T7["ppo_lstm"][k]
+            better = r["diff"] > 0 if higher else r["diff"] < 0
+            verdict = ("cannot tell at this size" if r["p_holm"] >= 0.05
+                       else "agrees" if better else "disagrees")
+            out["claims"].append({"variant": v, "metric": m, "paper_diff": claimed, "diff": r["diff"],
+                                  "ci": r["ci"], "p_holm": r["p_holm"], "mdd": r["mdd"], "verdict": verdict})
+    return out
 
 
 def _rng(vals, spec=".2f", scale=1.0):
@@ -276,35 +362,41 @@ def markdown(result) -> str:
                      + ", ".join(f"{x:.0f}" for x in e["plan"]["route_length_m"])
                      + (f"; route length in the movers' lanes (m) {', '.join(f'{x:.1f}' for x in lane)}" if lane else ""))
     lines.append("")
-    if "lab" in worlds:
-        e = worlds["lab"]
-        t7s = result["table7_streams"]
-        for mode in modes:
-            lines += [f"## Table 7 layout (lab, poses: {mode})", "",
-                      ("| variant | checkpoint | accuracy (%) | Δ acc (pp) | mapping time (s) paper / tol. | Δ time tol. (s) | "
-                      "completeness (%) | Δ comp (pp) |"),
-                      "|---|---|---|---|---|---|---|---|"]
-            base = e["rows"].get(f"{t7s.get('ppo_lstm', '')}|{mode}")
-            for v in VARIANTS_T7:
-                r = e["rows"].get(f"{t7s.get(v, '')}|{mode}")
-                if r is None:
-                    lines.append(f"| {v} | missing (no trained checkpoint) | | | | | | |")
-                    continue
-                sm = r["summary"]
-                info = result["decoders_table7"][v]
-                if base is not None:
-                    b = base["summary"]
-                    da = f"{100 * (sm['accuracy']['mean'] - b['accuracy']['mean']):+.1f}"
-                    dt = f"{sm['mapping_time_tol_s']['mean'] - b['mapping_time_tol_s']['mean']:+.1f}"
-                    dc = f"{100 * (sm['completeness']['mean'] - b['completeness']['mean']):+.1f}"
-                else:
-                    da = dt = dc = ""
-                lines.append(f"| {v} | {info.get('checkpoint', info['run'])} ({info['env_steps']} steps) | "
-                             f"{_pm(sm, 'accuracy', 100, '.0f')} | {da} | "
-                             f"{_pm(sm, 'mapping_time_s', 1, '.0f')} / {_pm(sm, 'mapping_time_tol_s', 1, '.0f')} | {dt} | "
-                             f"{_pm(sm, 'completeness', 100, '.0f')} | {dc} |")
-            lines.append("")
-        lines += ["Table 7 checkpoints: " + "; ".join(f"{v}: {_ckpt(i)}" for v, i in result["decoders_table7"].items()), ""]
+    for mode, t in result.get("table7", {}).items():
+        lines += [f"## Table 7 / Figure 13 (lab, poses: {mode})", "",
+                  "Each variant's own decoder output mapped on every ray; mean over seeds of each seed's mean over "
+                  "the routes, ± the t 95 % half-width over seeds; Δ against PPO-LSTM by the seed-cluster bootstrap "
+                  "[95 % interval], Holm-adjusted p.", "",
+                  "| variant | seeds | accuracy (%) | Δ acc (pp) | mapping time tol. (s) | Δ time (s) | completeness (%) "
+                  "| Δ comp (pp) | paper acc / time / comp |", "|---|---|---|---|---|---|---|---|---|"]
+        for v in VARIANTS_T7:
+            r = t["variants"].get(v)
+            if r is None:
+                lines.append(f"| {v} | missing (no trained checkpoint) | | | | | | | {' / '.join(map(str, PAPER_T7[v]))} |")
+                continue
+            cells = []
+            for m, _, _ in T7_METRICS:
+                cells.append(f"{r[m]['mean']:.1f} ± {r[m]['ci_half']:.1f}" if r[m]["n"] > 1 else f"{r[m]['mean']:.1f}")
+                d = t["vs_ppo_lstm"].get(v, {}).get(m)
+                cells.append(f"{d['diff']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}], p {d['p_holm']:.2g}" if d else "")
+            lines.append(f"| {v} | {len(r['seeds'])} x {r['routes']} | " + " | ".join(cells)
+                         + f" | {' / '.join(map(str, PAPER_T7[v]))} |")
+        order = sorted(t["variants"], key=lambda v: -t["variants"][v]["accuracy"]["mean"])
+        lines += ["", "Order by mean accuracy: " + " > ".join(order) + " (paper: qsne > pqc > llm > ppo_lstm)."]
+        if t["synergy"]:
+            lines += ["", "Synergy (full - PQC - LLM gains): " + ", ".join(
+                f"{m} {x:+.1f}" for m, x in t["synergy"].items()) + " (paper: 0, 0, 0)."]
+        if t["claims"]:
+            mdd = max(c["mdd"] for c in t["claims"] if c["metric"] == "accuracy")
+            lines += ["", f"Minimum detectable accuracy difference at this size (80 % power): up to {mdd:.1f} pp.", "",
+                      "| claim (vs PPO-LSTM) | paper | ours [95 %] | Holm p | verdict |", "|---|---|---|---|---|"]
+            lines += [f"| {c['variant']} {c['metric']} | {c['paper_diff']:+d} | {c['diff']:+.1f} "
+                      f"[{c['ci'][0]:+.1f}, {c['ci'][1]:+.1f}] | {c['p_holm']:.2g} | {c['verdict']} |" for c in t["claims"]]
+        lines.append("")
+    if result.get("decoders_table7"):
+        lines += ["Table 7 checkpoints: " + "; ".join(
+            f"{v}: " + (f"{_ckpt(next(iter(by.values())))}, seeds {[i['seed'] for i in by.values()]}" if by else "missing")
+            for v, by in result["decoders_table7"].items()), ""]
     return "\n".join(lines) + "\n"
 
 

@@ -83,15 +83,18 @@ class MappingSettings:
     tol_window_cells: int = 50  # the tolerant mapping time: < 50 cells change in a 15 s window
 
 
-def agent_from_run(run_dir: str | Path, name: str | None = None) -> tuple[record.Agent, dict]:
-    """An agent from a run folder's latest checkpoint (seed 0) and a description of it."""
+def agent_from_run(run_dir: str | Path, name: str | None = None, seed_index: int = 0) -> tuple[record.Agent, dict]:
+    """An agent from a run folder's latest checkpoint (its ``seed_index``-th seed) and a
+    description of it."""
     cfg, seeds, params, update = load_params(run_dir)
-    p0 = jax.tree.map(lambda x: x[0], params)
+    if not 0 <= seed_index < len(seeds):
+        raise ValueError(f"{run_dir}: seed index {seed_index} out of range; the run trained seeds {list(seeds)}")
+    p0 = jax.tree.map(lambda x: x[seed_index], params)
     name = name or Path(run_dir).name
     ckpt = checkpoint.latest(run_dir)
     info = {"run": str(run_dir), "checkpoint": str(ckpt), "checkpoint_mtime_utc": time.strftime(
                 "%Y-%m-%dT%H:%M:%SZ", time.gmtime(Path(ckpt).stat().st_mtime)),
-            "update": update, "seed": seeds[0], "encoder": cfg.agent.encoder,
+            "update": update, "seed": int(seeds[seed_index]), "encoder": cfg.agent.encoder,
             "semantic": cfg.semantic.mode, "train_world": cfg.world.name,
             "env_steps": update * cfg.ppo.num_envs * cfg.ppo.rollout_steps,
             "reward": {k: v for k, v in asdict(cfg.env).items() if k.startswith("reward")}}
