@@ -122,6 +122,18 @@ def curves(run_dir: Path, seeds: list[int], steps_per_update: int) -> dict:
             for seed, by_step in rows.items()}
 
 
+def train_wall(v: dict) -> None:
+    """``v["train"]["wall_s"]``: every training part of the run end to end (the curves' last
+    wall second); a resumed run's process timed only its own part, kept as ``wall_s_last_part``."""
+    t = v.get("train")
+    if not t or not v.get("curves"):
+        return
+    if t.get("resumed") and "wall_s_last_part" not in t:
+        t["wall_s_last_part"] = t["wall_s"]
+    t["wall_s"] = round(max(c["wall_s"][-1] for c in v["curves"].values()), 1)
+    t["wall_s_of"] = "every training part end to end, from the MCAP logs; process start-up not counted"
+
+
 def save(path: Path, out: dict) -> None:
     """Write ``out`` into the result file, merged into what is there now: another call with the
     same tag (a variant, the floors, the stack) may have written since this one read it."""
@@ -183,6 +195,7 @@ def main():
             if last is None or variant not in out["variants"]:
                 raise SystemExit(f"{variant}: no finished run at {run_dir} with results in {out_path}")
             out["variants"][variant]["curves"] = curves(run_dir, load_run(run_dir)[1], steps_per_update)
+            train_wall(out["variants"][variant])
             continue
         if last is None or checkpoint.read_meta(last)["update"] < n_updates:
             t0 = time.time()
@@ -204,6 +217,7 @@ def main():
             v["eval_training_layouts_long"] = evaluate(cfg, seeds_run, params, args.long_trials, "long")
         v["eval_unseen_layouts"] = evaluate(replace(cfg, world={"seed": args.unseen_seed}), seeds_run, params, args.trials)
         v["curves"] = curves(run_dir, seeds_run, steps_per_update)
+        train_wall(v)
         for key in ("eval_training_layouts", "eval_training_layouts_long", "eval_unseen_layouts"):
             for col in ("alone", "shield"):
                 e = v.get(key, {}).get(col)

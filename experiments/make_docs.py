@@ -286,7 +286,9 @@ def rates(col, replaced: bool = False) -> str:
     if not isinstance(col, dict):
         return NM
     o = col.get("over_seeds", {})
-    s = f"{pct(mean(o, 'success'))} / {pct(mean(o, 'collision'))} / {pct(mean(o, 'timeout'))}"
+    w = get(col, "pooled_wilson.success")
+    ci = f" [{pct(w['low'])}, {pct(w['high'])}]" if isinstance(w, dict) else ""
+    s = f"{pct(mean(o, 'success'))}{ci} / {pct(mean(o, 'collision'))} / {pct(mean(o, 'timeout'))}"
     if replaced and mean(o, "shield_rate") is not None:
         s += f" ({pct(mean(o, 'shield_rate'))} replaced)"
     return s
@@ -340,7 +342,8 @@ def learn_rows(today: Today) -> tuple[list, list]:
 
 
 LEARN_HEAD = ["result file", "variant", "seeds x env steps per seed", "trained with shield", "goal observed",
-              "band", "policy alone: success / collided / timed out", "policy + shield: success / collided / timed out",
+              "band", "policy alone: success [Wilson 95 %] / collided / timed out",
+              "policy + shield: success [Wilson 95 %] / collided / timed out",
               "success per seed (%; alone where measured)", "unseen layouts, success: alone / + shield",
               "alone - classical stack, success (seed bootstrap)", "commit", "machine", "date"]
 
@@ -973,7 +976,9 @@ def results_page(today: Today, perf_shown: set[str]) -> list[str]:
             "15-40 m where measured) and of 4 unseen layouts. Rates are means over seeds.", ""]
     out += ["### At the shipped configs", ""]
     if current:
-        out += ["The resolved config equals the shipped `configs/<variant>.toml` except the step budget and logging.",
+        out += [("The resolved config equals the shipped `configs/<variant>.toml` except the step budget and logging. "
+                "The Wilson intervals pool every seed's trials (as if independent); the comparison with the stack "
+                "draws seeds, then trials within them."),
                 "", *table(LEARN_HEAD, [r for r, _ in current]), ""]
     else:
         out += ["No protocol result was trained at the shipped configs.", ""]
