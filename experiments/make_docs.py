@@ -649,18 +649,22 @@ def mapping_section() -> list[str]:
                 vs_b = {c["metric"]: c for c in t.get("claims", []) if c["variant"] == v}
                 cellv = lambda m: (f"{r[m]['mean']:.1f} ± {r[m]['ci_half']:.1f}" if r[m]["n"] > 1  # noqa: E731
                                    else f"{r[m]['mean']:.1f}")
-                claim = lambda m: (f"{vs_b[m]['diff']:+.1f} (paper {vs_b[m]['paper_diff']:+d}; {vs_b[m]['verdict']})"  # noqa: E731
+                claim = lambda m: (f"{vs_b[m]['diff']:+.1f} (paper {vs_b[m]['paper_diff']:+d})"  # noqa: E731
                                    if m in vs_b else "-")
+                ms = ("accuracy", "mapping_time_tol_s", "completeness")
+                verdicts = " / ".join(vs_b[m]["verdict"] for m in ms if m in vs_b) or "-"
                 t7.append([f"`{fname(path)}`", mode, v, len(r["seeds"]), cellv("accuracy"), claim("accuracy"),
                            cellv("mapping_time_tol_s"), claim("mapping_time_tol_s"), cellv("completeness"),
-                           claim("completeness"), *provenance(d)])
+                           claim("completeness"), verdicts, *provenance(d)])
     if t7:
         t7 = ["### Table 7 / Figure 13: the four variants' decoders (lab)", "",
               "Each variant's own decoder output (every ray) mapped on the lab routes; mean over seeds ± the t 95 % "
               "half-width over seeds; against PPO-LSTM by the seed-cluster bootstrap, Holm-adjusted within the table; "
-              "the verdict is on the paper's claimed change.", "",
+              "the verdict is on the paper's claimed change. The decoders' range error is the decoder column of the "
+              "range errors above: these maps measure the policies' decoders as scan outputs, not the scan corrector.", "",
               *table(["result file", "poses", "variant", "seeds", "F1 (%)", "Δ F1 vs PPO-LSTM", "mapping time tol. (s)",
-                      "Δ time", "completeness (%)", "Δ completeness", "commit", "machine", "date"], t7), ""]
+                      "Δ time", "completeness (%)", "Δ completeness", "verdict on the paper's F1 / time / completeness",
+                      "commit", "machine", "date"], t7), ""]
     return ["## Mapping from corrected scans", "",
             "`python experiments/mapping.py`: scripted routes (the policy does not drive), a log-odds grid from "
             "each scan stream; F1 (%) over occupied cells after registration, with true poses / with Karto-scan-matched "

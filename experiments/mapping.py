@@ -103,9 +103,12 @@ def main() -> int:
     ap.add_argument("--corrector", default=str(CORRECTOR.relative_to(ROOT)), metavar="NPZ",
                     help="the scan corrector (experiments/train_corrector.py writes it), mapped as the stream "
                          "corrected:net; 'none' leaves it out")
+    ap.add_argument("--report", metavar="JSON", help="recompute Table 7 and rewrite the .md of a finished run's JSON, exit")
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", default=str(ROOT / "experiments" / "results"))
     args = ap.parse_args()
+    if args.report:
+        return report(Path(args.report))
     enable_compilation_cache()
     import jax
 
@@ -124,6 +127,7 @@ def main() -> int:
     s = mrun.MappingSettings(trials=args.trials, pose_modes=tuple(args.pose_modes))
     t_start = time.time()
     main_agent, main_info = mrun.agent_from_run(ROOT / args.qsne, "qsne")
+    main_info = _relative(main_info)
     t7_agents, t7_info, t7_stream = [], {}, {}
     for name, rd in variants.items():
         t7_info[name], t7_stream[name] = {}, {}
@@ -134,6 +138,7 @@ def main() -> int:
                 info, stream = main_info, "corrected:qsne"  # the same network: reuse its stream
             else:
                 a, info = mrun.agent_from_run(ROOT / rd, f"t7_{name}_{i}", seed_index=i)
+                info = _relative(info)
                 t7_agents.append(a)
                 stream = f"corrected:{a.name}"
             t7_info[name][str(i)], t7_stream[name][str(i)] = info, stream
@@ -196,7 +201,16 @@ def main() -> int:
 
 # the paper's Table 7 (lab, Figure 13): accuracy (%), mapping time (s), completeness (%)
 PAPER_T7 = {"ppo_lstm": (74, 88, 74), "pqc": (83, 78, 83), "llm": (80, 82, 80), "qsne": (89, 72, 89)}
-T7_METRICS = (("accuracy", 100.0, True), ("mapping_time_tol_s", 1.0, False), ("completeness", 100.0, True))
+T7_METRICS = (("accuracy", 100.0), ("mapping_time_tol_s", 1.0), ("completeness", 100.0))  # (metric, scale)
+
+
+def _relative(info: dict) -> dict:
+    """The run and checkpoint paths of an ``agent_from_run`` description from their ``runs/``
+    folder on (the same in every checkout); other paths as they are."""
+    def rel(v):
+        parts = Path(v).parts
+        return str(Path(*parts[parts.index("runs"):])) if "runs" in parts else v
+    return {k: rel(v) if k in ("run", "checkpoint") else v for k, v in info.items()}
 
 
 def seed_indices(spec: str) -> list[int]:
@@ -213,12 +227,24 @@ def seed_indices(spec: str) -> list[int]:
     return sorted(set(out))
 
 
+def claim_verdict(diff: float, ci: list[float], p: float, claimed: float) -> str:
+    """Ours (``diff``, its 95 % interval ``ci``, adjusted ``p``) against the paper's ``claimed``
+    change of the same metric."""
+    outside = not ci[0] <= claimed <= ci[1]
+    if p < 0.05:
+        if (diff > 0) != (claimed > 0):
+            return "disagrees (opposite sign)"
+        return "agrees in sign, not size" if outside else "agrees"
+    return "disagrees (claim outside CI)" if outside else "cannot tell at this size"
+
+
 def table7(rows: dict, streams: dict, mode: str) -> dict:
     """Table 7 of one pose mode from the lab rows: per variant the mean over seeds of each seed's
     route mean (t interval over seeds); each variant minus PPO-LSTM by the seed-cluster bootstrap
     (Holm within the table); synergy (full - PQC - LLM gains, from the means); and a verdict per
     claim of the paper (agrees / disagrees: the Holm-adjusted p < 0.05 with the claimed / the
-    opposite sign; else cannot tell)."""
+    opposite sign; a change whose 95 % interval excludes the paper's is called so; else cannot
+    tell)."""
     from qsne_jax.evaluate import stats
 
     per = {}  # variant -> trial rows with seed and trial
@@ -230,8 +256,9 @@ def table7(rows: dict, streams: dict, mode: str) -> dict:
     out = {"variants": {}, "vs_ppo_lstm": {}, "synergy": {}, "claims": []}
     for v, trs in per.items():
         seeds = sorted({t["seed"] for t in trs})
-        out["variants"][v] = {"seeds": seeds, "routes": len(trs) // len(seeds)}
-        for m, scale, _ in T7_METRICS:
+        out["variants"][v] = {"seeds": seeds, "routes": len(trs) // len(seeds),
+                              "converged_tol": float(np.mean([t.get("converged_tol", True) for t in trs]))}
+        for m, scale in T7_METRICS:
             means = [scale * np.mean([t[m] for t in trs if t["seed"] == i]) for i in seeds]
             out["variants"][v][m] = stats.describe(means)
     if "ppo_lstm" not in per:
@@ -241,7 +268,7 @@ def table7(rows: dict, streams: dict, mode: str) -> dict:
         common = sorted({t["seed"] for t in per[v]} & {t["seed"] for t in per["ppo_lstm"]})
         if not common:
             continue
-        for m, scale, _ in T7_METRICS:
+        for m, scale in T7_METRICS:
             r = stats.seed_bootstrap([t for t in per[v] if t["seed"] in common],
                                      [t for t in per["ppo_lstm"] if t["seed"] in common], m)
             r = dict(r, diff=scale * r["diff"], ci=[scale * c for c in r["ci"]], se=scale * r["se"], mdd=scale * r["mdd"])
@@ -251,20 +278,38 @@ def table7(rows: dict, streams: dict, mode: str) -> dict:
         out["vs_ppo_lstm"][v][m]["p_holm"] = p
     if all(v in out["vs_ppo_lstm"] for v in ("pqc", "llm", "qsne")):
         g = lambda v, m: out["vs_ppo_lstm"][v][m]["diff"]  # noqa: E731
-        out["synergy"] = {m: g("qsne", m) - g("pqc", m) - g("llm", m) for m, _, _ in T7_METRICS}
+        out["synergy"] = {m: g("qsne", m) - g("pqc", m) - g("llm", m) for m, _ in T7_METRICS}
     for v in ("pqc", "llm", "qsne"):
-        for m, _, higher in T7_METRICS:
+        for m, _ in T7_METRICS:
             r = out["vs_ppo_lstm"].get(v, {}).get(m)
             if r is None:
                 continue
-            k = T7_METRICS.index(next(x for x in T7_METRICS if x[0] == m))
+            k = [x[0] for x in T7_METRICS].index(m)
             claimed = PAPER_T7[v][k] - PAPER_T7["ppo_lstm"][k]
-            better = r["diff"] > 0 if higher else r["diff"] < 0
-            verdict = ("cannot tell at this size" if r["p_holm"] >= 0.05
-                       else "agrees" if better else "disagrees")
+            verdict = claim_verdict(r["diff"], r["ci"], r["p_holm"], claimed)
             out["claims"].append({"variant": v, "metric": m, "paper_diff": claimed, "diff": r["diff"],
                                   "ci": r["ci"], "p_holm": r["p_holm"], "mdd": r["mdd"], "verdict": verdict})
     return out
+
+
+def report(path: Path) -> int:
+    """Table 7 recomputed from the route scores a finished run stored, the .md rewritten; the
+    run's own provenance stays, the code that reported it is recorded beside."""
+    from qsne_jax.provenance import provenance
+
+    result = json.loads(path.read_text())
+    lab = result.get("worlds", {}).get("lab")
+    if lab is None:
+        raise SystemExit(f"{path}: no lab world, so no Table 7")
+    result["decoder_table5"] = _relative(result["decoder_table5"])
+    result["decoders_table7"] = {v: {i: _relative(x) for i, x in by.items()}
+                                 for v, by in result["decoders_table7"].items()}
+    result["table7"] = {m: table7(lab["rows"], result["table7_streams"], m) for m in result["settings"]["pose_modes"]}
+    result["reported_with"] = provenance()
+    path.write_text(json.dumps(result, indent=1, default=float))
+    path.with_suffix(".md").write_text(markdown(result))
+    print(markdown(result))
+    return 0
 
 
 def _rng(vals, spec=".2f", scale=1.0):
@@ -366,7 +411,7 @@ def markdown(result) -> str:
         lines += [f"## Table 7 / Figure 13 (lab, poses: {mode})", "",
                   "Each variant's own decoder output mapped on every ray; mean over seeds of each seed's mean over "
                   "the routes, ± the t 95 % half-width over seeds; Δ against PPO-LSTM by the seed-cluster bootstrap "
-                  "[95 % interval], Holm-adjusted p.", "",
+                  "[95 % interval], Holm-adjusted p. A map that never converges counts at the episode length.", "",
                   "| variant | seeds | accuracy (%) | Δ acc (pp) | mapping time tol. (s) | Δ time (s) | completeness (%) "
                   "| Δ comp (pp) | paper acc / time / comp |", "|---|---|---|---|---|---|---|---|---|"]
         for v in VARIANTS_T7:
@@ -375,8 +420,10 @@ def markdown(result) -> str:
                 lines.append(f"| {v} | missing (no trained checkpoint) | | | | | | | {' / '.join(map(str, PAPER_T7[v]))} |")
                 continue
             cells = []
-            for m, _, _ in T7_METRICS:
+            for m, _ in T7_METRICS:
                 cells.append(f"{r[m]['mean']:.1f} ± {r[m]['ci_half']:.1f}" if r[m]["n"] > 1 else f"{r[m]['mean']:.1f}")
+                if m == "mapping_time_tol_s":
+                    cells[-1] += f" ({100 * r['converged_tol']:.0f} % converged)"
                 d = t["vs_ppo_lstm"].get(v, {}).get(m)
                 cells.append(f"{d['diff']:+.1f} [{d['ci'][0]:+.1f}, {d['ci'][1]:+.1f}], p {d['p_holm']:.2g}" if d else "")
             lines.append(f"| {v} | {len(r['seeds'])} x {r['routes']} | " + " | ".join(cells)

@@ -41,10 +41,21 @@ def test_seed_means_bootstrap_synergy_and_verdicts():
     assert d["diff"] == pytest.approx(10.0) and d["ci"] == pytest.approx([10.0, 10.0])
     assert t["synergy"]["accuracy"] == pytest.approx(0.0 - 10.0 + 5.0)
     verdict = {(c["variant"], c["metric"]): c["verdict"] for c in t["claims"]}
-    assert verdict[("pqc", "accuracy")] == "agrees"
-    assert verdict[("llm", "accuracy")] == "disagrees"  # the paper claims +6, here -5 on every route
-    assert verdict[("qsne", "accuracy")] == "cannot tell at this size"  # no difference at all
+    assert verdict[("pqc", "accuracy")] == "agrees in sign, not size"  # +10 on every route, the paper +9
+    assert verdict[("llm", "accuracy")] == "disagrees (opposite sign)"  # the paper claims +6, here -5
+    assert verdict[("qsne", "accuracy")] == "disagrees (claim outside CI)"  # 0, not +15
     assert t["vs_ppo_lstm"]["qsne"]["completeness"]["p_holm"] == 1.0
+
+
+@pytest.mark.parametrize("diff, ci, p, claimed, want", [
+    (8.0, [5.0, 11.0], 0.001, 9, "agrees"),
+    (-8.0, [-11.0, -5.0], 0.001, -10, "agrees"),  # a shorter mapping time, as claimed
+    (8.0, [5.0, 11.0], 0.001, -10, "disagrees (opposite sign)"),
+    (1.0, [-3.0, 12.0], 0.4, 9, "cannot tell at this size"),
+    (1.0, [-3.0, 5.0], 0.4, 9, "disagrees (claim outside CI)"),
+])
+def test_claim_verdict(diff, ci, p, claimed, want):
+    assert mapping.claim_verdict(diff, ci, p, claimed) == want
 
 
 def test_missing_baseline_gives_means_only_and_seed_spec():
