@@ -488,6 +488,19 @@ def lead_from(d: dict) -> str:
     return fmt(pts[last + 1]["wall_s"], ".1f") + " s" + grid
 
 
+def lead_from_steps(brax: list, ours: list) -> str:
+    """The env steps from which our seed mean stays above Brax's at every evaluation point
+    (both evaluate at the same steps)."""
+    pts = [(q["env_steps"], q.get("success_rate", 0) > b.get("success_rate", 0))
+           for b, q in zip(brax, ours) if q.get("env_steps") == b.get("env_steps") and q["env_steps"] > 0]
+    if not pts:
+        return NR
+    behind = [i for i, (_, ahead) in enumerate(pts) if not ahead]
+    if not behind:
+        return fmt(pts[0][0]) + " (the first point)"
+    return "never" if behind[-1] == len(pts) - 1 else fmt(pts[behind[-1] + 1][0])
+
+
 def peer_section() -> list[str]:
     rows = []
     for path in sorted(RESULTS.glob("peer_brax_ppo*.json")):
@@ -507,7 +520,7 @@ def peer_section() -> list[str]:
         rows.append([f"`{fname(path)}`", seeds, fmt(q.get("env_steps")),
                      f"{pct(b.get('success_rate'))} / {pct(b.get('collision_rate'))}", fmt(b.get("wall_s"), ".0f"),
                      f"{pct(q.get('success_rate'))} / {pct(q.get('collision_rate'))}", fmt(q.get("wall_s"), ".0f"),
-                     lead_from(d), shield_of(cfg), goal_of(cfg), *provenance(d)])
+                     lead_from_steps(brax, ours), lead_from(d), shield_of(cfg), goal_of(cfg), *provenance(d)])
     if not rows:
         return []
     return ["## Brax's own PPO beside ours", "",
@@ -518,7 +531,8 @@ def peer_section() -> list[str]:
             "without a shield). Success and walls at the last snapshot (mean over seeds); wall seconds include env "
             "construction and compilation.", "",
             *table(["result file", "seeds", "env steps", "Brax PPO: success / collided", "Brax wall (s)",
-                    "ours: success / collided", "our wall (s)", "ours ahead for good from (equal wall-clock)",
+                    "ours: success / collided", "our wall (s)", "ours ahead for good from (equal env steps)",
+                    "ours ahead for good from (equal wall-clock)",
                     "ours: shield", "ours: goal observed", "commit", "machine", "date"], rows), ""]
 
 

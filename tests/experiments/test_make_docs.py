@@ -48,3 +48,12 @@ def test_tune_evidence_averages_over_seeds(tmp_path, monkeypatch):
     assert what == ("3-15 m: alone 95.0 % (100 / 90) / 5.0 % collided, + shield 100.0 % (3.0 % replaced) "
                     "(2 seed(s), 2,000 steps)")
     assert make_docs.measured(("tune", "missing"))[1] == make_docs.NR
+
+
+def test_lead_at_equal_steps():
+    pt = lambda steps, s: {"env_steps": steps, "success_rate": s}  # noqa: E731
+    brax = [pt(0, 0.01), pt(10, 0.1), pt(20, 0.1), pt(30, 0.1)]
+    assert make_docs.lead_from_steps(brax, [pt(0, 0.01), pt(10, 0.05), pt(20, 0.2), pt(30, 0.3)]) == "20"
+    assert make_docs.lead_from_steps(brax, [pt(0, 0.01), pt(10, 0.2), pt(20, 0.05), pt(30, 0.3)]) == "30"
+    assert make_docs.lead_from_steps(brax, [pt(0, 0.01), pt(10, 0.2), pt(20, 0.2), pt(30, 0.05)]) == "never"
+    assert make_docs.lead_from_steps(brax, [pt(0, 0.01), pt(10, 0.2), pt(20, 0.2), pt(30, 0.2)]).endswith("(the first point)")
