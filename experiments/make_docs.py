@@ -630,12 +630,24 @@ MAP_STREAMS = (("raw", "raw"), ("fused", "fused"), ("agreeing", "agreeing"), ("c
 
 
 def mapping_section() -> list[str]:
-    rows, poses = [], []
+    rows, poses, t7 = [], [], []
     for path in sorted(RESULTS.glob("mapping*.json")):
         d = load(path)
         if not isinstance(d, dict) or not isinstance(d.get("worlds"), dict):
             continue
         prov = provenance(d)
+        for mode, t in (d.get("table7") or {}).items():
+            for v, r in t.get("variants", {}).items():
+                vs_b = {c["metric"]: c for c in t.get("claims", []) if c["variant"] == v}
+                cellv = lambda m: (f"{r[m]['mean']:.1f} ± {r[m]['ci_half']:.1f}" if r[m]["n"] > 1  # noqa: E731
+                                   else f"{r[m]['mean']:.1f}")
+                claim = lambda m: (f"{vs_b[m]['diff']:+.1f} (paper {vs_b[m]['paper_diff']:+d})"  # noqa: E731
+                                   if m in vs_b else "-")
+                ms = ("accuracy", "mapping_time_tol_s", "completeness")
+                verdicts = " / ".join(vs_b[m]["verdict"] for m in ms if m in vs_b) or "-"
+                t7.append([f"`{fname(path)}`", mode, v, len(r["seeds"]), cellv("accuracy"), claim("accuracy"),
+                           cellv("mapping_time_tol_s"), claim("mapping_time_tol_s"), cellv("completeness"),
+                           claim("completeness"), verdicts, *prov])
         dec = d.get("decoder_table5") or {}
         trials = get(d, "settings.trials")
         for w, r in d["worlds"].items():
@@ -655,21 +667,6 @@ def mapping_section() -> list[str]:
                                   if f"corrected:net|{mode}" in R else "-", *prov])
     if not rows:
         return []
-    t7 = []
-    for path in sorted(RESULTS.glob("mapping*.json")):
-        d = load(path)
-        for mode, t in ((d.get("table7") or {}) if isinstance(d, dict) else {}).items():
-            for v, r in t.get("variants", {}).items():
-                vs_b = {c["metric"]: c for c in t.get("claims", []) if c["variant"] == v}
-                cellv = lambda m: (f"{r[m]['mean']:.1f} ± {r[m]['ci_half']:.1f}" if r[m]["n"] > 1  # noqa: E731
-                                   else f"{r[m]['mean']:.1f}")
-                claim = lambda m: (f"{vs_b[m]['diff']:+.1f} (paper {vs_b[m]['paper_diff']:+d})"  # noqa: E731
-                                   if m in vs_b else "-")
-                ms = ("accuracy", "mapping_time_tol_s", "completeness")
-                verdicts = " / ".join(vs_b[m]["verdict"] for m in ms if m in vs_b) or "-"
-                t7.append([f"`{fname(path)}`", mode, v, len(r["seeds"]), cellv("accuracy"), claim("accuracy"),
-                           cellv("mapping_time_tol_s"), claim("mapping_time_tol_s"), cellv("completeness"),
-                           claim("completeness"), verdicts, *provenance(d)])
     if t7:
         t7 = ["### Table 7 / Figure 13: the four variants' decoders (lab)", "",
               "Each variant's own decoder output (every ray) mapped on the lab routes; mean over seeds ± the t 95 % "

@@ -40,6 +40,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from qsne_jax.compile_cache import enable_compilation_cache
+from qsne_jax.config import ConfigError, parse_seeds
 from qsne_jax.mapping.pipeline import POSE_MODES
 
 VARIANTS_T7 = ("ppo_lstm", "pqc", "llm", "qsne")
@@ -109,6 +110,10 @@ def main() -> int:
     args = ap.parse_args()
     if args.report:
         return report(Path(args.report))
+    try:
+        t7_seeds = parse_seeds(args.t7_seeds)
+    except ConfigError as e:
+        raise SystemExit(f"--t7-seeds: {e}") from None
     enable_compilation_cache()
     import jax
 
@@ -133,7 +138,7 @@ def main() -> int:
         t7_info[name], t7_stream[name] = {}, {}
         if not (ROOT / rd).exists():
             continue  # listed as missing
-        for i in seed_indices(args.t7_seeds):
+        for i in t7_seeds:
             if i == 0 and (ROOT / rd).resolve() == (ROOT / args.qsne).resolve():
                 info, stream = main_info, "corrected:qsne"  # the same network: reuse its stream
             else:
@@ -213,20 +218,6 @@ def _relative(info: dict) -> dict:
     return {k: rel(v) if k in ("run", "checkpoint") else v for k, v in info.items()}
 
 
-def seed_indices(spec: str) -> list[int]:
-    """'0-4' -> [0, 1, 2, 3, 4]; '0,2' -> [0, 2]."""
-    out = []
-    try:
-        for part in spec.split(","):
-            a, _, b = part.partition("-")
-            out += list(range(int(a), int(b or a) + 1))
-    except ValueError:
-        out = []
-    if not out:
-        raise SystemExit(f"--t7-seeds {spec!r}: want seed indices such as 0-4 or 0,2")
-    return sorted(set(out))
-
-
 def claim_verdict(diff: float, ci: list[float], p: float, claimed: float) -> str:
     """Ours (``diff``, its 95 % interval ``ci``, adjusted ``p``) against the paper's ``claimed``
     change of the same metric."""
@@ -280,11 +271,10 @@ def table7(rows: dict, streams: dict, mode: str) -> dict:
         g = lambda v, m: out["vs_ppo_lstm"][v][m]["diff"]  # noqa: E731
         out["synergy"] = {m: g("qsne", m) - g("pqc", m) - g("llm", m) for m, _ in T7_METRICS}
     for v in ("pqc", "llm", "qsne"):
-        for m, _ in T7_METRICS:
+        for k, (m, _) in enumerate(T7_METRICS):
             r = out["vs_ppo_lstm"].get(v, {}).get(m)
             if r is None:
                 continue
-            k = [x[0] for x in T7_METRICS].index(m)
             claimed = PAPER_T7[v][k] - PAPER_T7["ppo_lstm"][k]
             verdict = claim_verdict(r["diff"], r["ci"], r["p_holm"], claimed)
             out["claims"].append({"variant": v, "metric": m, "paper_diff": claimed, "diff": r["diff"],

@@ -2,6 +2,7 @@
 PPO-LSTM, the synergy and the verdicts, on made-up route scores whose answers are known."""
 
 import importlib.util
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -58,10 +59,13 @@ def test_claim_verdict(diff, ci, p, claimed, want):
     assert mapping.claim_verdict(diff, ci, p, claimed) == want
 
 
-def test_missing_baseline_gives_means_only_and_seed_spec():
+def test_missing_baseline_gives_means_only():
     rows, streams, _ = _rows()
     t = mapping.table7(rows, {v: s for v, s in streams.items() if v != "ppo_lstm"}, "gt")
     assert set(t["variants"]) == {"pqc", "llm", "qsne"} and t["claims"] == [] and t["vs_ppo_lstm"] == {}
-    assert mapping.seed_indices("0-2,4") == [0, 1, 2, 4]
+
+
+def test_bad_t7_seeds_fail_before_any_work(monkeypatch):
+    monkeypatch.setattr(sys, "argv", ["mapping.py", "--t7-seeds", "-1", "--out", "/nonexistent/never-written"])
     with pytest.raises(SystemExit, match="t7-seeds"):
-        mapping.seed_indices("-1")
+        mapping.main()
