@@ -16,6 +16,12 @@ the jitted filter of sim/localiser.py):
          alphas 0 (off, in Nav2 and in ROS 1's AMCL alike);
   paper  the paper's reduced robustness (3.1): max particles 100 (min 100 too: Nav2's min of
          500 would exceed it) and z_hit 0.05, the rest as nav2.
+The bindings have only the beam model; Nav2's default sensor model is the likelihood field,
+which the jitted filter implements. In the beam model z_hit 0.05 puts the hit term's peak at 3x
+the random term (z_rand / range_max), so a particle on the right pose barely outweighs a wrong
+one: with ``paper`` the bindings lose the robot within seconds even on the clean scan, at any
+particle count, while 100 particles with z_hit 0.5 track it (localiser_check.json's
+clean|paper rows). Their paper-settings rows therefore measure that, not the planner.
 The initial pose is the trial's true start with Nav2's initial covariance (0.5 m, 0.26 rad
 standard deviations), as an operator's "2D pose estimate" would set it.
 """
