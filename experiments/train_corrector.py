@@ -9,7 +9,7 @@ mapping experiment maps layout 0, so none of its scans is trained on. Every ``--
 of a route is a sample (the last HISTORY degraded scans seen from its pose, and the clean scan).
 
     python experiments/train_corrector.py [--worlds office indoor outdoor parking lab]
-        [--train-seeds 1 2] [--val-seed 3] [--trials 2] [--steps 10000] [--batch 64] [--lr 1e-3]
+        [--train-seeds 1 2] [--val-seed 3] [--trials 2] [--steps 3000] [--batch 64] [--lr 1e-3]
 
 Writes qsne_jax/data/scan_corrector.npz (the parameters: the project's trained corrector, read by
 experiments/mapping.py, ``qsne map --corrector`` and ``qsne eval --corrector``) and
@@ -77,7 +77,7 @@ def main() -> None:
     ap.add_argument("--val-seed", type=int, default=3)
     ap.add_argument("--trials", type=int, default=2)
     ap.add_argument("--every", type=int, default=2)
-    ap.add_argument("--steps", type=int, default=10000)
+    ap.add_argument("--steps", type=int, default=3000)
     ap.add_argument("--batch", type=int, default=64)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--out", default=str(ROOT / "qsne_jax" / "data" / "scan_corrector.npz"))
@@ -107,9 +107,7 @@ def main() -> None:
     @jax.jit
     def step(params, opt, h, c):
         value, grads = jax.value_and_grad(sc.loss)(params, h, c)
-        # decayed to 0: at a constant rate the loss stopped falling and swung by ~10 % between batches
-        lr = optim.linear_schedule(args.lr, opt.step, args.steps)
-        params, opt = optim.update(grads, opt, params, lr, max_grad_norm=1.0)
+        params, opt = optim.update(grads, opt, params, args.lr, max_grad_norm=1.0)
         return params, opt, value
 
     rng = np.random.default_rng(0)
@@ -122,7 +120,6 @@ def main() -> None:
             print(f"step {i}: loss {float(value):.4f}", flush=True)
     train_s = time.time() - t1
     meta = dict(worlds=args.worlds, train_seeds=args.train_seeds, steps=args.steps, batch=args.batch, lr=args.lr,
-                lr_schedule="linear to 0",
                 scans=len(hist), history=sc.HISTORY, tol_m=sc.TOL_M)
     sc.save(args.out, params, meta)  # before the report: nothing trained is lost if it fails
     print(f"wrote {args.out}", flush=True)
