@@ -1062,7 +1062,14 @@ def deviations_block() -> list[str]:
         per_seed = d.get("per_seed", {})
         seeds = " / ".join(f"{100 * v['success']:.0f}" for v in per_seed.values())
         coll = sum(v.get("collided", 0) for v in per_seed.values()) / max(len(per_seed), 1)
-        out = f"{pct(get(d, 'success.mean'))} ({seeds}), {pct(coll)} collided, p {fmt(tests[study].get(variant, {}).get('p'), '.0e')}"
+        seed = next((x for x in s.get("seed_tests", []) if x["env"] == "office" and x["variant"] == variant
+                     and x["metric"] == "success"), None)
+        if seed:  # seeds as clusters, Holm over the study's table
+            test = (f"{100 * seed['diff']:+.1f} [{100 * seed['ci'][0]:+.1f}, {100 * seed['ci'][1]:+.1f}] points, "
+                    f"Holm p {fmt(seed['p_holm'], '.2g')}, detectable {100 * seed['mdd_baseline']:.1f}")
+        else:
+            test = f"p {fmt(tests[study].get(variant, {}).get('p'), '.0e')}"
+        out = f"{pct(get(d, 'success.mean'))} ({seeds}), {pct(coll)} collided, {test}"
         sh = s.get("columns", {}).get(f"office|{variant}", {}).get("shield")
         if sh:
             out += f"; + shield {pct(get(sh, 'success.rate'))} ({pct(get(sh, 'shield_rate.mean'))} replaced)"

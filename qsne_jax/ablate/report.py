@@ -117,7 +117,35 @@ def summarize(spec: Spec, rows: list[dict]) -> dict:
             for m in TESTED:
                 for t in stats.compare(g[(env, v)], base, m):
                     tests.append(dict(env=env, variant=v, baseline=spec.baseline, **t))
-    return {"describe": desc, "tests": tests, "envs": envs, "variants": variants, "columns": columns}
+    return {"describe": desc, "tests": tests, "seed_tests": seed_tests(spec, envs, g), "envs": envs,
+            "variants": variants, "columns": columns}
+
+
+SEED_TESTED = ("success", "collided")
+
+
+def seed_tests(spec: Spec, envs: list[str], g: dict) -> list[dict]:
+    """Each variant against the baseline in success and collided, the policy alone: the
+    seed-cluster bootstrap (``stats.seed_bootstrap``: seeds drawn, then trials within them, pairs
+    by (seed, trial)), its minimum detectable difference, and Holm's adjustment over the study's
+    whole table of these tests (every env, variant and metric). Pooled-trial tests (``tests``)
+    treat a network's trials as independent draws; this one is as wide as the seeds disagree."""
+    out = []
+    for env in envs:
+        base = g.get((env, spec.baseline))
+        for v in spec.variants:
+            if v == spec.baseline or not base or (env, v) not in g:
+                continue
+            rows = [[dict(r, collided=float(r["collisions"] > 0)) for r in rs] for rs in (g[(env, v)], base)]
+            shared = {(r["seed"], r["trial"]) for r in rows[1]}
+            a = [r for r in rows[0] if (r["seed"], r["trial"]) in shared]  # a finished variant seed the baseline lacks: left out
+            if not a:
+                continue
+            for m in SEED_TESTED:
+                out.append(dict(env=env, variant=v, baseline=spec.baseline, **stats.seed_bootstrap(a, rows[1], m)))
+    for t, ph in zip(out, stats.holm([t["p"] for t in out])):
+        t["p_holm"] = ph
+    return out
 
 
 def _pm(d: dict, scale: float, dec: int) -> str:
@@ -248,7 +276,21 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
                 out.append(f"| {env} | {v} | {', '.join(ps)} | " + " / ".join(f"{100 * p['success']:.0f}" for p in ps.values())
                            + " | " + " / ".join(f"{100 * p['collided']:.0f}" for p in ps.values()) + " |")
     out += ["", "## Training and cost", ""] + _extras(spec, results, curves or {})
-    out += ["", f"## Paired tests against `{spec.baseline}` (pairs: world, seed, trial)", "",
+    if summ.get("seed_tests"):
+        out += ["", f"## Against `{spec.baseline}`, seeds as clusters (the policy alone)", "",
+                ("Variant - baseline: the seed-cluster bootstrap (seeds drawn with replacement, then trials within "
+                 "each drawn seed, the same draws for both; pairs by seed and trial), its 95 % interval, the "
+                 "two-sided p, Holm's adjustment over every test of this table, and the difference this size "
+                 "can detect (80 % power, 5 % level) from the baseline's own spread over seeds and trials, as "
+                 "if the two were independent (`mdd_baseline`; pairing detects less where the two agree trial "
+                 "by trial): a difference below it is not evidence of no effect."), "",
+                "| Environment | Variant | Metric | Difference (points) [95 %] | p | p (Holm) | Detectable (points) | Seeds × trials |",
+                "|---|---|---|---|---|---|---|---|"]
+        for t in summ["seed_tests"]:
+            out.append(f"| {t['env']} | {t['variant']} | {t['metric']} | {100 * t['diff']:+.1f} "
+                       f"[{100 * t['ci'][0]:+.1f}, {100 * t['ci'][1]:+.1f}] | {stats.fmt_p(t['p'])} | "
+                       f"{stats.fmt_p(t['p_holm'])} | {100 * t['mdd_baseline']:.1f} | {t['n_seeds']} × {t['n_trials']} |")
+    out += ["", f"## Paired tests against `{spec.baseline}` over pooled trials (pairs: world, seed, trial)", "",
             ("Two-sided. `paired t` = scipy.stats.ttest_rel (the paper's test); `McNemar exact` = binomial test "
             "on discordant pairs (binary metrics); `Wilcoxon signed-rank` = scipy.stats.wilcoxon (continuous). "
             "Path length and time are paired only where both variants succeeded."), "",

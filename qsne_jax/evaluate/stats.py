@@ -188,29 +188,37 @@ def seed_bootstrap(a: list[dict], b: list[dict], metric: str = "success", reps: 
 
     Returns the difference, its percentile interval, its standard error, the two-sided p (twice
     the share of draws on the far side of 0, at least 1 / (reps + 1)) and the minimum detectable
-    difference at this sample size (``mdd``: (z(1 - alpha/2) + z(0.8)) x se, 80 % power)."""
+    difference at this sample size (``mdd``: (z(1 - alpha/2) + z(0.8)) x se, 80 % power). Where
+    the two agree trial by trial (two 0/1 outcomes near saturation) se and ``mdd`` shrink to 0,
+    which says nothing about the differences this size can detect; ``mdd_baseline`` does not:
+    the same bound with sqrt(2) x the bootstrap se of B's own mean (the same draws), as if the
+    two were independent samples of B's spread over seeds and trials."""
     by_seed = {r["seed"] for r in a} <= {r.get("seed") for r in b}
     ref = {(r["seed"] if by_seed else None, r["trial"]): float(r[metric]) for r in b}
     seeds = sorted({r["seed"] for r in a})
     trials = sorted({r["trial"] for r in a})
     d = np.full((len(seeds), len(trials)), np.nan)
+    vb = np.full_like(d, np.nan)
     for r in a:
         k = (r["seed"] if by_seed else None, r["trial"])
         if k in ref:
-            d[seeds.index(r["seed"]), trials.index(r["trial"])] = float(r[metric]) - ref[k]
+            i, j = seeds.index(r["seed"]), trials.index(r["trial"])
+            d[i, j], vb[i, j] = float(r[metric]) - ref[k], ref[k]
     if np.isnan(d).any():
         raise ValueError("seed_bootstrap needs every (seed, trial) of a in b")
     rng = np.random.default_rng(seed)
     s_idx = rng.integers(0, len(seeds), (reps, len(seeds)))
     t_idx = rng.integers(0, len(trials), (reps, len(seeds), len(trials)))
     draws = d[s_idx[..., None], t_idx].mean(axis=(1, 2))
+    se_b = float(vb[s_idx[..., None], t_idx].mean(axis=(1, 2)).std(ddof=1))
     diff = float(d.mean())
     lo, hi = np.quantile(draws, [(1 - confidence) / 2, (1 + confidence) / 2])
     far = np.mean(draws <= 0) if diff > 0 else np.mean(draws >= 0) if diff < 0 else 0.5
     se = float(draws.std(ddof=1))
-    mdd = (st.norm.ppf(1 - (1 - confidence) / 2) + st.norm.ppf(0.8)) * se
+    z = st.norm.ppf(1 - (1 - confidence) / 2) + st.norm.ppf(0.8)
     return {"test": "seed-cluster bootstrap", "metric": metric, "diff": diff, "ci": [float(lo), float(hi)],
-            "se": se, "p": float(min(1.0, max(2 * far, 1 / (reps + 1)))), "mdd": float(mdd),
+            "se": se, "p": float(min(1.0, max(2 * far, 1 / (reps + 1)))), "mdd": float(z * se),
+            "mdd_baseline": float(z * math.sqrt(2) * se_b),
             "n_seeds": len(seeds), "n_trials": len(trials), "reps": reps}
 
 

@@ -54,6 +54,30 @@ def test_report_files_tables_and_polar_normalisation(tmp_path):
     # McNemar: "good" wins 9 of 18 pairs, never loses: p = 2 / 2^9
     t = next(t for t in summ["tests"] if t["env"] == "lab" and t["metric"] == "success" and t["test"] == "McNemar exact")
     assert t["n_pairs"] == 18 and t["n_seeds"] == 3 and abs(t["p"] - 2 / 2**9) < 1e-12
+    # seeds as clusters: "good" - "none" per trial is 1, 0, 1, 0, 1, 0 in every seed (success) and
+    # -1 on trial 0 alone (collided: "none" collides on 0 and 3, "good" on 3)
+    seed = {(t["env"], t["metric"]): t for t in summ["seed_tests"]}
+    assert len(seed) == 6 and {t["test"] for t in seed.values()} == {"seed-cluster bootstrap"}
+    s, c = seed[("lab", "success")], seed[("lab", "collided")]
+    assert abs(s["diff"] - 0.5) < 1e-12 and abs(c["diff"] + 1 / 6) < 1e-12 and s["n_seeds"] == 3 and s["n_trials"] == 6
+    # a draw at or below 0 needs all 18 drawn trials odd, (1/2)^18: 0.04 such draws expected in
+    # 10,000 (the fixed bootstrap seed happens to draw one: p = 2 / 10,000)
+    assert s["p"] <= 2 / 10_000
+    # a draw at or above 0 draws no trial 0 in any seed: (5/6)^18 = 0.038 of the draws, two-sided
+    assert abs(c["p"] - 2 * (5 / 6) ** 18) < 0.01
+    assert abs(s["mdd"] / s["se"] - (1.959964 + 0.841621)) < 1e-5
+    # the baseline's spread: "none" never succeeds (no spread), and collides on 2 of 6 trials in
+    # every seed: the mean of 18 trial draws has se sqrt((1/3)(2/3) / 18)
+    assert s["mdd_baseline"] == 0.0
+    assert abs(c["mdd_baseline"] - (1.959964 + 0.841621) * math.sqrt(2) * math.sqrt(2 / 9 / 18)) < 0.03
+    # Holm over the table's six tests, by hand: the i-th smallest p times (6 - i), made non-decreasing
+    ps = sorted(t["p"] for t in seed.values())
+    holm, run = [], 0.0
+    for i, p_ in enumerate(ps):
+        run = max(run, min(1.0, p_ * (6 - i)))
+        holm.append(run)
+    assert sorted(t["p_holm"] for t in seed.values()) == holm
+    assert "| lab | good | success | +50.0 [" in table and "## Against `none`, seeds as clusters" in table
     sc = polar_scores(summ)
     # success: v / max; "none" never succeeds, so it has no path length or time (drawn at 0);
     # collisions (lower is better, (max - v) / (max - min)): "none" 2/6 = the worst, "good" 1/6 = the best;
