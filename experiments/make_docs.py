@@ -1054,15 +1054,16 @@ def deviations_block() -> list[str]:
     tests = {k: {t["variant"]: t for t in s.get("tests", []) if t.get("metric") == "success"
                  and t.get("test") == "McNemar exact"} for k, s in summaries.items()}
 
-    def result(study: str, variant: str) -> str:
+    def band(study: str, env: str, variant: str) -> str | None:
+        """The policy alone in one environment row of the study (and + shield), or None."""
         s = summaries[study]
-        d = s.get("describe", {}).get(f"office|{variant}")
+        d = s.get("describe", {}).get(f"{env}|{variant}")
         if not d:
-            return "not in the five-seed study yet"
+            return None
         per_seed = d.get("per_seed", {})
         seeds = " / ".join(f"{100 * v['success']:.0f}" for v in per_seed.values())
         coll = sum(v.get("collided", 0) for v in per_seed.values()) / max(len(per_seed), 1)
-        seed = next((x for x in s.get("seed_tests", []) if x["env"] == "office" and x["variant"] == variant
+        seed = next((x for x in s.get("seed_tests", []) if x["env"] == env and x["variant"] == variant
                      and x["metric"] == "success"), None)
         if seed:  # seeds as clusters, Holm over the study's table
             test = (f"{100 * seed['diff']:+.1f} [{100 * seed['ci'][0]:+.1f}, {100 * seed['ci'][1]:+.1f}] points, "
@@ -1070,10 +1071,17 @@ def deviations_block() -> list[str]:
         else:
             test = f"p {fmt(tests[study].get(variant, {}).get('p'), '.0e')}"
         out = f"{pct(get(d, 'success.mean'))} ({seeds}), {pct(coll)} collided, {test}"
-        sh = s.get("columns", {}).get(f"office|{variant}", {}).get("shield")
+        sh = s.get("columns", {}).get(f"{env}|{variant}", {}).get("shield")
         if sh:
             out += f"; + shield {pct(get(sh, 'success.rate'))} ({pct(get(sh, 'shield_rate.mean'))} replaced)"
         return out if d.get("seeds", 0) >= 5 else f"{d.get('seeds', 0)} of 5 seeds so far: {out}"
+
+    def result(study: str, variant: str) -> str:
+        short = band(study, "office", variant)
+        if short is None:
+            return "not in the five-seed study yet"
+        long = band(study, "office, 15-40 m", variant)
+        return short + (f"; at 15-40 m: {long}" if long else "")
 
     def head(study: str) -> str:
         d = summaries[study].get("describe", {}).get("office|full")

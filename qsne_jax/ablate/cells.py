@@ -7,6 +7,9 @@ Cell folder ``<study>/cells/<cell_id>/``:
   trials.csv    one row per (eval world, seed, trial)
   curves.json   the training curves per seed (step, success_rate, episodic_return, entropy)
   result.json   written last (atomically): its presence marks the cell as finished
+  trials_long.csv, long.json  where the spec asks for long-band trials: the same rows at start-goal
+                15-40 m, and (written last) their count; a finished cell without them, or with
+                another count, is evaluated again at the long band only, from its checkpoint
   error.txt     the traceback of a failed attempt (removed when the cell later succeeds)
 
 ``run_cell`` is a plain top-level function of JSON-able arguments so a process pool or a Ray
@@ -34,7 +37,7 @@ from qsne_jax.logs.metrics import EVAL_NAMES
 from qsne_jax.agent.semantic_cache import load_tables
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import with_overrides
-from qsne_jax.evaluate.run import evaluate_columns
+from qsne_jax.evaluate.run import band_config, evaluate_columns
 from qsne_jax.logs.mcap_read import run_train_metrics
 from qsne_jax.train import checkpoint, loop, ppo, run_folder
 
@@ -55,6 +58,21 @@ def is_finished(cell_dir: Path) -> bool:
         return json.loads((cell_dir / "result.json").read_text()).get("status") == "ok"
     except (FileNotFoundError, json.JSONDecodeError):
         return False
+
+
+def long_done(cell_dir: Path, long_trials: int) -> bool:
+    """The cell's long-band trials are there, as many as asked (none asked: done)."""
+    if long_trials == 0:
+        return True
+    try:
+        return json.loads((cell_dir / "long.json").read_text()).get("trials") == long_trials
+    except (FileNotFoundError, json.JSONDecodeError):
+        return False
+
+
+def is_complete(cell_dir: Path, cell: Cell) -> bool:
+    """Finished, and evaluated at the long band where the spec asks for it."""
+    return is_finished(cell_dir) and long_done(cell_dir, cell.long_trials)
 
 
 def steps_to_threshold(step: np.ndarray, success: np.ndarray, threshold: float) -> float:
@@ -107,13 +125,18 @@ def run_cell(cell_json: dict, study_dir: str, quiet: bool = True) -> dict:
     """Train + evaluate one cell; returns {"cell_id", "status": "ok"|"failed"|"skipped", ...}."""
     cell = Cell.from_json(cell_json)
     cdir = Path(study_dir) / "cells" / cell.cell_id
-    if is_finished(cdir):
+    if is_complete(cdir, cell):
         return {"cell_id": cell.cell_id, "status": "skipped"}
+    finished = is_finished(cdir)
     cdir.mkdir(parents=True, exist_ok=True)
     write_atomic(cdir / "cell.json", json.dumps(cell.to_json(), indent=2))
     t_start = time.perf_counter()
     try:
-        result = _run(cell, cdir, quiet)
+        if finished:  # trained and evaluated before the spec asked for the long band
+            _long_band(cell, cdir)
+            result = json.loads((cdir / "result.json").read_text())
+        else:
+            result = _run(cell, cdir, quiet)
     except KeyboardInterrupt:
         raise  # not a failure: the cell stays unfinished and resumes on the next run
     except Exception as e:  # noqa: BLE001 - a failed cell is reported, the study goes on
@@ -149,17 +172,9 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
         # train() returns normally after Ctrl-C / SIGTERM (it checkpoints first): the cell is
         # not finished, and the study stops here; a rerun resumes from the checkpoint
         raise KeyboardInterrupt(f"training stopped at update {update} of {ppo.num_updates(cfg)}")
-    rows = []
-    for world in cell.eval_worlds:
-        rows += [dict(variant=cell.variant, train_world=cell.world, **r)
-                 for r in evaluate_columns(eval_config(cfg, cell.eval_set, world), seeds, params, cell.trials)]
+    rows = _evaluate(cell, cfg, seeds, params, cell.trials)
     eval_wall_s = time.perf_counter() - t1
-    with open(cdir / ".trials.csv.tmp", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: r[k] for k in TRIAL_FIELDS})
-    os.replace(cdir / ".trials.csv.tmp", cdir / "trials.csv")
+    _write_trials(cdir / "trials.csv", rows)
 
     curves = _curves(run_dir, cell.seeds)
     write_atomic(cdir / "curves.json", json.dumps(curves))
@@ -185,7 +200,40 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
                   env_steps_per_seed=int(per_seed and max(v["final_step"] for v in per_seed.values()) or 0),
                   train_wall_s=train_wall_s, eval_wall_s=eval_wall_s, resumed=resume, per_seed=per_seed, **extra)
     write_atomic(cdir / "result.json", json.dumps(result, indent=2))
+    _long_band(cell, cdir)
     return result
+
+
+def _evaluate(cell: Cell, cfg, seeds: list[int], params, trials: int, band: str | None = None) -> list[dict]:
+    """Both columns of every seed on ``trials`` fixed trials in each evaluation world, at the
+    config's own start-goal distances or at ``band``'s."""
+    rows = []
+    for world in cell.eval_worlds:
+        c = eval_config(cfg, cell.eval_set, world)
+        rows += [dict(variant=cell.variant, train_world=cell.world, **r)
+                 for r in evaluate_columns(band_config(c, band) if band else c, seeds, params, trials)]
+    return rows
+
+
+def _write_trials(path: Path, rows: list[dict]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: r[k] for k in TRIAL_FIELDS})
+    os.replace(tmp, path)
+
+
+def _long_band(cell: Cell, cdir: Path) -> None:
+    """The finished cell's long-band trials (``cell.long_trials`` per world and seed), from its
+    latest checkpoint, unless they are there already."""
+    if long_done(cdir, cell.long_trials):
+        return
+    t0 = time.perf_counter()
+    cfg, seeds, params, _ = run_folder.load_params(cdir / "run")
+    _write_trials(cdir / "trials_long.csv", _evaluate(cell, cfg, list(seeds), params, cell.long_trials, "long"))
+    write_atomic(cdir / "long.json", json.dumps({"trials": cell.long_trials, "eval_wall_s": time.perf_counter() - t0}))
 
 
 def eval_config(cfg, eval_set: tuple[str, ...], world: str):

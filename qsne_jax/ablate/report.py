@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from qsne_jax.evaluate import stats
-from qsne_jax.ablate.cells import TRIAL_FIELDS, is_finished, write_atomic
+from qsne_jax.ablate.cells import TRIAL_FIELDS, is_finished, long_done, write_atomic
 from qsne_jax.ablate.spec import Cell, Spec
 
 # (metric, column title, scale, decimals)
@@ -50,8 +50,14 @@ def read_trials(path: Path) -> list[dict]:
         return [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-def env_label(train_world: str, world: str) -> str:
-    return world if world == train_world else f"{world} (trained on {train_world})"
+LONG_LABEL = "15-40 m"  # evaluate/run.py BANDS_M["long"]
+
+
+def env_label(train_world: str, world: str, band: str = "") -> str:
+    """The table's environment: the evaluation world, its training world where they differ, and
+    the long band where the trials are at it."""
+    env = world if world == train_world else f"{world} (trained on {train_world})"
+    return f"{env}, {LONG_LABEL}" if band == "long" else env
 
 
 def collect(cells: list[Cell], out: Path) -> tuple[list[dict], dict[str, dict], dict[str, dict]]:
@@ -63,10 +69,12 @@ def collect(cells: list[Cell], out: Path) -> tuple[list[dict], dict[str, dict], 
         if not is_finished(cdir):
             continue
         rows += read_trials(cdir / "trials.csv")
+        if c.long_trials and long_done(cdir, c.long_trials):
+            rows += [dict(r, band="long") for r in read_trials(cdir / "trials_long.csv")]
         results[c.cell_id] = json.loads((cdir / "result.json").read_text())
         curves[c.cell_id] = json.loads((cdir / "curves.json").read_text()) if (cdir / "curves.json").is_file() else {}
     for r in rows:
-        r["env"] = env_label(r["train_world"], r["world"])
+        r["env"] = env_label(r["train_world"], r["world"], r.get("band", ""))
         # cells evaluated before the shield column existed: the policy as it was run
         r.setdefault("shield", False)
         r.setdefault("shield_rate", 0.0)
@@ -224,7 +232,10 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
         out += [spec.description, ""]
     out += [f"Budget: **{spec.budget}**" + (f" ({spec.budget_description})" if spec.budget_description else "")
             + f"; seeds {list(spec.seeds)}; {spec.trials} trials per world per seed (trial i = the same "
-            "start/goal/noise script for every variant and seed); deterministic policy; the config's degradation.",
+            "start/goal/noise script for every variant and seed)"
+            + (f", and {spec.long_trials} at the long band (start and goal {LONG_LABEL} apart: the rows "
+               f"'<world>, {LONG_LABEL}')" if spec.long_trials else "")
+            + "; deterministic policy; the config's degradation.",
             f"Overrides for every cell: `{' '.join(spec.set) or '(none)'}`.", ""]
     out += ["## The policy alone and the policy + shield (pooled trials, Wilson 95 %)", "",
             "The policy alone: the network's command drives (the headline, and every table below). With the "
@@ -427,10 +438,10 @@ def write_report(spec: Spec, out: str | Path, failed: dict | None = None) -> dic
             failed[c.cell_id] = err.read_text().strip().splitlines()[-1]
     tmp = out / ".trials.csv.tmp"
     with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
+        w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS + ("band",))
         w.writeheader()
-        for r in rows:
-            w.writerow({k: r.get(k, "") for k in TRIAL_FIELDS})  # a cell stored before a metric existed: blank
+        for r in rows:  # a cell stored before a metric existed: blank; band: "long", or blank (the config's own)
+            w.writerow({k: r.get(k, "") for k in TRIAL_FIELDS + ("band",)})
     tmp.replace(out / "trials.csv")
     summ = summarize(spec, rows)
     summ.update(cells=results, missing=[c.cell_id for c in missing], failed=failed, spec=spec.summary())

@@ -34,7 +34,7 @@ from pathlib import Path
 
 import jax
 
-from qsne_jax.ablate.cells import is_finished, run_cell, write_atomic
+from qsne_jax.ablate.cells import is_complete, run_cell, write_atomic
 from qsne_jax.ablate.report import write_report
 from qsne_jax.ablate.spec import Cell, Spec
 from qsne_jax.devices import host_device_count, set_host_device_count
@@ -129,7 +129,7 @@ def run_study(
     info = dict(spec.summary(), machine=machine(), cells=[c.cell_id for c in cells],
                 started=time.strftime("%Y-%m-%d %H:%M:%S"))
     write_atomic(out / "study.json", json.dumps(info, indent=2))
-    todo = [c for c in cells if not is_finished(out / "cells" / c.cell_id)]
+    todo = [c for c in cells if not is_complete(out / "cells" / c.cell_id, c)]
     done = {"ok": [], "skipped": [c.cell_id for c in cells if c not in todo], "failed": {}, "out": str(out)}
     for cid in done["skipped"]:
         log(f"skip   {cid} (finished)")

@@ -11,6 +11,9 @@ variants), the worlds, the seeds and the evaluation trials of one ablation study
     seeds = "0-4"                     # all seeds of a cell train in one vmapped program
     seeds_per_cell = 1                # optional: split the seeds into cells of this many
     trials = 10                       # evaluation trials per world per seed (paired scripts)
+    long_trials = 100                 # optional: trials per world per seed at the long band too
+                                      # (start and goal 15-40 m apart); not part of a cell's
+                                      # identity: a finished cell gets them from its checkpoint
     worlds = ["office", "indoor"]     # a cell per (variant, training world)
     baseline = "ppo_lstm"             # paired tests compare every variant with this one
     measure = ["latency"]             # optional: "latency" (batch-1 act time; parameter counts are always recorded)
@@ -85,6 +88,7 @@ STUDY_KEYS = {
     "seeds": "seeds, e.g. '0-4' or [0, 1]",
     "seeds_per_cell": "split the seeds into cells of this many (default: all in one cell)",
     "trials": "evaluation trials per world per seed",
+    "long_trials": "trials per world per seed at the long band too (15-40 m; 0: none)",
     "worlds": "training worlds",
     "eval_worlds": "table: training world -> extra evaluation worlds",
     "baseline": "variant the paired tests compare against",
@@ -117,6 +121,9 @@ class Cell:
     # the config resolved when the spec was loaded (JSON): a base file edited while a study runs
     # changes neither the cells' ids nor their configs
     resolved: str = ""
+    # long-band trials: not in ``key`` (the training and the short-band trials do not depend on
+    # them), so a spec that adds them evaluates its finished cells again at the long band only
+    long_trials: int = 0
 
     def config(self) -> Config:
         if self.resolved:
@@ -176,6 +183,7 @@ class Spec:
     description: str = ""
     axes: dict[str, list] = field(default_factory=dict)
     seeds_per_cell: int = 0  # 0: all seeds in one cell
+    long_trials: int = 0
 
     def seed_groups(self) -> list[tuple[int, ...]]:
         """The seeds of each cell of a variant, in run order."""
@@ -193,14 +201,14 @@ class Spec:
                     cfg = load_config(self.base or None, ov)
                     out.append(Cell(v, w, ov, group, ev, self.trials, self.measure, self.base,
                                     self.eval_set, self.early_steps, self.success_threshold,
-                                    json.dumps(to_dict(cfg), sort_keys=True)))
+                                    json.dumps(to_dict(cfg), sort_keys=True), self.long_trials))
         return out
 
     def summary(self) -> dict:
         return {"name": self.name, "spec": self.path, "paper": self.paper, "base": self.base, "set": list(self.set),
                     "eval_set": list(self.eval_set),
                     "seeds": list(self.seeds), "seeds_per_cell": self.seeds_per_cell or len(self.seeds),
-                    "trials": self.trials, "worlds": list(self.worlds),
+                    "trials": self.trials, "long_trials": self.long_trials, "worlds": list(self.worlds),
                     "eval_worlds": {k: list(v) for k, v in self.eval_worlds.items()},
                     "variants": self.variants, "baseline": self.baseline, "budget": self.budget,
                     "budget_description": self.budget_description, "measure": list(self.measure)}
@@ -329,6 +337,9 @@ def spec_from_dict(raw: dict, path: Path, budget: str | None = None, extra_set: 
     sets += list(_check_set(list(extra_set), "--set"))
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise SpecError(f"study.trials must be a positive integer, got {trials!r}")
+    long_trials = study.get("long_trials", 0)
+    if isinstance(long_trials, bool) or not isinstance(long_trials, int) or long_trials < 0:
+        raise SpecError(f"study.long_trials must be an integer >= 0, got {long_trials!r}")
     per_cell = study.get("seeds_per_cell", 0)
     if "seeds_per_cell" in study and (isinstance(per_cell, bool) or not isinstance(per_cell, int) or per_cell < 1):
         raise SpecError(f"study.seeds_per_cell must be a positive integer, got {per_cell!r}")
@@ -370,4 +381,4 @@ def spec_from_dict(raw: dict, path: Path, budget: str | None = None, extra_set: 
                 trials=trials, worlds=worlds, eval_worlds=eval_worlds, variants=variants, baseline=baseline,
                 measure=measure, early_steps=int(early), success_threshold=thr, budget=budget_name,
                 budget_description=budget_desc, description=study.get("description", ""), axes=axes,
-                seeds_per_cell=per_cell)
+                seeds_per_cell=per_cell, long_trials=long_trials)

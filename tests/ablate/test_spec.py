@@ -110,6 +110,23 @@ seeds = [0, 1]
             load_spec(_write(tmp_path, p.read_text().replace("seeds_per_cell = 2", f"seeds_per_cell = {bad}"), "ablate_b.toml"))
 
 
+def test_long_trials_are_checked_and_leave_the_cell_ids_alone(tmp_path):
+    text = """
+[study]
+worlds = ["lab"]
+[variants.a]
+agent.encoder = "none"
+"""
+    plain = load_spec(_write(tmp_path, text)).cells()
+    longer = load_spec(_write(tmp_path, text.replace("[study]", "[study]\nlong_trials = 100"), "ablate_l.toml")).cells()
+    # a spec that adds long-band trials keeps its finished cells (they get them from their checkpoints)
+    assert [c.cell_id for c in longer] == [c.cell_id for c in plain]
+    assert [c.long_trials for c in longer] == [100] and [c.long_trials for c in plain] == [0]
+    for bad in ("-1", "true", '"100"'):
+        with pytest.raises(SpecError, match="study.long_trials must be an integer >= 0"):
+            load_spec(_write(tmp_path, text.replace("[study]", f"[study]\nlong_trials = {bad}"), "ablate_b.toml"))
+
+
 @pytest.mark.parametrize("path", SPECS, ids=lambda p: p.name)
 def test_shipped_specs_load_at_full_size_and_every_budget(path):
     spec = load_spec(path)
