@@ -39,6 +39,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import with_overrides
 from qsne_jax.evaluate.run import band_config, evaluate_columns
 from qsne_jax.logs.mcap_read import run_train_metrics
+from qsne_jax.provenance import provenance
 from qsne_jax.train import checkpoint, loop, ppo, run_folder
 
 TRIAL_FIELDS = (("variant", "train_world", "world", "shield", "seed", "trial") + EVAL_NAMES
@@ -198,7 +199,8 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
     result = dict(cell_id=cell.cell_id, status="ok", variant=cell.variant, world=cell.world,
                   eval_worlds=list(cell.eval_worlds), seeds=seeds, trials=cell.trials, update=update,
                   env_steps_per_seed=int(per_seed and max(v["final_step"] for v in per_seed.values()) or 0),
-                  train_wall_s=train_wall_s, eval_wall_s=eval_wall_s, resumed=resume, per_seed=per_seed, **extra)
+                  train_wall_s=train_wall_s, eval_wall_s=eval_wall_s, resumed=resume, per_seed=per_seed,
+                  provenance=provenance(), **extra)
     write_atomic(cdir / "result.json", json.dumps(result, indent=2))
     _long_band(cell, cdir)
     return result
@@ -233,7 +235,8 @@ def _long_band(cell: Cell, cdir: Path) -> None:
     t0 = time.perf_counter()
     cfg, seeds, params, _ = run_folder.load_params(cdir / "run")
     _write_trials(cdir / "trials_long.csv", _evaluate(cell, cfg, list(seeds), params, cell.long_trials, "long"))
-    write_atomic(cdir / "long.json", json.dumps({"trials": cell.long_trials, "eval_wall_s": time.perf_counter() - t0}))
+    write_atomic(cdir / "long.json", json.dumps({"trials": cell.long_trials, "eval_wall_s": time.perf_counter() - t0,
+                                                 "provenance": provenance()}))
 
 
 def eval_config(cfg, eval_set: tuple[str, ...], world: str):

@@ -34,6 +34,7 @@ from pathlib import Path
 
 import jax
 
+from qsne_jax.provenance import provenance
 from qsne_jax.ablate.cells import is_complete, run_cell, write_atomic
 from qsne_jax.ablate.report import write_report
 from qsne_jax.ablate.spec import Cell, Spec
@@ -126,7 +127,7 @@ def run_study(
     if not (out / ".gitignore").is_file():  # run folders (checkpoints, MCAP) are large; results are not
         (out / ".gitignore").write_text("cells/*/run/\n")
     cells = spec.cells()
-    info = dict(spec.summary(), machine=machine(), cells=[c.cell_id for c in cells],
+    info = dict(spec.summary(), machine=machine(), provenance=provenance(), cells=[c.cell_id for c in cells],
                 started=time.strftime("%Y-%m-%d %H:%M:%S"))
     write_atomic(out / "study.json", json.dumps(info, indent=2))
     todo = [c for c in cells if not is_complete(out / "cells" / c.cell_id, c)]

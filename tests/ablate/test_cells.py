@@ -71,6 +71,11 @@ def test_tiny_study_trials_are_paired_and_reported(study):
     res = {json.loads((out / "cells" / c / "result.json").read_text())["variant"]: c for c in done["ok"]}
     pqc = json.loads((out / "cells" / res["qsne"] / "result.json").read_text())
     assert pqc["params"]["encoder"] == 6 * 4 * 2 and pqc["env_steps_per_seed"] == 96 and pqc["update"] == 3
+    from qsne_jax.provenance import provenance
+
+    # the commit that trained and evaluated the cell, and the study's at its start
+    assert pqc["provenance"]["commit"] == provenance()["commit"] and len(pqc["provenance"]["commit"]) == 40
+    assert json.loads((out / "study.json").read_text())["provenance"]["commit"] == provenance()["commit"]
     longer = json.loads((out / "cells" / res["long"] / "result.json").read_text())
     assert longer["env_steps_per_seed"] == 128 and longer["update"] == 4
     curves = json.loads((out / "cells" / res["long"] / "curves.json").read_text())
