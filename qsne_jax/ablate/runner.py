@@ -3,7 +3,7 @@
 Results layout (``--out``, default ``experiments/results/ablate_<name>``):
 
     .gitignore          cells/*/run/ (checkpoints and MCAP logs stay out of git)
-    study.json          the spec as resolved (budget, seeds, trials, variants), machine, cell ids
+    study.json          the spec as resolved (budget, seeds, trials, variants), machine, commit, cell ids
     cells/<cell_id>/    one per (variant, training world): see ``cells.py``
     trials.csv          every trial of every finished cell of this spec
     summary.json        mean/std/CI per (variant, world, metric) and the paired tests
