@@ -1067,7 +1067,8 @@ def deviations_block() -> list[str]:
                      and x["metric"] == "success"), None)
         if seed:  # seeds as clusters, Holm over the study's table
             test = (f"{100 * seed['diff']:+.1f} [{100 * seed['ci'][0]:+.1f}, {100 * seed['ci'][1]:+.1f}] points, "
-                    f"Holm p {fmt(seed['p_holm'], '.2g')}, detectable {100 * seed['mdd_baseline']:.1f}")
+                    f"Holm p {fmt(seed['p_holm'], '.2g')}"
+                    + (f", detectable {100 * seed['mdd_baseline']:.1f}" if seed["mdd_baseline"] > 0 else ""))
         else:
             test = f"p {fmt(tests[study].get(variant, {}).get('p'), '.0e')}"
         out = f"{pct(get(d, 'success.mean'))} ({seeds}), {pct(coll)} collided, {test}"
@@ -1081,7 +1082,7 @@ def deviations_block() -> list[str]:
         if short is None:
             return "not in the five-seed study yet"
         long = band(study, "office, 15-40 m", variant)
-        return short + (f"; at 15-40 m: {long}" if long else "")
+        return short + (f"; at 15-40 m: {long.split(' so far: ', 1)[-1]}" if long else "")
 
     def head(study: str) -> str:
         d = summaries[study].get("describe", {}).get("office|full")

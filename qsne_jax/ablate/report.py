@@ -223,6 +223,11 @@ def _extras(spec: Spec, results: dict[str, dict], curves: dict[str, dict]) -> li
     return lines
 
 
+def _detectable(mdd: float) -> str:
+    # a baseline at 0 or 100 % in every seed has no spread to read a detectable difference from
+    return f"{100 * mdd:.1f}" if mdd > 0 else "n/a (baseline without spread)"
+
+
 def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: list[Cell],
                  curves: dict | None = None) -> str:
     d = summ["describe"]
@@ -300,7 +305,7 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
         for t in summ["seed_tests"]:
             out.append(f"| {t['env']} | {t['variant']} | {t['metric']} | {100 * t['diff']:+.1f} "
                        f"[{100 * t['ci'][0]:+.1f}, {100 * t['ci'][1]:+.1f}] | {stats.fmt_p(t['p'])} | "
-                       f"{stats.fmt_p(t['p_holm'])} | {100 * t['mdd_baseline']:.1f} | {t['n_seeds']} × {t['n_trials']} |")
+                       f"{stats.fmt_p(t['p_holm'])} | {_detectable(t['mdd_baseline'])} | {t['n_seeds']} × {t['n_trials']} |")
     out += ["", f"## Paired tests against `{spec.baseline}` over pooled trials (pairs: world, seed, trial)", "",
             ("Two-sided. `paired t` = scipy.stats.ttest_rel (the paper's test); `McNemar exact` = binomial test "
             "on discordant pairs (binary metrics); `Wilcoxon signed-rank` = scipy.stats.wilcoxon (continuous). "

@@ -68,7 +68,7 @@ def test_report_files_tables_and_polar_normalisation(tmp_path):
     assert abs(s["mdd"] / s["se"] - (1.959964 + 0.841621)) < 1e-5
     # the baseline's spread: "none" never succeeds (no spread), and collides on 2 of 6 trials in
     # every seed: the mean of 18 trial draws has se sqrt((1/3)(2/3) / 18)
-    assert s["mdd_baseline"] == 0.0
+    assert s["mdd_baseline"] == 0.0 and "| 3 × 6 |" in table and "n/a (baseline without spread)" in table
     assert abs(c["mdd_baseline"] - (1.959964 + 0.841621) * math.sqrt(2) * math.sqrt(2 / 9 / 18)) < 0.03
     # Holm over the table's six tests, by hand: the i-th smallest p times (6 - i), made non-decreasing
     ps = sorted(t["p"] for t in seed.values())
