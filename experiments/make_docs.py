@@ -1054,8 +1054,9 @@ def deviations_block() -> list[str]:
     tests = {k: {t["variant"]: t for t in s.get("tests", []) if t.get("metric") == "success"
                  and t.get("test") == "McNemar exact"} for k, s in summaries.items()}
 
-    def band(study: str, env: str, variant: str) -> str | None:
-        """The policy alone in one environment row of the study (and + shield), or None."""
+    def band(study: str, env: str, variant: str) -> tuple[str, int] | None:
+        """The policy alone in one environment row of the study (and + shield), and its seeds;
+        None where the study has no such row."""
         s = summaries[study]
         d = s.get("describe", {}).get(f"{env}|{variant}")
         if not d:
@@ -1075,14 +1076,16 @@ def deviations_block() -> list[str]:
         sh = s.get("columns", {}).get(f"{env}|{variant}", {}).get("shield")
         if sh:
             out += f"; + shield {pct(get(sh, 'success.rate'))} ({pct(get(sh, 'shield_rate.mean'))} replaced)"
-        return out if d.get("seeds", 0) >= 5 else f"{d.get('seeds', 0)} of 5 seeds so far: {out}"
+        return out, d.get("seeds", 0)
 
     def result(study: str, variant: str) -> str:
         short = band(study, "office", variant)
         if short is None:
             return "not in the five-seed study yet"
-        long = band(study, "office, 15-40 m", variant)
-        return short + (f"; at 15-40 m: {long.split(' so far: ', 1)[-1]}" if long else "")
+        out, seeds = short
+        long = band(study, f"office, {BAND_LABEL['long']}", variant)  # ablate/report.py env_label
+        out += f"; at {BAND_LABEL['long']}: {long[0]}" if long else ""
+        return out if seeds >= 5 else f"{seeds} of 5 seeds so far: {out}"
 
     def head(study: str) -> str:
         d = summaries[study].get("describe", {}).get("office|full")

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from qsne_jax.evaluate import stats
+from qsne_jax.evaluate.run import BANDS_M
 from qsne_jax.ablate.cells import TRIAL_FIELDS, is_finished, long_done, write_atomic
 from qsne_jax.ablate.spec import Cell, Spec
 
@@ -50,7 +51,7 @@ def read_trials(path: Path) -> list[dict]:
         return [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
-LONG_LABEL = "15-40 m"  # evaluate/run.py BANDS_M["long"]
+LONG_LABEL = "{:g}-{:g} m".format(*BANDS_M["long"])
 
 
 def env_label(train_world: str, world: str, band: str = "") -> str:
