@@ -157,16 +157,17 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
     resume = (run_dir / "config.json").is_file() and checkpoint.latest(run_dir) is not None
     t0 = time.perf_counter()
     loop.train(cfg, seeds, run_dir, resume=resume, quiet=quiet)
-    train_wall_s = time.perf_counter() - t0
-    prev = _previous_train_s(cdir)
-    if resume:
-        train_wall_s += prev
-    write_atomic(cdir / "train_time.json", json.dumps({"train_wall_s": train_wall_s}))
-
-    t1 = time.perf_counter()
     if checkpoint.latest(run_dir) is None:
         # stopped before its first checkpoint: nothing to evaluate, not a failure
         raise KeyboardInterrupt("training stopped before its first checkpoint")
+    # the run's own account (every part, a killed one's included); a run folder begun before
+    # checkpoints recorded it: this process's training plus what an earlier one reported
+    train_wall_s = checkpoint.read_meta(checkpoint.latest(run_dir)).get("train_wall_s")
+    if train_wall_s is None:
+        train_wall_s = time.perf_counter() - t0 + (_previous_train_s(cdir) if resume else 0.0)
+    write_atomic(cdir / "train_time.json", json.dumps({"train_wall_s": train_wall_s}))
+
+    t1 = time.perf_counter()
     cfg, seeds_run, params, update = run_folder.load_params(run_dir)
     assert list(seeds_run) == seeds
     if update < ppo.num_updates(cfg):

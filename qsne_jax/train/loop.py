@@ -34,6 +34,9 @@ from qsne_jax.train import checkpoint, ppo, run_folder, td3_loop
 from qsne_jax.train.program import ChunkedTrainer
 
 
+_clock = time.perf_counter  # the run's wall clock (a test replaces it)
+
+
 def env_split(cfg: Config, n_devices: int) -> int:
     """The most of ``n_devices`` that cut ``ppo.num_envs`` into equal slices of whole minibatches."""
     p = cfg.ppo
@@ -142,7 +145,12 @@ def train(
     """Train ``cfg`` for all ``seeds`` in one vmapped program; returns the run folder.
 
     ``max_updates`` stops early (tests, interruption drills); a later ``resume`` continues.
+    Each checkpoint's meta holds ``train_wall_s``: the wall seconds of every part of the run up
+    to it (construction and compile included), so a run killed without a chance to report
+    (SIGKILL, a lost machine) still knows what its kept updates cost; the chunks it redoes count
+    again, in the part that redid them.
     """
+    t_start = _clock()
     out_dir = Path(out_dir)
     trainer = make_trainer(cfg, seeds)
     ckpt_dir = out_dir / "checkpoints"
@@ -152,6 +160,7 @@ def train(
             raise FileNotFoundError(f"{out_dir}: no checkpoint to resume from")
         ts, meta = checkpoint.load(last, trainer.state_template())
         ts = jax.tree.map(jnp.asarray, ts)
+        wall_before_s = meta.get("train_wall_s")  # None: a checkpoint from before it was recorded
         trained_on = meta.get("devices")  # not recorded before 2026-12-20
         if not quiet and trained_on not in (None, trainer.n_devices):
             # the env slices and their minibatches differ, and so does the rounding
@@ -160,6 +169,7 @@ def train(
         mcap_path = run_folder.train_log_path(out_dir, int(meta["update"]))
     else:
         run_folder.create(out_dir, cfg, seeds)
+        wall_before_s = 0.0
         ts = trainer.init()
         mcap_path = run_folder.train_log_path(out_dir)
 
@@ -175,8 +185,9 @@ def train(
 
     def save(ts):
         u = int(np.asarray(ts.update)[0])
+        wall_s = None if wall_before_s is None else wall_before_s + _clock() - t_start
         checkpoint.save(ckpt_dir / f"ckpt_{u}.npz", ts, meta=dict(update=u, seeds=seeds, env_steps=int(np.asarray(ts.env_steps)[0]),
-                                                                   devices=trainer.n_devices))
+                                                                   devices=trainer.n_devices, train_wall_s=wall_s))
         if trainer.keep_checkpoints:
             checkpoint.prune(out_dir, trainer.keep_checkpoints)
         return u

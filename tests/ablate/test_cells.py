@@ -117,6 +117,14 @@ def test_rerun_skips_finished_cells_and_a_lost_result_resumes(study, monkeypatch
     assert calls == [True, True] and done["ok"] == [cid]
     # resumed training is bit-identical, so are the deterministic trials
     assert _rows(cdir / "trials.csv") == before
+    # the training time is the run's own account: the first part's up to its kept checkpoint
+    # plus the two resumed parts', not only what the last process timed
+    from qsne_jax.train import checkpoint
+
+    meta = {p.name: checkpoint.read_meta(p) for p in (cdir / "run" / "checkpoints").iterdir()}
+    first_s = meta["ckpt_2.npz"]["train_wall_s"]
+    assert first_s > 0 and meta["ckpt_4.npz"]["train_wall_s"] > meta["ckpt_3.npz"]["train_wall_s"] > first_s
+    assert json.loads((cdir / "result.json").read_text())["train_wall_s"] == meta["ckpt_4.npz"]["train_wall_s"]
 
 
 def test_a_finished_cell_gets_missing_long_band_trials_without_training(study, monkeypatch):

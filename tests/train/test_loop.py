@@ -1,5 +1,6 @@
 """The training job: run folder, checkpoints, resume == uninterrupted, MCAP readable."""
 
+import itertools
 import json
 
 import jax
@@ -10,23 +11,30 @@ from qsne_jax.config import ConfigError
 from qsne_jax.logs import metrics as train_metrics
 from qsne_jax.logs.mcap_log import TrainLogWriter
 from qsne_jax.logs.mcap_read import McapLogReader, run_train_metrics, train_log_parts
-from qsne_jax.train import checkpoint
+from qsne_jax.train import checkpoint, loop
 from qsne_jax.train.loop import Trainer, env_split, make_trainer, train
 from qsne_jax.train.run_folder import load_run
 from conftest import paper_config
 
 
-def test_resume_matches_uninterrupted_run(tmp_path, tiny_train):
+def test_resume_matches_uninterrupted_run(tmp_path, tiny_train, monkeypatch):
     cfg = paper_config(tiny_train)
     full = train(cfg, [0, 1], tmp_path / "full", quiet=True)
+    # each part's clock reads 0 s (or 1000 s) at its start and 100 s more at every later reading
+    monkeypatch.setattr(loop, "_clock", itertools.count(0.0, 100.0).__next__)
     part = train(cfg, [0, 1], tmp_path / "part", max_updates=1, quiet=True)
     assert checkpoint.latest(part).name == "ckpt_1.npz"
     assert checkpoint.read_meta(checkpoint.latest(part))["devices"] == 1
+    assert checkpoint.read_meta(checkpoint.latest(part))["train_wall_s"] == 100.0
     # a fresh run into a folder with another run's checkpoints is refused (it would mix them)
     with pytest.raises(FileExistsError, match="--resume"):
         train(cfg, [0, 1], part, max_updates=1, quiet=True)
+    monkeypatch.setattr(loop, "_clock", itertools.count(1000.0, 100.0).__next__)
     train(*load_run(part), part, resume=True, quiet=True)
     assert checkpoint.latest(part).name == "ckpt_3.npz"
+    # the resumed part's one checkpoint (its chunk of 2 updates) adds its 100 s to the first's
+    assert checkpoint.read_meta(checkpoint.latest(part))["train_wall_s"] == 200.0
+    assert checkpoint.read_meta(checkpoint.latest(full))["train_wall_s"] > 0.0
     template = Trainer(cfg, [0, 1]).state_template()
     a, meta_a = checkpoint.load(checkpoint.latest(full), template)
     b, meta_b = checkpoint.load(checkpoint.latest(part), template)
