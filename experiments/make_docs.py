@@ -775,8 +775,8 @@ def localisation_section() -> list[str]:
                 f"rays with a clean return within {d.get('range_m')} m (in brackets: the share of those rays the stream "
                 f"has). Ungated: the corrector's corrected range on every ray; scan: its output on every ray (what a "
                 f"scan matcher reads), the reading where it judges the reading right, else the corrected range; kept: "
-                f"the output's rays it keeps (what a map integrates), where it is at least {get(d, 'p_keep')} sure they "
-                f"are within {get(d, 'settings.tol_m')} m of the clean range. Trained on "
+                f"the output's rays it keeps (what a map integrates), the readings it is at least {get(d, 'p_keep')} "
+                f"sure are within {get(d, 'settings.tol_m')} m of the clean range. Trained on "
                 f"{get(d, 'settings.scans')} scans, {get(d, 'settings.steps')} steps in {fmt(get(d, 'train_wall_s'), '.0f')} s. "
                 + " | ".join(provenance(d)) + ".", "",
                 *table(["world", "raw", "fused", "ungated", "scan", "kept", "scans"], rows), ""]

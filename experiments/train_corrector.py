@@ -15,9 +15,9 @@ Writes qsne_jax/data/scan_corrector.npz (the parameters: the project's trained c
 experiments/mapping.py, ``qsne map --corrector`` and ``qsne eval --corrector``) and
 experiments/results/scan_corrector.json: the loss curve, and per held-out world the mean |range
 - clean| (m) over rays with a clean return within 15 m, for raw (its valid rays), fused (its
-valid rays), the corrector's corrected range on every ray (ungated) and its corrected scan (the
-rays it does not null), with the share of those rays each stream covers, and the share of rays
-it passes through, corrects and nulls.
+valid rays), the corrector's corrected range on every ray (ungated), its corrected scan on every
+ray (scan) and on its kept rays (the readings it passes through), with the share of those rays
+each stream covers, and the share of rays its head calls reading, corrected and null.
 """
 
 from __future__ import annotations

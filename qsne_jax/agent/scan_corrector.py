@@ -31,19 +31,23 @@ Trunk, all convolutions circular (ray 719 neighbours ray 0), stride 1:
 Receptive field 21 rays (10.5 deg).
 
 The corrected scan (``apply``, ``/scan_corrected``) gives a range on every ray, and a flag
-``kept`` on the rays sure enough to map. Ray by ray: where the softmax of the logits puts at
-least P_KEEP on a choice ("reading" only where this scan has one), that choice, kept: the reading
-itself or the corrected range; elsewhere the corrected range, not kept. The two uses want
-different rays. An occupancy grid needs its hits in the right cell more than it needs every ray:
-a hit 5-10 cm off lands in the neighbouring 0.1 m cell, a false wall beside the true one, while
-a ray it skips costs only its share of a map that many scans fill; so the grid maps the kept
-rays only (``kept_only``: the others null, as the degraded scan's nulls). A scan matcher needs
-many rays more than exact ones: it correlates the whole scan with the map, and a third of the
-rays (what P_KEEP keeps) leaves its search without a clear peak (Karto on the kept rays alone
-drifts 0.4-5 m off on the mapping routes); so it matches every ray. A noise-free reading is
-exact, which no regression through the fused scan is, so the corrector passes it through
-untouched where it judges it noise-free; it keeps its corrected range where that is within
-TOL_M (half the mapping grid's cell) and nothing else is.
+``kept`` on the rays to map. Ray by ray: where the softmax of the logits puts at least P_KEEP on
+"reading" (only where this scan has one), the reading itself, kept; elsewhere the corrected range,
+not kept. The two uses want different rays. An occupancy grid needs its hits in the right cell
+more than it needs every ray: a hit a few cm off can land in the neighbouring 0.1 m cell, a false
+wall beside the true one, and a single hit makes an unvisited cell occupied, while a ray it skips
+costs only its share of a map that many scans fill (a random quarter of the clean rays maps as
+well as all of them); so the grid maps the kept rays only (``kept_only``: the others null, as the
+degraded scan's nulls). A noise-free reading is exact, which no regression through the fused
+scan is, so only the readings the corrector passes through are kept: mapping its sure corrected
+ranges too (within TOL_M, half the mapping grid's cell, at P_KEEP) kept more rays but mapped worse
+on the held-out layout (F1 with true poses, 2 routes per world: indoor 88.1 against 89.5 %,
+outdoor 88.2 / 89.3, parking 67.9 / 70.9, lab 93.8 / 94.8). A scan matcher needs many rays more
+than exact ones: it correlates the whole scan with the map, and the kept rays (a sixth of them)
+leave its search without a clear peak (Karto on a third of the rays drifted 0.4-5 m off on the
+mapping routes); so it matches every ray. The head's third choice, "corrected" against "null",
+does not change the output: it is the loss's label for the rays where the corrected range is
+right (within TOL_M) and the reading is not, and train_corrector reports its share.
 The last layer starts at 0 with the "corrected" logit 1 ahead: an untrained corrector's choice
 is the fused scan on every ray (not yet sure enough of it to keep it), so training starts from
 the rule that needs no learning.
@@ -87,12 +91,12 @@ RANGE_M = 15.0
 TOL_M = 0.05
 CHOICE_WEIGHT = 1.0 / RANGE_M
 CHOICES = ("reading", "corrected", "null")
-# The corrected scan gives a ray only where the choice is this sure. Chosen on the held-out
+# The corrected scan keeps a reading only where "reading" is this sure. Chosen on the held-out
 # layout (world seed 3; train_corrector's validation layout, never mapped), lab and indoor, 2
-# routes each, by map F1 with true poses, among the plain argmax, 0.9, 0.97 and 0.99: with the
-# argmax one kept ray in eleven was more than 5 cm off and the maps were barely better than the
-# raw stream's; 0.97 kept a third of the rays, all but 0.4 % of them within 5 cm (0.99 kept
-# fewer and mapped the sparser layout worse).
+# routes each, by map F1 with true poses: among 0.9, 0.97 and 0.99, the mean of the two worlds
+# 91.3 / 92.2 / 91.7 % (indoor 89.6 / 89.5 / 88.1, lab 93.0 / 94.8 / 95.3). It was 0.97 too
+# when the sure corrected ranges were kept as well (there the plain argmax kept one ray in
+# eleven more than 5 cm off).
 P_KEEP = 0.97
 NO_READING_LOGIT = -1e9
 HISTORY = 5
@@ -161,8 +165,9 @@ def choose(logits: jnp.ndarray) -> jnp.ndarray:
 def corrected_scan(reading_m: jnp.ndarray, corrected_m: jnp.ndarray, choice: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     """This scan's (...) readings, ``predict``'s corrected ranges and ``choose``'s choices -> the
     corrected scan (m): the reading where it is chosen, else the corrected range; and (...) kept,
-    where a choice was sure (not null)."""
-    return jnp.where(choice == 0, jnp.minimum(reading_m, RANGE_M), corrected_m), choice < 2
+    where the reading was chosen."""
+    reading = choice == 0
+    return jnp.where(reading, jnp.minimum(reading_m, RANGE_M), corrected_m), reading
 
 
 def kept_only(ranges_m, kept) -> np.ndarray:

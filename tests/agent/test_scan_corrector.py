@@ -22,8 +22,8 @@ def _history(rng, n):
 def test_untrained_corrector_is_the_fused_scan_and_the_loss_by_hand():
     """The last layer starts at 0 with "corrected" chosen: the choice is the fused scan (no
     reading -> RANGE_M) on every ray. With a constant correction c and
-    constant logits every ray is the choice with at least P_KEEP of the softmax ("reading" only
-    where this scan has one), else null, and the loss is the
+    constant logits the rays mapped (``kept_only``) are the readings where "reading" has at least
+    P_KEEP of the softmax, no others (a sure corrected range included), and the loss is the
     mean L1 of clip(base + c) / RANGE_M plus CHOICE_WEIGHT x the mean cross-entropy against the
     right choice: the reading if within TOL_M of the clean range, else the corrected range if
     within TOL_M, else null."""
@@ -33,7 +33,6 @@ def test_untrained_corrector_is_the_fused_scan_and_the_loss_by_hand():
     hist, clean = _history(rng, 3)
     clean = clean * 1.5  # some clean ranges beyond RANGE_M
     params = sc.init(jax.random.PRNGKey(0))
-    batch = lambda params, h: sc.kept_only(*jax.vmap(sc.apply, in_axes=(None, 0))(params, h))  # noqa: E731
     f = np.asarray(jax.vmap(lambda h: scan_fusion.robust_median(h[: sc.FUSED_SCANS]))(jnp.asarray(hist)))
     base = np.where(f >= 0, np.minimum(f, sc.RANGE_M), sc.RANGE_M)
     ranges, logits = jax.vmap(sc.predict, in_axes=(None, 0))(params, jnp.asarray(hist))
@@ -46,14 +45,17 @@ def test_untrained_corrector_is_the_fused_scan_and_the_loss_by_hand():
     has = reading >= 0
     clean[:, 100:300] = np.where(has[:, 100:300], np.minimum(reading[:, 100:300], sc.RANGE_M) - 0.03, clean[:, 100:300])
     null = np.full_like(pred, -1.0)
-    # softmax: (8, 4, -1) -> 0.982 on the reading, 0.993 on "corrected" where there is none;
-    # (-1, 5, 0.25) -> 0.989 / 0.991 on "corrected"; (1, 1.5, 0) -> at most 0.82: null (below
-    # P_KEEP); (0, -2, 1) -> null chosen
+    # softmax: (8, 4, -1) -> 0.982 on the reading, 0.993 on "corrected" where there is none (not
+    # mapped); (-1, 5, 0.25) -> 0.989 / 0.991 on "corrected" (not mapped); (1, 1.5, 0) -> at most
+    # 0.82: null (below P_KEEP); (0, -2, 1) -> null chosen
     assert sc.P_KEEP == 0.97
-    for logits, want_out in (((8.0, 4.0, -1.0), np.where(has, np.minimum(reading, sc.RANGE_M), pred)),
-                             ((-1.0, 5.0, 0.25), pred), ((1.0, 1.5, 0.0), null), ((0.0, -2.0, 1.0), null)):
+    read = np.where(has, np.minimum(reading, sc.RANGE_M), pred)
+    for logits, want_scan, want_mapped in (((8.0, 4.0, -1.0), read, np.where(has, read, null)), ((-1.0, 5.0, 0.25), pred, null),
+                                           ((1.0, 1.5, 0.0), pred, null), ((0.0, -2.0, 1.0), pred, null)):
         params["out"]["b"] = jnp.array([-0.75, *logits])
-        np.testing.assert_allclose(np.asarray(batch(params, jnp.asarray(hist))), want_out, rtol=1e-6)
+        scan, kept = jax.vmap(sc.apply, in_axes=(None, 0))(params, jnp.asarray(hist))
+        np.testing.assert_allclose(np.asarray(scan), want_scan, rtol=1e-6)  # every ray: what a scan matcher reads
+        np.testing.assert_allclose(sc.kept_only(scan, kept), want_mapped, rtol=1e-6)
         clean_c = np.minimum(clean, sc.RANGE_M)
         err = np.abs(pred - clean_c)
         right = np.where(np.abs(np.minimum(reading, sc.RANGE_M) - clean_c) < sc.TOL_M, 0, np.where(err < sc.TOL_M, 1, 2))
@@ -68,10 +70,10 @@ def test_untrained_corrector_is_the_fused_scan_and_the_loss_by_hand():
 
 
 def test_the_choice_is_made_ray_by_ray():
-    """Logits that vary by ray (a random last layer): ``apply`` gives, ray by ray, the reading or
-    ``predict``'s corrected range, kept where the softmax puts at least P_KEEP on it; elsewhere
-    the corrected range, not kept (``kept_only`` nulls it); "reading" is never chosen where this
-    scan has no reading; the loss's gradient is finite."""
+    """Logits that vary by ray (a random last layer): ``apply`` gives, ray by ray, the reading,
+    kept, where the softmax puts at least P_KEEP on it; elsewhere ``predict``'s corrected range,
+    not kept (``kept_only`` nulls it), even where the softmax is that sure of it; "reading" is
+    never chosen where this scan has no reading; the loss's gradient is finite."""
     from qsne_jax.sim.degrade import NULL_RANGE_M
 
     params = sc.init(jax.random.PRNGKey(3))
@@ -90,8 +92,9 @@ def test_the_choice_is_made_ray_by_ray():
     ranges, kept = (np.asarray(a) for a in sc.apply(params, h))
     # every ray has a range: the reading where it is the sure choice, else the corrected range
     np.testing.assert_array_equal(ranges, np.where(sure & (pick == 0), np.minimum(hist[0, 0], sc.RANGE_M), corrected))
-    np.testing.assert_array_equal(kept, sure & (pick < 2))
-    want = np.select([sure & (pick == 0), sure & (pick == 1)], [np.minimum(hist[0, 0], sc.RANGE_M), corrected], NULL_RANGE_M)
+    # kept: the rays where the reading is the sure choice, never a corrected range, sure or not
+    np.testing.assert_array_equal(kept, sure & (pick == 0))
+    want = np.where(sure & (pick == 0), np.minimum(hist[0, 0], sc.RANGE_M), NULL_RANGE_M)
     np.testing.assert_array_equal(sc.kept_only(ranges, kept), want)
     grads = jax.grad(sc.loss)(params, jnp.asarray(hist), jnp.asarray(clean))
     assert all(np.isfinite(np.asarray(g)).all() for g in jax.tree.leaves(grads))
