@@ -333,7 +333,7 @@ def markdown(result) -> str:
         cov = [e.get("scan_coverage", {}).get(corr) for e in worlds.values()]
         lines += [f"**Result, stated plainly: for mapping, {what} corrected scans are {verdict} the raw degraded "
                   "scans** (F1 with true poses, world by world). "
-                  f"Their mean |corrected - clean| range error is {_rng(err)} m over the rays they give"
+                  f"Their mean |corrected - clean| range error is {_rng(err, '.3f')} m over the rays they give"
                   + (f" ({_rng(cov, '.0f', 100)} % of the rays)" if all(c is not None for c in cov) else "")
                   + f", against {_rng([e['scan_error_m']['raw_valid'] for e in worlds.values()])} m for the raw "
                   "stream over its valid rays. With true poses the maps reach F1 "
