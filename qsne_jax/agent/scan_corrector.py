@@ -32,22 +32,23 @@ Receptive field 21 rays (10.5 deg).
 
 The corrected scan (``apply``, ``/scan_corrected``) gives a range on every ray, and a flag
 ``kept`` on the rays to map. Ray by ray: where the softmax of the logits puts at least P_KEEP on
-"reading" (only where this scan has one), the reading itself, kept; elsewhere the corrected range,
-not kept. The two uses want different rays. An occupancy grid needs its hits in the right cell
-more than it needs every ray: a hit a few cm off can land in the neighbouring 0.1 m cell, a false
-wall beside the true one, and a single hit makes an unvisited cell occupied, while a ray it skips
-costs only its share of a map that many scans fill (a random quarter of the clean rays maps as
-well as all of them); so the grid maps the kept rays only (``kept_only``: the others null, as the
-degraded scan's nulls). A noise-free reading is exact, which no regression through the fused
-scan is, so only the readings the corrector passes through are kept: mapping its sure corrected
-ranges too (within TOL_M, half the mapping grid's cell, at P_KEEP) kept more rays but mapped worse
-on the held-out layout (F1 with true poses, 2 routes per world: indoor 88.1 against 89.5 %,
-outdoor 88.2 / 89.3, parking 67.9 / 70.9, lab 93.8 / 94.8). A scan matcher needs many rays more
-than exact ones: it correlates the whole scan with the map, and the kept rays (a sixth of them)
-leave its search without a clear peak (Karto on a third of the rays drifted 0.4-5 m off on the
-mapping routes); so it matches every ray. The head's third choice, "corrected" against "null",
-does not change the output: it is the loss's label for the rays where the corrected range is
-right (within TOL_M) and the reading is not, and train_corrector reports its share.
+"reading" (only where this scan has one), the reading itself, kept; elsewhere the corrected
+range, not kept. The two uses want different rays. An occupancy grid needs its hits in the right
+cell more than it needs every ray: a hit a few cm off can land in the neighbouring 0.1 m cell, a
+false wall beside the true one, and a single hit makes an unvisited cell occupied, while a ray
+it skips costs only its share of a map that many scans fill (on two held-out parking routes a
+random quarter of the clean rays mapped as well as all of them, F1 85.1 against 85.0 %); so the
+grid maps the kept rays only (``kept_only``: the others null, as the degraded scan's nulls). A
+noise-free reading is exact, which no regression through the fused scan is, so only the readings
+the corrector passes through are kept: mapping its sure corrected ranges too (within TOL_M, half
+the mapping grid's cell, at P_KEEP) kept more rays but mapped worse on the held-out layout (F1
+with true poses, 2 routes per world: indoor 88.1 against 89.5 %, outdoor 88.2 / 89.3, parking
+67.9 / 70.9, lab 93.8 / 94.8). A scan matcher needs many rays more than exact ones: it
+correlates the whole scan with the map, and the kept rays (a sixth of them) leave its search
+without a clear peak (Karto on a third of the rays drifted 0.4-5 m off on the mapping routes);
+so it matches every ray. The head's third choice, "corrected" against "null", does not change
+the output: it is the loss's label for the rays where the corrected range is right (within
+TOL_M) and the reading is not, and train_corrector reports its share.
 The last layer starts at 0 with the "corrected" logit 1 ahead: an untrained corrector's choice
 is the fused scan on every ray (not yet sure enough of it to keep it), so training starts from
 the rule that needs no learning.
