@@ -50,7 +50,7 @@ so it matches every ray. The head's third choice, "corrected" against "null", do
 the output: it is the loss's label for the rays where the corrected range is right (within
 TOL_M) and the reading is not, and train_corrector reports its share.
 The last layer starts at 0 with the "corrected" logit 1 ahead: an untrained corrector's choice
-is the fused scan on every ray (not yet sure enough of it to keep it), so training starts from
+is the fused scan on every ray (a corrected range, none of it kept), so training starts from
 the rule that needs no learning.
 
 Loss (``loss``), mean over every ray: |corrected - min(clean, RANGE_M)| / RANGE_M (an L1, robust
