@@ -754,7 +754,7 @@ def localisation_section() -> list[str]:
                             continue
                         test = get(c, "against_true_pose.pooled")
                         boot = c.get("against_true_pose_seeds")
-                        rows.append([v, vr.get("trained_with", "true"), BAND_LABEL.get(band, band), src, col, f"{pct(get(c, 'over_seeds.success.mean'))} / "
+                        rows.append([v, vr.get("trained_with", "true"), C.band_label(band), src, col, f"{pct(get(c, 'over_seeds.success.mean'))} / "
                                      f"{pct(get(c, 'over_seeds.collision.mean'))}",
                                      " / ".join(f"{100 * x['success']:.0f}" for x in c.get("per_seed", [])),
                                      fmt(get(c, "loc_error_over_trials.loc_error_mean_m.mean"), ".2f"),
@@ -1048,6 +1048,7 @@ def deviations_block() -> list[str]:
     experiments/results/ablate_<study>/summary.json): the policy alone (the headline) and, where
     the study evaluated it, the policy + shield with its replacement rate."""
     from qsne_jax import config as C
+    from qsne_jax.ablate.spec import LONG_LABEL, env_label
 
     here, paper = flat(C.to_dict(C.load_config(None))), flat(C.to_dict(C.load_config("paper")))
     summaries = {k: load(RESULTS / d / "summary.json") or {} for k, d in STUDIES.items()}
@@ -1083,8 +1084,8 @@ def deviations_block() -> list[str]:
         if short is None:
             return "not in the five-seed study yet"
         out, seeds = short
-        long = band(study, f"office, {BAND_LABEL['long']}", variant)  # ablate/report.py env_label
-        out += f"; at {BAND_LABEL['long']}: {long[0]}" if long else ""
+        long = band(study, env_label("office", "office", "long"), variant)
+        out += f"; at {LONG_LABEL}: {long[0]}" if long else ""
         return out if seeds >= 5 else f"{seeds} of 5 seeds so far: {out}"
 
     def head(study: str) -> str:
@@ -1232,6 +1233,8 @@ README_END = "<!-- end of generated results table -->"
 
 def readme_block(today: Today) -> list[str]:
     """The README's one results table: the protocol rows at the shipped configs."""
+    from qsne_jax.config import band_label
+
     current, _ = learn_rows(today)
     if not current:
         return [README_BEGIN, "", "No protocol result was trained at the shipped configs yet: see "
@@ -1250,13 +1253,11 @@ def readme_block(today: Today) -> list[str]:
                 continue
             seen.add(band)
             s_, c_ = o.get("success", {}), o.get("collision", {})
-            rows.append(["classical stack (true pose: plan + costmap + DWA)", "-", BAND_LABEL.get(band, band),
+            rows.append(["classical stack (true pose: plan + costmap + DWA)", "-", band_label(band),
                          f"{pct(num(s_.get('rate')))} / {pct(num(c_.get('rate')))} / "
                          f"{pct(1 - (num(s_.get('rate')) or 0) - (num(c_.get('rate')) or 0))}", "-", "-", "-", "-", f])
     return [README_BEGIN, "", *table(head, rows), "", README_END]
 
-
-BAND_LABEL = {"short": "3-15 m", "long": "15-40 m"}
 
 
 def with_block(text: str, block: list[str], begin: str = README_BEGIN, end: str = README_END,

@@ -10,7 +10,7 @@ experiments/results/tune_office.json (the entry of the same name is replaced), s
 list of calls and nothing finished is lost when one is interrupted. Runs go to runs/tune/<name>;
 a finished run there is evaluated again, not retrained. Each entry holds the policy alone
 (shield off) and the policy + shield, on the 3-15 m band and, with ``--long-trials N``, on
-N trials of the 15-40 m band (evaluate/run.py ``BANDS_M``).
+N trials of the 15-40 m band (``config.BANDS_M``).
 """
 
 import argparse

@@ -29,6 +29,17 @@ class ConfigError(QsneError):
     """A config file or override names an unknown key or gives a bad value."""
 
 
+# The evaluation's start-goal distance bands: "short" is the protocol's, "long" nearer the
+# paper's Gazebo episodes (35-90 m of path). Here, not in evaluate/, so the docs read them
+# without importing JAX.
+BANDS_M = {"short": (3.0, 15.0), "long": (15.0, 40.0)}
+
+
+def band_label(band: str) -> str:
+    """"3-15 m" for "short": how tables name a band of ``BANDS_M``."""
+    return "{:g}-{:g} m".format(*BANDS_M[band])
+
+
 @dataclass(frozen=True)
 class WorldConfig:
     """Which world and how start/goal pairs are drawn in it."""

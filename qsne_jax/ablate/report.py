@@ -18,9 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from qsne_jax.evaluate import stats
-from qsne_jax.evaluate.run import BANDS_M
 from qsne_jax.ablate.cells import TRIAL_FIELDS, is_finished, long_done, write_atomic
-from qsne_jax.ablate.spec import Cell, Spec
+from qsne_jax.ablate.spec import LONG_LABEL, Cell, Spec, env_label
 
 # (metric, column title, scale, decimals)
 PAPER_COLUMNS = (
@@ -49,16 +48,6 @@ def _num(v: str):
 def read_trials(path: Path) -> list[dict]:
     with open(path, newline="") as f:
         return [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
-
-
-LONG_LABEL = "{:g}-{:g} m".format(*BANDS_M["long"])
-
-
-def env_label(train_world: str, world: str, band: str = "") -> str:
-    """The table's environment: the evaluation world, its training world where they differ, and
-    the long band where the trials are at it."""
-    env = world if world == train_world else f"{world} (trained on {train_world})"
-    return f"{env}, {LONG_LABEL}" if band == "long" else env
 
 
 def collect(cells: list[Cell], out: Path) -> tuple[list[dict], dict[str, dict], dict[str, dict]]:

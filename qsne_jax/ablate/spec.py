@@ -65,6 +65,7 @@ from qsne_jax.config import (
     ADDED,
     RETIRED,
     ConfigError,
+    band_label,
     from_stored,
     load_config,
     parse_override,
@@ -212,6 +213,16 @@ class Spec:
                     "eval_worlds": {k: list(v) for k, v in self.eval_worlds.items()},
                     "variants": self.variants, "baseline": self.baseline, "budget": self.budget,
                     "budget_description": self.budget_description, "measure": list(self.measure)}
+
+
+LONG_LABEL = band_label("long")
+
+
+def env_label(train_world: str, world: str, band: str = "") -> str:
+    """A report's environment row: the evaluation world, its training world where they differ,
+    and the long band where the trials are at it ("office", "office, 15-40 m")."""
+    env = world if world == train_world else f"{world} (trained on {train_world})"
+    return f"{env}, {LONG_LABEL}" if band == "long" else env
 
 
 def _slug(s: str) -> str:

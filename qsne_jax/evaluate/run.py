@@ -4,7 +4,7 @@ seeds, plus an MCAP log of the evaluation episodes.
 Every evaluation of a PPO policy reports two columns on the same trials: "policy alone" (the
 network's command drives, ``agent.shield`` off: the headline) and "policy + shield" (the safety
 shield of ``agent/shield.py`` between the network and the wheels, with the share of commands it
-replaced). Distance bands (``BANDS_M``): "short" is the protocol's 3-15 m, "long" 15-40 m (the
+replaced). Distance bands (``config.BANDS_M``): "short" is the protocol's 3-15 m, "long" 15-40 m (the
 paper's Gazebo episodes are 35-90 m of path)."""
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import numpy as np
 
 from qsne_jax.agent import scan_corrector
 from qsne_jax.agent.semantic_cache import load_tables
-from qsne_jax.config import Config, ConfigError, replace, with_overrides
+from qsne_jax.config import BANDS_M, Config, ConfigError, replace, with_overrides
 from qsne_jax.env.nav import NavEnv, mover_poses
 from qsne_jax.evaluate.stats import json_ready, summarize, wilson
 from qsne_jax.evaluate.trials import TRIAL_KEY_BASE, Episodes, trial_metrics, trial_runner
@@ -30,7 +30,6 @@ from qsne_jax.sim import model
 from qsne_jax.train.run_folder import load_params
 
 
-BANDS_M = {"short": (3.0, 15.0), "long": (15.0, 40.0)}
 SHIELD_SETTINGS = {"alone": False, "shield": True}  # column -> agent.shield
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from qsne_jax.ablate.spec import SpecError, _flatten, load_spec
+from qsne_jax.ablate.spec import SpecError, _flatten, env_label, load_spec
 from qsne_jax.config import load_config, to_dict
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -184,3 +184,10 @@ def test_cli_rejects_a_bad_spec_with_exit_2_and_lists_cells(tmp_path, capsys):
     assert main(["ablate", str(good), "--dry-run"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert len(out) == 2 and out[0].startswith("pqc__lab__") and "seeds [0, 1]" in out[0]
+
+
+def test_env_label_names_the_training_world_where_it_differs_and_the_long_band_by_its_metres():
+    assert env_label("office", "office") == "office"
+    assert env_label("office", "office", "short") == "office"
+    assert env_label("office", "office", "long") == "office, 15-40 m"
+    assert env_label("indoor", "office", "long") == "office (trained on indoor), 15-40 m"
