@@ -176,7 +176,7 @@ def _run(cell: Cell, cdir: Path, quiet: bool) -> dict:
         raise KeyboardInterrupt(f"training stopped at update {update} of {ppo.num_updates(cfg)}")
     rows = _evaluate(cell, cfg, seeds, params, cell.trials)
     eval_wall_s = time.perf_counter() - t1
-    _write_trials(cdir / "trials.csv", rows)
+    write_trials(cdir / "trials.csv", rows)
 
     curves = _curves(run_dir, cell.seeds)
     write_atomic(cdir / "curves.json", json.dumps(curves))
@@ -218,13 +218,15 @@ def _evaluate(cell: Cell, cfg, seeds: list[int], params, trials: int, band: str 
     return rows
 
 
-def _write_trials(path: Path, rows: list[dict]) -> None:
+def write_trials(path: Path, rows: list[dict], fields: tuple[str, ...] = TRIAL_FIELDS) -> None:
+    """``rows`` as a CSV of ``fields``, written atomically; a field a row lacks is blank (a cell
+    stored before that metric existed)."""
     tmp = path.with_name(f".{path.name}.tmp")
     with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS)
+        w = csv.DictWriter(f, fieldnames=fields)
         w.writeheader()
         for r in rows:
-            w.writerow({k: r[k] for k in TRIAL_FIELDS})
+            w.writerow({k: r.get(k, "") for k in fields})
     os.replace(tmp, path)
 
 
@@ -235,7 +237,7 @@ def _long_band(cell: Cell, cdir: Path) -> None:
         return
     t0 = time.perf_counter()
     cfg, seeds, params, _ = run_folder.load_params(cdir / "run")
-    _write_trials(cdir / "trials_long.csv", _evaluate(cell, cfg, list(seeds), params, cell.long_trials, "long"))
+    write_trials(cdir / "trials_long.csv", _evaluate(cell, cfg, list(seeds), params, cell.long_trials, "long"))
     write_atomic(cdir / "long.json", json.dumps({"trials": cell.long_trials, "eval_wall_s": time.perf_counter() - t0,
                                                  "provenance": provenance()}))
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from qsne_jax.evaluate import stats
-from qsne_jax.ablate.cells import TRIAL_FIELDS, is_finished, long_done, write_atomic
+from qsne_jax.ablate.cells import TRIAL_FIELDS, is_finished, long_done, write_atomic, write_trials
 from qsne_jax.ablate.spec import LONG_LABEL, Cell, Spec, env_label
 
 # (metric, column title, scale, decimals)
@@ -431,13 +431,8 @@ def write_report(spec: Spec, out: str | Path, failed: dict | None = None) -> dic
         err = out / "cells" / c.cell_id / "error.txt"
         if c.cell_id not in failed and err.is_file():
             failed[c.cell_id] = err.read_text().strip().splitlines()[-1]
-    tmp = out / ".trials.csv.tmp"
-    with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=TRIAL_FIELDS + ("band",))
-        w.writeheader()
-        for r in rows:  # a cell stored before a metric existed: blank; band: "long", or blank (the config's own)
-            w.writerow({k: r.get(k, "") for k in TRIAL_FIELDS + ("band",)})
-    tmp.replace(out / "trials.csv")
+    # band: "long", or blank (the config's own)
+    write_trials(out / "trials.csv", rows, TRIAL_FIELDS + ("band",))
     summ = summarize(spec, rows)
     summ.update(cells=results, missing=[c.cell_id for c in missing], failed=failed, spec=spec.summary())
     write_atomic(out / "summary.json", json.dumps(summ, indent=2, default=float))
