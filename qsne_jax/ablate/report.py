@@ -116,7 +116,7 @@ def summarize(spec: Spec, rows: list[dict]) -> dict:
                 for t in stats.compare(g[(env, v)], base, m):
                     tests.append(dict(env=env, variant=v, baseline=spec.baseline, **t))
     return {"describe": desc, "tests": tests, "seed_tests": seed_tests(spec, envs, g), "envs": envs,
-            "variants": variants, "columns": columns}
+            "variants": variants, "columns": columns, "claims": claim_verdicts(spec, envs, g)}
 
 
 SEED_TESTED = ("success", "collided")
@@ -134,7 +134,7 @@ def seed_tests(spec: Spec, envs: list[str], g: dict) -> list[dict]:
         for v in spec.variants:
             if v == spec.baseline or not base or (env, v) not in g:
                 continue
-            rows = [[dict(r, collided=float(r["collisions"] > 0)) for r in rs] for rs in (g[(env, v)], base)]
+            rows = [_collided(rs) for rs in (g[(env, v)], base)]
             shared = {(r["seed"], r["trial"]) for r in rows[1]}
             a = [r for r in rows[0] if (r["seed"], r["trial"]) in shared]  # a finished variant seed the baseline lacks: left out
             if not a:
@@ -144,6 +144,71 @@ def seed_tests(spec: Spec, envs: list[str], g: dict) -> list[dict]:
     for t, ph in zip(out, stats.holm([t["p"] for t in out])):
         t["p_holm"] = ph
     return out
+
+
+def _collided(rows: list[dict]) -> list[dict]:
+    return [dict(r, collided=float(r["collisions"] > 0)) for r in rows]
+
+
+VERDICT_LEVEL = 0.05
+
+
+def claim_verdicts(spec: Spec, envs: list[str], g: dict) -> list[dict]:
+    """Each of the spec's claims in each environment row it covers: the claimed better variant
+    minus the other, the policy alone, by the seed-cluster bootstrap (``stats.seed_bootstrap``,
+    pairs by seed and trial), Holm's adjustment over the claims' tests, and a verdict:
+
+    - "agrees" / "disagrees": the Holm-adjusted p is below ``VERDICT_LEVEL`` and the difference
+      points the claimed way / the other way ("agrees in direction" where the paper gives a size
+      our 95 % interval excludes);
+    - "disagrees with the paper's size": no significant difference, and the paper's
+      improvement lies above our interval (an effect that large would have shown);
+    - "cannot tell at this size": otherwise, with the difference this size detects beside it,
+      or because the other variant is too near the ceiling (0 collided, 100 % success) for the
+      paper's improvement to fit;
+    - "not run yet": a variant has no finished cell for the row."""
+    out = []
+    for c in spec.claims:
+        sign = 1.0 if c.metric == "success" else -1.0  # improvement = sign x (variant - than)
+        for env in envs:
+            a, b = g.get((env, c.variant)), g.get((env, c.than))
+            world = (a or b or [{}])[0].get("world")
+            if c.worlds and world not in c.worlds:
+                continue
+            row = dict(claim=c.name, text=c.text, env=env, variant=c.variant, than=c.than, metric=c.metric,
+                       paper_points=c.points(world))
+            shared = {(r["seed"], r["trial"]) for r in b} if b else set()
+            a = [r for r in _collided(a or []) if (r["seed"], r["trial"]) in shared]
+            if not a:
+                out.append(dict(row, verdict="not run yet"))
+                continue
+            b = _collided(b)
+            t = stats.seed_bootstrap(a, b, c.metric)
+            lo, hi = sorted(sign * 100 * x for x in t["ci"])
+            room = 100 * (1 - np.mean([r[c.metric] for r in b])) if sign > 0 else 100 * np.mean([r[c.metric] for r in b])
+            out.append(dict(row, improvement_points=sign * 100 * t["diff"], ci_points=[lo, hi],
+                            p=t["p"], mdd_points=100 * t["mdd_baseline"], room_points=float(room),
+                            n_seeds=t["n_seeds"], n_trials=t["n_trials"]))
+    tested = [r for r in out if "p" in r]
+    for r, ph in zip(tested, stats.holm([r["p"] for r in tested])):
+        r["p_holm"] = ph
+        r["verdict"] = _verdict(r)
+    return out
+
+
+def _verdict(r: dict) -> str:
+    pts, (lo, hi) = r["paper_points"], r["ci_points"]
+    if r["p_holm"] < VERDICT_LEVEL:
+        if r["improvement_points"] < 0:
+            return "disagrees"
+        return "agrees" if pts is None or lo <= pts <= hi else f"agrees in direction, not in size (paper {pts:+g})"
+    if pts is not None and pts > 0 and r["room_points"] < pts:
+        return f"cannot tell at this size: {r['room_points']:.1f} points from the ceiling, the paper's {pts:+g} cannot fit"
+    if pts is not None and pts > hi:
+        return f"disagrees with the paper's size ({pts:+g} above our interval)"
+    if r["mdd_points"] > 0:
+        return f"cannot tell at this size (it detects {r['mdd_points']:.1f} points)"
+    return "cannot tell at this size (the other variant has no spread to size it from)"
 
 
 def _pm(d: dict, scale: float, dec: int) -> str:
@@ -296,6 +361,20 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
             out.append(f"| {t['env']} | {t['variant']} | {t['metric']} | {100 * t['diff']:+.1f} "
                        f"[{100 * t['ci'][0]:+.1f}, {100 * t['ci'][1]:+.1f}] | {stats.fmt_p(t['p'])} | "
                        f"{stats.fmt_p(t['p_holm'])} | {_detectable(t['mdd_baseline'])} | {t['n_seeds']} × {t['n_trials']} |")
+    if summ.get("claims"):
+        out += ["", "## The paper's claims (the policy alone)", "",
+                ("The claimed better variant minus the other, as an improvement (success: up; collided: down), "
+                 "by the seed-cluster bootstrap with its 95 % interval; p Holm-adjusted over the claims; the "
+                 f"verdict at the {VERDICT_LEVEL:g} level (`report.claim_verdicts`)."), "",
+                "| Claim | Environment | Better / than | Metric | Paper (points) | Ours (points) [95 %] | p (Holm) | Verdict |",
+                "|---|---|---|---|---|---|---|---|"]
+        for r in summ["claims"]:
+            paper = "-" if r["paper_points"] is None else f"{r['paper_points']:+g}"
+            ours = "-" if "ci_points" not in r else (f"{r['improvement_points']:+.1f} [{r['ci_points'][0]:+.1f}, "
+                                                     f"{r['ci_points'][1]:+.1f}] ({r['n_seeds']} × {r['n_trials']})")
+            ph = stats.fmt_p(r["p_holm"]) if "p_holm" in r else "-"
+            out.append(f"| {r['text']} | {r['env']} | {r['variant']} / {r['than']} | {r['metric']} | {paper} | "
+                       f"{ours} | {ph} | {r['verdict']} |")
     out += ["", f"## Paired tests against `{spec.baseline}` over pooled trials (pairs: world, seed, trial)", "",
             ("Two-sided. `paired t` = scipy.stats.ttest_rel (the paper's test); `McNemar exact` = binomial test "
             "on discordant pairs (binary metrics); `Wilcoxon signed-rank` = scipy.stats.wilcoxon (continuous). "

@@ -37,6 +37,15 @@ variants), the worlds, the seeds and the evaluation trials of one ablation study
     trials = 10
     worlds = ["office"]
 
+    [claims.pqc_helps]                # optional: the paper's claims the report gives a verdict on
+    text = "Table 6: +PQC raises success over PPO-LSTM"
+    variant = "pqc"                   # the variant the paper says is better ...
+    than = "ppo_lstm"                 # ... than this one
+    metric = "success"                # "success" (higher is better) or "collided" (lower is)
+    paper_points = 9                  # optional: the paper's improvement, percentage points,
+                                      # or per world: {office = 5, inspection = 9}
+    worlds = ["office"]               # optional: the report's rows of these worlds (default all)
+
 Every config key is checked against ``qsne_jax.config`` when the spec is loaded (an unknown
 key or a bad value raises ``SpecError`` naming the key and what is valid), and so is every spec
 key. A cell's identity is the hash of its resolved config, seeds and evaluation worlds: a
@@ -54,6 +63,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -98,7 +108,16 @@ STUDY_KEYS = {
     "success_threshold": "training success rate for 'steps to threshold'",
     "description": "free text",
 }
-TOP_KEYS = ("study", "axes", "variants", "budgets")
+TOP_KEYS = ("study", "axes", "variants", "budgets", "claims")
+CLAIM_KEYS = {
+    "text": "the paper's claim, in words",
+    "variant": "the variant the paper says is better",
+    "than": "the variant it is better than",
+    "metric": "'success' (higher is better) or 'collided' (lower is better)",
+    "paper_points": "the paper's improvement in percentage points, or a table world -> points (optional)",
+    "worlds": "the report rows of these worlds only (optional; default every world)",
+}
+CLAIM_METRICS = ("success", "collided")
 BUDGET_KEYS = ("set", "seeds", "trials", "worlds", "description")
 MEASURES = ("latency",)
 
@@ -163,6 +182,24 @@ class Cell:
 
 
 @dataclass(frozen=True)
+class Claim:
+    """One claim of the paper the report tests: ``variant`` is better than ``than`` in
+    ``metric`` (by ``paper_points`` percentage points, where the paper gives a size)."""
+
+    name: str
+    text: str
+    variant: str
+    than: str
+    metric: str
+    paper_points: dict[str, float] = field(default_factory=dict)  # world -> points; "*": every world
+    worlds: tuple[str, ...] = ()  # () = every world
+
+    def points(self, world: str) -> float | None:
+        """The paper's improvement in ``world`` (percentage points), None where it gives none."""
+        return self.paper_points.get(world, self.paper_points.get("*"))
+
+
+@dataclass(frozen=True)
 class Spec:
     name: str
     path: str
@@ -185,6 +222,7 @@ class Spec:
     axes: dict[str, list] = field(default_factory=dict)
     seeds_per_cell: int = 0  # 0: all seeds in one cell
     long_trials: int = 0
+    claims: tuple[Claim, ...] = ()
 
     def seed_groups(self) -> list[tuple[int, ...]]:
         """The seeds of each cell of a variant, in run order."""
@@ -212,7 +250,8 @@ class Spec:
                     "trials": self.trials, "long_trials": self.long_trials, "worlds": list(self.worlds),
                     "eval_worlds": {k: list(v) for k, v in self.eval_worlds.items()},
                     "variants": self.variants, "baseline": self.baseline, "budget": self.budget,
-                    "budget_description": self.budget_description, "measure": list(self.measure)}
+                    "budget_description": self.budget_description, "measure": list(self.measure),
+                    "claims": [dataclasses.asdict(c) for c in self.claims]}
 
 
 LONG_LABEL = band_label("long")
@@ -283,6 +322,42 @@ def _check_set(value: Any, where: str) -> tuple[str, ...]:
         except ConfigError as e:
             raise SpecError(f"{where}: {e}") from None
     return tuple(value)
+
+
+def _claims(raw: Any, variants: dict[str, dict]) -> tuple[Claim, ...]:
+    if not isinstance(raw, dict):
+        raise SpecError("claims must be tables: [claims.<name>]")
+    out = []
+    for name, c in raw.items():
+        where = f"claims.{name}"
+        if not isinstance(c, dict):
+            raise SpecError(f"{where} must be a table")
+        for k in c:
+            if k not in CLAIM_KEYS:
+                valid = "\n  ".join(f"{n}: {d}" for n, d in CLAIM_KEYS.items())
+                raise SpecError(f"unknown key '{where}.{k}'; valid keys:\n  {valid}")
+        for k in ("text", "variant", "than", "metric"):
+            if not isinstance(c.get(k), str) or not c[k]:
+                raise SpecError(f"{where}.{k} is required: {CLAIM_KEYS[k]}")
+        for k in ("variant", "than"):
+            if c[k] not in variants:
+                raise SpecError(f"{where}.{k} = {c[k]!r} is not a variant; variants: {', '.join(variants)}")
+        if c["variant"] == c["than"]:
+            raise SpecError(f"{where}: variant and than are the same ({c['variant']!r})")
+        if c["metric"] not in CLAIM_METRICS:
+            raise SpecError(f"{where}.metric = {c['metric']!r}; valid: {', '.join(CLAIM_METRICS)}")
+        pts = c.get("paper_points", {})
+        pts = pts if isinstance(pts, dict) else {"*": pts}
+        for w, x in pts.items():
+            if w != "*":
+                _check_worlds([w], f"{where}.paper_points")
+            if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+                raise SpecError(f"{where}.paper_points must be a number of percentage points (or a table "
+                                f"world -> points), got {x!r}")
+        worlds = _check_worlds(c["worlds"], f"{where}.worlds") if "worlds" in c else ()
+        out.append(Claim(name, c["text"], c["variant"], c["than"], c["metric"],
+                         {w: float(x) for w, x in pts.items()}, worlds))
+    return tuple(out)
 
 
 def load_spec(path: str | Path, budget: str | None = None, extra_set: tuple[str, ...] = ()) -> Spec:
@@ -385,6 +460,7 @@ def spec_from_dict(raw: dict, path: Path, budget: str | None = None, extra_set: 
     baseline = study.get("baseline", next(iter(variants)))
     if baseline not in variants:
         raise SpecError(f"study.baseline = {baseline!r} is not a variant; variants: {', '.join(variants)}")
+    claims = _claims(raw.get("claims", {}), variants)
     early = study.get("early_steps", 30_000)
     thr = float(study.get("success_threshold", 0.8))
     return Spec(name=name, path=str(path), paper=study.get("paper", ""), base=base, set=tuple(sets),
@@ -392,4 +468,4 @@ def spec_from_dict(raw: dict, path: Path, budget: str | None = None, extra_set: 
                 trials=trials, worlds=worlds, eval_worlds=eval_worlds, variants=variants, baseline=baseline,
                 measure=measure, early_steps=int(early), success_threshold=thr, budget=budget_name,
                 budget_description=budget_desc, description=study.get("description", ""), axes=axes,
-                seeds_per_cell=per_cell, long_trials=long_trials)
+                seeds_per_cell=per_cell, long_trials=long_trials, claims=claims)

@@ -123,3 +123,61 @@ def test_a_split_study_pools_a_variants_cells_as_one_row(tmp_path):
     t = next(t for t in summ["tests"] if t["env"] == "lab" and t["metric"] == "success" and t["test"] == "McNemar exact")
     assert t["n_pairs"] == 18 and t["n_seeds"] == 3 and abs(t["p"] - 2 / 2**9) < 1e-12
     assert not summ["missing"]
+
+
+def _rows(variant: str, outcome, seeds=range(3), trials=range(12), world="lab") -> list[dict]:
+    """Trial rows of ``variant``: ``outcome(seed, trial)`` -> (success, collided)."""
+    out = []
+    for s in seeds:
+        for t in trials:
+            ok, hit = outcome(s, t)
+            out.append(dict(variant=variant, world=world, env=world, seed=s, trial=t, success=ok, collisions=int(hit)))
+    return out
+
+
+def test_claim_verdicts_by_hand():
+    from pathlib import Path
+
+    from qsne_jax.ablate.report import claim_verdicts, format_table
+    from qsne_jax.ablate.spec import spec_from_dict
+
+    claims = {
+        "sure": dict(text="A beats B", variant="a", than="b", metric="success", paper_points=100),
+        "too_small": dict(text="A beats B by less", variant="a", than="b", metric="success", paper_points=50),
+        "wrong_way": dict(text="B collides less", variant="b", than="a", metric="collided"),
+        "ceiling": dict(text="C beats D", variant="c", than="d", metric="success", paper_points=15),
+        "too_big": dict(text="E beats F by 40", variant="e", than="f", metric="success", paper_points=40),
+        "unsized": dict(text="E beats F", variant="e", than="f", metric="success"),
+        "pending": dict(text="G beats A", variant="g", than="a", metric="success"),
+    }
+    enc = {"a": "none", "b": "mlp", "c": "pqc", "d": "fourier", "e": "none", "f": "mlp", "g": "pqc"}
+    raw = {"study": {"name": "claims", "seeds": "0-2", "trials": 12, "worlds": ["lab"], "baseline": "a"},
+           "variants": {v: {"agent": {"encoder": e}} for v, e in enc.items()}, "claims": claims}
+    spec = spec_from_dict(raw, Path("ablate_claims.toml"))
+    g = {("lab", v): rs for v, rs in {
+        "a": _rows("a", lambda s, t: (True, False)),
+        "b": _rows("b", lambda s, t: (False, True)),
+        # D fails one trial of 36 (97.2 %): 2.8 points of room for the paper's +15; C is the same
+        "c": _rows("c", lambda s, t: (not (s == 0 and t == 0), False)),
+        "d": _rows("d", lambda s, t: (not (s == 0 and t == 0), False)),
+        # E and F each succeed on half the trials, on different halves: the difference is 0
+        # with an interval of about +-23 points (12 trials x 3 alike seeds)
+        "e": _rows("e", lambda s, t: (t % 2 == 0, False)),
+        "f": _rows("f", lambda s, t: (t % 4 < 2, False)),
+    }.items()}
+    v = {r["claim"]: r for r in claim_verdicts(spec, ["lab"], g)}
+    # A - B is +100 points in every bootstrap draw: p = 1 / 10001, x 6 tests by Holm at most
+    assert v["sure"]["ci_points"] == [100.0, 100.0] and v["sure"]["p_holm"] <= 6 / 10_001
+    assert v["sure"]["verdict"] == "agrees"
+    assert v["too_small"]["verdict"] == "agrees in direction, not in size (paper +50)"
+    # B collides in every trial, A in none: the claimed improvement is -100 points
+    assert v["wrong_way"]["improvement_points"] == -100.0 and v["wrong_way"]["verdict"] == "disagrees"
+    assert abs(v["ceiling"]["room_points"] - 100 / 36) < 1e-9 and v["ceiling"]["verdict"].startswith("cannot tell at this size: 2.8 points")
+    assert v["too_big"]["improvement_points"] == 0.0 and v["too_big"]["ci_points"][1] < 40
+    assert v["too_big"]["verdict"] == "disagrees with the paper's size (+40 above our interval)"
+    assert v["unsized"]["verdict"].startswith("cannot tell at this size (it detects ")
+    assert v["pending"]["verdict"] == "not run yet" and "p_holm" not in v["pending"]
+    table = format_table(spec, {"describe": {}, "envs": [], "variants": [], "tests": [], "claims": list(v.values())},
+                         {}, {}, [])
+    assert "| A beats B | lab | a / b | success | +100 | +100.0 [+100.0, +100.0] (3 × 12) |" in table
+    assert "| G beats A | lab | g / a | success | - | - | - | not run yet |" in table

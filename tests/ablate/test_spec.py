@@ -11,7 +11,7 @@ from qsne_jax.config import load_config, to_dict
 
 ROOT = Path(__file__).resolve().parents[2]
 SPECS = sorted((ROOT / "experiments").glob("ablate_*.toml"))
-PAPER_STUDIES = {"ablate_ablation", "ablate_encoders", "ablate_pqc_sweep", "ablate_odom_frame", "ablate_semantic",
+PAPER_STUDIES = {"ablate_table6", "ablate_figure12", "ablate_encoders", "ablate_pqc_sweep", "ablate_odom_frame", "ablate_semantic",
                  "ablate_policy_scan"}
 
 
@@ -131,12 +131,25 @@ agent.encoder = "none"
 def test_shipped_specs_load_at_full_size_and_every_budget(path):
     spec = load_spec(path)
     assert spec.seeds == (0, 1, 2, 3, 4)
-    if path.stem in PAPER_STUDIES:
+    if path.stem in ("ablate_table6", "ablate_figure12"):
+        assert spec.trials == 100
+    elif path.stem in PAPER_STUDIES:
         assert spec.trials == 10  # the paper's protocol at full size
     for c in spec.cells():
         c.config()
     for b in tomllib.loads(path.read_text()).get("budgets", {}):
         assert load_spec(path, budget=b).cells()
+
+
+@pytest.mark.parametrize("name", ["ablate_table6", "ablate_figure12"])
+def test_the_four_variants_are_the_shipped_variant_configs(name):
+    spec = load_spec(ROOT / "experiments" / f"{name}.toml")
+    files = {"ppo_lstm": "ppo_lstm", "pqc": "pqc", "llm": "llm", "qsne": "qsne"}
+    assert list(spec.variants) == list(files)
+    for c in spec.cells()[:len(files) * len(spec.worlds)]:
+        want = load_config(ROOT / "configs" / f"{files[c.variant]}.toml", [*spec.set, f'world.name="{c.world}"'])
+        assert _flatten(to_dict(c.config())) == _flatten(to_dict(want)), (c.variant, c.world)
+    assert {cl.variant for cl in spec.claims} | {cl.than for cl in spec.claims} <= set(files)
 
 
 def test_all_six_studies_are_shipped():
@@ -191,3 +204,26 @@ def test_env_label_names_the_training_world_where_it_differs_and_the_long_band_b
     assert env_label("office", "office", "short") == "office"
     assert env_label("office", "office", "long") == "office, 15-40 m"
     assert env_label("indoor", "office", "long") == "office (trained on indoor), 15-40 m"
+
+
+def test_claims_are_checked_and_leave_the_cell_ids_alone(tmp_path):
+    body = '[study]\nworlds = ["lab"]\n[axes]\nagent.encoder = ["pqc", "mlp"]\n'
+    ids = [c.cell_id for c in load_spec(_write(tmp_path, body)).cells()]
+    good = '[claims.pqc]\ntext = "PQC beats MLP"\nvariant = "pqc"\nthan = "mlp"\nmetric = "success"\npaper_points = 9\n'
+    spec = load_spec(_write(tmp_path, body + good + 'worlds = ["lab"]\n'))
+    (c,) = spec.claims
+    assert (c.name, c.variant, c.than, c.metric, c.points("lab"), c.worlds) == ("pqc", "pqc", "mlp", "success", 9.0, ("lab",))
+    (c,) = load_spec(_write(tmp_path, body + good.replace("paper_points = 9", "paper_points = {lab = 4, office = 5}"))).claims
+    assert (c.points("lab"), c.points("office"), c.points("indoor")) == (4.0, 5.0, None)
+    assert [x.cell_id for x in spec.cells()] == ids
+    assert spec.summary()["claims"][0]["text"] == "PQC beats MLP"
+    for bad, match in [(good.replace('than = "mlp"', 'than = "lstm"'), r"claims.pqc.than = 'lstm' is not a variant; variants: pqc, mlp"),
+                       (good.replace('metric = "success"', 'metric = "path"'), "claims.pqc.metric = 'path'; valid: success, collided"),
+                       (good.replace('text = "PQC beats MLP"\n', ""), "claims.pqc.text is required"),
+                       (good.replace('than = "mlp"', 'than = "pqc"'), "variant and than are the same"),
+                       (good.replace("paper_points = 9", 'paper_points = "9"'), "paper_points must be a number"),
+                       (good + "size = 3\n", "unknown key 'claims.pqc.size'"),
+                       (good + 'worlds = ["moon"]\n', "unknown world 'moon'"),
+                       (good.replace("paper_points = 9", "paper_points = {moon = 9}"), "unknown world 'moon'")]:
+        with pytest.raises(SpecError, match=match):
+            load_spec(_write(tmp_path, body + bad))
