@@ -131,10 +131,8 @@ agent.encoder = "none"
 def test_shipped_specs_load_at_full_size_and_every_budget(path):
     spec = load_spec(path)
     assert spec.seeds == (0, 1, 2, 3, 4)
-    if path.stem in ("ablate_table6", "ablate_figure12"):
-        assert spec.trials == 100
-    elif path.stem in PAPER_STUDIES:
-        assert spec.trials == 10  # the paper's protocol at full size
+    if path.stem in PAPER_STUDIES:
+        assert spec.trials == 100 and spec.claims  # 100 paired trials per world per seed, and verdicts
     for c in spec.cells():
         c.config()
     for b in tomllib.loads(path.read_text()).get("budgets", {}):
