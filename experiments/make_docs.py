@@ -786,9 +786,48 @@ def localisation_section() -> list[str]:
 # --- stale studies and the index of everything else ---------------------------------------------------------
 
 
+def paper_specs() -> list:
+    """The shipped study specs that test the paper's claims (``[claims]``), full size."""
+    from qsne_jax.ablate.spec import load_spec
+
+    return [s for s in (load_spec(p) for p in sorted((ROOT / "experiments").glob("ablate_*.toml"))) if s.claims]
+
+
+def finished_cells(spec) -> int:
+    return sum((RESULTS / f"ablate_{spec.name}" / "cells" / c.cell_id / "result.json").is_file() for c in spec.cells())
+
+
+def paper_studies_section() -> list[str]:
+    """Each paper study's progress (cells of the shipped spec finished) and its claims' verdicts,
+    read from its summary.json (``ablate/report.claim_verdicts``)."""
+    rows, claims = [], []
+    for spec in paper_specs():
+        cells, done = spec.cells(), finished_cells(spec)
+        summ = load(RESULTS / f"ablate_{spec.name}" / "summary.json") or {} if done else {}
+        rows.append([code(f"qsne ablate experiments/{Path(spec.path).name}"), spec.paper,
+                     f"{done} of {len(cells)}", len(spec.seeds), spec.trials])
+        for c in summ.get("claims", []):
+            ours = "-" if "ci_points" not in c else (f"{c['improvement_points']:+.1f} [{c['ci_points'][0]:+.1f}, "
+                                                     f"{c['ci_points'][1]:+.1f}] ({c['n_seeds']} of {len(spec.seeds)} seeds)")
+            claims.append([spec.name, c["text"], c["env"], "-" if c["paper_points"] is None else f"{c['paper_points']:+g}",
+                           ours, c["verdict"]])
+    if not rows:
+        return []
+    out = ["## The paper's studies (`qsne ablate`)", "",
+           "One spec per table, on the shipped configs, 5 seeds x 100 paired trials per world; a study reports "
+           "the policy alone and + shield, and a verdict on each claim of the paper it tests (the claimed better "
+           "variant minus the other, seeds as clusters, Holm over the study's claims). A cell is one variant, "
+           "world and seed.", "", *table(["command", "paper", "cells finished", "seeds", "trials per seed"], rows), ""]
+    if claims:
+        out += [*table(["study", "claim", "environment", "paper (points)", "ours (points) [95 %]", "verdict"], claims), ""]
+    return out
+
+
 def stale_section() -> list[str]:
     rows = []
-    for study in sorted(p for p in RESULTS.glob("ablate_*") if p.is_dir() and p.name != STUDIES["drive"]):
+    fresh = {f"ablate_{s.name}" for s in paper_specs() if finished_cells(s)}
+    for study in sorted(p for p in RESULTS.glob("ablate_*") if p.is_dir() and p.name != STUDIES["drive"]
+                        and p.name not in fresh):
         d = load(study / "study.json") or {}
         s = load(study / "summary.json") or {}
         prov = provenance(d, s)
@@ -1007,6 +1046,7 @@ def results_page(today: Today, perf_shown: set[str]) -> list[str]:
     out += baselines_section()
     out += mapping_section()
     out += localisation_section()
+    out += paper_studies_section()
     out += stale_section()
     out += index_section(perf_shown)
     return out
