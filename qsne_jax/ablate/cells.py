@@ -12,6 +12,10 @@ Cell folder ``<study>/cells/<cell_id>/``:
                 another count, is evaluated again at the long band only, from its checkpoint
   error.txt     the traceback of a failed attempt (removed when the cell later succeeds)
 
+A cell's id ends in the hash of what decides its results (``Cell.key``), so two studies that
+train the same config on the same seeds and trials share a cell: ``adopt`` copies a complete one
+from a sibling study's folder under this study's variant name instead of training it again.
+
 ``run_cell`` is a plain top-level function of JSON-able arguments so a process pool or a Ray
 task can run it; it never raises (a failure comes back as ``status="failed"``).
 """
@@ -240,6 +244,34 @@ def _long_band(cell: Cell, cdir: Path) -> None:
     write_trials(cdir / "trials_long.csv", _evaluate(cell, cfg, list(seeds), params, cell.long_trials, "long"))
     write_atomic(cdir / "long.json", json.dumps({"trials": cell.long_trials, "eval_wall_s": time.perf_counter() - t0,
                                                  "provenance": provenance()}))
+
+
+ADOPTED_FILES = ("curves.json", "train_time.json", "long.json")
+
+
+def adopt(cell: Cell, cdir: Path, results: Path) -> Path | None:
+    """Copy into ``cdir`` a complete cell with ``cell``'s key from any study folder under
+    ``results`` (``ablate_*/cells/*__<world>__<key>``), renamed to ``cell.variant``; the source
+    folder, or None where there is none. The run folder stays behind (results only)."""
+    for src in sorted(results.glob(f"ablate_*/cells/*__{cell.world}__{cell.key}")):
+        if src.resolve() == cdir.resolve() or not is_complete(src, cell):
+            continue
+        cdir.mkdir(parents=True, exist_ok=True)
+        write_atomic(cdir / "cell.json", json.dumps(cell.to_json(), indent=2))
+        for name in ("trials.csv", "trials_long.csv"):
+            if (src / name).is_file():
+                with open(src / name, newline="") as f:
+                    reader = csv.DictReader(f)
+                    rows = [dict(r, variant=cell.variant) for r in reader]
+                write_trials(cdir / name, rows, tuple(reader.fieldnames))
+        for name in ADOPTED_FILES:
+            if (src / name).is_file():
+                write_atomic(cdir / name, (src / name).read_text())
+        result = json.loads((src / "result.json").read_text())
+        result.update(cell_id=cell.cell_id, variant=cell.variant, adopted_from=f"{src.parent.parent.name}/{src.name}")
+        write_atomic(cdir / "result.json", json.dumps(result, indent=2))  # last: marks it finished
+        return src
+    return None
 
 
 def eval_config(cfg, eval_set: tuple[str, ...], world: str):

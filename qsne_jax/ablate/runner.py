@@ -35,7 +35,7 @@ from pathlib import Path
 import jax
 
 from qsne_jax.provenance import provenance
-from qsne_jax.ablate.cells import is_complete, run_cell, write_atomic
+from qsne_jax.ablate.cells import adopt, is_complete, run_cell, write_atomic
 from qsne_jax.ablate.report import write_report
 from qsne_jax.ablate.spec import Cell, Spec
 from qsne_jax.devices import host_device_count, set_host_device_count
@@ -130,6 +130,9 @@ def run_study(
     info = dict(spec.summary(), machine=machine(), provenance=provenance(), cells=[c.cell_id for c in cells],
                 started=time.strftime("%Y-%m-%d %H:%M:%S"))
     write_atomic(out / "study.json", json.dumps(info, indent=2))
+    for c in cells:  # the same config, seeds and trials finished in another study of this folder
+        if not is_complete(out / "cells" / c.cell_id, c) and (src := adopt(c, out / "cells" / c.cell_id, out.parent)):
+            log(f"adopt  {c.cell_id} from {src.parent.parent.name}/{src.name}")
     todo = [c for c in cells if not is_complete(out / "cells" / c.cell_id, c)]
     done = {"ok": [], "skipped": [c.cell_id for c in cells if c not in todo], "failed": {}, "out": str(out)}
     for cid in done["skipped"]:

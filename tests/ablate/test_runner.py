@@ -66,6 +66,33 @@ def test_failed_cell_is_reported_others_finish_and_rerun_skips_finished(tmp_path
     assert (out / "trials.csv").read_text().count("\n") == 1 + 2 * 2 * 2 * 4
 
 
+def test_a_cell_another_study_finished_is_adopted_under_this_studys_name(tmp_path):
+    import csv
+
+    results = tmp_path / "results"
+    first = _spec(tmp_path, SPEC.replace('name = "fake"', 'name = "first"').replace("[variants.broken]\nagent.encoder = \"fourier\"\n", ""))
+    run_study(first, results / "ablate_first", cell_fn=fake_cell, log=lambda s: None)
+    # "mine" is "good" of the first study (same config, seeds and trials); "other" is new
+    second = _spec(tmp_path, SPEC.replace('name = "fake"', 'name = "second"').replace('baseline = "none"', 'baseline = "mine"')
+                   .replace("[variants.none]\nagent.encoder = \"none\"\n[variants.good]", "[variants.mine]")
+                   .replace("[variants.broken]", "[variants.other]"))
+    out, logs = results / "ablate_second", []
+    done = run_study(second, out, cell_fn=fake_cell, log=logs.append)
+    ids = {c.variant: c.cell_id for c in second.cells()}
+    src = {c.variant: c.cell_id for c in first.cells()}["good"]
+    assert ids["mine"].split("__")[-1] == src.split("__")[-1] and ids["mine"] != src
+    assert f"adopt  {ids['mine']} from ablate_first/{src}" in logs
+    assert _calls(out) == [ids["other"]] and ids["mine"] in done["skipped"]  # trained once, in the first study
+    result = json.loads((out / "cells" / ids["mine"] / "result.json").read_text())
+    assert (result["cell_id"], result["variant"], result["adopted_from"]) == (ids["mine"], "mine", f"ablate_first/{src}")
+    with open(out / "cells" / ids["mine"] / "trials.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    with open(results / "ablate_first" / "cells" / src / "trials.csv", newline="") as f:
+        orig = list(csv.DictReader(f))
+    assert [dict(r, variant="good") for r in rows] == orig and {r["variant"] for r in rows} == {"mine"}
+    assert "| lab | mine |" in (out / "table.md").read_text()
+
+
 def test_parallel_processes_fill_the_same_layout(tmp_path):
     spec = _spec(tmp_path)
     out = tmp_path / "out"
