@@ -46,7 +46,9 @@ ODOM_SEED = 5000
 
 
 def jax_track(field, cell_m, start, odom, ranges, s, key) -> np.ndarray:
-    """(T, 3) estimates of the jitted filter along one stream: odometry (T, 3), ranges (T, 720)."""
+    """(T, 3) estimates of the jitted filter along one stream: odometry (T, 3), ranges (T, 720);
+    ``field`` the map's distance field."""
+    field = jnp.asarray(localiser.log_likelihood_field(field, s, 30.0))
 
     def step(f, x):
         k, o, r = x
@@ -77,7 +79,9 @@ def describe_errors(per_trial: list[np.ndarray]) -> dict:
 
 
 def time_update(field, cell_m, s) -> dict:
-    """ms per jitted filter update for 32 envs (every gate open: the worst case)."""
+    """ms per jitted filter update for 32 envs (every gate open: the worst case); ``field`` the
+    map's distance field."""
+    field = jnp.asarray(localiser.log_likelihood_field(field, s, 30.0))
     n = 32
     f = jax.vmap(lambda k: localiser.init(k, jnp.array([5.0, 5.0, 0.0]), s))(jax.random.split(jax.random.PRNGKey(0), n))
     f = f._replace(updates=jnp.zeros(n, jnp.int32))  # the first-scan gate: a full update each call
@@ -105,7 +109,7 @@ def main() -> None:
         t0 = time.time()
         rec, _, _ = record_world(base, world, [], MappingSettings(trials=args.trials, pose_modes=("gt",)))
         w = build_world(world, 0)
-        field = jnp.asarray(localiser.distance_field(w.occupancy, w.cell_m))
+        field = localiser.distance_field(w.occupancy, w.cell_m)
         res = out["worlds"].setdefault(world, {})
         for cond in ("clean", "degraded"):
             for sname, s in localiser.AMCL_SETTINGS.items():

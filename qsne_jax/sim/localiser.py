@@ -12,7 +12,8 @@ The ingredients are AMCL's (Nav2's ``amcl``; Thrun, Burgard, Fox, Probabilistic 
   sensor    the likelihood field: ``max_beams`` rays spread evenly over the scan, null rays and
             max-range readings skipped; each endpoint read in the map's distance field d (m to
             the nearest occupied cell, nearest cell, DIST_MAX_M beyond the map);
-            pz = z_hit exp(-d^2 / (2 sigma_hit^2)) + z_rand / range_max, and a particle's weight
+            pz = z_hit exp(-d^2 / (2 sigma_hit^2)) + z_rand / range_max (log pz tabulated per
+            cell once per map, ``log_likelihood_field``: a lookup per beam), and a particle's weight
             multiplied by the product of pz over the beams (Probabilistic Robotics 6.4, Nav2's
             ``likelihood_field_prob`` without beam skipping), summed as logs: not Nav2's default
             ``likelihood_field``, 1 + sum(pz^3), which weighs a scan so little against the
@@ -100,27 +101,37 @@ def beam_indices(num_rays: int, max_beams: int) -> np.ndarray:
     return np.arange(0, num_rays, step)[:max_beams]
 
 
-def field_at(field: jax.Array, cell_m: float, xy: jax.Array) -> jax.Array:
-    """(..., 2) points (m) -> (...) distance-field values (nearest cell; DIST_MAX_M off the map)."""
-    h, w = field.shape
-    j = jnp.floor(xy[..., 0] / cell_m).astype(jnp.int32)
-    i = jnp.floor(xy[..., 1] / cell_m).astype(jnp.int32)
-    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
-    return jnp.where(inside, field[jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)], DIST_MAX_M)
+def log_pz(d_m, s: AmclSettings, range_max_m: float):
+    """log of the likelihood field's pz at distance ``d_m`` (m) from the nearest obstacle."""
+    return np.log(s.z_hit * np.exp(-np.square(d_m) / (2.0 * s.sigma_hit ** 2)) + s.z_rand / range_max_m)
 
 
-def sensor_log_weights(field: jax.Array, cell_m: float, particles: jax.Array, ranges_m: jax.Array,
+def log_likelihood_field(distance_m: np.ndarray, s: AmclSettings, range_max_m: float) -> np.ndarray:
+    """(H, W) ``distance_field`` -> (H, W) float32 log pz per cell: the sensor model's table (a
+    nearest-cell lookup of d, then pz of it, is a lookup of pz)."""
+    return log_pz(np.asarray(distance_m, np.float64), s, range_max_m).astype(np.float32)
+
+
+def sensor_log_weights(log_field: jax.Array, cell_m: float, particles: jax.Array, ranges_m: jax.Array,
                        angles_rad: jax.Array, s: AmclSettings, range_max_m: float) -> jax.Array:
     """(P, 3) particles, (B,) ranges (null < 0) at (B,) body-frame angles -> (P,) the log of the
-    likelihood field's factor, the sum over used beams of log pz (module docstring; 0 when no
-    beam is used: the scan then leaves the weights as they are)."""
+    likelihood field's factor, the sum over used beams of log pz read in ``log_field``
+    (``log_likelihood_field``; log pz(DIST_MAX_M) off the map); 0 when no beam is used: the scan
+    then leaves the weights as they are."""
     used = (ranges_m >= RANGE_MIN_M) & (ranges_m < range_max_m)
     r = jnp.where(used, ranges_m, 0.0)
-    ang = particles[:, 2:3] + angles_rad  # (P, B)
-    ends = particles[:, None, :2] + r[None, :, None] * jnp.stack([jnp.cos(ang), jnp.sin(ang)], -1)
-    d = field_at(field, cell_m, ends)
-    pz = s.z_hit * jnp.exp(-d ** 2 / (2.0 * s.sigma_hit ** 2)) + s.z_rand / range_max_m
-    return jnp.sum(jnp.where(used, jnp.log(pz), 0.0), axis=1)
+    # cos / sin of (yaw + beam angle) by the sum formulas: P + B transcendentals, not 2 P B
+    c, sn = jnp.cos(particles[:, 2:3]), jnp.sin(particles[:, 2:3])
+    ca, sa = jnp.cos(angles_rad), jnp.sin(angles_rad)
+    x = particles[:, 0:1] + r * (c * ca - sn * sa)  # (P, B)
+    y = particles[:, 1:2] + r * (sn * ca + c * sa)
+    h, w = log_field.shape
+    j = jnp.floor(x / cell_m).astype(jnp.int32)
+    i = jnp.floor(y / cell_m).astype(jnp.int32)
+    inside = (i >= 0) & (i < h) & (j >= 0) & (j < w)
+    lp = jnp.where(inside, log_field[jnp.clip(i, 0, h - 1), jnp.clip(j, 0, w - 1)],
+                   float(log_pz(DIST_MAX_M, s, range_max_m)))
+    return jnp.sum(jnp.where(used, lp, 0.0), axis=1)
 
 
 def _fold(a: jax.Array) -> jax.Array:
@@ -171,11 +182,12 @@ def init(key: jax.Array, pose0: jax.Array, s: AmclSettings) -> FilterState:
     return FilterState(pts, jnp.full((n,), 1.0 / n), pose0, pose0, pose0, jnp.int32(0))
 
 
-def update(key: jax.Array, f: FilterState, odom_pose: jax.Array, ranges_m: jax.Array, field: jax.Array,
+def update(key: jax.Array, f: FilterState, odom_pose: jax.Array, ranges_m: jax.Array, log_field: jax.Array,
            cell_m: float, s: AmclSettings, range_max_m: float, num_rays: int) -> FilterState:
     """One control step: the filter after the odometry reads ``odom_pose`` (3,) and the scan
-    ``ranges_m`` (num_rays,) arrives. A full update (motion, sensor, resampling) where the gates
-    open; else only the estimate moves with the odometry."""
+    ``ranges_m`` (num_rays,) arrives, on the map's ``log_likelihood_field`` (of ``s`` and
+    ``range_max_m``). A full update (motion, sensor, resampling) where the gates open; else only
+    the estimate moves with the odometry."""
     beams = beam_indices(num_rays, s.max_beams)
     angles = jnp.asarray(2.0 * np.pi * beams / num_rays, jnp.float32)
     moved = odometry.relative(f.odom_ref, odom_pose, jnp)
@@ -184,7 +196,7 @@ def update(key: jax.Array, f: FilterState, odom_pose: jax.Array, ranges_m: jax.A
     k_motion, k_resample = jax.random.split(key)
     pts = jnp.where(f.updates > 0, sample_motion(k_motion, f.particles, moved, s.alphas), f.particles)
     # a product of 60 factors down to z_rand / range_max each underflows float32: normalise in logs
-    w = jax.nn.softmax(jnp.log(f.weights) + sensor_log_weights(field, cell_m, pts, ranges_m[beams], angles, s, range_max_m))
+    w = jax.nn.softmax(jnp.log(f.weights) + sensor_log_weights(log_field, cell_m, pts, ranges_m[beams], angles, s, range_max_m))
     est = mean_pose(pts, w)
     n = w.shape[0]
     full = FilterState(systematic_resample(k_resample, pts, w), jnp.full((n,), 1.0 / n), odom_pose, est, est,
