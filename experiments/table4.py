@@ -27,16 +27,21 @@ estimate > 0.3 m off at the end); the paper's numbers beside (its Table 4 is the
     python experiments/table4.py [--run runs/learn_office_teach20/qsne] [--worlds office indoor outdoor parking]
         [--sources true amcl_paper amcl_nav2] [--bindings paper nav2] [--trials 100] [--tag _x]
 
-Writes experiments/results/table4<tag>.json (cells of earlier calls with the same policy and
-protocol kept, so worlds and sources can be added one call at a time) and table4<tag>.md.
+Writes experiments/results/table4<tag>.json and table4<tag>.md. Resumable: a cell (world and pose
+source) that an earlier call with the same run folder and protocol wrote is kept and not run
+again, so the table grows a cell at a time and an interrupted call loses one cell at most. Each
+cell records the digest of the parameters it scored (``policy_digest``): the run folder retrained
+between calls (same config and seeds, another machine) shows as a second digest in the .md.
 """
 
 import argparse
+import hashlib
 import json
 import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from qsne_jax.baselines.run import baseline_summary, run_baseline
@@ -78,6 +83,14 @@ def failure_modes(rows: list[dict]) -> dict:
     )
 
 
+def digest(params) -> str:
+    """sha1 of the parameter leaves (their bytes, in tree order): which training a cell scored."""
+    h = hashlib.sha1()
+    for leaf in jax.tree.leaves(params):
+        h.update(np.ascontiguousarray(np.asarray(leaf)).tobytes())
+    return h.hexdigest()[:12]
+
+
 def column(rows: list[dict], extra=()) -> dict:
     return dict(summary=summarize(rows, METRICS + tuple(extra)), success=wilson(sum(r["success"] for r in rows), len(rows)))
 
@@ -107,12 +120,22 @@ def main():
     same = old.get("policy") == out["policy"] and old.get("protocol") == out["protocol"]
     out["cells"] = old.get("cells", {}) if same else {}
 
+    policy_digest = digest(params)
+
     def save():
         out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
+
+    def done(key: str) -> bool:
+        if key in out["cells"]:
+            print(f"{key}: kept from an earlier call", flush=True)
+            return True
+        return False
 
     for world in args.worlds:
         wcfg = replace(cfg_run, world={"name": world}, degrade={"condition": "both"})
         for name in args.sources:
+            if done(f"{world}/{name}"):
+                continue
             t0 = time.time()
             cfg = replace(wcfg, env=source_env(name))
             cols = split_columns(evaluate_columns(cfg, seeds, params, args.trials))
@@ -120,7 +143,7 @@ def main():
             stack = run_baseline(replace(cfg, baseline={"localisation": "env"}), args.trials).rows
             cell = dict(source=name, policy=column(cols["alone"], ("loc_error_mean_m",)),
                         stack=dict(column(stack, ("loc_error_mean_m",)), failure_modes=failure_modes(stack)),
-                        policy_vs_stack=mcnemar_by_trial(cols["alone"], stack),
+                        policy_vs_stack=mcnemar_by_trial(cols["alone"], stack), policy_digest=policy_digest,
                         policy_wall_s=round(t1 - t0, 1), stack_wall_s=round(time.time() - t1, 1),
                         policy_rows=cols["alone"], stack_rows=stack)
             if "shield" in cols:
@@ -133,6 +156,8 @@ def main():
                   f"{cell['stack']['success']['rate']:.0%}, pooled McNemar p {cell['policy_vs_stack']['pooled']['p']:.3g} "
                   f"({time.time() - t0:.0f} s)", flush=True)
         for s in args.bindings:
+            if done(f"{world}/nav2_bindings_{s}"):
+                continue
             t0 = time.time()
             stack = run_baseline(replace(wcfg, baseline={"localisation": "amcl", "amcl": s}), args.trials).rows
             out["cells"][f"{world}/nav2_bindings_{s}"] = dict(
@@ -181,6 +206,10 @@ def markdown(out: dict) -> str:
                 v = PAPER[world][name]
                 lines.append(f"| {world} | paper (real robot) | {name} | {v[0][0]} ± {v[0][1]} | {v[1][0]} ± {v[1][1]} | "
                              f"{v[2][0]} ± {v[2][1]} | {v[3][0]} ± {v[3][1]} | | |")
+    digests = sorted({c["policy_digest"] for c in out["cells"].values() if "policy_digest" in c})
+    if len(digests) > 1:
+        lines += ["", f"The policy cells come from {len(digests)} trainings of the run folder (same config and seeds; "
+                  f"parameter digests {', '.join(digests)}), each cell from one."]
     lines += ["", "The stack's failure modes (halted / pose jump / collided after a shifted pose):", ""]
     for key, c in out["cells"].items():
         f = c["stack"]["failure_modes"]

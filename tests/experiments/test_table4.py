@@ -1,0 +1,59 @@
+"""experiments/table4.py: a second call keeps the cells an earlier one wrote for the same run
+folder and protocol (not run again), and the .md says when its cells scored different trainings."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+
+from conftest import paper_config
+
+_SCRIPT = Path(__file__).resolve().parents[2] / "experiments" / "table4.py"
+_spec = importlib.util.spec_from_file_location("table4", _SCRIPT)
+table4 = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(table4)
+
+
+def _rows(n, ok, **extra):
+    return [dict(seed=0, trial=t, success=ok(t), path_length_m=5.0, time_to_goal_s=9.0, collisions=0, steps=90,
+                 timeout=not ok(t), loc_error_mean_m=0.1, loc_error_final_m=0.1, loc_jump_max_m=0.0, **extra)
+            for t in range(n)]
+
+
+def test_cells_of_an_earlier_call_are_kept_and_trainings_are_told_apart(tmp_path, monkeypatch):
+    params = {"w": np.zeros(3, np.float32)}
+    calls = []
+    monkeypatch.setattr(table4, "RESULTS", tmp_path)
+    monkeypatch.setattr(table4, "enable_compilation_cache", lambda: None)
+    monkeypatch.setattr(table4, "load_params", lambda run: (paper_config(), [0], params, 7))
+
+    def policy(cfg, seeds, p, trials):
+        calls.append(("policy", cfg.world.name, cfg.env.localisation))
+        return _rows(trials, lambda t: True, shield=False) + _rows(trials, lambda t: True, shield=True, shield_rate=0.1)
+
+    def stack(cfg, trials):
+        calls.append(("stack", cfg.world.name, cfg.baseline.localisation))
+        return SimpleNamespace(rows=_rows(trials, lambda t: t % 2 == 0))
+
+    monkeypatch.setattr(table4, "evaluate_columns", policy)
+    monkeypatch.setattr(table4, "run_baseline", stack)
+    argv = ["table4.py", "--run", str(tmp_path / "run"), "--worlds", "lab", "--sources", "true", "--bindings", "--trials", "4"]
+    monkeypatch.setattr(sys, "argv", argv)
+    table4.main()
+    assert calls == [("policy", "lab", "true"), ("stack", "lab", "env")]
+    # a second call with one more source: the first cell is kept, only the new one runs
+    monkeypatch.setattr(sys, "argv", argv[:6] + ["true", "amcl_paper"] + argv[7:])
+    params["w"] = np.ones(3, np.float32)  # the run folder retrained in between
+    table4.main()
+    assert calls[2:] == [("policy", "lab", "amcl"), ("stack", "lab", "env")]
+    out = json.loads((tmp_path / "table4.json").read_text())
+    assert list(out["cells"]) == ["lab/true", "lab/amcl_paper"]
+    d = [out["cells"][k]["policy_digest"] for k in ("lab/true", "lab/amcl_paper")]
+    assert d[0] != d[1] and d[0] == table4.digest({"w": np.zeros(3, np.float32)})
+    assert f"from 2 trainings of the run folder (same config and seeds; parameter digests {', '.join(sorted(d))})" \
+        in (tmp_path / "table4.md").read_text()
+    # the stack wins trials 0 and 2 of 4 alike; the policy all four: 2 discordant pairs
+    assert out["cells"]["lab/true"]["policy_vs_stack"]["pooled"]["p"] == 0.5
