@@ -786,23 +786,26 @@ def localisation_section() -> list[str]:
 # --- stale studies and the index of everything else ---------------------------------------------------------
 
 
-def paper_specs() -> list:
-    """The shipped study specs that test the paper's claims (``[claims]``), full size."""
+def paper_studies() -> list[tuple]:
+    """(spec, its cells, how many of them are finished) of each shipped study spec that tests
+    the paper's claims (``[claims]``), full size."""
     from qsne_jax.ablate.spec import load_spec
 
-    return [s for s in (load_spec(p) for p in sorted((ROOT / "experiments").glob("ablate_*.toml"))) if s.claims]
+    out = []
+    for path in sorted((ROOT / "experiments").glob("ablate_*.toml")):
+        spec = load_spec(path)
+        if spec.claims:
+            cells = spec.cells()
+            done = sum((RESULTS / f"ablate_{spec.name}" / "cells" / c.cell_id / "result.json").is_file() for c in cells)
+            out.append((spec, cells, done))
+    return out
 
 
-def finished_cells(spec) -> int:
-    return sum((RESULTS / f"ablate_{spec.name}" / "cells" / c.cell_id / "result.json").is_file() for c in spec.cells())
-
-
-def paper_studies_section() -> list[str]:
+def paper_studies_section(studies: list[tuple]) -> list[str]:
     """Each paper study's progress (cells of the shipped spec finished) and its claims' verdicts,
     read from its summary.json (``ablate/report.claim_verdicts``)."""
     rows, claims = [], []
-    for spec in paper_specs():
-        cells, done = spec.cells(), finished_cells(spec)
+    for spec, cells, done in studies:
         summ = load(RESULTS / f"ablate_{spec.name}" / "summary.json") or {} if done else {}
         rows.append([code(f"qsne ablate experiments/{Path(spec.path).name}"), spec.paper,
                      f"{done} of {len(cells)}", len(spec.seeds), spec.trials])
@@ -823,9 +826,11 @@ def paper_studies_section() -> list[str]:
     return out
 
 
-def stale_section() -> list[str]:
+def stale_section(studies: list[tuple]) -> list[str]:
+    """The ablate_* result folders of no shipped spec (``studies``: ``paper_studies``) and not the
+    drive study's."""
     rows = []
-    fresh = {f"ablate_{s.name}" for s in paper_specs() if finished_cells(s)}
+    fresh = {f"ablate_{spec.name}" for spec, _, done in studies if done}
     for study in sorted(p for p in RESULTS.glob("ablate_*") if p.is_dir() and p.name != STUDIES["drive"]
                         and p.name not in fresh):
         d = load(study / "study.json") or {}
@@ -1046,8 +1051,9 @@ def results_page(today: Today, perf_shown: set[str]) -> list[str]:
     out += baselines_section()
     out += mapping_section()
     out += localisation_section()
-    out += paper_studies_section()
-    out += stale_section()
+    studies = paper_studies()
+    out += paper_studies_section(studies)
+    out += stale_section(studies)
     out += index_section(perf_shown)
     return out
 

@@ -61,18 +61,20 @@ def test_lead_at_equal_steps():
 
 def test_paper_studies_count_the_shipped_specs_cells_and_show_the_claims_verdicts(tmp_path, monkeypatch):
     monkeypatch.setattr(make_docs, "RESULTS", tmp_path)
-    spec = next(s for s in make_docs.paper_specs() if s.name == "encoders")
+    spec = next(s for s, _, _ in make_docs.paper_studies() if s.name == "encoders")
     (tmp_path / "ablate_encoders" / "cells" / "stale__indoor__0000000000").mkdir(parents=True)
     (tmp_path / "ablate_encoders" / "cells" / "stale__indoor__0000000000" / "result.json").write_text("{}")
-    assert "| 0 of 15 | 5 | 100 |" in "\n".join(make_docs.paper_studies_section())  # a cell of another config
+    # a cell of another config
+    assert "| 0 of 15 | 5 | 100 |" in "\n".join(make_docs.paper_studies_section(make_docs.paper_studies()))
     cdir = tmp_path / "ablate_encoders" / "cells" / spec.cells()[0].cell_id
     cdir.mkdir(parents=True)
     (cdir / "result.json").write_text("{}")
     claim = dict(text="The PQC beats the MLP", env="indoor", paper_points=9.0, improvement_points=-2.0,
                  ci_points=[-6.5, 2.5], n_seeds=1, verdict="disagrees with the paper's size (+9 above our interval)")
     (tmp_path / "ablate_encoders" / "summary.json").write_text(json.dumps({"claims": [claim]}))
-    text = "\n".join(make_docs.paper_studies_section())
+    studies = make_docs.paper_studies()
+    text = "\n".join(make_docs.paper_studies_section(studies))
     assert "| 1 of 15 | 5 | 100 |" in text
     assert ("| encoders | The PQC beats the MLP | indoor | +9 | -2.0 [-6.5, +2.5] (1 of 5 seeds) | "
             "disagrees with the paper's size (+9 above our interval) |") in text
-    assert "ablate_encoders" not in "\n".join(make_docs.stale_section())  # a fresh study is not stale
+    assert "ablate_encoders" not in "\n".join(make_docs.stale_section(studies))  # a fresh study is not stale
