@@ -187,8 +187,8 @@ class NavEnv(Env):
         if cfg.env.localisation == "amcl":
             self.amcl = localiser.AMCL_SETTINGS[cfg.env.amcl]
             self.loc_fields = jnp.asarray(np.stack([
-                localiser.log_likelihood_field(localiser.distance_field(wd.occupancy, wd.cell_m), self.amcl,
-                                               cfg.lidar.range_max_m) for wd in self.worlds]))
+                localiser.log_likelihood_field(wd.occupancy, wd.cell_m, self.amcl, cfg.lidar.range_max_m)
+                for wd in self.worlds]))
         if cfg.env.progress_distance == "geodesic" or cfg.env.goal_input == "waypoint":
             fields = np.stack([
                 geodesic.goal_fields_cached(wd.occupancy, wd.cell_m, g)

@@ -106,10 +106,10 @@ def log_pz(d_m, s: AmclSettings, range_max_m: float):
     return np.log(s.z_hit * np.exp(-np.square(d_m) / (2.0 * s.sigma_hit ** 2)) + s.z_rand / range_max_m)
 
 
-def log_likelihood_field(distance_m: np.ndarray, s: AmclSettings, range_max_m: float) -> np.ndarray:
-    """(H, W) ``distance_field`` -> (H, W) float32 log pz per cell: the sensor model's table (a
-    nearest-cell lookup of d, then pz of it, is a lookup of pz)."""
-    return log_pz(np.asarray(distance_m, np.float64), s, range_max_m).astype(np.float32)
+def log_likelihood_field(occupancy: np.ndarray, cell_m: float, s: AmclSettings, range_max_m: float) -> np.ndarray:
+    """(H, W) bool occupancy -> (H, W) float32 log pz of each cell's ``distance_field``: the
+    sensor model's table (a nearest-cell lookup of d, then pz of it, is a lookup of pz)."""
+    return log_pz(distance_field(occupancy, cell_m).astype(np.float64), s, range_max_m).astype(np.float32)
 
 
 def sensor_log_weights(log_field: jax.Array, cell_m: float, particles: jax.Array, ranges_m: jax.Array,

@@ -20,7 +20,7 @@ def test_likelihood_field_against_brute_force():
     occ[12:18, 20] = True
     cell = 0.1
     s = localiser.AMCL_SETTINGS["nav2"]
-    field = localiser.log_likelihood_field(localiser.distance_field(occ, cell), s, 30.0)
+    field = localiser.log_likelihood_field(occ, cell, s, 30.0)
     centres = np.stack(np.nonzero(occ)[::-1], 1) * cell + cell / 2  # (x, y) of occupied cells
     particles = np.column_stack([rng.uniform(0.5, 2.5, 7), rng.uniform(0.3, 1.7, 7), rng.uniform(-3, 3, 7)])
     angles = np.linspace(0, 2 * np.pi, 12, endpoint=False)
@@ -80,8 +80,7 @@ def lab_route():
 def _track(env, poses, scans, settings, init_offset, key=0):
     """The filter along ``poses`` with exact odometry and ``scans``: position error per step."""
     cell = env.worlds[0].cell_m
-    field = jnp.asarray(localiser.log_likelihood_field(localiser.distance_field(env.worlds[0].occupancy, cell),
-                                                       settings, 30.0))
+    field = jnp.asarray(localiser.log_likelihood_field(env.worlds[0].occupancy, cell, settings, 30.0))
     f = localiser.init(jax.random.PRNGKey(key), jnp.asarray(poses[0] + init_offset), settings)
     step = jax.jit(lambda k, f, odo, r: localiser.update(k, f, odo, r, field, cell, settings, 30.0, 720))
     errs = []
