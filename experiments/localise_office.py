@@ -10,8 +10,11 @@ columns) with the goal offset and the waypoint computed from a pose estimate ins
 Only the pose source differs from the true-pose evaluation: same physics, scans and noise
 draws, so the trials pair exactly (McNemar's exact test per seed and pooled).
 
-    python experiments/localise_office.py [--tag _teach20] [--variants qsne]
+    python experiments/localise_office.py [--tag _teach20] [--variants qsne] [--runs DIR ...]
         [--sources odometry_x1 odometry_x3 amcl_paper amcl_nav2] [--trials 100] [--long-trials 100]
+
+``--runs``: the one variant's run folders (one config, seeds trained in separate runs, pooled) in
+place of runs/learn_office<tag>/<variant>.
 
 A band with 0 trials is skipped; what an earlier call wrote for other bands and sources stays.
 
@@ -34,7 +37,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import pose_source, replace
 from qsne_jax.evaluate.run import band_config, evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import column_report, describe, json_ready, mcnemar_by_trial, seed_bootstrap
-from qsne_jax.train.run_folder import load_params
+from qsne_jax.train.run_folder import load_runs
 from qsne_jax.provenance import provenance
 
 
@@ -68,7 +71,10 @@ def main() -> None:
     ap.add_argument("--sources", nargs="+", default=["odometry_x1", "odometry_x3", "amcl_paper", "amcl_nav2"])
     ap.add_argument("--trials", type=int, default=100, help="3-15 m trials (0: none)")
     ap.add_argument("--long-trials", type=int, default=100, help="15-40 m trials (0: none)")
+    ap.add_argument("--runs", nargs="+", help="the variant's run folder(s), pooled (one variant only)")
     args = ap.parse_args()
+    if args.runs and len(args.variants) != 1:
+        raise SystemExit("--runs names the run folders of one variant: give --variants one name")
     for name in args.sources:  # a bad name fails before any evaluation
         source_settings(name)
     enable_compilation_cache()
@@ -89,10 +95,11 @@ def main() -> None:
     learned = json.loads(learn.read_text()).get("variants", {}) if learn.exists() else {}
     bands = [(band, n) for band, n in (("short", args.trials), ("long", args.long_trials)) if n]
     for variant in args.variants:
-        run_dir = ROOT / "runs" / f"learn_office{args.tag}" / variant
-        cfg, seeds, params, update = load_params(run_dir)
+        run_dirs = [Path(r).absolute() for r in args.runs] if args.runs else [ROOT / "runs" / f"learn_office{args.tag}" / variant]
+        cfg, seeds, params, update = load_runs(run_dirs)
         v = out.setdefault("variants", {}).setdefault(variant, {})
-        v.update(run=str(run_dir.relative_to(ROOT)), update=update, seeds=seeds, trained_with=pose_source(cfg.env))
+        runs = [str(r.relative_to(ROOT)) if r.is_relative_to(ROOT) else str(r) for r in run_dirs]
+        v.update(run=runs[0] if len(runs) == 1 else runs, update=update, seeds=seeds, trained_with=pose_source(cfg.env))
         for band, trials in bands:
             b = v.setdefault(band, {})
             # learn_office evaluated the run under its own pose source: its rows are the true

@@ -33,7 +33,6 @@ import time
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from qsne_jax.baselines.run import baseline_summary, run_baseline
@@ -42,7 +41,7 @@ from qsne_jax.config import replace, with_overrides
 from qsne_jax.evaluate.run import evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import describe, fmt_pm, paired_t, seed_rates, summarize, trial_means
 from qsne_jax.train.loop import schedule
-from qsne_jax.train.run_folder import load_params
+from qsne_jax.train.run_folder import load_runs
 
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "experiments" / "results"
@@ -133,21 +132,6 @@ def main():
         RESULTS.mkdir(parents=True, exist_ok=True)
         out_path.write_text(json.dumps(out, indent=1))
     (RESULTS / f"table11{args.tag}.md").write_text(markdown(out))
-
-
-def load_runs(dirs: list[str]):
-    """``load_params`` of one or more run folders of the same config and update, their seeds and
-    params concatenated."""
-    parts = [load_params(d) for d in dirs]
-    cfg, _, _, update = parts[0]
-    for d, (c, _, _, u) in zip(dirs[1:], parts[1:]):
-        if c != cfg or u != update:
-            raise SystemExit(f"{d}: another config or update than {dirs[0]}; pool only runs of one experiment")
-    seeds = [s for p in parts for s in p[1]]
-    if len(set(seeds)) != len(seeds):
-        raise SystemExit(f"{dirs}: seeds repeat across the runs: {seeds}")
-    params = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[p[2] for p in parts])
-    return cfg, seeds, params, update
 
 
 def _rel(run: str) -> str:

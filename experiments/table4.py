@@ -14,7 +14,8 @@ And (``--bindings``) the stack alone on Nav2's own AMCL (the ``amcl`` bindings, 
 or nav2 settings): the policy's rollout is one jitted program and cannot call them, so these
 rows have no policy column.
 
-The policy is the run's (every seed in it), trained on office only: elsewhere it is a transfer.
+The policy is the run's (every seed in it; several run folders of one config, seeds trained
+separately, are pooled), trained on office only: elsewhere it is a transfer.
 It is scored alone (shield off: the headline) and with the safety shield, on the same trials.
 Per cell: success with its Wilson 95 % interval, path length and time to goal (successful
 trials), collisions per trial; McNemar's exact test of the policy's success against the stack's,
@@ -24,7 +25,7 @@ estimate jumped > 0.5 m more than the robot moved in one step; shifted: collided
 estimate > 0.3 m off at the end); the paper's numbers beside (its Table 4 is the real robot,
 10 trials, AMCL with the paper's settings: compare with the amcl_paper rows).
 
-    python experiments/table4.py [--run runs/learn_office_teach20/qsne] [--worlds office indoor outdoor parking]
+    python experiments/table4.py [--run runs/learn_office_teach20/qsne ...] [--worlds office indoor outdoor parking]
         [--sources true amcl_paper amcl_nav2] [--bindings paper nav2] [--trials 100] [--tag _x]
 
 Writes experiments/results/table4<tag>.json and table4<tag>.md. Resumable: a cell (world and pose
@@ -49,7 +50,7 @@ from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace
 from qsne_jax.evaluate.run import evaluate_columns, split_columns
 from qsne_jax.evaluate.stats import fmt_pm, json_ready, mcnemar_by_trial, summarize, wilson
-from qsne_jax.train.run_folder import load_params
+from qsne_jax.train.run_folder import load_runs
 from qsne_jax.provenance import provenance
 
 
@@ -97,7 +98,8 @@ def column(rows: list[dict], extra=()) -> dict:
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", default=str(ROOT / "runs" / "learn_office_teach20" / "qsne"))
+    ap.add_argument("--run", nargs="+", default=[str(ROOT / "runs" / "learn_office_teach20" / "qsne")],
+                    help="run folder(s) of one config, their seeds pooled")
     ap.add_argument("--worlds", nargs="+", default=["office", "indoor", "outdoor", "parking"])
     ap.add_argument("--sources", nargs="+", default=["true", "amcl_paper", "amcl_nav2"])
     ap.add_argument("--bindings", nargs="*", default=["paper", "nav2"], choices=["paper", "nav2"],
@@ -108,10 +110,10 @@ def main():
     for name in args.sources:  # a bad name fails before anything runs
         source_env(name)
     enable_compilation_cache()
-    cfg_run, seeds, params, update = load_params(args.run)
-    run = Path(args.run).absolute()
+    cfg_run, seeds, params, update = load_runs(args.run)
+    runs = [Path(r).absolute() for r in args.run]
     out = dict(command="python experiments/table4.py " + " ".join(sys.argv[1:]),
-               policy=dict(run=str(run.relative_to(ROOT)) if run.is_relative_to(ROOT) else str(run), seeds=seeds,
+               policy=dict(run=[str(r.relative_to(ROOT)) if r.is_relative_to(ROOT) else str(r) for r in runs], seeds=seeds,
                            update=update),
                protocol=dict(trials=args.trials, trial_keys="10000 + i", condition="both", goals_m="the world's 3-15 m"),
                paper=PAPER, provenance=provenance())
@@ -171,7 +173,7 @@ def main():
 
 def markdown(out: dict) -> str:
     lines = ["# Table 4 regenerated, like for like (experiments/table4.py)", "",
-             f"Policy: `{out['policy']['run']}` (seeds {out['policy']['seeds']}, trained on office). "
+             "Policy: " + ", ".join(f"`{r}`" for r in out['policy']['run']) + f" (seeds {out['policy']['seeds']}, trained on office). "
              f"{out['protocol']['trials']} paired trials per cell (keys 10000 + i), goals at the world's 3-15 m, "
              "standard degradation. Each row runs both local planners on the same pose source. "
              f"Commit {out['provenance']['commit']}, {out['provenance']['machine']['cores']}-core "

@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 from qsne_jax.agent import policy
-from qsne_jax.config import Config, from_stored, to_dict
+from qsne_jax.config import Config, from_stored, replace, to_dict
 from qsne_jax.train import checkpoint, td3_loop
 
 
@@ -73,3 +73,19 @@ def load_params(run_dir: str | Path) -> tuple[Config, list[int], dict, int]:
     template = jax.tree.map(lambda x: jax.ShapeDtypeStruct((len(seeds),) + x.shape, x.dtype), one)
     params, meta = checkpoint.load_subtree(last, ".params", template)
     return cfg, seeds, jax.tree.map(jnp.asarray, params), int(meta["update"])
+
+
+def load_runs(run_dirs: list[str | Path]) -> tuple[Config, list[int], dict, int]:
+    """``load_params`` of one or more run folders of one experiment (seeds trained in separate
+    runs), their seeds and params concatenated on axis 0. The runs must agree on the config
+    (``log``, which does not touch the params, aside) and the update; a seed may not repeat."""
+    parts = [load_params(d) for d in run_dirs]
+    cfg, _, _, update = parts[0]
+    for d, (c, _, _, u) in zip(run_dirs[1:], parts[1:]):
+        if replace(c, log=to_dict(cfg)["log"]) != cfg or u != update:
+            raise ValueError(f"{d}: another config or update than {run_dirs[0]}; pool only runs of one experiment")
+    seeds = [s for p in parts for s in p[1]]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"{[str(d) for d in run_dirs]}: seeds repeat across the runs: {seeds}")
+    params = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[p[2] for p in parts])
+    return cfg, seeds, params, update

@@ -28,7 +28,7 @@ def test_cells_of_an_earlier_call_are_kept_and_trainings_are_told_apart(tmp_path
     calls = []
     monkeypatch.setattr(table4, "RESULTS", tmp_path)
     monkeypatch.setattr(table4, "enable_compilation_cache", lambda: None)
-    monkeypatch.setattr(table4, "load_params", lambda run: (paper_config(), [0], params, 7))
+    monkeypatch.setattr(table4, "load_runs", lambda runs: (paper_config(), [0], params, 7))
 
     def policy(cfg, seeds, p, trials):
         calls.append(("policy", cfg.world.name, cfg.env.localisation))
