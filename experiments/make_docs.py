@@ -1111,15 +1111,20 @@ def deviations_block() -> list[str]:
         per_seed = d.get("per_seed", {})
         seeds = " / ".join(f"{100 * v['success']:.0f}" for v in per_seed.values())
         coll = sum(v.get("collided", 0) for v in per_seed.values()) / max(len(per_seed), 1)
-        seed = next((x for x in s.get("seed_tests", []) if x["env"] == env and x["variant"] == variant
-                     and x["metric"] == "success"), None)
-        if seed:  # seeds as clusters, Holm over the study's table
-            test = (f"{100 * seed['diff']:+.1f} [{100 * seed['ci'][0]:+.1f}, {100 * seed['ci'][1]:+.1f}] points, "
-                    f"Holm p {fmt(seed['p_holm'], '.2g')}"
-                    + (f", detectable {100 * seed['mdd_baseline']:.1f}" if seed["mdd_baseline"] > 0 else ""))
-        else:
-            test = f"p {fmt(tests[study].get(variant, {}).get('p'), '.0e')}"
-        out = f"{pct(get(d, 'success.mean'))} ({seeds}), {pct(coll)} collided, {test}"
+        def seed_test(metric: str) -> str | None:
+            """The difference against the full config, seeds as clusters, Holm over the study's table."""
+            t = next((x for x in s.get("seed_tests", []) if x["env"] == env and x["variant"] == variant
+                      and x["metric"] == metric), None)
+            if t is None:
+                return None
+            return (f"{100 * t['diff']:+.1f} [{100 * t['ci'][0]:+.1f}, {100 * t['ci'][1]:+.1f}] points, "
+                    f"Holm p {fmt(t['p_holm'], '.2g')}"
+                    + (f", detectable {100 * t['mdd_baseline']:.1f}" if t["mdd_baseline"] > 0 else ""))
+
+        test = seed_test("success") or f"p {fmt(tests[study].get(variant, {}).get('p'), '.0e')}"
+        collided = seed_test("collided")
+        out = (f"{pct(get(d, 'success.mean'))} ({seeds}), {test}; {pct(coll)} collided"
+               + (f", {collided}" if collided else ""))
         sh = s.get("columns", {}).get(f"{env}|{variant}", {}).get("shield")
         if sh:
             out += f"; + shield {pct(get(sh, 'success.rate'))} ({pct(get(sh, 'shield_rate.mean'))} replaced)"
