@@ -45,11 +45,9 @@ ROOT = Path(__file__).resolve().parent.parent
 ODOM_SEED = 5000
 
 
-def jax_track(occ, cell_m, start, odom, ranges, s, key) -> np.ndarray:
+def jax_track(field, cell_m, start, odom, ranges, s, key) -> np.ndarray:
     """(T, 3) estimates of the jitted filter along one stream: odometry (T, 3), ranges (T, 720);
-    ``occ`` the static map."""
-    field = jnp.asarray(localiser.log_likelihood_field(occ, cell_m, s, 30.0))
-
+    ``field`` the map's ``localiser.log_likelihood_field`` for ``s``."""
     def step(f, x):
         k, o, r = x
         f = localiser.update(k, f, o, r, field, cell_m, s, 30.0, ranges.shape[-1])
@@ -78,10 +76,9 @@ def describe_errors(per_trial: list[np.ndarray]) -> dict:
                 lost_share=float((allv > 0.5).mean()), steps=int(allv.size))
 
 
-def time_update(occ, cell_m, s) -> dict:
-    """ms per jitted filter update for 32 envs (every gate open: the worst case); ``occ`` the
-    static map."""
-    field = jnp.asarray(localiser.log_likelihood_field(occ, cell_m, s, 30.0))
+def time_update(field, cell_m, s) -> dict:
+    """ms per jitted filter update for 32 envs (every gate open: the worst case); ``field`` the
+    map's ``localiser.log_likelihood_field`` for ``s``."""
     n = 32
     f = jax.vmap(lambda k: localiser.init(k, jnp.array([5.0, 5.0, 0.0]), s))(jax.random.split(jax.random.PRNGKey(0), n))
     f = f._replace(updates=jnp.zeros(n, jnp.int32))  # the first-scan gate: a full update each call
@@ -109,6 +106,9 @@ def main() -> None:
         t0 = time.time()
         rec, _, _ = record_world(base, world, [], MappingSettings(trials=args.trials, pose_modes=("gt",)))
         w = build_world(world, 0)
+        # the sensor model's table depends on the map and the settings only: once per world
+        fields = {sname: jnp.asarray(localiser.log_likelihood_field(w.occupancy, w.cell_m, s, 30.0))
+                  for sname, s in localiser.AMCL_SETTINGS.items()}
         res = out["worlds"].setdefault(world, {})
         for cond in ("clean", "degraded"):
             for sname, s in localiser.AMCL_SETTINGS.items():
@@ -118,7 +118,7 @@ def main() -> None:
                     true = rec.pose[i, :steps].astype(np.float64)
                     odom = odometry.drift_odometry(true, odometry.DEFAULT_DRIFT, ODOM_SEED + i)
                     ranges = rec.clean_m[i, :steps] if cond == "clean" else rec.noisy_m[i, :steps]
-                    errs["jax"].append(errors(jax_track(w.occupancy, w.cell_m, true[0], odom, ranges, s,
+                    errs["jax"].append(errors(jax_track(fields[sname], w.cell_m, true[0], odom, ranges, s,
                                                         jax.random.PRNGKey(i)), true))
                     errs["nav2"].append(errors(nav2_track(w.occupancy, w.cell_m, true[0], true, odom, ranges, s), true))
                     errs.setdefault("odometry", []).append(errors(odom, true))
@@ -127,7 +127,7 @@ def main() -> None:
                 print(f"{world} {cond} {sname}: {line}", flush=True)
         res["wall_s"] = round(time.time() - t0, 1)
         Path(args.out).write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
-    out["cost"] = {name: time_update(w.occupancy, w.cell_m, s) for name, s in localiser.AMCL_SETTINGS.items()}
+    out["cost"] = {name: time_update(fields[name], w.cell_m, s) for name, s in localiser.AMCL_SETTINGS.items()}
     Path(args.out).write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
     print(f"wrote {args.out}: {out['cost']}")
 

@@ -39,6 +39,7 @@ from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
 from qsne_jax.evaluate.run import evaluate_columns, split_columns
+from qsne_jax.errors import QsneError
 from qsne_jax.evaluate.stats import describe, fmt_pm, paired_t, seed_rates, summarize, trial_means
 from qsne_jax.train.loop import schedule
 from qsne_jax.train.run_folder import load_runs
@@ -85,7 +86,10 @@ def main():
         if missing:
             out["methods"][name] = dict(run=missing, status="not trained (no run folder)")
             continue
-        cfg, seeds, params, update = load_runs(dirs)
+        try:
+            cfg, seeds, params, update = load_runs(dirs)
+        except QsneError as e:  # runs that cannot be pooled: one line, as every bad input here
+            raise SystemExit(str(e)) from e
         loaded[name] = (cfg, seeds, params)
         update_of[name] = update
         run = _rel(dirs[0]) if len(dirs) == 1 else [_rel(d) for d in dirs]

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 from qsne_jax.agent import policy
 from qsne_jax.config import Config, from_stored, replace, to_dict
+from qsne_jax.errors import QsneError
 from qsne_jax.train import checkpoint, td3_loop
 
 
@@ -83,9 +84,9 @@ def load_runs(run_dirs: list[str | Path]) -> tuple[Config, list[int], dict, int]
     cfg, _, _, update = parts[0]
     for d, (c, _, _, u) in zip(run_dirs[1:], parts[1:]):
         if replace(c, log=to_dict(cfg)["log"]) != cfg or u != update:
-            raise ValueError(f"{d}: another config or update than {run_dirs[0]}; pool only runs of one experiment")
+            raise QsneError(f"{d}: another config or update than {run_dirs[0]}; pool only runs of one experiment")
     seeds = [s for p in parts for s in p[1]]
     if len(set(seeds)) != len(seeds):
-        raise ValueError(f"{[str(d) for d in run_dirs]}: seeds repeat across the runs: {seeds}")
+        raise QsneError(f"{[str(d) for d in run_dirs]}: seeds repeat across the runs: {seeds}")
     params = jax.tree.map(lambda *xs: jnp.concatenate(xs), *[p[2] for p in parts])
     return cfg, seeds, params, update

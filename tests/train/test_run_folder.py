@@ -7,6 +7,7 @@ import pytest
 from qsne_jax.train import checkpoint, run_folder
 from qsne_jax.train.loop import Trainer, train
 from qsne_jax.config import replace
+from qsne_jax.errors import QsneError
 from conftest import paper_config
 
 
@@ -46,8 +47,8 @@ def test_runs_of_one_experiment_pool_their_seeds_and_others_are_refused(tmp_path
     pa, pb = run_folder.load_params(a)[2], run_folder.load_params(b)[2]
     for x, y, z in zip(jax.tree.leaves(params), jax.tree.leaves(pa), jax.tree.leaves(pb)):
         np.testing.assert_array_equal(np.asarray(x), np.concatenate([np.asarray(y), np.asarray(z)]))
-    with pytest.raises(ValueError, match="seeds repeat"):
+    with pytest.raises(QsneError, match="seeds repeat"):
         run_folder.load_runs([a, a])
     c = train(replace(cfg, ppo={"lr": cfg.ppo.lr * 2}), [7], tmp_path / "c", max_updates=1, quiet=True)
-    with pytest.raises(ValueError, match="another config"):
+    with pytest.raises(QsneError, match="another config"):
         run_folder.load_runs([a, c])
