@@ -40,7 +40,7 @@ def diagnose(run_dir: Path, trials: int) -> dict:
     env = NavEnv(cfg)
     start = episodes.trial_states(env, trials, KEY_BASE)
     carry = td3_loop.init_act_carry(cfg, trials)
-    _, feat, _ = td3_features.features(carry.feat, start.obs, jnp.ones(trials, bool), cfg)
+    _, feat, _, _ = td3_features.features(carry.feat, start.obs, jnp.ones(trials, bool), cfg)
     preact = jax.vmap(td3_loop.nets(cfg).actor_preact, (None, 0, 0, 0, 0))
     out = {"run": str(run_dir), "algorithm": cfg.algorithm, "update": update, "seeds": {}}
     go = trial_runner(cfg, env, None, trials, record=False, key_base=KEY_BASE)

@@ -275,10 +275,15 @@ def lstm_input_batch(params: dict, tables: SemanticTables, scan_m: jnp.ndarray, 
     if cfg.agent.odometry_input:
         parts.append(encoders.odometry_features(d, cfg))
     if cfg.agent.clearance_input:
-        parts.append(jnp.clip(clear_m / CLEARANCE_SCALE_M, 0.0, 1.0))
+        parts.append(clearance_features(clear_m))
     if uses_semantic(cfg):
         parts.append(jax.vmap(lambda s: semantic_embedding(params, tables, s, table))(sem_out))
     return jnp.concatenate(parts, axis=-1)
+
+
+def clearance_features(clear_m: jnp.ndarray) -> jnp.ndarray:
+    """(..., clearance_dim) grid clearances (m) -> what a network reads of them, in [0, 1]."""
+    return jnp.clip(clear_m / CLEARANCE_SCALE_M, 0.0, 1.0)
 
 
 def heads(params: dict, h: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:

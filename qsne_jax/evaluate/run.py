@@ -42,10 +42,10 @@ def band_config(cfg: Config, band: str) -> Config:
 
 
 def shield_columns(cfg: Config) -> dict[str, Config]:
-    """column name -> the config it evaluates: "alone" and "shield" for the QSNE policy; only
-    "alone" for the TD3 baselines (their actor drives) and for policies without scan fusion
-    (the shield reads the fused scan)."""
-    if cfg.algorithm != "ppo" or cfg.agent.scan_fusion_scans == 0:
+    """column name -> the config it evaluates: "alone" and "shield" for a policy that reads the
+    fused scan (the QSNE agent and the TD3 baselines alike); only "alone" for one without scan
+    fusion (the shield reads the fused scan)."""
+    if cfg.agent.scan_fusion_scans == 0:
         return {"alone": replace(cfg, agent={"shield": False})}
     return {name: replace(cfg, agent={"shield": on}) for name, on in SHIELD_SETTINGS.items()}
 

@@ -28,8 +28,8 @@ import jax
 import jax.numpy as jnp
 
 from qsne_jax import obs_layout
-from qsne_jax.agent import lstm_td3, mlp_td3, td3_features
-from qsne_jax.config import Config
+from qsne_jax.agent import lstm_td3, mlp_td3, policy, td3_features
+from qsne_jax.config import Config, ConfigError
 from qsne_jax.env.episodes import Controller, command_box
 from qsne_jax.env.nav import NavEnv, State
 from qsne_jax.env.rollout import rollout
@@ -114,7 +114,9 @@ def act(actor_params, carry: ActCarry, feat: jax.Array, cfg: Config) -> jax.Arra
 
 def controller(cfg: Config, actor_params, deterministic: bool = True) -> Controller:
     """The trained actor as an ``env.episodes`` controller (the one evaluation path): the mean
-    action, or with ``deterministic=False`` plus the training exploration noise. aux matches
+    action, or with ``deterministic=False`` plus the training exploration noise; with
+    ``agent.shield`` the safety shield filters the command on the fused scan the actor read, as
+    for the QSNE policy (``policy.shield_batch``). aux matches
     ``evaluate.trials.policy_controller``'s (no decoder: a 0-ray corrected scan; no semantic
     stage)."""
     lo, hi = command_box(cfg.sim)
@@ -122,15 +124,19 @@ def controller(cfg: Config, actor_params, deterministic: bool = True) -> Control
     def step(params, carry, state, first, key):
         n = first.shape[0]
         carry = clear(carry, first)
-        fc, feat, _ = td3_features.features(carry.feat, state.obs, first, cfg)
+        fc, feat, _, obs_net = td3_features.features(carry.feat, state.obs, first, cfg)
         a = act(params, carry, feat, cfg)
         if not deterministic:
             a = jnp.clip(a + cfg.td3.act_noise * jax.random.normal(key, a.shape), -1.0, 1.0)
+        cmd, shielded = td3.to_command(a, lo, hi), jnp.zeros(n, bool)
+        if cfg.agent.shield:  # an evaluation layer: the window holds the executed action, as in training
+            cmd, shielded = policy.shield_batch(obs_net, cmd, cfg)
+            a = 2.0 * (cmd - lo) / (hi - lo) - 1.0
         carry = push(carry._replace(feat=fc), feat, a, jnp.zeros(n, bool))
         zeros = jnp.zeros(n)
         aux = dict(decoded_m=jnp.zeros((n, 0)), triggered=jnp.zeros(n, bool), emb_used=jnp.zeros(n, bool),
-                   emb_age_s=zeros, shielded=jnp.zeros(n, bool))
-        return carry, td3.to_command(a, lo, hi), aux
+                   emb_age_s=zeros, shielded=shielded)
+        return carry, cmd, aux
 
     return Controller(lambda n: init_act_carry(cfg, n), step, actor_params)
 
@@ -169,7 +175,7 @@ def init_train_state(key: jax.Array, params: tuple[dict, dict], cfg: Config, aut
     env = auto.reset(k_env, curriculum_start_m(cfg))
     first = jnp.ones((t.num_envs,), bool)
     carry = init_act_carry(cfg, t.num_envs)
-    fc, feat, _ = td3_features.features(carry.feat, env.obs, first, cfg)
+    fc, feat, _, _ = td3_features.features(carry.feat, env.obs, first, cfg)
     zeros = jnp.zeros((t.num_envs,))
     runner = Runner(env, carry._replace(feat=fc), feat, first, EpisodeStats(zeros, zeros), k_run, jnp.zeros((2,)))
     buf = replay.init(t.buffer_size // t.num_envs, t.num_envs, td3_features.size(cfg), ACT_DIM)
@@ -224,14 +230,14 @@ def collect(ts: TD3TrainState, cfg: Config, auto: BatchedAutoReset) -> tuple[TD3
         term, trunc = env.info["terminated"], env.info["truncated"]
         done = term | trunc
         # the observation the step ended on, seen from inside its episode (the replay's next obs)
-        fc, final_feat, cp = feats(r.act.feat, env.info["final_obs"], jnp.zeros_like(done))
+        fc, final_feat, cp, _ = feats(r.act.feat, env.info["final_obs"], jnp.zeros_like(done))
         reward = env.reward if cfg.algorithm != "risk_td3" else jax.vmap(lambda p, o, n, q: risk_reward(cfg, p, o, n, q))(
             prev, env.info["final_obs"], env, cp)
         buf = jax.vmap(replay.insert)(buf, r.feat, a, reward, term, r.first, done, final_feat)
 
         def restarted(_):
             empty = jax.vmap(lambda _: td3_features.init_carry(cfg, b))(jnp.arange(n_seeds))
-            fc0, feat0, _ = feats(empty, env.obs, done)
+            fc0, feat0, _, _ = feats(empty, env.obs, done)
             pick = lambda x, y: jnp.where(done.reshape(done.shape + (1,) * (x.ndim - 2)), x, y)  # noqa: E731
             return jax.tree.map(pick, fc0, fc), pick(feat0, final_feat)
 
@@ -298,6 +304,9 @@ class TD3Trainer(ChunkedTrainer):
     keep_checkpoints = 2
 
     def __init__(self, cfg: Config, seeds: list[int]):
+        if cfg.agent.shield:  # collect executes the actor's command: a shield there would go unseen by the replay
+            raise ConfigError("agent.shield = true: the TD3 baselines train without the shield (evaluations "
+                              "add it as their 'policy + shield' column)")
         super().__init__(cfg, seeds)
         self.env = NavEnv(cfg)
         self.auto = BatchedAutoReset(self.env, cfg.td3.num_envs)

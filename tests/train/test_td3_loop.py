@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from qsne_jax.agent import policy
 from qsne_jax.config import ConfigError, load_config, replace
 from qsne_jax.evaluate.run import evaluate_run
 from qsne_jax.logs import metrics as train_metrics
@@ -83,6 +84,11 @@ def test_bad_td3_config(override, match):
         load_config("lstm_td3.toml", [override])
 
 
+def test_td3_does_not_train_with_the_shield():
+    with pytest.raises(ConfigError, match="agent.shield = true"):
+        td3_loop.TD3Trainer(load_config("lstm_td3.toml", TINY + ["agent.shield=true"]), [0])
+
+
 def test_tiny_lstm_td3_run_interrupted_resumes_exactly_and_evaluates(tmp_path, monkeypatch, capsys):
     cfg = load_config("lstm_td3.toml", TINY)
     assert td3_loop.learner_steps(cfg) == 4 and td3_loop.num_iterations(cfg) == 4
@@ -120,7 +126,10 @@ def test_tiny_lstm_td3_run_interrupted_resumes_exactly_and_evaluates(tmp_path, m
     assert np.isfinite(m["actor_loss"][1:]).all()
     # the one evaluation path: the trained actor on the fixed trials, rows like QSNE's
     res = evaluate_run(full, trials=2, record=2)
-    assert [(r["seed"], r["trial"]) for r in res["rows"]] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    # both columns on the same trials: the actor reads the fused scan, which the shield filters on
+    for on in (False, True):
+        assert [(r["seed"], r["trial"]) for r in res["rows"] if r["shield"] == on] == [(0, 0), (0, 1), (1, 0), (1, 1)]
+    assert all(0.0 <= r["shield_rate"] <= 1.0 for r in res["rows"])
     assert all(isinstance(r["success"], bool) and r["steps"] <= 30 for r in res["rows"])
     assert (full / "eval_lab.mcap").stat().st_size > 0
 
@@ -132,5 +141,5 @@ def test_tiny_risk_td3_iteration_is_finite():
     assert int(ts.learner.step[0]) == 8
     for k in ("critic_loss", "actor_loss", "reward_mean", "risk_cp_mean"):
         assert np.isfinite(np.asarray(m[k])).all(), k
-    assert ts.replay.obs.shape[-1] == 72 + 6 + 32
+    assert ts.replay.obs.shape[-1] == 72 + 6 + policy.CLEARANCE_DIM + 32  # scan, odometry, clearances, risk
     assert float(jnp.abs(ts.replay.obs).max()) <= 3.0  # every feature is normalised
