@@ -597,16 +597,16 @@ def baselines_section() -> list[str]:
             continue
         prov = provenance(d)
         methods = d.get("methods", {})
+        holm_p = {(t.get("world"), t.get("method")): t.get("p_holm") for t in d.get("tests", [])
+                  if isinstance(t, dict) and t.get("metric") == "success"}
         for world, c in d["cells"].items():
             for m, r in c.items():
-                run = get(methods, f"{m}.run")
-                src, cfg = run_config(run if isinstance(run, str) else None)
-                alg = get(methods, f"{m}.algorithm")
-                shield = shield_of(cfg) if cfg else ("n/a (TD3 actor drives)" if alg in ("lstm_td3", "risk_td3")
-                                                     else ("n/a (classical stack)" if run is None else NR))
+                p = holm_p.get((world, m))
+                sh = r.get("summary_shield") if isinstance(r, dict) else None
+                shield = "n/a (classical stack)" if get(methods, f"{m}.run") is None else (
+                    f"{pct(get(sh, 'success.mean'), 0)} ({pct(get(sh, 'shield_rate.mean'), 1)} replaced)" if sh else "-")
                 rows.append([f"`{fname(path)}`", world, m, pct(get(r, "summary.success.mean"), 0),
-                             fmt(get(r, "summary.collisions.mean"), ".2f"), fmt(get(r, "paired_vs_qsne.success.p"), ".1e"),
-                             shield, *prov])
+                             fmt(get(r, "summary.collisions.mean"), ".2f"), fmt(p, ".1e"), shield, *prov])
         for m, r in (d.get("paper") or {}).items():
             if isinstance(r, list) and r and isinstance(r[0], list):
                 rows.append([f"`{fname(path)}`", "paper", m, f"{r[0][0]} %", "-", "-", "-", *prov])
@@ -616,9 +616,10 @@ def baselines_section() -> list[str]:
     if rows:
         out += ["### Table 11: learned and SLAM baselines", "",
                 "`python experiments/table11.py`: paired trials per world, standard degradation, every learned "
-                "policy trained on office only.", "",
-                *table(["result file", "world", "method", "success", "collisions per trial", "paired p vs QSNE",
-                        "shield", "commit", "machine", "date"], rows), ""]
+                "policy trained on office only. p: QSNE against the method by the seed-cluster bootstrap, Holm over "
+                "the file's table.", "",
+                *table(["result file", "world", "method", "success (alone)", "collisions per trial", "p vs QSNE (success)",
+                        "+ shield (replaced)", "commit", "machine", "date"], rows), ""]
     return (["## Baselines", ""] + out) if out else []
 
 

@@ -134,7 +134,7 @@ def seed_tests(spec: Spec, envs: list[str], g: dict) -> list[dict]:
         for v in spec.variants:
             if v == spec.baseline or not base or (env, v) not in g:
                 continue
-            rows = [_collided(rs) for rs in (g[(env, v)], base)]
+            rows = [with_collided(rs) for rs in (g[(env, v)], base)]
             shared = {(r["seed"], r["trial"]) for r in rows[1]}
             a = [r for r in rows[0] if (r["seed"], r["trial"]) in shared]  # a finished variant seed the baseline lacks: left out
             if not a:
@@ -146,7 +146,8 @@ def seed_tests(spec: Spec, envs: list[str], g: dict) -> list[dict]:
     return out
 
 
-def _collided(rows: list[dict]) -> list[dict]:
+def with_collided(rows: list[dict]) -> list[dict]:
+    """The rows with ``collided`` (0/1): whether the trial had a collision."""
     return [dict(r, collided=float(r["collisions"] > 0)) for r in rows]
 
 
@@ -178,11 +179,11 @@ def claim_verdicts(spec: Spec, envs: list[str], g: dict) -> list[dict]:
             row = dict(claim=c.name, text=c.text, env=env, variant=c.variant, than=c.than, metric=c.metric,
                        paper_points=c.points(world))
             shared = {(r["seed"], r["trial"]) for r in b} if b else set()
-            a = [r for r in _collided(a or []) if (r["seed"], r["trial"]) in shared]
+            a = [r for r in with_collided(a or []) if (r["seed"], r["trial"]) in shared]
             if not a:
                 out.append(dict(row, verdict="not run yet"))
                 continue
-            b = _collided(b)
+            b = with_collided(b)
             t = stats.seed_bootstrap(a, b, c.metric)
             lo, hi = sorted(sign * 100 * x for x in t["ci"])
             room = 100 * (1 - np.mean([r[c.metric] for r in b])) if sign > 0 else 100 * np.mean([r[c.metric] for r in b])
@@ -192,11 +193,13 @@ def claim_verdicts(spec: Spec, envs: list[str], g: dict) -> list[dict]:
     tested = [r for r in out if "p" in r]
     for r, ph in zip(tested, stats.holm([r["p"] for r in tested])):
         r["p_holm"] = ph
-        r["verdict"] = _verdict(r)
+        r["verdict"] = verdict(r)
     return out
 
 
-def _verdict(r: dict) -> str:
+def verdict(r: dict) -> str:
+    """A claim's verdict (``claim_verdicts``) from its test: paper_points (None: no size claimed),
+    ci_points, improvement_points, p_holm, room_points, mdd_points."""
     pts, (lo, hi) = r["paper_points"], r["ci_points"]
     if r["p_holm"] < VERDICT_LEVEL:
         if r["improvement_points"] < 0:
