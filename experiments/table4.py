@@ -18,8 +18,9 @@ The policy is the run's (every seed in it; several run folders of one config, se
 separately, are pooled), trained on office only: elsewhere it is a transfer.
 It is scored alone (shield off: the headline) and with the safety shield, on the same trials.
 Per cell: success with its Wilson 95 % interval, path length and time to goal (successful
-trials), collisions per trial; McNemar's exact test of the policy's success against the stack's,
-paired by trial, per seed and pooled (``stats.mcnemar_by_trial``); the stack's failure modes
+trials), collisions per trial; the policy's success minus the stack's by the seed-cluster
+bootstrap (``stats.seed_bootstrap``, pairs by trial), Holm over the table's tests; McNemar's
+exact test of the same, per seed and pooled (``stats.mcnemar_by_trial``); the stack's failure modes
 (halted: timed out with the estimate within 0.3 m of the truth at the end; pose_jump: the
 estimate jumped > 0.5 m more than the robot moved in one step; shifted: collided with the
 estimate > 0.3 m off at the end); the paper's numbers beside (its Table 4 is the real robot,
@@ -49,7 +50,7 @@ from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace
 from qsne_jax.evaluate.run import evaluate_columns, split_columns
-from qsne_jax.evaluate.stats import fmt_pm, json_ready, mcnemar_by_trial, summarize, wilson
+from qsne_jax.evaluate.stats import fmt_p, fmt_pm, holm, json_ready, mcnemar_by_trial, seed_bootstrap, summarize, wilson
 from qsne_jax.train.run_folder import load_runs
 from qsne_jax.provenance import provenance
 
@@ -171,6 +172,19 @@ def main():
     (RESULTS / f"table4{args.tag}.md").write_text(markdown(out))
 
 
+def seed_tests(cells: dict) -> dict:
+    """(cell key, "alone" / "shield") -> the policy minus the stack in success by the seed-cluster
+    bootstrap (``stats.seed_bootstrap``), with Holm's p over every such test of the table."""
+    out = {}
+    for key, c in cells.items():
+        for col, rows in (("alone", c.get("policy_rows")), ("shield", c.get("policy_shield_rows"))):
+            if rows:
+                out[(key, col)] = seed_bootstrap(rows, c["stack_rows"], "success")
+    for t, ph in zip(out.values(), holm([t["p"] for t in out.values()])):
+        t["p_holm"] = ph
+    return out
+
+
 def markdown(out: dict) -> str:
     lines = ["# Table 4 regenerated, like for like (experiments/table4.py)", "",
              "Policy: " + ", ".join(f"`{r}`" for r in out['policy']['run']) + f" (seeds {out['policy']['seeds']}, trained on office). "
@@ -179,7 +193,9 @@ def markdown(out: dict) -> str:
              f"Commit {out['provenance']['commit']}, {out['provenance']['machine']['cores']}-core "
              f"{out['provenance']['machine']['cpu']}, {out['provenance']['date_utc']}.", "",
              "| world | pose source | planner | success % [Wilson 95 %] | path m | time s | collisions/trial | "
-             "pose error m | McNemar p vs stack (pooled; per seed) |", "|---|---|---|---|---|---|---|---|---|"]
+             "pose error m | minus the stack, points [seed-cluster 95 %], Holm p | McNemar p vs stack (pooled; per seed) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    tests = seed_tests(out["cells"])
 
     def rate(c):
         w = c["success"]
@@ -189,25 +205,33 @@ def markdown(out: dict) -> str:
         world, src = key.split("/")
         planners = []
         if "policy" in c:
-            planners.append(("QSNE policy alone", c["policy"], c["policy_vs_stack"]))
+            planners.append(("QSNE policy alone", c["policy"], c["policy_vs_stack"], tests.get((key, "alone"))))
         if "policy_shield" in c:
             share = 100 * c["policy_shield"]["summary"]["shield_rate"]["mean"]
-            planners.append((f"QSNE policy + shield ({share:.0f} % replaced)", c["policy_shield"], c["policy_shield_vs_stack"]))
-        planners.append(("DWA stack", c["stack"], None))
-        for name, col, test in planners:
+            planners.append((f"QSNE policy + shield ({share:.0f} % replaced)", c["policy_shield"],
+                             c["policy_shield_vs_stack"], tests.get((key, "shield"))))
+        planners.append(("DWA stack", c["stack"], None, None))
+        for name, col, test, boot in planners:
             s = col["summary"]
             p = ""
             if test:
                 seeds = "; ".join(f"{v['p']:.2g}" for k, v in test.items() if k != "pooled")
                 p = f"{test['pooled']['p']:.3g}; {seeds}"
+            d = "" if boot is None else (f"{100 * boot['diff']:+.1f} [{100 * boot['ci'][0]:+.1f}, {100 * boot['ci'][1]:+.1f}], "
+                                         f"{fmt_p(boot['p_holm'])}")
             loc = fmt_pm(s, "loc_error_mean_m") if "loc_error_mean_m" in s else "-"
             lines.append(f"| {world} | {src} | {name} | {rate(col)} | {fmt_pm(s, 'path_length_m')} | "
-                         f"{fmt_pm(s, 'time_to_goal_s')} | {fmt_pm(s, 'collisions', 1, '.2f')} | {loc} | {p} |")
+                         f"{fmt_pm(s, 'time_to_goal_s')} | {fmt_pm(s, 'collisions', 1, '.2f')} | {loc} | {d} | {p} |")
         if src == "amcl_paper" and world in PAPER:
             for name in ("AMCL", "QSNE"):
                 v = PAPER[world][name]
                 lines.append(f"| {world} | paper (real robot) | {name} | {v[0][0]} ± {v[0][1]} | {v[1][0]} ± {v[1][1]} | "
-                             f"{v[2][0]} ± {v[2][1]} | {v[3][0]} ± {v[3][1]} | | |")
+                             f"{v[2][0]} ± {v[2][1]} | {v[3][0]} ± {v[3][1]} | | | |")
+    if tests:
+        lines += ["", "Minus the stack: the policy's success minus the stack's on the same trials, by the seed-cluster "
+                  "bootstrap (the policy's seeds drawn, then trials within them; the stack, one deterministic run, "
+                  f"pairs by trial), Holm over the table's {len(tests)} such tests. The pooled McNemar test treats the "
+                  "policy's 5 x 100 trials as independent draws; the per-seed ones do not."]
     digests = sorted({c["policy_digest"] for c in out["cells"].values() if "policy_digest" in c})
     if len(digests) > 1:
         lines += ["", f"The policy cells come from {len(digests)} trainings of the run folder (same config and seeds; "

@@ -57,3 +57,9 @@ def test_cells_of_an_earlier_call_are_kept_and_trainings_are_told_apart(tmp_path
         in (tmp_path / "table4.md").read_text()
     # the stack wins trials 0 and 2 of 4 alike; the policy all four: 2 discordant pairs
     assert out["cells"]["lab/true"]["policy_vs_stack"]["pooled"]["p"] == 0.5
+    # and the policy minus the stack by the seed-cluster bootstrap: +50 points, Holm over 4 tests
+    tests = table4.seed_tests(out["cells"])
+    assert set(tests) == {(k, c) for k in ("lab/true", "lab/amcl_paper") for c in ("alone", "shield")}
+    assert all(t["diff"] == 0.5 and t["p_holm"] >= t["p"] for t in tests.values())
+    assert "| lab | true | QSNE policy alone | 100 [51, 100] |" in (tmp_path / "table4.md").read_text()
+    assert "+50.0 [" in (tmp_path / "table4.md").read_text()
