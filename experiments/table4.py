@@ -28,6 +28,11 @@ estimate > 0.3 m off at the end); the paper's numbers beside (its Table 4 is the
 
     python experiments/table4.py [--run runs/learn_office_teach20/qsne ...] [--worlds office indoor outdoor parking]
         [--sources true amcl_paper amcl_nav2] [--bindings paper nav2] [--trials 100] [--tag _x]
+        [--run-there indoor RUN ... [--run-there parking RUN ...]]
+
+``--run-there WORLD RUN ...`` adds, in WORLD's cells, a policy trained in WORLD (e.g. the QSNE
+cells of ``ablate_figure12``), scored on the same trials against the same stack rows beside the
+office-trained one: the transfer and the policy trained on the site, each with its own tests.
 
 Writes experiments/results/table4<tag>.json and table4<tag>.md. Resumable: a cell (world and pose
 source) that an earlier call with the same run folder and protocol wrote is kept and not run
@@ -105,17 +110,19 @@ def main():
     ap.add_argument("--sources", nargs="+", default=["true", "amcl_paper", "amcl_nav2"])
     ap.add_argument("--bindings", nargs="*", default=["paper", "nav2"], choices=["paper", "nav2"],
                     help="settings of the stack-only rows on Nav2's AMCL bindings (none: skip them)")
+    ap.add_argument("--run-there", nargs="+", action="append", default=[], metavar=("WORLD", "RUN"),
+                    help="a policy trained in WORLD (its run folders): scored beside --run's on WORLD's cells")
     ap.add_argument("--trials", type=int, default=100)
     ap.add_argument("--tag", default="", help="results go to table4<tag>.json / .md")
     args = ap.parse_args()
     for name in args.sources:  # a bad name fails before anything runs
         source_env(name)
+    if bad := [r for r in args.run_there if len(r) < 2 or r[0] not in args.worlds]:
+        raise SystemExit(f"--run-there takes a world of --worlds and its run folders: {bad[0]}")
     enable_compilation_cache()
     cfg_run, seeds, params, update = load_runs(args.run)
-    runs = [Path(r).absolute() for r in args.run]
     out = dict(command="python experiments/table4.py " + " ".join(sys.argv[1:]),
-               policy=dict(run=[str(r.relative_to(ROOT)) if r.is_relative_to(ROOT) else str(r) for r in runs], seeds=seeds,
-                           update=update),
+               policy=dict(run=_rel(args.run), seeds=seeds, update=update),
                protocol=dict(trials=args.trials, trial_keys="10000 + i", condition="both", goals_m="the world's 3-15 m"),
                paper=PAPER, provenance=provenance())
     out_path = RESULTS / f"table4{args.tag}.json"
@@ -124,6 +131,10 @@ def main():
     out["cells"] = old.get("cells", {}) if same else {}
 
     policy_digest = digest(params)
+    there = {}  # world -> (its policy's record, config, seeds, params)
+    for world, *dirs in args.run_there:
+        c, sd, pr, up = load_runs(dirs)
+        there[world] = (dict(run=_rel(dirs), seeds=sd, update=up, trained_on=c.world.name, policy_digest=digest(pr)), c, sd, pr)
 
     def save():
         out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
@@ -138,6 +149,9 @@ def main():
         wcfg = replace(cfg_run, world={"name": world}, degrade={"condition": "both"})
         for name in args.sources:
             if done(f"{world}/{name}"):
+                if world in there:
+                    score_there(out["cells"][f"{world}/{name}"], there[world], world, name, args.trials)
+                    save()
                 continue
             t0 = time.time()
             cfg = replace(wcfg, env=source_env(name))
@@ -154,6 +168,8 @@ def main():
                 cell["policy_shield_vs_stack"] = mcnemar_by_trial(cols["shield"], stack)
                 cell["policy_shield_rows"] = cols["shield"]
             out["cells"][f"{world}/{name}"] = cell
+            if world in there:
+                score_there(cell, there[world], world, name, args.trials)
             save()
             print(f"{world}/{name}: policy alone {cell['policy']['success']['rate']:.0%}, stack "
                   f"{cell['stack']['success']['rate']:.0%}, pooled McNemar p {cell['policy_vs_stack']['pooled']['p']:.3g} "
@@ -172,12 +188,38 @@ def main():
     (RESULTS / f"table4{args.tag}.md").write_text(markdown(out))
 
 
+def _rel(runs: list[str]) -> list[str]:
+    """Run folders as recorded: relative to the repository where they are in it."""
+    return [str(p.relative_to(ROOT)) if p.is_relative_to(ROOT) else str(p) for p in (Path(r).absolute() for r in runs)]
+
+
+def score_there(cell: dict, policy: tuple, world: str, source: str, trials: int) -> None:
+    """Adds to ``cell`` (world, pose source) the policy trained in that world, alone and with the
+    shield, on the cell's trials against the cell's stack rows; kept if the cell has it already."""
+    record, cfg, seeds, params = policy
+    if cell.get("there", {}).get("policy") == record:
+        return
+    t0 = time.time()
+    cfg = replace(cfg, world={"name": world}, degrade={"condition": "both"}, env=source_env(source))
+    cols = split_columns(evaluate_columns(cfg, seeds, params, trials))
+    stack = cell["stack_rows"]
+    cell["there"] = dict(policy=record, alone=column(cols["alone"], ("loc_error_mean_m",)), rows=cols["alone"],
+                         vs_stack=mcnemar_by_trial(cols["alone"], stack), wall_s=round(time.time() - t0, 1))
+    if "shield" in cols:
+        cell["there"].update(shield=column(cols["shield"], ("shield_rate",)), shield_rows=cols["shield"],
+                             shield_vs_stack=mcnemar_by_trial(cols["shield"], stack))
+    print(f"{world}/{source}: policy trained there alone {cell['there']['alone']['success']['rate']:.0%} "
+          f"({time.time() - t0:.0f} s)", flush=True)
+
+
 def seed_tests(cells: dict) -> dict:
     """(cell key, "alone" / "shield") -> the policy minus the stack in success by the seed-cluster
     bootstrap (``stats.seed_bootstrap``), with Holm's p over every such test of the table."""
     out = {}
     for key, c in cells.items():
-        for col, rows in (("alone", c.get("policy_rows")), ("shield", c.get("policy_shield_rows"))):
+        t = c.get("there", {})
+        for col, rows in (("alone", c.get("policy_rows")), ("shield", c.get("policy_shield_rows")),
+                          ("there", t.get("rows")), ("there_shield", t.get("shield_rows"))):
             if rows:
                 out[(key, col)] = seed_bootstrap(rows, c["stack_rows"], "success")
     for t, ph in zip(out.values(), holm([t["p"] for t in out.values()])):
@@ -191,8 +233,16 @@ def markdown(out: dict) -> str:
              f"{out['protocol']['trials']} paired trials per cell (keys 10000 + i), goals at the world's 3-15 m, "
              "standard degradation. Each row runs both local planners on the same pose source. "
              f"Commit {out['provenance']['commit']}, {out['provenance']['machine']['cores']}-core "
-             f"{out['provenance']['machine']['cpu']}, {out['provenance']['date_utc']}.", "",
-             "| world | pose source | planner | success % [Wilson 95 %] | path m | time s | collisions/trial | "
+             f"{out['provenance']['machine']['cpu']}, {out['provenance']['date_utc']}.", ""]
+    there = {}  # world -> the policy trained there, as its cells recorded it
+    for key, c in out["cells"].items():
+        if "there" in c:
+            there.setdefault(key.split("/")[0], c["there"]["policy"])
+    lines += [f"Trained on {world}: " + ", ".join(f"`{r}`" for r in pol["run"]) + f" (seeds {pol['seeds']}, update "
+              f"{pol['update']}), scored beside the office policy in {world}'s cells." for world, pol in there.items()]
+    if there:
+        lines.append("")
+    lines += ["| world | pose source | planner | success % [Wilson 95 %] | path m | time s | collisions/trial | "
              "pose error m | minus the stack, points [seed-cluster 95 %], Holm p | McNemar p vs stack (pooled; per seed) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     tests = seed_tests(out["cells"])
@@ -210,6 +260,13 @@ def markdown(out: dict) -> str:
             share = 100 * c["policy_shield"]["summary"]["shield_rate"]["mean"]
             planners.append((f"QSNE policy + shield ({share:.0f} % replaced)", c["policy_shield"],
                              c["policy_shield_vs_stack"], tests.get((key, "shield"))))
+        if "there" in c:
+            t = c["there"]
+            planners.append((f"QSNE trained on {world}, alone", t["alone"], t["vs_stack"], tests.get((key, "there"))))
+            if "shield" in t:
+                share = 100 * t["shield"]["summary"]["shield_rate"]["mean"]
+                planners.append((f"QSNE trained on {world} + shield ({share:.0f} % replaced)", t["shield"],
+                                 t["shield_vs_stack"], tests.get((key, "there_shield"))))
         planners.append(("DWA stack", c["stack"], None, None))
         for name, col, test, boot in planners:
             s = col["summary"]

@@ -8,6 +8,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
+import pytest
 
 from conftest import paper_config
 
@@ -63,3 +64,21 @@ def test_cells_of_an_earlier_call_are_kept_and_trainings_are_told_apart(tmp_path
     assert all(t["diff"] == 0.5 and t["p_holm"] >= t["p"] for t in tests.values())
     assert "| lab | true | QSNE policy alone | 100 [51, 100] |" in (tmp_path / "table4.md").read_text()
     assert "+50.0 [" in (tmp_path / "table4.md").read_text()
+    # a policy trained in the world joins the finished cells: only it runs, against their stack rows
+    monkeypatch.setattr(sys, "argv", argv[:6] + ["true", "amcl_paper"] + argv[7:] + ["--run-there", "lab", str(tmp_path / "site")])
+    table4.main()
+    assert calls[4:] == [("policy", "lab", "true"), ("policy", "lab", "amcl")]
+    out = json.loads((tmp_path / "table4.json").read_text())
+    assert out["cells"]["lab/true"]["there"]["vs_stack"]["pooled"]["p"] == 0.5
+    assert len(table4.seed_tests(out["cells"])) == 8
+    md = (tmp_path / "table4.md").read_text()
+    assert "Trained on lab: `" in md and "| lab | true | QSNE trained on lab, alone | 100 [51, 100] |" in md
+    table4.main()  # kept: nothing runs again
+    assert len(calls) == 6
+
+
+def test_run_there_needs_a_world_of_the_table_and_a_run(monkeypatch):
+    for extra in (["--run-there", "office", "runs/x"], ["--run-there", "lab"]):
+        monkeypatch.setattr(sys, "argv", ["table4.py", "--worlds", "lab", *extra])
+        with pytest.raises(SystemExit, match="--run-there takes a world of --worlds and its run folders"):
+            table4.main()
