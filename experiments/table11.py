@@ -27,6 +27,10 @@ three sites) get a verdict (``ablate.report.verdict``) on indoor, outdoor and pa
 SLAM-based navigation is the classical stack of Table 4 on online pose-graph SLAM (``qsne baseline
 slam``: Karto's matcher, a gtsam pose graph with loop closures, no prior map). LIO-SAM needs a 3-D
 LiDAR and an IMU, which this 2-D-scan Husky does not have: its row says so.
+Cost on this 2-core CPU, estimated from the trainers' measured iteration times (quiet machine):
+LSTM-TD3 ~1.2 h per seed and perceived-risk DRL ~45 min per seed at 8e5 steps, QSNE ~10 min per
+seed; evaluation ~5-10 min per world and method at 100 trials x 5 seeds x 2 columns, the SLAM stack
+~15-30 min per world (host-side, one trial at a time). About 11 CPU-h for the table at 5 seeds.
 Writes experiments/results/table11<tag>.json and table11<tag>.md; a cell of an earlier call with the
 same protocol and the same run (folder and update) is kept, not recomputed, and the statistics
 are recomputed from all cells at every call.
