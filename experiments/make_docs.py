@@ -188,8 +188,6 @@ def shield_of(cfg) -> str:
     """The agent.shield of a resolved config, as the row shows it."""
     if not isinstance(cfg, dict):
         return NR
-    if cfg.get("algorithm", "ppo") != "ppo":
-        return "n/a (TD3 actor drives)"
     v = get(cfg, "agent.shield")
     if v is None:
         return "off (option absent)" if isinstance(cfg.get("agent"), dict) else NR

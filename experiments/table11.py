@@ -117,7 +117,7 @@ def main():
     if "QSNE" not in loaded:
         raise SystemExit(f"no QSNE run at {args.qsne}: the table is paired against it")
     for name, (_, seeds, _) in loaded.items():  # pairs by (seed, trial): seed s of a method against QSNE's seed s
-        if not set(loaded["QSNE"][1]) <= set(seeds):
+        if set(seeds) != set(loaded["QSNE"][1]):
             raise SystemExit(f"{name} has seeds {seeds}: it must have QSNE's {loaded['QSNE'][1]} to pair with it "
                              "by seed and trial")
     same_protocol = old.get("protocol") == out["protocol"]

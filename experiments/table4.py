@@ -42,6 +42,7 @@ between calls (same config and seeds, another machine) shows as a second digest 
 """
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import sys
@@ -119,6 +120,8 @@ def main():
         source_env(name)
     if bad := [r for r in args.run_there if len(r) < 2 or r[0] not in args.worlds]:
         raise SystemExit(f"--run-there takes a world of --worlds and its run folders: {bad[0]}")
+    if len({r[0] for r in args.run_there}) < len(args.run_there):
+        raise SystemExit("--run-there: one policy per world")
     enable_compilation_cache()
     cfg_run, seeds, params, update = load_runs(args.run)
     out = dict(command="python experiments/table4.py " + " ".join(sys.argv[1:]),
@@ -134,9 +137,18 @@ def main():
     there = {}  # world -> (its policy's record, config, seeds, params)
     for world, *dirs in args.run_there:
         c, sd, pr, up = load_runs(dirs)
+        if c.world.name != world:
+            raise SystemExit(f"--run-there {world}: {dirs[0]} was trained on {c.world.name}")
+        # the trials come from these sections: the same as the office policy's (its world aside), or no pairing
+        same_world = dataclasses.replace(c.world, name=cfg_run.world.name) == cfg_run.world
+        diff = [k for k in ("env", "degrade", "lidar", "sim") if getattr(c, k) != getattr(cfg_run, k)]
+        if diff or not same_world:
+            raise SystemExit(f"--run-there {world}: its {', '.join(diff + ['world'] * (not same_world))} settings "
+                             "differ from --run's, so its trials would not be the stack's")
         there[world] = (dict(run=_rel(dirs), seeds=sd, update=up, trained_on=c.world.name, policy_digest=digest(pr)), c, sd, pr)
 
     def save():
+        out["tests"] = [dict(cell=k, column=col, **t) for (k, col), t in seed_tests(out["cells"]).items()]
         out_path.write_text(json.dumps(json_ready(out), indent=1, allow_nan=False))
 
     def done(key: str) -> bool:
@@ -288,7 +300,8 @@ def markdown(out: dict) -> str:
         lines += ["", "Minus the stack: the policy's success minus the stack's on the same trials, by the seed-cluster "
                   "bootstrap (the policy's seeds drawn, then trials within them; the stack, one deterministic run, "
                   f"pairs by trial), Holm over the table's {len(tests)} such tests. The pooled McNemar test treats the "
-                  "policy's 5 x 100 trials as independent draws; the per-seed ones do not."]
+                  f"policy's {len(out['policy']['seeds'])} x {out['protocol']['trials']} trials as independent draws; "
+                  "the per-seed ones do not."]
     digests = sorted({c["policy_digest"] for c in out["cells"].values() if "policy_digest" in c})
     if len(digests) > 1:
         lines += ["", f"The policy cells come from {len(digests)} trainings of the run folder (same config and seeds; "

@@ -29,7 +29,9 @@ def test_cells_of_an_earlier_call_are_kept_and_trainings_are_told_apart(tmp_path
     calls = []
     monkeypatch.setattr(table4, "RESULTS", tmp_path)
     monkeypatch.setattr(table4, "enable_compilation_cache", lambda: None)
-    monkeypatch.setattr(table4, "load_runs", lambda runs: (paper_config(), [0], params, 7))
+    site = {"site": ["world.name=lab"], "elsewhere": [], "noisier": ["world.name=lab", "degrade.noise_std_m=3.0"]}
+    monkeypatch.setattr(table4, "load_runs",
+                        lambda runs: (paper_config(site.get(Path(runs[0]).name, [])), [0], params, 7))
 
     def policy(cfg, seeds, p, trials):
         calls.append(("policy", cfg.world.name, cfg.env.localisation))
@@ -70,10 +72,16 @@ def test_cells_of_an_earlier_call_are_kept_and_trainings_are_told_apart(tmp_path
     assert calls[4:] == [("policy", "lab", "true"), ("policy", "lab", "amcl")]
     out = json.loads((tmp_path / "table4.json").read_text())
     assert out["cells"]["lab/true"]["there"]["vs_stack"]["pooled"]["p"] == 0.5
-    assert len(table4.seed_tests(out["cells"])) == 8
+    assert len(table4.seed_tests(out["cells"])) == len(out["tests"]) == 8  # the tests are in the result file too
     md = (tmp_path / "table4.md").read_text()
     assert "Trained on lab: `" in md and "| lab | true | QSNE trained on lab, alone | 100 [51, 100] |" in md
     table4.main()  # kept: nothing runs again
+    assert len(calls) == 6
+    # a "site" policy trained elsewhere, or on other trials, cannot pair with the stack's rows
+    for name, why in (("elsewhere", "was trained on office"), ("noisier", "its degrade settings differ")):
+        monkeypatch.setattr(sys, "argv", sys.argv[:-1] + [str(tmp_path / name)])
+        with pytest.raises(SystemExit, match=why):
+            table4.main()
     assert len(calls) == 6
 
 
@@ -82,3 +90,6 @@ def test_run_there_needs_a_world_of_the_table_and_a_run(monkeypatch):
         monkeypatch.setattr(sys, "argv", ["table4.py", "--worlds", "lab", *extra])
         with pytest.raises(SystemExit, match="--run-there takes a world of --worlds and its run folders"):
             table4.main()
+    monkeypatch.setattr(sys, "argv", ["table4.py", "--worlds", "lab", "--run-there", "lab", "a", "--run-there", "lab", "b"])
+    with pytest.raises(SystemExit, match="one policy per world"):
+        table4.main()

@@ -84,6 +84,19 @@ def test_bad_td3_config(override, match):
         load_config("lstm_td3.toml", [override])
 
 
+def test_shielded_command_is_executed_and_remembered(monkeypatch):
+    """With agent.shield the controller drives the shield's command, flags it, and the history
+    window holds that executed command (normalised), not the actor's."""
+    cfg = load_config("lstm_td3.toml", TINY + ["agent.shield=true"])
+    ctl = td3_loop.controller(cfg, None)
+    monkeypatch.setattr(td3_loop, "act", lambda p, c, f, cfg: jnp.array([[1.0, 0.0]]))  # full speed ahead
+    obs = jnp.concatenate([jnp.full(720, 0.4), jnp.array([5.0, 0.0, 0.0, 0.0, 0.0])])[None]  # walls at 0.4 m
+    carry, cmd, aux = ctl.act(None, ctl.init(1), types.SimpleNamespace(obs=obs), jnp.array([True]), jax.random.key(0))
+    lo, hi = td3_loop.command_box(cfg.sim)
+    assert bool(aux["shielded"][0]) and float(cmd[0, 0]) < float(hi[0])  # the shield slowed it
+    np.testing.assert_allclose(np.asarray(carry.hist_act[0, -1]), np.asarray(2 * (cmd[0] - lo) / (hi - lo) - 1), atol=1e-6)
+
+
 def test_td3_does_not_train_with_the_shield():
     with pytest.raises(ConfigError, match="agent.shield = true"):
         td3_loop.TD3Trainer(load_config("lstm_td3.toml", TINY + ["agent.shield=true"]), [0])
