@@ -559,6 +559,7 @@ def baselines_section() -> list[str]:
             continue
         prov = provenance(d)
         src, cfg = run_config(get(d, "policy.run"))
+        boot = {t.get("cell"): t for t in d.get("tests", []) if isinstance(t, dict) and t.get("column") == "alone"}
         for name, c in d["cells"].items():
             world = name.split("/")[0]
             paper = get(d, f"paper.{world}") or {}
@@ -568,7 +569,9 @@ def baselines_section() -> list[str]:
                        if "policy" in c else "not run (host-only localiser)")
                 rows.append([f"`{fname(path)}`", name, f"both planners on `{c.get('source', NR)}`", pol,
                              f"{pct(get(c, 'stack.success.rate'), 0)} / {fmt(get(c, 'stack.summary.collisions.mean'), '.2f')}",
-                             fmt(get(c, "policy_vs_stack.pooled.p"), ".1e"), f"{pp('AMCL')} / {pp('QSNE')}",
+                             (f"{100 * boot[name]['diff']:+.1f} points, Holm p {fmt(boot[name]['p_holm'], '.2g')}"
+                              if name in boot else f"McNemar pooled {fmt(get(c, 'policy_vs_stack.pooled.p'), '.1e')}"),
+                             f"{pp('AMCL')} / {pp('QSNE')}",
                              f"`{rel(get(d, 'policy.run', NR))}` ({shield_of(cfg)}, goal: {goal_of(cfg)})", *prov])
                 continue
             rows.append([f"`{fname(path)}`", name, get(d, "protocol.amcl_settings", NR),
@@ -584,9 +587,11 @@ def baselines_section() -> list[str]:
     if rows:
         out += ["### Table 4: the classical stack (AMCL + global plan + DWA) against the policy", "",
                 "`python experiments/table4.py`: paired trials per world and LiDAR condition. Success is over all "
-                "seeds x trials of a cell; collisions per trial are 0 or 1 (an episode ends at its first contact).", "",
+                "seeds x trials of a cell; collisions per trial are 0 or 1 (an episode ends at its first contact). "
+                "Policy minus stack: the policy alone's success minus the stack's on the same trials by the seed-cluster "
+                "bootstrap, Holm over the file's table (files without it: the paired test they recorded).", "",
                 *table(["result file", "world / condition or pose source", "localiser", "policy: success / collisions per trial",
-                        "stack: success / collisions per trial", "paired p (success)", "paper: AMCL / QSNE success",
+                        "stack: success / collisions per trial", "policy minus stack (success)", "paper: AMCL / QSNE success",
                         "policy run (shield, goal)", "commit", "machine", "date"], rows), ""]
     rows = []
     for path in sorted(RESULTS.glob("table11*.json")):
