@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from qsne_jax.agent import policy
+from qsne_jax.agent import policy, td3_features
 from qsne_jax.config import ConfigError, load_config, replace
 from qsne_jax.evaluate.run import evaluate_run
 from qsne_jax.logs import metrics as train_metrics
@@ -95,6 +95,22 @@ def test_shielded_command_is_executed_and_remembered(monkeypatch):
     lo, hi = td3_loop.command_box(cfg.sim)
     assert bool(aux["shielded"][0]) and float(cmd[0, 0]) < float(hi[0])  # the shield slowed it
     np.testing.assert_allclose(np.asarray(carry.hist_act[0, -1]), np.asarray(2 * (cmd[0] - lo) / (hi - lo) - 1), atol=1e-6)
+
+
+def test_features_restart_with_each_episode():
+    """Episodes of 2 steps, iterations of 4: every env has just restarted when collect ends, so
+    its features and fusion history are those of a first step on the new episode's observation
+    (a fusion history carried over the reset would fuse the old episode's scans into it)."""
+    cfg = load_config("lstm_td3.toml", TINY + ["env.horizon=2", "td3.update_every=4"])
+    tr = td3_loop.TD3Trainer(cfg, [0])
+    ts, _ = tr.run_updates(tr.init(), 1)
+    r = ts.runner
+    assert bool(r.first.all())
+    fresh_carry, fresh, _, _ = td3_features.features(td3_features.init_carry(cfg, r.first.shape[1]), r.env.obs[0],
+                                                     r.first[0], cfg)
+    np.testing.assert_allclose(np.asarray(r.feat[0]), np.asarray(fresh), atol=1e-6)
+    for x, y in zip(jax.tree.leaves(r.act.feat), jax.tree.leaves(fresh_carry)):
+        np.testing.assert_allclose(np.asarray(x[0]), np.asarray(y), atol=1e-6)
 
 
 def test_td3_does_not_train_with_the_shield():
