@@ -28,6 +28,7 @@ PAPER_COLUMNS = (
     ("time_to_goal_s", "Time to Goal (s)", 1.0, 0),
     ("collisions", "Collisions/Trial", 1.0, 2),
 )
+CONTINUOUS = tuple(c for c in PAPER_COLUMNS if c[0] in ("path_length_m", "time_to_goal_s"))
 TESTED = ("success", "path_length_m", "time_to_goal_s", "collisions")
 POLAR_AXES = (("success", "Success ↑", True), ("path_length_m", "Length ↓", False),
               ("time_to_goal_s", "Time to Goal ↓", False), ("collisions", "Collisions ↓", False))
@@ -329,16 +330,17 @@ def format_table(spec: Spec, summ: dict, results: dict, failed: dict, missing: l
     out += ["", ("Path length and time to goal are over successful trials only (n below). Collisions per "
             "trial are 0 or 1: an episode ends at its first contact (the env's definition), so this is the "
             "fraction of trials that collided, not a count of contacts."), "",
-            "## 95 % confidence intervals of the mean (Student t, n − 1 d.f.)", "",
-            "| Environment | Variant | " + " | ".join(c[1] for c in PAPER_COLUMNS)
-            + " | n (success/path/time/coll.) | Trigger rate | Staleness (s) |",
-            "|" + "---|" * (len(PAPER_COLUMNS) + 5)]
+            "## 95 % confidence intervals of the continuous means (Student t, n − 1 d.f.)", "",
+            "The rates' intervals are the Wilson ones above: a t interval on 0/1 outcomes can leave [0, 1].", "",
+            "| Environment | Variant | " + " | ".join(c[1] for c in CONTINUOUS)
+            + " | n (path/time) | Trigger rate | Staleness (s) |",
+            "|" + "---|" * (len(CONTINUOUS) + 5)]
     for env in summ["envs"]:
         for v in summ["variants"]:
             x = d.get(f"{env}|{v}")
             if x:
-                ns = "/".join(str(x[m]["n"]) for m, *_ in PAPER_COLUMNS)
-                out.append(f"| {env} | {v} | " + " | ".join(_ci(x[m], s, k) for m, _, s, k in PAPER_COLUMNS)
+                ns = "/".join(str(x[m]["n"]) for m, *_ in CONTINUOUS)
+                out.append(f"| {env} | {v} | " + " | ".join(_ci(x[m], s, k) for m, _, s, k in CONTINUOUS)
                            + f" | {ns} | {_pm(x['trigger_rate'], 1, 3)} | {_pm(x['staleness_s'], 1, 2)} |")
     out += ["", "## Per seed (success % / collided %, seeds in order)", "",
             "| Environment | Variant | Seeds | Success per seed | Collided per seed |", "|---|---|---|---|---|"]
