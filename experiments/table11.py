@@ -23,7 +23,7 @@ drawn, then trials within them; a learned method pairs with QSNE by seed and tri
 deterministic run, by trial), Holm's adjustment over the table's tests, and the smallest
 difference each test detects (80 % power) under the table; McNemar's exact test by trial,
 pooled, beside it. The paper's claims (QSNE above each method; its Table 11 is the mean over its
-three sites) get a verdict (``ablate.report.verdict``) on indoor, outdoor and parking pooled.
+three sites) get a verdict (``ablate.report.judge``) on indoor, outdoor and parking pooled.
 SLAM-based navigation is the classical stack of Table 4 on online pose-graph SLAM (``qsne baseline
 slam``: Karto's matcher, a gtsam pose graph with loop closures, no prior map). LIO-SAM needs a 3-D
 LiDAR and an IMU, which this 2-D-scan Husky does not have: its row says so.
@@ -47,13 +47,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from qsne_jax.ablate.report import VERDICT_LEVEL, verdict, with_collided
+from qsne_jax.ablate.report import VERDICT_LEVEL, claim_test, judge, with_collided
 from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace, with_overrides
 from qsne_jax.evaluate.run import evaluate_columns, split_columns
 from qsne_jax.errors import QsneError
-from qsne_jax.evaluate.stats import fmt_p, fmt_pm, holm, mcnemar_by_trial, seed_bootstrap, summarize, wilson
+from qsne_jax.evaluate.stats import add_holm, fmt_p, fmt_pm, mcnemar_by_trial, seed_bootstrap, summarize, wilson
 from qsne_jax.train.loop import schedule
 from qsne_jax.train.run_folder import load_runs
 
@@ -169,8 +169,7 @@ def comparisons(cells: dict) -> list[dict]:
         for name, c in cell.items():
             if name != "QSNE":
                 out += [dict(world=world, method=name, **_test(cell["QSNE"]["rows"], c["rows"], m)) for m in TESTED]
-    for t, ph in zip(out, holm([t["p"] for t in out])):
-        t["p_holm"] = ph
+    add_holm(out)
     return out
 
 
@@ -196,16 +195,8 @@ def claim_verdicts(cells: dict) -> list[dict]:
         if not all(m in cells[w] for w in SITES):
             out.append(dict(row, verdict="not run yet"))
             continue
-        rows = _sites(cells, m)
-        t = _test(q, rows, "success")
-        lo, hi = sorted(100 * x for x in t["ci"])
-        out.append(dict(row, improvement_points=100 * t["diff"], ci_points=[lo, hi], p=t["p"],
-                        mdd_points=100 * t["mdd_baseline"], room_points=100 * (1 - np.mean([r["success"] for r in rows])),
-                        n_seeds=t["n_seeds"], n_trials=t["n_trials"]))
-    tested = [r for r in out if "p" in r]
-    for r, ph in zip(tested, holm([r["p"] for r in tested])):
-        r["p_holm"] = ph
-        r["verdict"] = verdict(r)
+        out.append(dict(row, **claim_test(q, _sites(cells, m), "success")))
+    judge(out)
     return out
 
 

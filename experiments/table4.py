@@ -56,7 +56,7 @@ from qsne_jax.baselines.run import baseline_summary, run_baseline
 from qsne_jax.compile_cache import enable_compilation_cache
 from qsne_jax.config import replace
 from qsne_jax.evaluate.run import evaluate_columns, split_columns
-from qsne_jax.evaluate.stats import fmt_p, fmt_pm, holm, json_ready, mcnemar_by_trial, seed_bootstrap, summarize, wilson
+from qsne_jax.evaluate.stats import add_holm, fmt_p, fmt_pm, json_ready, mcnemar_by_trial, seed_bootstrap, summarize, wilson
 from qsne_jax.train.run_folder import load_runs
 from qsne_jax.provenance import provenance
 
@@ -197,6 +197,7 @@ def main():
             save()
             print(f"{world}/nav2_bindings_{s}: stack {np.mean([r['success'] for r in stack]):.0%} "
                   f"({time.time() - t0:.0f} s)", flush=True)
+    save()  # the tests of every cell, kept ones included, before the page that shows them
     (RESULTS / f"table4{args.tag}.md").write_text(markdown(out))
 
 
@@ -234,8 +235,7 @@ def seed_tests(cells: dict) -> dict:
                           ("there", t.get("rows")), ("there_shield", t.get("shield_rows"))):
             if rows:
                 out[(key, col)] = seed_bootstrap(rows, c["stack_rows"], "success")
-    for t, ph in zip(out.values(), holm([t["p"] for t in out.values()])):
-        t["p_holm"] = ph
+    add_holm(list(out.values()))
     return out
 
 
@@ -257,7 +257,7 @@ def markdown(out: dict) -> str:
     lines += ["| world | pose source | planner | success % [Wilson 95 %] | path m | time s | collisions/trial | "
              "pose error m | minus the stack, points [seed-cluster 95 %], Holm p | McNemar p vs stack (pooled; per seed) |",
              "|---|---|---|---|---|---|---|---|---|---|"]
-    tests = seed_tests(out["cells"])
+    tests = {(t["cell"], t["column"]): t for t in out.get("tests", [])}  # recorded by save()
 
     def rate(c):
         w = c["success"]

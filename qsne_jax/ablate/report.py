@@ -142,8 +142,7 @@ def seed_tests(spec: Spec, envs: list[str], g: dict) -> list[dict]:
                 continue
             for m in SEED_TESTED:
                 out.append(dict(env=env, variant=v, baseline=spec.baseline, **stats.seed_bootstrap(a, rows[1], m)))
-    for t, ph in zip(out, stats.holm([t["p"] for t in out])):
-        t["p_holm"] = ph
+    stats.add_holm(out)
     return out
 
 
@@ -171,7 +170,6 @@ def claim_verdicts(spec: Spec, envs: list[str], g: dict) -> list[dict]:
     - "not run yet": a variant has no finished cell for the row."""
     out = []
     for c in spec.claims:
-        sign = 1.0 if c.metric == "success" else -1.0  # improvement = sign x (variant - than)
         for env in envs:
             a, b = g.get((env, c.variant)), g.get((env, c.than))
             world = (a or b or [{}])[0].get("world")
@@ -184,18 +182,29 @@ def claim_verdicts(spec: Spec, envs: list[str], g: dict) -> list[dict]:
             if not a:
                 out.append(dict(row, verdict="not run yet"))
                 continue
-            b = with_collided(b)
-            t = stats.seed_bootstrap(a, b, c.metric)
-            lo, hi = sorted(sign * 100 * x for x in t["ci"])
-            room = 100 * (1 - np.mean([r[c.metric] for r in b])) if sign > 0 else 100 * np.mean([r[c.metric] for r in b])
-            out.append(dict(row, improvement_points=sign * 100 * t["diff"], ci_points=[lo, hi],
-                            p=t["p"], mdd_points=100 * t["mdd_baseline"], room_points=float(room),
-                            n_seeds=t["n_seeds"], n_trials=t["n_trials"]))
-    tested = [r for r in out if "p" in r]
-    for r, ph in zip(tested, stats.holm([r["p"] for r in tested])):
-        r["p_holm"] = ph
-        r["verdict"] = verdict(r)
+            out.append(dict(row, **claim_test(a, with_collided(b), c.metric)))
+    judge(out)
     return out
+
+
+def claim_test(a: list[dict], b: list[dict], metric: str) -> dict:
+    """The improvement of rows ``a`` over rows ``b`` in ``metric`` (success up, collided down), in
+    points, by ``stats.seed_bootstrap``: what ``verdict`` reads, less the Holm p (``judge``)."""
+    sign = 1.0 if metric == "success" else -1.0  # improvement = sign x (a - b)
+    t = stats.seed_bootstrap(a, b, metric)
+    lo, hi = sorted(sign * 100 * x for x in t["ci"])
+    rate_b = float(np.mean([r[metric] for r in b]))
+    return dict(improvement_points=sign * 100 * t["diff"], ci_points=[lo, hi], p=t["p"],
+                mdd_points=100 * t["mdd_baseline"], room_points=100 * (1 - rate_b) if sign > 0 else 100 * rate_b,
+                n_seeds=t["n_seeds"], n_trials=t["n_trials"])
+
+
+def judge(claims: list[dict]) -> None:
+    """Holm over the claims that were tested (those with ``p``), then each one's ``verdict``."""
+    tested = [r for r in claims if "p" in r]
+    stats.add_holm(tested)
+    for r in tested:
+        r["verdict"] = verdict(r)
 
 
 def verdict(r: dict) -> str:

@@ -233,6 +233,12 @@ def holm(pvalues: Sequence[float]) -> list[float]:
     return out.tolist()
 
 
+def add_holm(tests: Sequence[dict]) -> None:
+    """Sets each test's ``p_holm``: ``holm`` over the ``p`` of all of them, one family."""
+    for t, ph in zip(tests, holm([t["p"] for t in tests])):
+        t["p_holm"] = ph
+
+
 def value(row: dict, metric: str) -> float:
     """The trial's value of ``metric``; NaN for a success-only metric of a failed trial."""
     if METRICS.get(metric, (None, False, False))[2] and not row["success"]:
